@@ -1,0 +1,1 @@
+"""The service and command line around the `estimator` library: files, threads, sockets."""
