@@ -1,0 +1,1 @@
+"""Synthetic multi-camera footage with ground truth: scenarios, choreography, stage, renderer."""
