@@ -59,7 +59,7 @@ class SkinnedMesh:
     Attributes:
         vertices: (V, 3) float64 metres, body frame, rest posture.
         faces: (F, 3) int32 vertex indices, counter-clockwise seen from outside.
-        weights: (V, J) float32 skin weights, rows summing to 1.
+        weights: (V, J) float64 skin weights, rows summing to 1 (renormalised on creation).
     """
 
     vertices: np.ndarray
@@ -69,7 +69,7 @@ class SkinnedMesh:
     def __post_init__(self) -> None:
         v = np.asarray(self.vertices, dtype=np.float64)
         f = np.asarray(self.faces, dtype=np.int32)
-        w = np.asarray(self.weights, dtype=np.float32)
+        w = np.asarray(self.weights, dtype=np.float64)
         check_shape("SkinnedMesh.vertices", v, (None, 3))
         check_shape("SkinnedMesh.faces", f, (None, 3))
         check_shape("SkinnedMesh.weights", w, (v.shape[0], None))
@@ -77,6 +77,7 @@ class SkinnedMesh:
             raise ValueError("SkinnedMesh.faces index vertices that do not exist")
         if not np.allclose(w.sum(axis=1), 1.0, atol=1e-3):
             raise ValueError("SkinnedMesh.weights rows must sum to 1")
+        w = w / w.sum(axis=1, keepdims=True)
         object.__setattr__(self, "vertices", v)
         object.__setattr__(self, "faces", f)
         object.__setattr__(self, "weights", w)
@@ -208,7 +209,7 @@ def skin(mesh: SkinnedMesh, skeleton: Skeleton, local_rotations: np.ndarray, roo
     B, J = A.shape[:2]
     # Blend the 3x4 joint matrices per vertex, then apply: one matmul over the batch.
     M = np.concatenate([A, b[..., None]], axis=-1).reshape(B, J, 12)
-    Mv = np.einsum("vj,bjk->bvk", mesh.weights.astype(np.float64), M).reshape(B, -1, 3, 4)
+    Mv = np.einsum("vj,bjk->bvk", mesh.weights, M).reshape(B, -1, 3, 4)
     return np.einsum("bvik,vk->bvi", Mv[..., :3], mesh.vertices) + Mv[..., 3]
 
 
@@ -287,7 +288,7 @@ def build_body(model_path: str | Path, phenotype: Phenotype, match_faces: int = 
     offsets = joints.copy()
     offsets[1:] = joints[1:] - joints[np.array(parents[1:])]
     skeleton = Skeleton(names, parents, offsets)
-    full = SkinnedMesh(verts, faces.astype(np.int32), weights.astype(np.float32))
+    full = SkinnedMesh(verts, faces.astype(np.int32), weights)
     match = decimate(full, match_faces)
     log.info(
         "built body: %d vertices / %d faces full, %d / %d matching, hb = %.3f m",

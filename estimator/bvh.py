@@ -363,7 +363,7 @@ def write_bvh(motion: BvhMotion, path: str | Path, unit_m: float | None = None, 
         es = motion.end_sites[j]
         if es is not None or not children[j]:
             es_v = np.zeros(3) if es is None else np.asarray(es)
-            lines += [f"{ind}\tEnd Site", f"{ind}\t{{", f"{ind}\t\tOFFSET {fmt(es_v * scale)}", f"{ind}\t}}"]
+            lines.extend([f"{ind}\tEnd Site", f"{ind}\t{{", f"{ind}\t\tOFFSET {fmt(es_v * scale)}", f"{ind}\t}}"])
         lines.append(f"{ind}}}")
 
     emit(0, 0)

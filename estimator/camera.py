@@ -181,9 +181,8 @@ class Camera:
             origin (3,) metres (the camera centre) and directions (N, 3) unit vectors, world.
         """
         px = np.asarray(pixels, dtype=np.float64).reshape(-1, 1, 2)
-        norm = cv2.undistortPointsIter(
-            px, self.K, self.dist, None, None, (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
-        ).reshape(-1, 2)
+        criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-14)
+        norm = cv2.undistortPoints(px, self.K, self.dist, criteria=criteria).reshape(-1, 2)
         d_cam = np.concatenate([norm, np.ones((norm.shape[0], 1))], axis=1)
         d_world = d_cam @ self.R  # R^T @ d for each row
         d_world /= np.linalg.norm(d_world, axis=1, keepdims=True)

@@ -1,0 +1,259 @@
+"""The `vfs` command line.
+
+  vfs body build        build (or fetch from the cache) a phenotype-shaped body
+  vfs dictionary build  cluster BVH recordings into a posture dictionary
+  vfs synth             render a scenario: footage per camera + ground truth
+  vfs demo              build the default body and render the short demo show
+
+Every command exits non-zero with a one-paragraph message on bad input.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from tqdm import tqdm
+
+from app.settings import get_settings
+
+log = logging.getLogger(__name__)
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, help="Virtual fashion show: markerless motion capture.")
+body_app = typer.Typer(no_args_is_help=True, help="Subject bodies.")
+dict_app = typer.Typer(no_args_is_help=True, help="Posture dictionaries.")
+app.add_typer(body_app, name="body")
+app.add_typer(dict_app, name="dictionary")
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+DEFAULT_SCENARIO = REPO_ROOT / "configs" / "scenarios" / "pair0_short.yaml"
+
+
+def _fail(msg: str, code: int = 2) -> typer.Exit:
+    typer.secho(f"error: {msg}", fg=typer.colors.RED, err=True)
+    return typer.Exit(code)
+
+
+@app.callback()
+def _main(verbose: Annotated[bool, typer.Option("--verbose", "-v", help="log more")] = False) -> None:
+    logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+
+
+# ---------------------------------------------------------------------------- body
+
+
+@body_app.command("build")
+def body_build(
+    out: Annotated[Path | None, typer.Option(help="also write the body here (.npz)")] = None,
+    gender: Annotated[float, typer.Option(min=0, max=1, help="0 female .. 1 male")] = 0.0,
+    age: Annotated[float, typer.Option(min=0, max=1)] = 0.5,
+    muscle: Annotated[float, typer.Option(min=0, max=1)] = 0.5,
+    weight: Annotated[float, typer.Option(min=0, max=1)] = 0.5,
+    height: Annotated[float, typer.Option(min=0, max=1)] = 0.5,
+    proportions: Annotated[float, typer.Option(min=0, max=1)] = 0.5,
+    match_faces: Annotated[int, typer.Option(min=100, help="faces of the matching mesh")] = 2000,
+    as_json: Annotated[bool, typer.Option("--json", help="print a JSON summary")] = False,
+) -> None:
+    """Build the MakeHuman body (cmu_mb rig) for a phenotype; cached by phenotype."""
+    from app.assets import cached_body
+    from estimator.body import Phenotype
+
+    t0 = time.perf_counter()
+    ph = Phenotype(gender, age, muscle, weight, height, proportions)
+    try:
+        body, path = cached_body(get_settings().cache_dir, ph, match_faces)
+    except (RuntimeError, ValueError, OSError) as exc:
+        raise _fail(str(exc)) from None
+    if out is not None:
+        body.save(out)
+        path = out
+    summary = {
+        "body": str(path),
+        "joints": body.skeleton.num_joints,
+        "full_faces": body.full.num_faces,
+        "match_faces": body.match.num_faces,
+        "hb_m": round(body.hb, 4),
+        "height_m": round(float(body.full.vertices[:, 1].max()), 4),
+        "seconds": round(time.perf_counter() - t0, 2),
+    }
+    if as_json:
+        typer.echo(json.dumps(summary))
+    else:
+        typer.echo(
+            f"body {summary['body']}: {summary['joints']} joints, {summary['full_faces']} faces full, "
+            f"{summary['match_faces']} matching, height {summary['height_m']} m, hb {summary['hb_m']} m "
+            f"({summary['seconds']} s)"
+        )
+
+
+def _load_body(path: Path):  # type: ignore[no-untyped-def]
+    from estimator.body import Body
+
+    try:
+        return Body.load(path)
+    except (ValueError, FileNotFoundError) as exc:
+        raise _fail(str(exc)) from None
+
+
+# ---------------------------------------------------------------------------- dictionary
+
+
+@dict_app.command("build")
+def dictionary_build(
+    bvh: Annotated[list[Path], typer.Option("--bvh", help="BVH recordings (repeat, or give folders)")],
+    out: Annotated[Path, typer.Option(help="dictionary file to write (.npz)")],
+    body: Annotated[Path | None, typer.Option(help="body file; default: the cached default body")] = None,
+    threshold_deg: Annotated[float, typer.Option(min=0.01, max=180, help="d1 clustering threshold")] = 7.0,
+    fps: Annotated[float, typer.Option(min=1, help="common rate all recordings are resampled to")] = 60.0,
+    joints: Annotated[str | None, typer.Option(help="comma-separated posture joints (default: the paper's 21)")] = None,
+    joint_map: Annotated[Path | None, typer.Option(help="YAML joint map {rig joint: source joint}")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="print a JSON summary")] = False,
+) -> None:
+    """Greedy clustering of recorded postures (paper section 2)."""
+    from estimator.bvh import BvhError, read_bvh
+    from estimator.dictionary import build_dictionary
+    from estimator.retarget import load_joint_map, retarget
+    from estimator.skeleton import DEFAULT_POSTURE_JOINTS
+
+    t0 = time.perf_counter()
+    files: list[Path] = []
+    for p in bvh:
+        if p.is_dir():
+            files += sorted(p.rglob("*.bvh"))
+        elif p.is_file():
+            files.append(p)
+        else:
+            raise _fail(f"--bvh {p}: no such file or folder")
+    if not files:
+        raise _fail("no BVH files found in the given --bvh paths")
+    if body is None:
+        from app.assets import cached_body
+        from estimator.body import Phenotype
+
+        b, _ = cached_body(get_settings().cache_dir, Phenotype())
+    else:
+        b = _load_body(body)
+    posture_joints = tuple(j.strip() for j in joints.split(",")) if joints else DEFAULT_POSTURE_JOINTS
+    try:
+        b.skeleton.indices(posture_joints)
+        jm = load_joint_map(joint_map) if joint_map else None
+    except ValueError as exc:
+        raise _fail(str(exc)) from None
+    motions = []
+    n_input = 0
+    for f in tqdm(files, desc="retarget", unit="file", disable=as_json):
+        try:
+            m = retarget(read_bvh(f), b.skeleton, jm).resample(fps)
+        except (BvhError, ValueError) as exc:
+            raise _fail(f"{f}: {exc}") from None
+        motions.append(m)
+        n_input += m.num_frames
+    bar = tqdm(total=n_input, desc="cluster", unit="pose", disable=as_json)
+
+    def progress(i: int) -> None:
+        bar.update(i - bar.n)
+
+    d = build_dictionary(b.skeleton, motions, posture_joints, math.radians(threshold_deg), progress)
+    bar.close()
+    d.save(out)
+    summary = {
+        "out": str(out),
+        "files": len(files),
+        "fps": fps,
+        "input_poses": n_input,
+        "prototypes": d.num_prototypes,
+        "threshold_deg": threshold_deg,
+        "posture_joints": len(posture_joints),
+        "seconds": round(time.perf_counter() - t0, 2),
+    }
+    if as_json:
+        typer.echo(json.dumps(summary))
+    else:
+        typer.echo(
+            f"{summary['input_poses']} input poses from {len(files)} files at {fps:g} fps -> "
+            f"{summary['prototypes']} prototypes (d1 > {threshold_deg:g} deg) in {summary['seconds']} s; wrote {out}"
+        )
+
+
+# ---------------------------------------------------------------------------- synth
+
+
+def _synth(scenario_path: Path, out: Path, body_path: Path | None, quiet: bool) -> dict:
+    from app.assets import cached_body
+    from app.synth import render_scenario
+    from estimator.bvh import BvhError
+    from estimator.synth.scenario import ScenarioError, load_scenario
+
+    try:
+        scenario, base_dir = load_scenario(scenario_path)
+    except (ScenarioError, FileNotFoundError) as exc:
+        raise _fail(str(exc)) from None
+    if body_path is not None:
+        b = _load_body(body_path)
+    else:
+        b, _ = cached_body(get_settings().cache_dir, scenario.body.phenotype(), scenario.body.match_faces)
+    bar = tqdm(desc=f"render {scenario.name}", unit="frame", disable=quiet)
+
+    def progress(i: int, n: int) -> None:
+        bar.total = n
+        bar.update(i - bar.n)
+
+    try:
+        summary = render_scenario(scenario, base_dir, b, out, progress)
+    except (BvhError, ValueError, FileNotFoundError) as exc:
+        raise _fail(str(exc)) from None
+    finally:
+        bar.close()
+    return summary
+
+
+@app.command("synth")
+def synth(
+    scenario: Annotated[Path, typer.Option(help="scenario YAML (see configs/scenarios/)")],
+    out: Annotated[Path, typer.Option(help="output folder")],
+    body: Annotated[Path | None, typer.Option(help="body file; default: built from the scenario's phenotype")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="print a JSON summary")] = False,
+) -> None:
+    """Render multi-camera footage of a scenario with ground truth."""
+    summary = _synth(scenario, out, body, as_json)
+    if as_json:
+        typer.echo(json.dumps(summary))
+    else:
+        typer.echo(
+            f"{summary['frames']} frames x {len(summary['cameras'])} cameras ({summary['duration_s']:.2f} s at "
+            f"{summary['fps']:g} fps) rendered in {summary['render_seconds']} s -> {out}"
+        )
+
+
+@app.command("demo")
+def demo(
+    out: Annotated[Path | None, typer.Option(help="where the demo footage goes")] = None,
+) -> None:
+    """Build the default body and render the demo show once (cached)."""
+    target = out or (get_settings().cache_dir / "demo" / DEFAULT_SCENARIO.stem)
+    if (target / "synth.json").is_file():
+        typer.echo(f"demo footage already rendered in {target} (delete it to render again)")
+    else:
+        summary = _synth(DEFAULT_SCENARIO, target, None, False)
+        typer.echo(f"rendered {summary['frames']} frames in {summary['render_seconds']} s -> {target}")
+    typer.echo(
+        "The live console (vfs serve) is not built yet; open the videos in "
+        f"{target} with any player that reads FFV1, e.g. ffplay or VLC."
+    )
+
+
+def main() -> None:
+    try:
+        app()
+    except KeyboardInterrupt:
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,42 @@
+"""Shared fixtures. Tests that need ../shared/data skip with a clear reason when it is absent."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+
+REPO = Path(__file__).resolve().parent.parent
+SHARED_MOCAP = REPO.parent / "shared" / "data" / "mocap"
+
+
+def shared_bvh_files() -> list[Path]:
+    return sorted(SHARED_MOCAP.rglob("*.bvh")) if SHARED_MOCAP.is_dir() else []
+
+
+needs_shared = pytest.mark.skipif(
+    not SHARED_MOCAP.is_dir(), reason=f"real mocap data not found at {SHARED_MOCAP} (only developers and CI have it)"
+)
+
+
+def _osmesa_available() -> bool:
+    import ctypes.util
+
+    return ctypes.util.find_library("OSMesa") is not None or os.environ.get("PYOPENGL_PLATFORM") == "egl"
+
+
+needs_gl = pytest.mark.skipif(not _osmesa_available(), reason="libOSMesa not installed (apt-get install libosmesa6)")
+
+
+@pytest.fixture(scope="session")
+def body():
+    """The default body, built once per machine (downloads the anny wheel's data once)."""
+    from app.assets import cached_body
+    from app.settings import get_settings
+    from estimator.body import Phenotype
+
+    b, _ = cached_body(get_settings().cache_dir, Phenotype())
+    return b
