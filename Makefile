@@ -9,7 +9,7 @@ STAMP := $(VENV)/.installed
 DEBIAN_PACKAGES := libosmesa6 libgl1
 export PYOPENGL_PLATFORM ?= osmesa
 
-.PHONY: install system-deps test lint typecheck pytest demo bench clean
+.PHONY: install system-deps test lint typecheck pytest demo clean
 
 system-deps:
 	@if ! ldconfig -p | grep -q libOSMesa; then \
@@ -31,8 +31,8 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 lint: install
-	$(BIN)/ruff check estimator app tests bench
-	$(BIN)/ruff format --check estimator app tests bench
+	$(BIN)/ruff check estimator app tests
+	$(BIN)/ruff format --check estimator app tests
 
 typecheck: install
 	$(BIN)/mypy
@@ -44,9 +44,6 @@ test: lint typecheck pytest
 
 demo: install
 	$(BIN)/vfs demo
-
-bench: install
-	$(BIN)/python bench/run_all.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

@@ -30,7 +30,17 @@ def anny_model_path(cache_dir: Path) -> Path:
     wheel = next(wheels.glob(f"anny-{ANNY_VERSION}-*.whl"), None)
     if wheel is None:
         log.info("downloading the anny %s wheel (MakeHuman data, about 48 MB) from PyPI", ANNY_VERSION)
-        cmd = [sys.executable, "-m", "pip", "download", "-q", f"anny=={ANNY_VERSION}", "--no-deps", "-d", str(wheels)]
+        cmd = [
+            sys.executable,
+            "-m",
+            "pip",
+            "download",
+            "-q",
+            f"anny=={ANNY_VERSION}",
+            "--no-deps",
+            "-d",
+            str(wheels),
+        ]
         proc = subprocess.run(cmd, capture_output=True, text=True)
         wheel = next(wheels.glob(f"anny-{ANNY_VERSION}-*.whl"), None)
         if proc.returncode != 0 or wheel is None:

@@ -22,6 +22,7 @@ import typer
 from tqdm import tqdm
 
 from app.settings import get_settings
+from estimator.body import Body
 
 log = logging.getLogger(__name__)
 
@@ -42,7 +43,9 @@ def _fail(msg: str, code: int = 2) -> typer.Exit:
 
 @app.callback()
 def _main(verbose: Annotated[bool, typer.Option("--verbose", "-v", help="log more")] = False) -> None:
-    logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=logging.INFO if verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s"
+    )
 
 
 # ---------------------------------------------------------------------------- body
@@ -92,7 +95,7 @@ def body_build(
         )
 
 
-def _load_body(path: Path):  # type: ignore[no-untyped-def]
+def _load_body(path: Path) -> Body:
     from estimator.body import Body
 
     try:

@@ -13,7 +13,11 @@ from estimator.skeleton import Skeleton, forward_kinematics, quat_wxyz_from_matr
 
 
 def pose_records(
-    skeleton: Skeleton, local_rotations: np.ndarray, root_positions: np.ndarray, frame_time: float, first_frame: int = 0
+    skeleton: Skeleton,
+    local_rotations: np.ndarray,
+    root_positions: np.ndarray,
+    frame_time: float,
+    first_frame: int = 0,
 ) -> Iterable[dict[str, Any]]:
     """One record per frame: frame, t (s), position (Hips, m, world), joints (m, world),
     rotations (local, quaternion wxyz); posture_index and score are null for ground truth."""

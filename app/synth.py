@@ -34,7 +34,8 @@ VIDEO_EXT = ".mkv"
 
 
 def open_writer(path: Path, fps: float, size_wh: tuple[int, int]) -> cv2.VideoWriter:
-    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*VIDEO_FOURCC), fps, size_wh, False)
+    fourcc = cv2.VideoWriter.fourcc(*VIDEO_FOURCC)
+    w = cv2.VideoWriter(str(path), fourcc, fps, size_wh, False)
     if not w.isOpened():
         raise RuntimeError(f"OpenCV cannot write {VIDEO_FOURCC} video to {path}; is its FFmpeg backend present?")
     return w
@@ -74,7 +75,7 @@ def render_scenario(
     cameras.save(out_dir / "cameras.json")
     (out_dir / "scenario.yaml").write_text(yaml.safe_dump(scenario.model_dump(), sort_keys=False))
     try:
-        n_bg = int(round(scenario.background_s * fps))
+        n_bg = round(scenario.background_s * fps)
         writers = [open_writer(out_dir / f"background_{c.name}{VIDEO_EXT}", fps, c.size_wh) for c in cameras.cameras]
         for i in range(n_bg):
             for w, img in zip(writers, renderer.render_empty(i), strict=True):

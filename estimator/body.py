@@ -264,7 +264,7 @@ def build_body(model_path: str | Path, phenotype: Phenotype, match_faces: int = 
     """
     from body_models import create_model
 
-    model = create_model("anny", model_path=str(model_path), rig="cmu_mb")
+    model: Any = create_model("anny", model_path=str(model_path), rig="cmu_mb")
     identity = model.prepare_identity(phenotype.as_array())
     # anny is Z up, facing -Y, left +X; ours is Y up, facing +Z: (x, y, z) -> (x, z, -y).
     to_ours = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])

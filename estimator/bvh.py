@@ -347,7 +347,7 @@ def write_bvh(motion: BvhMotion, path: str | Path, unit_m: float | None = None, 
         if p >= 0:
             children[p].append(j)
 
-    def fmt(v: Sequence[float]) -> str:
+    def fmt(v: Sequence[float] | np.ndarray) -> str:
         return " ".join(f"{x:.{precision}f}" for x in v)
 
     def emit(j: int, depth: int) -> None:

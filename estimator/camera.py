@@ -256,7 +256,12 @@ class CameraSet:
                 for c in self.cameras
             ],
             "areas": [
-                {"name": a.name, "cameras": list(a.cameras), "x_range": list(a.x_range), "z_range": list(a.z_range)}
+                {
+                    "name": a.name,
+                    "cameras": list(a.cameras),
+                    "x_range": list(a.x_range),
+                    "z_range": list(a.z_range),
+                }
                 for a in self.areas
             ],
         }
@@ -276,11 +281,24 @@ class CameraSet:
                 lines.append(f"  {loc}: {e['msg']}")
             raise CameraSetError("\n".join(lines)) from None
         cams = tuple(
-            Camera(c.name, (c.image_size[0], c.image_size[1]), c.fps, np.array(c.K), np.array(c.dist), np.array(c.R), np.array(c.t))
+            Camera(
+                c.name,
+                (c.image_size[0], c.image_size[1]),
+                c.fps,
+                np.array(c.K),
+                np.array(c.dist),
+                np.array(c.R),
+                np.array(c.t),
+            )
             for c in m.cameras
         )
         areas = tuple(
-            Area(a.name, (a.cameras[0], a.cameras[1]), (a.x_range[0], a.x_range[1]), (a.z_range[0], a.z_range[1]))
+            Area(
+                a.name,
+                (a.cameras[0], a.cameras[1]),
+                (a.x_range[0], a.x_range[1]),
+                (a.z_range[0], a.z_range[1]),
+            )
             for a in m.areas
         )
         return CameraSet(cams, areas)
@@ -297,7 +315,9 @@ class CameraSet:
         return CameraSet.from_dict(data, where=str(path))
 
 
-def look_at(center_world: np.ndarray, target_world: np.ndarray, up_world: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def look_at(
+    center_world: np.ndarray, target_world: np.ndarray, up_world: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """R, t of a camera at `center_world` looking at `target_world`, image up ~ world +Y."""
     up = np.array([0.0, 1.0, 0.0]) if up_world is None else np.asarray(up_world, dtype=np.float64)
     c = np.asarray(center_world, dtype=np.float64)

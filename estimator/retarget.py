@@ -34,14 +34,12 @@ log = logging.getLogger(__name__)
 _MIN_BONE_M = 0.01
 
 # Rig (MakeHuman cmu_mb) joint -> source joint.
-CMU_MOTIONBUILDER_MAP: dict[str, str] = {
-    n: n
-    for n in (
-        "Hips LHipJoint LeftUpLeg LeftLeg LeftFoot LeftToeBase RHipJoint RightUpLeg RightLeg RightFoot "
-        "RightToeBase LowerBack Spine Spine1 Neck Neck1 Head LeftShoulder LeftArm LeftForeArm LeftHand "
-        "LeftFingerBase LThumb RightShoulder RightArm RightForeArm RightHand RightFingerBase RThumb"
-    ).split()
-}
+_CMU_MB_NAMES = (
+    "Hips LHipJoint LeftUpLeg LeftLeg LeftFoot LeftToeBase RHipJoint RightUpLeg RightLeg RightFoot "
+    "RightToeBase LowerBack Spine Spine1 Neck Neck1 Head LeftShoulder LeftArm LeftForeArm LeftHand "
+    "LeftFingerBase LThumb RightShoulder RightArm RightForeArm RightHand RightFingerBase RThumb"
+)
+CMU_MOTIONBUILDER_MAP: dict[str, str] = {n: n for n in _CMU_MB_NAMES.split()}
 CMU_3DSMAX_MAP: dict[str, str] = {
     "Hips": "Hips",
     "LHipJoint": "LHipJoint",
@@ -204,7 +202,7 @@ def bone_anchors(
         frontier = rig.children(j)
         while frontier:
             c = frontier.pop()
-            long_enough = c in mapped and np.linalg.norm(rest[c] - rest[j]) > _MIN_BONE_M
+            long_enough = bool(c in mapped and np.linalg.norm(rest[c] - rest[j]) > _MIN_BONE_M)
             if long_enough and src_positions is not None:
                 long_enough = bool(np.linalg.norm(src_positions[mapped[c]] - src_positions[mapped[j]]) > _MIN_BONE_M)
             if long_enough:
@@ -299,7 +297,13 @@ def retarget(src: BvhMotion, rig: Skeleton, joint_map: Mapping[str, str] | str |
     lowest = P_rig[:, feet, 1].min(axis=1)
     rest_lowest = rest[feet, 1].min()
     root[:, 1] += rest_lowest - np.percentile(lowest, 5)
-    log.info("retargeted %s: %d frames, scale %.4f, reference %s", src.source, F, scale, "rest" if ref < 0 else "frame 0")
+    log.info(
+        "retargeted %s: %d frames, scale %.4f, reference %s",
+        src.source,
+        F,
+        scale,
+        "rest" if ref < 0 else "frame 0",
+    )
     return Motion(local, root, src.frame_time, src.source)
 
 

@@ -18,7 +18,8 @@ def shared_bvh_files() -> list[Path]:
 
 
 needs_shared = pytest.mark.skipif(
-    not SHARED_MOCAP.is_dir(), reason=f"real mocap data not found at {SHARED_MOCAP} (only developers and CI have it)"
+    not SHARED_MOCAP.is_dir(),
+    reason=f"real mocap data not found at {SHARED_MOCAP} (only developers and CI have it)",
 )
 
 

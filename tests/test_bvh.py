@@ -45,7 +45,7 @@ def test_simple_fk_by_hand(tmp_path: Path) -> None:
     p.write_text(SIMPLE)
     m = read_bvh(p, unit="cm")
     assert m.names == ("Hips", "Chest", "Leg")
-    G, P = m.forward_kinematics()
+    _, P = m.forward_kinematics()
     # Frame 0: root at (1, 90, 2) cm, yawed 90 deg about Y: the leg offset (12, -6, 0)
     # (its position channels replace the OFFSET) turns into (0, -6, -12).
     np.testing.assert_allclose(P[0, 0], [0.01, 0.90, 0.02], atol=1e-12)

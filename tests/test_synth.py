@@ -41,7 +41,6 @@ def test_scenario_errors_name_the_field(tmp_path: Path) -> None:
 
 
 def _skeleton():
-    from estimator.synth.choreography import POSES  # noqa: F401  (import check)
     from app.assets import cached_body
     from app.settings import get_settings
     from estimator.body import Phenotype

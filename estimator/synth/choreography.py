@@ -179,7 +179,7 @@ def generate(choreo: Choreography, skeleton: Skeleton, hb: float, fps: float) ->
     phase = 0.0
     rows: list[tuple[float, float, float, float, float, str, float]] = []  # x z heading phase amp pose w
 
-    def emit(n: int, amp_fn, pose: str, w_fn, move=None, turn=None) -> None:  # type: ignore[no-untyped-def]
+    def emit(n: int, amp_fn, pose: str, w_fn, move=None, turn=None) -> None:
         nonlocal x, z, heading, phase
         for i in range(n):
             a = float(amp_fn(i, n))
@@ -202,8 +202,13 @@ def generate(choreo: Choreography, skeleton: Skeleton, hb: float, fps: float) ->
             target_heading = math.atan2(tx - x, tz - z)  # heading 0 faces +Z
             dh = (target_heading - heading + math.pi) % (2 * math.pi) - math.pi
             if abs(dh) > math.radians(10):
-                emit(max(1, round(abs(dh) / math.radians(180) * 1.2 * fps)), lambda i, n: 0.5, "stand",
-                     lambda i, n: 0.0, turn=dh)
+                emit(
+                    max(1, round(abs(dh) / math.radians(180) * 1.2 * fps)),
+                    lambda i, n: 0.5,
+                    "stand",
+                    lambda i, n: 0.0,
+                    turn=dh,
+                )
             heading = target_heading
             direction = ((tx - x) / dist, (tz - z) / dist)
             # Ramp up and down; the cruise length makes the distance come out right.
@@ -212,7 +217,13 @@ def generate(choreo: Choreography, skeleton: Skeleton, hb: float, fps: float) ->
             v = gait.speed_mps
             move = (direction[0] * v, direction[1] * v)
             w0 = 1.0 if last_pose != "stand" else 0.0
-            emit(ramp_n, lambda i, n: (i + 1) / n, last_pose, lambda i, n, w0=w0: w0 * (1 - (i + 1) / n), move=move)
+            emit(
+                ramp_n,
+                lambda i, n: (i + 1) / n,
+                last_pose,
+                lambda i, n, w0=w0: w0 * (1 - (i + 1) / n),
+                move=move,
+            )
             emit(cruise_n, lambda i, n: 1.0, "stand", lambda i, n: 0.0, move=move)
             emit(ramp_n, lambda i, n: 1 - (i + 1) / n, "stand", lambda i, n: 0.0, move=move)
             x, z = tx, tz
@@ -226,12 +237,21 @@ def generate(choreo: Choreography, skeleton: Skeleton, hb: float, fps: float) ->
         elif step.turn_deg is not None:
             n = max(1, round(abs(step.turn_deg) / 180.0 * 1.2 * fps))
             w0 = 1.0 if last_pose != "stand" else 0.0
-            emit(n, lambda i, n: 0.5, last_pose, lambda i, n, w0=w0: w0 * max(0.0, 1 - 3 * (i + 1) / n),
-                 turn=math.radians(step.turn_deg))
+            emit(
+                n,
+                lambda i, n: 0.5,
+                last_pose,
+                lambda i, n, w0=w0: w0 * max(0.0, 1 - 3 * (i + 1) / n),
+                turn=math.radians(step.turn_deg),
+            )
             last_pose = "stand"
         elif step.wait_s is not None:
-            emit(max(1, round(step.wait_s * fps)), lambda i, n: 0.0, last_pose,
-                 lambda i, n: 1.0 if last_pose != "stand" else 0.0)
+            emit(
+                max(1, round(step.wait_s * fps)),
+                lambda i, n: 0.0,
+                last_pose,
+                lambda i, n, held=last_pose != "stand": float(held),
+            )
     if not rows:
         emit(1, lambda i, n: 0.0, "stand", lambda i, n: 0.0)
 
@@ -262,7 +282,11 @@ def generate(choreo: Choreography, skeleton: Skeleton, hb: float, fps: float) ->
     return Motion(out, root, dt, source="procedural")
 
 
-def default_runway(stage_length_m: float = 10.0, lane_x_m: float = 1.5, poses: Sequence[str] = ("hand_on_hip", "weight_shift")) -> Choreography:
+def default_runway(
+    stage_length_m: float = 10.0,
+    lane_x_m: float = 1.5,
+    poses: Sequence[str] = ("hand_on_hip", "weight_shift"),
+) -> Choreography:
     """Walk the runway, pose twice at different places, turn, walk back (paper Fig. 5b)."""
     L = stage_length_m
     return Choreography(

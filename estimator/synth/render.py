@@ -75,7 +75,9 @@ def clothing_colors(body: Body, textured: bool = True) -> np.ndarray:
     with a blocky pattern elsewhere (cells of 6 cm in the rest posture)."""
     names = body.skeleton.names
     w = body.full.weights
-    skin_joints = [names.index(n) for n in names if n in ("Head", "Neck1") or "Hand" in n or "Thumb" in n or "Finger" in n]
+    skin_joints = [
+        names.index(n) for n in names if n in ("Head", "Neck1") or "Hand" in n or "Thumb" in n or "Finger" in n
+    ]
     skin_w = w[:, skin_joints].sum(axis=1)
     suit = np.array([0.25, 0.33, 0.55])
     if textured:
@@ -138,12 +140,12 @@ class SyntheticStage:
         pose[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1)
         return pose
 
-    def _lights(self, scene) -> None:  # type: ignore[no-untyped-def]
+    def _lights(self, scene) -> None:
         pr = self._pyrender
         if self.realism.shading:
             scene.add(pr.DirectionalLight(color=np.ones(3), intensity=3.0), pose=self._light_pose())
 
-    def _camera(self, cam: Camera):  # type: ignore[no-untyped-def]
+    def _camera(self, cam: Camera):
         K = cam.K
         return self._pyrender.IntrinsicsCamera(K[0, 0], K[1, 1], K[0, 2], K[1, 2], znear=0.05, zfar=100.0)
 
@@ -176,7 +178,7 @@ class SyntheticStage:
         color, _ = self._renderer.render(scene)
         return color.astype(np.float32)
 
-    def _make_body_scene(self):  # type: ignore[no-untyped-def]
+    def _make_body_scene(self):
         pr = self._pyrender
         amb = 0.35 if self.realism.shading else 1.0
         scene = pr.Scene(bg_color=[0, 0, 0, 0], ambient_light=[amb] * 3)
@@ -231,7 +233,12 @@ class SyntheticStage:
         verts = skin(self.body.full, self.body.skeleton, local_rotations, root_positions)
         acc: list[np.ndarray] = []
         masks: list[np.ndarray] = []
-        shadow_src = skin(self.body.match, self.body.skeleton, local_rotations[S // 2 : S // 2 + 1], root_positions[S // 2 : S // 2 + 1])[0]
+        shadow_src = skin(
+            self.body.match,
+            self.body.skeleton,
+            local_rotations[S // 2 : S // 2 + 1],
+            root_positions[S // 2 : S // 2 + 1],
+        )[0]
         shadows = self._shadow_masks(shadow_src) if self.realism.shadows else None
         for s in range(S):
             layers = self._body_layers(verts[s])

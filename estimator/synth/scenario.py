@@ -230,10 +230,12 @@ def motion_for(scenario: Scenario, skeleton: Skeleton, hb: float, base_dir: Path
                 raise FileNotFoundError(f"scenario {scenario.name!r}: BVH file {seg.path} not found (looked at {path})")
             src = read_bvh(path, unit=seg.unit)
             m = retarget(src, skeleton, seg.joint_map).resample(fps)
-            a = int(round(seg.start_s * fps))
-            b = m.num_frames if seg.end_s is None else min(m.num_frames, int(round(seg.end_s * fps)))
+            a = round(seg.start_s * fps)
+            b = m.num_frames if seg.end_s is None else min(m.num_frames, round(seg.end_s * fps))
             if b <= a:
-                raise ValueError(f"BVH segment {seg.path}: start_s..end_s selects no frames ({m.num_frames / fps:.2f} s long)")
+                raise ValueError(
+                    f"BVH segment {seg.path}: start_s..end_s selects no frames ({m.num_frames / fps:.2f} s long)"
+                )
             parts.append(Motion(m.local_rotations[a:b], m.root_positions[a:b], m.frame_time, str(path)))
         start = (cfg.start[0], cfg.start[1])
         placed: list[Motion] = []
@@ -248,6 +250,6 @@ def motion_for(scenario: Scenario, skeleton: Skeleton, hb: float, base_dir: Path
             ";".join(p.source for p in placed),
         )
     if scenario.duration_s is not None:
-        n = int(round(scenario.duration_s * fps))
+        n = round(scenario.duration_s * fps)
         motion = Motion(motion.local_rotations[:n], motion.root_positions[:n], motion.frame_time, motion.source)
     return motion

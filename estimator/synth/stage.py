@@ -70,9 +70,7 @@ def build_rig(spec: StageSpec) -> CameraSet:
             R, t = look_at(center, target)
             cams.append(Camera(name, (w, h), spec.fps, K.copy(), np.zeros(5), R, t))
             names.append(name)
-        areas.append(
-            Area(f"area{k}", (names[0], names[1]), (0.0, spec.width_m), (k * area_len, (k + 1) * area_len))
-        )
+        areas.append(Area(f"area{k}", (names[0], names[1]), (0.0, spec.width_m), (k * area_len, (k + 1) * area_len)))
     return CameraSet(tuple(cams), tuple(areas))
 
 
@@ -95,7 +93,9 @@ def room_boxes(spec: StageSpec, rng: np.random.Generator) -> list[tuple[np.ndarr
     return boxes
 
 
-def floor_texture(spec: StageSpec, rng: np.random.Generator, px_per_m: int = 64) -> tuple[np.ndarray, tuple[float, float, float, float]]:
+def floor_texture(
+    spec: StageSpec, rng: np.random.Generator, px_per_m: int = 64
+) -> tuple[np.ndarray, tuple[float, float, float, float]]:
     """An RGB uint8 texture of the floor (planks off the runway, a lighter runway with
     fine grain) and its extent (x0, x1, z0, z1) in metres."""
     x0, x1 = -spec.side_offset_m - 4.0, spec.width_m + spec.side_offset_m + 4.0
@@ -106,7 +106,7 @@ def floor_texture(spec: StageSpec, rng: np.random.Generator, px_per_m: int = 64)
     X, Z = np.meshgrid(xs, zs)
     plank = np.floor(X / 0.25)
     tone = 0.45 + 0.12 * np.sin(plank * 12.9898) ** 2 + 0.04 * np.sin(Z * 9.0 + plank)
-    runway = (X >= 0) & (X <= spec.width_m) & (Z >= 0) & (Z <= spec.length_m)
+    runway = (X >= 0) & (spec.width_m >= X) & (Z >= 0) & (spec.length_m >= Z)
     tone = np.where(runway, 0.62 + 0.03 * np.sin(Z * 3.1), tone)
     tone = tone + rng.normal(0, 0.025, tone.shape)
     rgb = np.stack([tone * 1.0, tone * 0.86, tone * 0.7], axis=-1)
