@@ -3,6 +3,7 @@
   vfs body build        build (or fetch from the cache) a phenotype-shaped body
   vfs dictionary build  cluster BVH recordings into a posture dictionary
   vfs synth             render a scenario: footage per camera + ground truth
+  vfs preview           draw ground-truth joints on footage frames (PNG)
   vfs demo              build the default body and render the short demo show
 
 Every command exits non-zero with a one-paragraph message on bad input.
@@ -232,6 +233,25 @@ def synth(
             f"{summary['frames']} frames x {len(summary['cameras'])} cameras ({summary['duration_s']:.2f} s at "
             f"{summary['fps']:g} fps) rendered in {summary['render_seconds']} s -> {out}"
         )
+
+
+@app.command("preview")
+def preview(
+    footage: Annotated[Path, typer.Option(help="folder written by `vfs synth`")],
+    frames: Annotated[str, typer.Option(help="comma-separated frame numbers")],
+    out: Annotated[Path, typer.Option(help="folder for the PNGs")],
+    records: Annotated[Path | None, typer.Option(help="JSON Lines poses to draw (default: the ground truth)")] = None,
+) -> None:
+    """Save PNGs of footage frames with the joints drawn on every camera."""
+    from app.preview import draw_poses
+
+    try:
+        wanted = [int(f) for f in frames.split(",") if f.strip()]
+        paths = draw_poses(footage, wanted, out, records)
+    except (ValueError, FileNotFoundError) as exc:
+        raise _fail(str(exc)) from None
+    for p in paths:
+        typer.echo(str(p))
 
 
 @app.command("demo")
