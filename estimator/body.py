@@ -11,7 +11,6 @@ package; where that data comes from is the caller's business (see `app.assets`).
 
 from __future__ import annotations
 
-import json
 import logging
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -19,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from estimator.fileformat import load_npz, save_npz
 from estimator.skeleton import Skeleton, check_shape, forward_kinematics
 
 log = logging.getLogger(__name__)
@@ -126,44 +126,21 @@ class Body:
     def save(self, path: str | Path) -> None:
         """Write the body as one .npz file (meshes, weights, rig, metadata)."""
         meta = {
-            "format": "vfs-body",
-            "version": BODY_FORMAT_VERSION,
             "joint_names": list(self.skeleton.names),
             "parents": list(self.skeleton.parents),
             "phenotype": asdict(self.phenotype),
             "hb": self.hb,
             "source": self.source,
         }
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp.npz")
-        np.savez_compressed(
-            tmp,
-            meta=np.array(json.dumps(meta)),
-            rest_offsets=self.skeleton.rest_offsets,
-            full_vertices=self.full.vertices,
-            full_faces=self.full.faces,
-            full_weights=self.full.weights,
-            match_vertices=self.match.vertices,
-            match_faces=self.match.faces,
-            match_weights=self.match.weights,
-        )
-        tmp.replace(path)
+        arrays = {"rest_offsets": self.skeleton.rest_offsets}
+        for name, mesh in (("full", self.full), ("match", self.match)):
+            arrays |= {f"{name}_vertices": mesh.vertices, f"{name}_faces": mesh.faces, f"{name}_weights": mesh.weights}
+        save_npz(path, "vfs-body", BODY_FORMAT_VERSION, meta, arrays)
 
     @staticmethod
     def load(path: str | Path) -> Body:
         """Read a body written by `save`; ValueError when the file is not one."""
-        path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"body file {path} does not exist (build one with `vfs body build`)")
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                data = {k: z[k] for k in z.files}
-            meta = json.loads(str(data["meta"]))
-        except (OSError, ValueError, KeyError) as exc:
-            raise ValueError(f"{path} is not a body file written by `vfs body build`: {exc}") from exc
-        if meta.get("format") != "vfs-body" or meta.get("version") != BODY_FORMAT_VERSION:
-            raise ValueError(f"{path}: body format {meta.get('format')} v{meta.get('version')} is not supported")
+        meta, data = load_npz(path, "vfs-body", BODY_FORMAT_VERSION, "vfs body build")
         skel = Skeleton(tuple(meta["joint_names"]), tuple(meta["parents"]), data["rest_offsets"])
         return Body(
             skeleton=skel,

@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from estimator.fileformat import describe_validation_error
 from estimator.skeleton import check_shape
 
 log = logging.getLogger(__name__)
@@ -275,11 +276,7 @@ class CameraSet:
         try:
             m = CameraSetModel.model_validate(data)
         except ValidationError as exc:
-            lines = [f"{where}: invalid camera set:"]
-            for e in exc.errors():
-                loc = ".".join(str(p) for p in e["loc"]) or "(top level)"
-                lines.append(f"  {loc}: {e['msg']}")
-            raise CameraSetError("\n".join(lines)) from None
+            raise CameraSetError(describe_validation_error(where, "camera set", exc)) from None
         cams = tuple(
             Camera(
                 c.name,

@@ -8,7 +8,6 @@ motion generation of paper section 6.1.
 
 from __future__ import annotations
 
-import json
 import logging
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -16,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from estimator.fileformat import load_npz, save_npz
 from estimator.retarget import Motion
 from estimator.skeleton import Skeleton, check_shape, d1, forward_kinematics, posture_vectors
 
@@ -120,8 +120,6 @@ class PostureDictionary:
 
     def save(self, path: str | Path) -> None:
         meta = {
-            "format": "vfs-dictionary",
-            "version": DICTIONARY_FORMAT_VERSION,
             "joint_names": list(self.joint_names),
             "parents": list(self.parents),
             "posture_joints": list(self.posture_joints),
@@ -129,37 +127,15 @@ class PostureDictionary:
             "sources": list(self.sources),
             "frame_time": self.frame_time,
         }
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp.npz")
-        np.savez_compressed(
-            tmp,
-            meta=np.array(json.dumps(meta)),
-            rotations=self.rotations,
-            vectors=self.vectors,
-            joints_body=self.joints_body,
-            source_file=self.source_file,
-            source_frame=self.source_frame,
-            sequence_rotations=self.sequence_rotations,
-            sequence_root=self.sequence_root,
-            sequence_labels=self.sequence_labels,
-            sequence_file=self.sequence_file,
-        )
-        tmp.replace(path)
+        arrays = {k: getattr(self, k) for k in _ARRAY_FIELDS}
+        save_npz(path, "vfs-dictionary", DICTIONARY_FORMAT_VERSION, meta, arrays)
 
     @staticmethod
     def load(path: str | Path) -> PostureDictionary:
-        path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"dictionary file {path} does not exist (build one with `vfs dictionary build`)")
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                data = {k: z[k] for k in z.files}
-            meta = json.loads(str(data.pop("meta")))
-        except (OSError, ValueError, KeyError) as exc:
-            raise ValueError(f"{path} is not a dictionary written by `vfs dictionary build`: {exc}") from exc
-        if meta.get("format") != "vfs-dictionary" or meta.get("version") != DICTIONARY_FORMAT_VERSION:
-            raise ValueError(f"{path}: dictionary format {meta.get('format')} v{meta.get('version')} is not supported")
+        meta, data = load_npz(path, "vfs-dictionary", DICTIONARY_FORMAT_VERSION, "vfs dictionary build")
+        missing = set(_ARRAY_FIELDS) - set(data)
+        if missing:
+            raise ValueError(f"{path}: dictionary lacks arrays {sorted(missing)}; rebuild it")
         return PostureDictionary(
             joint_names=tuple(meta["joint_names"]),
             parents=tuple(meta["parents"]),
@@ -167,8 +143,21 @@ class PostureDictionary:
             threshold_rad=float(meta["threshold_rad"]),
             sources=tuple(meta["sources"]),
             frame_time=float(meta["frame_time"]),
-            **data,
+            **{k: data[k] for k in _ARRAY_FIELDS},
         )
+
+
+_ARRAY_FIELDS = (
+    "rotations",
+    "vectors",
+    "joints_body",
+    "source_file",
+    "source_frame",
+    "sequence_rotations",
+    "sequence_root",
+    "sequence_labels",
+    "sequence_file",
+)
 
 
 def build_dictionary(

@@ -74,7 +74,7 @@ def test_save_load_round_trip(body, tmp_path: Path) -> None:
 def test_bad_body_file(tmp_path: Path) -> None:
     p = tmp_path / "x.npz"
     p.write_text("not a body")
-    with pytest.raises(ValueError, match="not a body file"):
+    with pytest.raises(ValueError, match="not a vfs-body file"):
         Body.load(p)
     with pytest.raises(FileNotFoundError, match="vfs body build"):
         Body.load(tmp_path / "missing.npz")

@@ -111,3 +111,33 @@ def test_render_scenario_writes_everything(body, tmp_path: Path) -> None:
     from estimator.camera import CameraSet
 
     assert CameraSet.load(tmp_path / "cameras.json").names == ("cam0", "cam1")
+
+
+@needs_gl
+def test_motion_blur_and_realism_switches(body) -> None:
+    """Motion blur averages sub-frames (the moving body smears); switching realism off
+    gives a noise-free, shadow-free image whose background is constant over time."""
+    from estimator.synth.render import Realism, SyntheticStage
+    from estimator.synth.stage import StageSpec, build_rig
+
+    scenario, base = load_scenario(SCENARIOS / "pair0_short.yaml")
+    motion = motion_for(scenario, body.skeleton, body.hb, base)
+    spec = StageSpec(pairs=(0,))
+    cams = build_rig(spec)
+    f = 100  # walking at full speed
+    plain = Realism(shadows=False, noise_sigma=0.0, flicker=0.0)
+    stage = SyntheticStage(body, cams, spec, plain)
+    try:
+        sharp = stage.render(motion.local_rotations[f : f + 1], motion.root_positions[f : f + 1], f)
+        idx = np.array([f - 4, f - 2, f])
+        blurred = stage.render(motion.local_rotations[idx], motion.root_positions[idx], f)
+        empty_a, empty_b = stage.render_empty(0), stage.render_empty(1)
+    finally:
+        stage.close()
+    for c in range(2):
+        assert blurred.masks[c].sum() > sharp.masks[c].sum()  # union of sub-frame silhouettes
+        assert np.abs(blurred.images[c].astype(int) - sharp.images[c]).max() > 20
+        np.testing.assert_array_equal(empty_a[c], empty_b[c])
+        # Outside the body the frame is exactly the empty stage (no shadow, no noise).
+        outside = ~blurred.masks[c]
+        np.testing.assert_array_equal(sharp.images[c][outside], empty_a[c][outside])

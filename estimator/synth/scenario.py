@@ -17,6 +17,7 @@ from scipy.spatial.transform import Rotation
 
 from estimator.body import Phenotype
 from estimator.bvh import read_bvh
+from estimator.fileformat import describe_validation_error
 from estimator.retarget import Motion, retarget
 from estimator.skeleton import Skeleton
 from estimator.synth.choreography import Choreography, Gait, Step, default_runway, generate
@@ -166,10 +167,7 @@ def load_scenario(path: str | Path) -> tuple[Scenario, Path]:
     try:
         return Scenario.model_validate(data), path.parent
     except ValidationError as exc:
-        lines = [f"{path}: invalid scenario:"]
-        for e in exc.errors():
-            lines.append(f"  {'.'.join(str(p) for p in e['loc']) or '(top level)'}: {e['msg']}")
-        raise ScenarioError("\n".join(lines)) from None
+        raise ScenarioError(describe_validation_error(str(path), "scenario", exc)) from None
 
 
 def choreography_of(cfg: ProceduralConfig, stage: StageConfig) -> Choreography:
