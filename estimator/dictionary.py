@@ -21,7 +21,7 @@ from estimator.skeleton import Skeleton, check_shape, d1, forward_kinematics, po
 
 log = logging.getLogger(__name__)
 
-DICTIONARY_FORMAT_VERSION = 1
+DICTIONARY_FORMAT_VERSION = 2
 
 
 def greedy_cluster(
@@ -76,6 +76,8 @@ class PostureDictionary:
         vectors: (P, 3 N_b) float64 radians, posture vectors.
         joints_body: (P, J, 3) float64 metres, joint positions in the body frame: world
             axes, the root (Hips) at the origin.
+        root_height: (P,) float64 metres, height of the root (Hips) above the floor when the
+            prototype was recorded (lower than h_b when the knees bend).
         source_file: (P,) int64 index into `sources`; source_frame: (P,) int64 frame there.
         sources: the recordings, e.g. BVH paths.
         sequence_rotations: (F, J, 4) float64, the recorded sequence in order, wxyz.
@@ -92,6 +94,7 @@ class PostureDictionary:
     rotations: np.ndarray
     vectors: np.ndarray
     joints_body: np.ndarray
+    root_height: np.ndarray
     source_file: np.ndarray
     source_frame: np.ndarray
     sources: tuple[str, ...]
@@ -106,6 +109,7 @@ class PostureDictionary:
         check_shape("rotations", self.rotations, (P, J, 4))
         check_shape("vectors", self.vectors, (P, 3 * len(self.posture_joints)))
         check_shape("joints_body", self.joints_body, (P, J, 3))
+        check_shape("root_height", self.root_height, (P,))
         check_shape("source_file", self.source_file, (P,))
         check_shape("source_frame", self.source_frame, (P,))
         F = len(self.sequence_rotations)
@@ -151,6 +155,7 @@ _ARRAY_FIELDS = (
     "rotations",
     "vectors",
     "joints_body",
+    "root_height",
     "source_file",
     "source_frame",
     "sequence_rotations",
@@ -204,6 +209,7 @@ def build_dictionary(
         rotations=quats[rows],
         vectors=vectors[rows],
         joints_body=P_body,
+        root_height=root[rows, 1].copy(),
         source_file=file_idx[rows],
         source_frame=frame_idx[rows],
         sources=tuple(m.source for m in motions),

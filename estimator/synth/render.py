@@ -79,7 +79,7 @@ def clothing_colors(body: Body, textured: bool = True) -> np.ndarray:
         names.index(n) for n in names if n in ("Head", "Neck1") or "Hand" in n or "Thumb" in n or "Finger" in n
     ]
     skin_w = w[:, skin_joints].sum(axis=1)
-    suit = np.array([0.25, 0.33, 0.55])
+    suit = np.array([0.22, 0.26, 0.42])  # dark against the light runway floor, as on a stage
     if textured:
         cell = np.floor(body.full.vertices / 0.06)
         h = np.abs(np.sin(cell @ np.array([12.9898, 78.233, 37.719])) * 43758.5453) % 1.0
@@ -152,7 +152,7 @@ class SyntheticStage:
     def _render_background(self, cam: Camera) -> np.ndarray:
         pr, tm = self._pyrender, self._trimesh
         amb = 0.45 if self.realism.shading else 1.0
-        scene = pr.Scene(bg_color=[0.5, 0.5, 0.5, 1.0], ambient_light=[amb] * 3)
+        scene = pr.Scene(bg_color=[0.15, 0.15, 0.17, 1.0], ambient_light=[amb] * 3)
         rng = np.random.default_rng(self.seed + 1000)
         if self.realism.clutter:
             tex, (x0, x1, z0, z1) = floor_texture(self.stage, rng)

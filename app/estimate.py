@@ -1,0 +1,147 @@
+"""`vfs estimate`: run the pipeline over recorded footage, write estimates (JSON Lines) and
+optionally the smoothed motion as BVH."""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from estimator.body import Body
+from estimator.bvh import motion_from_rotations, write_bvh
+from estimator.camera import CameraSet
+from estimator.config import EstimatorConfig
+from estimator.dictionary import PostureDictionary
+from estimator.frames import Estimate, FrameSet
+from estimator.pipeline import Pipeline
+from estimator.skeleton import matrix_from_quat_wxyz
+
+log = logging.getLogger(__name__)
+
+
+def _grey(img: np.ndarray) -> np.ndarray:
+    return img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+
+
+def read_frames(path: Path, limit: int | None = None) -> list[np.ndarray]:
+    cap = cv2.VideoCapture(str(path))
+    if not cap.isOpened():
+        raise ValueError(f"cannot open video {path} (is it a video OpenCV can read?)")
+    out: list[np.ndarray] = []
+    while limit is None or len(out) < limit:
+        ok, img = cap.read()
+        if not ok:
+            break
+        out.append(_grey(img))
+    cap.release()
+    if not out:
+        raise ValueError(f"video {path} holds no frames")
+    return out
+
+
+def frame_sets(videos: dict[str, Path], fps: float, start: int = 0, count: int | None = None) -> Iterator[FrameSet]:
+    """Frame sets of synchronised videos (one per camera), stopping at the shortest."""
+    caps = {n: cv2.VideoCapture(str(p)) for n, p in videos.items()}
+    for n, c in caps.items():
+        if not c.isOpened():
+            raise ValueError(f"cannot open video {videos[n]} for camera {n}")
+    try:
+        f = 0
+        while count is None or f < start + count:
+            imgs = {}
+            for n, c in caps.items():
+                ok, img = c.read()
+                if not ok:
+                    return
+                imgs[n] = _grey(img)
+            if f >= start:
+                yield FrameSet(f, f / fps, imgs)
+            f += 1
+    finally:
+        for c in caps.values():
+            c.release()
+
+
+def video_frame_count(path: Path) -> int:
+    cap = cv2.VideoCapture(str(path))
+    n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    cap.release()
+    return n
+
+
+def estimate_record(e: Estimate, names: tuple[str, ...]) -> dict[str, Any]:
+    """An estimate in the JSON Lines schema of DESIGN.md."""
+
+    def vec(v: np.ndarray | None, nd: int = 5) -> list[float] | None:
+        return None if v is None else [round(float(x), nd) for x in v]
+
+    def per_joint(a: np.ndarray | None, nd: int) -> dict[str, list[float] | None] | None:
+        return None if a is None else {n: vec(a[j], nd) for j, n in enumerate(names)}
+
+    smoothed_pos = None
+    if e.position is not None and e.smoothed_joints is not None:
+        smoothed_pos = vec(e.smoothed_joints[0])
+    return {
+        "frame": e.frame,
+        "t": round(e.t, 6),
+        "position": vec(e.joints[0]) if e.joints is not None else vec(e.position),
+        "position_h": vec(e.position),
+        "posture_index": e.posture_index,
+        "posture_estimated": e.posture_estimated,
+        "score": None if e.score is None else round(e.score, 5),
+        "camera_scores": {k: round(v, 5) for k, v in e.camera_scores.items()},
+        "area": e.area,
+        "joints": per_joint(e.joints, 5),
+        "rotations": per_joint(e.rotations, 6),
+        "smoothed": {
+            "position": smoothed_pos,
+            "playhead": None if e.playhead is None else round(e.playhead, 3),
+            "joints": per_joint(e.smoothed_joints, 5),
+            "rotations": per_joint(e.smoothed_rotations, 6),
+        },
+        "timings_ms": {k: round(v, 3) for k, v in e.timings_ms.items()},
+    }
+
+
+def run_estimation(
+    body: Body,
+    dictionary: PostureDictionary,
+    cameras: CameraSet,
+    config: EstimatorConfig,
+    videos: dict[str, Path],
+    backgrounds: dict[str, list[np.ndarray]],
+    on_estimate: Callable[[Estimate], None],
+    progress: Callable[[int], None] | None = None,
+) -> dict[str, float]:
+    """Run the pipeline over the videos; returns frames, seconds and fps achieved."""
+    fps_in = cameras.cameras[0].fps
+    pipe = Pipeline(body, dictionary, cameras, config, backgrounds)
+    n = 0
+    busy = 0.0
+    t0 = time.perf_counter()
+    for fs in frame_sets(videos, fps_in):
+        a = time.perf_counter()
+        est = pipe.update(fs)
+        busy += time.perf_counter() - a
+        on_estimate(est)
+        n += 1
+        if progress is not None:
+            progress(n)
+    wall = time.perf_counter() - t0
+    return {"frames": n, "seconds": wall, "pipeline_seconds": busy, "fps": n / busy if busy else 0.0}
+
+
+def write_smoothed_bvh(body: Body, estimates: list[Estimate], frame_time: float, path: Path) -> int:
+    """The smoothed motion (and the estimated position) as BVH in metres; returns frames."""
+    rows = [e for e in estimates if e.smoothed_rotations is not None and e.smoothed_joints is not None]
+    if not rows:
+        raise ValueError("no estimated frames to write as BVH (the performer was never found)")
+    R = matrix_from_quat_wxyz(np.stack([e.smoothed_rotations for e in rows]))  # type: ignore[misc]
+    root = np.stack([e.smoothed_joints[0] for e in rows])  # type: ignore[index]
+    write_bvh(motion_from_rotations(body.skeleton, R, root, frame_time), path)
+    return len(rows)

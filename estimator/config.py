@@ -1,0 +1,97 @@
+"""Algorithm parameters (configs/estimator.yaml), the paper's values as defaults.
+
+Angles in degrees and lengths in metres or pixels here, at the edge; the stages convert.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from estimator.fileformat import describe_validation_error
+
+
+class _Frozen(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class SilhouetteConfig(_Frozen):
+    threshold: float = Field(12.0, gt=0, description="grey levels of |frame - background| that count as foreground")
+    shadow_ratio_min: float = Field(0.4, gt=0, le=1, description="frame/background ratio range of cast shadows")
+    shadow_ratio_max: float = Field(0.9, gt=0, le=1)
+    shadow_texture_min: float = Field(2.0, ge=0, description="grey levels: floor texture needed to confirm a shadow")
+    shadow_correlation_min: float = Field(0.3, ge=-1, le=1, description="shadows keep the floor's texture (NCC)")
+    open_px: int = Field(2, ge=0, description="opening radius (removes speckle)")
+    close_px: int = Field(5, ge=0, description="closing radius (fills holes)")
+    adapt_rate: float = Field(0.01, ge=0, le=1, description="background update per frame where no one stands")
+    background_frames: int = Field(30, ge=1, description="frames averaged into the initial background")
+
+
+class TrackingConfig(_Frozen):
+    max_corners: int = Field(120, ge=8)
+    min_corners: int = Field(25, ge=4, description="re-seed below this many inliers")
+    quality: float = Field(0.01, gt=0, lt=1)
+    min_distance_px: float = Field(4.0, gt=0)
+    window_px: int = Field(15, ge=5, description="KLT window")
+    pyramid_levels: int = Field(2, ge=0)
+    ransac_px: float = Field(1.5, gt=0, description="affine RANSAC inlier threshold")
+    lost_after: int = Field(5, ge=1, description="frames without enough points or foreground before a camera is lost")
+    min_silhouette_px: int = Field(1500, ge=1, description="foreground area that starts tracking (paper 4.3)")
+    offset_gain: float = Field(0.5, ge=0, le=1, description="how fast the silhouette fit corrects the KLT mean")
+
+
+class SearchConfig(_Frozen):
+    d1_max_deg: float = Field(60.0, gt=0, le=180, description="candidates within this d1 of the last estimate")
+    n_candidates: int = Field(60, ge=1, description="n: candidates kept after sorting by d2")
+    tree_step: int = Field(3, ge=1, description="t: every t-th candidate forms the first level")
+    tree_top: int = Field(3, ge=1, description="k: first-level postures whose subtrees are searched")
+    shift_px: int = Field(4, ge=0, description="shifts D = [-s, s]^2 at the matching resolution")
+    matching_scale: float = Field(0.5, gt=0, le=1, description="matching resolution / camera resolution")
+    exhaustive: bool = Field(False, description="score every candidate (for tests and studies)")
+
+
+class SmoothingConfig(_Frozen):
+    start_d1_deg: float = Field(25.0, gt=0, description="start playing when the estimate is this close to frame 0")
+    window_s: float = Field(1.0, gt=0, description="look-ahead of the playhead matched against estimates")
+    gain: float = Field(2.0, ge=0, description="1/s: how fast the playback rate pulls the playhead to the match")
+    max_rate: float = Field(2.5, gt=1, description="fastest playback relative to the recording")
+    lost_d1_deg: float = Field(35.0, gt=0, description="an estimate this far from the window is out of order")
+    lost_s: float = Field(0.5, gt=0, description="out of order this long: jump to the best match anywhere")
+
+
+class EstimatorConfig(_Frozen):
+    """Everything the pipeline needs besides body, dictionary and cameras."""
+
+    posture_every: int = Field(4, ge=1, description="estimate posture on every n-th frame (paper: 4)")
+    initial_posture: Literal["standing", "first"] = "standing"
+    renderer: Literal["raster", "pyrender"] = "raster"
+    silhouette: SilhouetteConfig = SilhouetteConfig()
+    tracking: TrackingConfig = TrackingConfig()
+    search: SearchConfig = SearchConfig()
+    smoothing: SmoothingConfig = SmoothingConfig()
+    failure_error_m: float = Field(0.15, gt=0, description="evaluation: a frame fails above this joint error")
+
+
+class ConfigError(ValueError):
+    """An invalid configuration file; names the file and field."""
+
+
+def load_config(path: str | Path | None = None, **overrides: object) -> EstimatorConfig:
+    """Read an estimator config (YAML); None gives the defaults. Top-level overrides win."""
+    data: dict = {}
+    if path is not None:
+        p = Path(path)
+        if not p.is_file():
+            raise FileNotFoundError(f"estimator config {p} does not exist")
+        try:
+            data = yaml.safe_load(p.read_text()) or {}
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"{p}: not valid YAML: {exc}") from None
+    data.update({k: v for k, v in overrides.items() if v is not None})
+    try:
+        return EstimatorConfig.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(describe_validation_error(str(path or "config"), "estimator config", exc)) from None

@@ -1,0 +1,81 @@
+"""Per-frame data: what goes into the pipeline and what comes out."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from estimator.skeleton import check_shape
+
+
+@dataclass(frozen=True)
+class FrameSet:
+    """Synchronised grey images of all cameras.
+
+    Attributes:
+        frame: frame number.
+        t: seconds, capture time.
+        images: camera name -> (H, W) uint8 grey image.
+    """
+
+    frame: int
+    t: float
+    images: dict[str, np.ndarray]
+
+    def __post_init__(self) -> None:
+        for name, img in self.images.items():
+            if img.dtype != np.uint8 or img.ndim != 2:
+                raise ValueError(f"FrameSet: camera {name}: expected (H, W) uint8 grey, got {img.dtype} {img.shape}")
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """The pipeline's output for one frame set.
+
+    Attributes:
+        frame, t: as in the frame set (seconds).
+        position: (3,) metres, world: the body centre G on the plane H (x, h_b, z), or None
+            before initialisation.
+        posture_index: the dictionary prototype (None before the first posture estimate).
+        posture_estimated: whether the posture was estimated on this frame (paper: every
+            4th) or carried over.
+        score: total similarity, sum over cameras of rho_in - rho_out.
+        camera_scores: camera name -> its similarity.
+        rotations: (J, 4) local rotations of the estimate, quaternions wxyz.
+        joints: (J, 3) metres, world, joint positions of the estimate.
+        smoothed_rotations: (J, 4) wxyz, the re-timed recorded motion (paper 6.1).
+        smoothed_joints: (J, 3) metres, world, joints of the smoothed posture at G.
+        playhead: fractional frame of the recorded sequence being played.
+        area: name of the camera area used.
+        tracking: camera name -> tracked target pixel (2,) or None.
+        timings_ms: stage name -> milliseconds.
+    """
+
+    frame: int
+    t: float
+    position: np.ndarray | None
+    posture_index: int | None
+    posture_estimated: bool
+    score: float | None
+    camera_scores: dict[str, float]
+    rotations: np.ndarray | None
+    joints: np.ndarray | None
+    smoothed_rotations: np.ndarray | None
+    smoothed_joints: np.ndarray | None
+    playhead: float | None
+    area: str | None
+    tracking: dict[str, np.ndarray | None] = field(default_factory=dict)
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.position is not None:
+            check_shape("Estimate.position", self.position, (3,))
+        for name in ("rotations", "smoothed_rotations"):
+            v = getattr(self, name)
+            if v is not None:
+                check_shape(f"Estimate.{name}", v, (None, 4))
+        for name in ("joints", "smoothed_joints"):
+            v = getattr(self, name)
+            if v is not None:
+                check_shape(f"Estimate.{name}", v, (None, 3))

@@ -1,0 +1,133 @@
+"""Global position on the plane H (paper section 3, eq. 2) and camera-area selection.
+
+Each camera's ray through its target position is projected onto the plane H (height h_b,
+parallel to the floor): a line in XZ through the camera centre. The body centre G is the
+intersection of the lines of the area's camera pair (least squares for more lines, or
+when numerical error makes them miss).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from estimator.camera import Area, CameraSet
+from estimator.skeleton import check_shape
+
+log = logging.getLogger(__name__)
+
+
+def intersect_on_plane(origins: np.ndarray, directions: np.ndarray, hb: float) -> np.ndarray:
+    """Least-squares intersection of rays projected onto the plane y = hb.
+
+    Args:
+        origins: (N, 3) float64 metres, ray origins (camera centres), world.
+        directions: (N, 3) float64 ray directions, world.
+        hb: metres, height of the plane H.
+
+    Returns:
+        (3,) float64 metres: G = (x, hb, z).
+
+    Raises:
+        ValueError: fewer than two rays, or their ground tracks are (nearly) parallel.
+    """
+    origin = np.asarray(origins, dtype=np.float64)
+    direction = np.asarray(directions, dtype=np.float64)
+    check_shape("origins", origin, (None, 3))
+    check_shape("directions", direction, (origin.shape[0], 3))
+    if origin.shape[0] < 2:
+        raise ValueError(f"need at least two rays to intersect, got {origin.shape[0]}")
+    o2 = origin[:, [0, 2]]
+    d2 = direction[:, [0, 2]]
+    norms = np.linalg.norm(d2, axis=1)
+    if (norms < 1e-9).any():
+        raise ValueError("a ray is vertical: its projection onto H is a point, not a line")
+    u = d2 / norms[:, None]
+    # Minimise sum_c |(I - u u^T)(p - o_c)|^2.
+    A = np.zeros((2, 2))
+    b = np.zeros(2)
+    for oc, uc in zip(o2, u, strict=True):
+        P = np.eye(2) - np.outer(uc, uc)
+        A += P
+        b += P @ oc
+    if np.linalg.cond(A) > 1e8:
+        raise ValueError("the projected lines are parallel: the cameras see the target along one line")
+    p = np.linalg.solve(A, b)
+    return np.array([p[0], hb, p[1]])
+
+
+def position_from_pixels(cameras: CameraSet, names: list[str], pixels: np.ndarray, hb: float) -> np.ndarray:
+    """G (3,) metres from target pixels (N, 2) of the named cameras (paper eq. 2)."""
+    origins, dirs = [], []
+    for name, px in zip(names, np.asarray(pixels, dtype=np.float64).reshape(-1, 2), strict=True):
+        o, d = cameras.camera(name).backproject(px[None])
+        origins.append(o)
+        dirs.append(d[0])
+    return intersect_on_plane(np.array(origins), np.array(dirs), hb)
+
+
+@dataclass
+class AreaSelector:
+    """Chooses the camera pair for the current position, with hysteresis, and hands over
+    between pairs without a jump: the difference between the new pair's and the old pair's
+    estimate at the switch is carried and decays over `blend_s`.
+
+    Attributes:
+        cameras: the set with its areas.
+        margin_m: how far inside another area the position must be before switching.
+        blend_s: seconds over which a hand-over offset decays.
+    """
+
+    cameras: CameraSet
+    margin_m: float = 0.2
+    blend_s: float = 0.3
+
+    def __post_init__(self) -> None:
+        if not self.cameras.areas:
+            raise ValueError("the camera set defines no areas: add areas assigning camera pairs to the floor")
+        self.reset()
+
+    def reset(self) -> None:
+        self.current: Area | None = None
+        self._offset = np.zeros(3)
+
+    def choose(self, position: np.ndarray | None, usable: set[str]) -> Area | None:
+        """The area to use next, given the last position (None before the first) and the
+        cameras that are tracking."""
+        candidates = [a for a in self.cameras.areas if set(a.cameras) <= usable]
+        if not candidates:
+            return None
+        if position is None:
+            return candidates[0] if self.current not in candidates else self.current
+        x, z = float(position[0]), float(position[2])
+        if self.current in candidates and self.current is not None:
+            a = self.current
+            inside = (a.x_range[0] - self.margin_m <= x <= a.x_range[1] + self.margin_m) and (
+                a.z_range[0] - self.margin_m <= z <= a.z_range[1] + self.margin_m
+            )
+            if inside:
+                return a
+        containing = [a for a in candidates if a.contains(x, z)]
+        if containing:
+            return containing[0]
+
+        def dist(a: Area) -> float:
+            dx = max(a.x_range[0] - x, 0.0, x - a.x_range[1])
+            dz = max(a.z_range[0] - z, 0.0, z - a.z_range[1])
+            return float(np.hypot(dx, dz))
+
+        return min(candidates, key=dist)
+
+    def smooth(self, area: Area, g_new_pair: np.ndarray, g_old_pair: np.ndarray | None, dt: float) -> np.ndarray:
+        """Apply hand-over blending; `g_old_pair` is the old pair's estimate on the frame of
+        a switch (None otherwise)."""
+        if area is not self.current:
+            if self.current is not None and g_old_pair is not None:
+                self._offset = g_old_pair - g_new_pair
+            log.info("camera area %s -> %s", getattr(self.current, "name", None), area.name)
+            self.current = area
+        out = g_new_pair + self._offset
+        self._offset *= max(0.0, 1.0 - dt / self.blend_s)
+        return out

@@ -1,0 +1,123 @@
+"""Candidate selection and the two-level posture search (paper sections 4 and 4.2).
+
+Candidates are the dictionary postures within d1 < 60 degrees of the last estimate, sorted
+by the appearance distance d2 (eq. 3: the largest image distance of corresponding joints
+under orthographic projection), the first n of them. The search tree is built per frame:
+every t-th candidate forms the first level, the rest hang under their nearest first-level
+posture (by d2); the k best first-level postures have their subtrees searched.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from estimator.camera import Camera
+from estimator.skeleton import d1
+
+
+def orthographic_joints(
+    joints_body: np.ndarray, cameras: Sequence[Camera], depth_m: Sequence[float], scale: float
+) -> np.ndarray:
+    """Joint positions in each image under orthographic projection (for d2).
+
+    Args:
+        joints_body: (P, J, 3) float metres, body frame (world axes).
+        cameras: C cameras.
+        depth_m: C distances from each camera to the body (sets pixels per metre).
+        scale: matching resolution / camera resolution.
+
+    Returns:
+        (C, P, J, 2) float64 pixels at the matching resolution, relative to the body centre.
+    """
+    out = []
+    for cam, z in zip(cameras, depth_m, strict=True):
+        f = 0.5 * (cam.K[0, 0] + cam.K[1, 1]) * scale / max(z, 1e-3)
+        out.append(f * joints_body @ cam.R[:2].T)
+    return np.stack(out)
+
+
+def d2(ortho_a: np.ndarray, ortho_b: np.ndarray) -> np.ndarray:
+    """Paper eq. 3 over all cameras: max over cameras and joints of |p_a - p_b| (pixels).
+
+    Args:
+        ortho_a: (C, A, J, 2); ortho_b: (C, B, J, 2) or broadcastable.
+
+    Returns:
+        (A, B) float64 pixels.
+    """
+    diff = ortho_a[:, :, None] - ortho_b[:, None, :]
+    return np.sqrt((diff**2).sum(-1)).max(axis=(0, 3))
+
+
+def select_candidates(
+    vectors: np.ndarray, ortho: np.ndarray, previous: int, d1_max_rad: float, n: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Candidate set M.
+
+    Args:
+        vectors: (P, D) posture vectors of the dictionary.
+        ortho: (C, P, J, 2) orthographic joints of all prototypes (see `orthographic_joints`).
+        previous: index of the last estimated posture.
+        d1_max_rad: d1 threshold.
+        n: how many to keep.
+
+    Returns:
+        indices (<= n,) sorted by d2 to the previous posture (the previous one first), and
+        their (n, n) pairwise d2 matrix.
+    """
+    near = np.flatnonzero(d1(vectors, vectors[previous]) < d1_max_rad)
+    if previous not in near:
+        near = np.append(near, previous)
+    dist = d2(ortho[:, [previous]], ortho[:, near])[0]
+    order = np.argsort(dist, kind="stable")[:n]
+    chosen = near[order]
+    return chosen, d2(ortho[:, chosen], ortho[:, chosen])
+
+
+@dataclass(frozen=True)
+class SearchResult:
+    """Outcome of one search: the winner's position in the candidate list, and every score
+    that was computed (candidate position -> score)."""
+
+    best: int
+    scores: dict[int, float]
+
+
+def two_level_search(
+    num_candidates: int, pairwise_d2: np.ndarray, score: Callable[[np.ndarray], np.ndarray], t: int, k: int
+) -> SearchResult:
+    """The paper's coarse-to-fine search over a candidate list sorted by d2.
+
+    Args:
+        num_candidates: n.
+        pairwise_d2: (n, n) distances for attaching second-level postures.
+        score: maps candidate positions (B,) int to similarities (B,) (higher is better).
+        t: first level = every t-th candidate.
+        k: subtrees searched.
+
+    Returns:
+        The best candidate among those scored.
+    """
+    if num_candidates == 0:
+        raise ValueError("no candidates to search")
+    first = np.arange(0, num_candidates, t)
+    rest = np.setdiff1d(np.arange(num_candidates), first)
+    parent = first[np.argmin(pairwise_d2[np.ix_(rest, first)], axis=1)] if rest.size else np.zeros(0, int)
+    s1 = score(first)
+    scores = {int(i): float(v) for i, v in zip(first, s1, strict=True)}
+    top = first[np.argsort(-s1, kind="stable")[:k]]
+    second = rest[np.isin(parent, top)]
+    if second.size:
+        s2 = score(second)
+        scores.update({int(i): float(v) for i, v in zip(second, s2, strict=True)})
+    best = max(scores, key=lambda i: scores[i])
+    return SearchResult(best, scores)
+
+
+def exhaustive_search(num_candidates: int, score: Callable[[np.ndarray], np.ndarray]) -> SearchResult:
+    idx = np.arange(num_candidates)
+    s = score(idx)
+    return SearchResult(int(np.argmax(s)), {int(i): float(v) for i, v in zip(idx, s, strict=True)})

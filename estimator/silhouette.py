@@ -1,0 +1,121 @@
+"""Foreground silhouettes by background subtraction (paper Fig. 3a), with shadow suppression.
+
+A static background model (absdiff + threshold + morphology costs ~0.1 ms; MOG2 6-11 ms, see
+DESIGN.md). Per frame: a global gain (sensor flicker) is divided out, pixels that differ
+from the background are foreground unless they look like a cast shadow -- the floor seen
+darker by a roughly constant ratio with its texture intact -- and the background adapts
+slowly where nobody stands.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+
+import cv2
+import numpy as np
+
+from estimator.config import SilhouetteConfig
+
+log = logging.getLogger(__name__)
+
+
+def _disk(radius: int) -> np.ndarray:
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+
+
+class BackgroundModel:
+    """Background of one camera; `update(frame) -> mask`.
+
+    Args:
+        background: (H, W) uint8 or float grey image(s) of the empty stage; a sequence of
+            frames is averaged.
+        config: thresholds and rates.
+    """
+
+    def __init__(self, background: np.ndarray | Sequence[np.ndarray], config: SilhouetteConfig) -> None:
+        frames = np.asarray(background, dtype=np.float32)
+        if frames.ndim == 2:
+            frames = frames[None]
+        if frames.ndim != 3:
+            raise ValueError(f"background: expected (H, W) or (N, H, W) grey images, got shape {frames.shape}")
+        self.config = config
+        self._initial = np.median(frames, axis=0).astype(np.float32)
+        self._open = _disk(config.open_px) if config.open_px else None
+        self._close = _disk(config.close_px) if config.close_px else None
+        self.reset()
+
+    def reset(self) -> None:
+        self.background = self._initial.copy()
+        self.gain = 1.0
+
+    @property
+    def size_wh(self) -> tuple[int, int]:
+        return self.background.shape[1], self.background.shape[0]
+
+    def foreground(self, frame: np.ndarray) -> np.ndarray:
+        """(H, W) bool foreground of a grey frame, without adapting the model."""
+        return foreground_mask(frame, self.background, self.config, self._open, self._close)[0]
+
+    def update(self, frame: np.ndarray) -> np.ndarray:
+        """Foreground mask (H, W) bool of `frame`, then adapt the background."""
+        mask, gain, frame_f = foreground_mask(frame, self.background, self.config, self._open, self._close)
+        self.gain = gain
+        if self.config.adapt_rate > 0:
+            still = ~cv2.dilate(mask.astype(np.uint8), _disk(6)).astype(bool)
+            cv2.accumulateWeighted(frame_f / gain, self.background, self.config.adapt_rate, still.astype(np.uint8))
+        return mask
+
+
+def estimate_gain(frame: np.ndarray, background: np.ndarray, step: int = 8) -> float:
+    """Global brightness ratio frame/background (median over a sparse grid)."""
+    f = frame[::step, ::step].astype(np.float32)
+    b = background[::step, ::step]
+    ok = b > 20
+    if not ok.any():
+        return 1.0
+    return float(np.median(f[ok] / b[ok]))
+
+
+def foreground_mask(
+    frame: np.ndarray,
+    background: np.ndarray,
+    config: SilhouetteConfig,
+    open_kernel: np.ndarray | None = None,
+    close_kernel: np.ndarray | None = None,
+) -> tuple[np.ndarray, float, np.ndarray]:
+    """Foreground of one grey frame against a background.
+
+    Args:
+        frame: (H, W) uint8 grey.
+        background: (H, W) float32 grey.
+
+    Returns:
+        mask (H, W) bool, the gain divided out, and the frame as float32.
+    """
+    if frame.shape != background.shape:
+        raise ValueError(f"frame shape {frame.shape} differs from background shape {background.shape}")
+    f = frame.astype(np.float32)
+    gain = estimate_gain(f, background)
+    g = f / gain
+    diff = np.abs(g - background)
+    fg = diff > config.threshold
+    # Cast shadow: locally the frame is the background darkened by a ratio in range, and
+    # it keeps the floor's texture (zero-mean correlation of 7x7 patches); a dark object
+    # in front of the floor has its own texture instead.
+    k = (7, 7)
+    mg, mb = cv2.blur(g, k), cv2.blur(background, k)
+    var_g = cv2.blur(g * g, k) - mg * mg
+    var_b = cv2.blur(background * background, k) - mb * mb
+    cov = cv2.blur(g * background, k) - mg * mb
+    ratio = mg / (mb + 1e-3)
+    in_range = (ratio >= config.shadow_ratio_min) & (ratio <= config.shadow_ratio_max)
+    textured = var_b > config.shadow_texture_min**2
+    ncc = cov / np.sqrt(np.maximum(var_g * var_b, 1e-6))
+    fg &= ~(in_range & textured & (ncc > config.shadow_correlation_min))
+    m = fg.astype(np.uint8)
+    if open_kernel is not None:
+        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, open_kernel)
+    if close_kernel is not None:
+        m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, close_kernel)
+    return m.astype(bool), gain, f

@@ -1,0 +1,161 @@
+"""Tracking the performer in one camera (paper section 3, after Okada et al. IROS 2003).
+
+Corner points on the foreground are tracked with pyramidal KLT on every frame; points that
+disagree with an affine motion model fitted by RANSAC are dropped; the target position is
+the mean of the remaining points and the tracking window their bounding box. Points are
+re-seeded from the foreground when too few remain, and the target is lost after a few
+frames without points or foreground.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from estimator.config import TrackingConfig
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class TrackState:
+    """One camera's tracking result for a frame.
+
+    Attributes:
+        active: whether the target is being tracked.
+        position_px: (2,) float64 pixels, mean of the inlier points (None if inactive).
+        window_px: (x0, y0, x1, y1) bounding box of the points (None if inactive).
+        motion_px: (2,) float64 mean displacement of the inliers since the last frame.
+        num_points: inlier count.
+        points_px: (N, 2) float32 the tracked points (for overlays).
+    """
+
+    active: bool
+    position_px: np.ndarray | None = None
+    window_px: tuple[float, float, float, float] | None = None
+    motion_px: np.ndarray | None = None
+    num_points: int = 0
+    points_px: np.ndarray | None = None
+
+
+def largest_component(mask: np.ndarray) -> tuple[np.ndarray, int]:
+    """The largest 8-connected component of a bool mask and its area in pixels."""
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    if n <= 1:
+        return np.zeros_like(mask, dtype=bool), 0
+    k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    return labels == k, int(stats[k, cv2.CC_STAT_AREA])
+
+
+class TargetTracker:
+    """KLT + affine-RANSAC tracker of one camera: `update(grey, foreground) -> TrackState`."""
+
+    def __init__(self, config: TrackingConfig) -> None:
+        self.config = config
+        self._lk = {
+            "winSize": (config.window_px, config.window_px),
+            "maxLevel": config.pyramid_levels,
+            "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03),
+        }
+        self.reset()
+
+    def reset(self) -> None:
+        self._prev: np.ndarray | None = None
+        self._pts: np.ndarray | None = None  # (N, 1, 2) float32
+        self._missing = 0
+
+    @property
+    def active(self) -> bool:
+        return self._pts is not None
+
+    def _seed(self, grey: np.ndarray, region: np.ndarray, existing: np.ndarray | None) -> np.ndarray | None:
+        mask = region.astype(np.uint8) * 255
+        if existing is not None:
+            for x, y in existing.reshape(-1, 2):
+                cv2.circle(mask, (round(float(x)), round(float(y))), int(self.config.min_distance_px), 0, -1)
+        want = self.config.max_corners - (0 if existing is None else len(existing))
+        if want <= 0:
+            return existing
+        new = cv2.goodFeaturesToTrack(
+            grey, want, self.config.quality, self.config.min_distance_px, mask=mask, blockSize=5
+        )
+        if new is None:
+            return existing
+        new = new.astype(np.float32).reshape(-1, 1, 2)
+        return new if existing is None else np.concatenate([existing, new])
+
+    def start(self, grey: np.ndarray, region: np.ndarray) -> bool:
+        """Start tracking the target in `region` (H, W) bool; False if it has no corners."""
+        self._pts = self._seed(grey, region, None)
+        self._prev = grey
+        self._missing = 0
+        if self._pts is None or len(self._pts) < 4:
+            self._pts = None
+            return False
+        return True
+
+    def update(self, grey: np.ndarray, foreground: np.ndarray) -> TrackState:
+        """Track into the next grey frame (H, W) uint8 given its foreground (H, W) bool."""
+        cfg = self.config
+        if self._pts is None or self._prev is None:
+            self._prev = grey
+            return TrackState(False)
+        prev_pts = self._pts
+        nxt, status, _ = cv2.calcOpticalFlowPyrLK(self._prev, grey, prev_pts, None, **self._lk)  # type: ignore[call-overload]
+        self._prev = grey
+        ok = status.reshape(-1).astype(bool) if nxt is not None else np.zeros(len(prev_pts), bool)
+        p0, p1 = prev_pts[ok].reshape(-1, 2), nxt[ok].reshape(-1, 2) if nxt is not None else np.zeros((0, 2))
+        H, W = grey.shape
+        if len(p1) >= 3:
+            _, inl = cv2.estimateAffine2D(p0, p1, method=cv2.RANSAC, ransacReprojThreshold=cfg.ransac_px)
+            keep = inl.reshape(-1).astype(bool) if inl is not None else np.ones(len(p1), bool)
+            p0, p1 = p0[keep], p1[keep]
+        inside = (p1[:, 0] >= 0) & (p1[:, 0] < W) & (p1[:, 1] >= 0) & (p1[:, 1] < H)
+        p0, p1 = p0[inside], p1[inside]
+        # Points that slid off the performer onto the background are dropped.
+        fg_near = cv2.dilate(foreground.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+        on_fg = fg_near[p1[:, 1].astype(int), p1[:, 0].astype(int)] if len(p1) else np.zeros(0, bool)
+        p0, p1 = p0[on_fg], p1[on_fg]
+        motion = (p1 - p0).mean(axis=0) if len(p1) else np.zeros(2)
+
+        if len(p1) < cfg.min_corners:
+            # Re-seed from the foreground around where the target is.
+            region = self._region(foreground, p1, motion)
+            if region is not None:
+                merged = self._seed(grey, region, p1.reshape(-1, 1, 2) if len(p1) else None)
+                p1 = merged.reshape(-1, 2) if merged is not None else p1
+        if len(p1) < 4 or not foreground.any():
+            self._missing += 1
+            if self._missing >= cfg.lost_after or len(p1) == 0:
+                log.debug("target lost")
+                self._pts = None
+                return TrackState(False)
+        else:
+            self._missing = 0
+        self._pts = p1.reshape(-1, 1, 2).astype(np.float32)
+        x0, y0 = p1.min(axis=0)
+        x1, y1 = p1.max(axis=0)
+        return TrackState(
+            True,
+            position_px=p1.mean(axis=0).astype(np.float64),
+            window_px=(float(x0), float(y0), float(x1), float(y1)),
+            motion_px=motion.astype(np.float64),
+            num_points=len(p1),
+            points_px=p1.astype(np.float32),
+        )
+
+    def _region(self, foreground: np.ndarray, pts: np.ndarray, motion: np.ndarray) -> np.ndarray | None:
+        """Foreground component under the remaining points (or the largest one)."""
+        n, labels = cv2.connectedComponents(foreground.astype(np.uint8), connectivity=8)
+        if n <= 1:
+            return None
+        if len(pts):
+            ids = labels[pts[:, 1].astype(int), pts[:, 0].astype(int)]
+            ids = ids[ids > 0]
+            if len(ids):
+                return labels == np.bincount(ids).argmax()
+        comp, _ = largest_component(foreground)
+        return comp
