@@ -24,6 +24,8 @@ from tqdm import tqdm
 
 from app.settings import get_settings
 from estimator.body import Body
+from estimator.dictionary import PostureDictionary
+from estimator.frames import Estimate
 
 log = logging.getLogger(__name__)
 
@@ -35,6 +37,10 @@ app.add_typer(dict_app, name="dictionary")
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_SCENARIO = REPO_ROOT / "configs" / "scenarios" / "pair0_short.yaml"
+
+
+def _tick(bar: tqdm) -> None:
+    bar.update(1)
 
 
 def _fail(msg: str, code: int = 2) -> typer.Exit:
@@ -233,6 +239,127 @@ def synth(
             f"{summary['frames']} frames x {len(summary['cameras'])} cameras ({summary['duration_s']:.2f} s at "
             f"{summary['fps']:g} fps) rendered in {summary['render_seconds']} s -> {out}"
         )
+
+
+def _load_dictionary(path: Path) -> PostureDictionary:
+    from estimator.dictionary import PostureDictionary
+
+    try:
+        return PostureDictionary.load(path)
+    except (ValueError, FileNotFoundError) as exc:
+        raise _fail(str(exc)) from None
+
+
+@app.command("estimate")
+def estimate(
+    body: Annotated[Path, typer.Option(help="body file (vfs body build)")],
+    dictionary: Annotated[Path, typer.Option(help="posture dictionary (vfs dictionary build)")],
+    cameras: Annotated[Path, typer.Option(help="camera set JSON")],
+    videos: Annotated[list[Path], typer.Option("--videos", help="one video per camera, named like the camera")],
+    out: Annotated[Path, typer.Option(help="estimates, JSON Lines")],
+    background: Annotated[
+        list[Path] | None, typer.Option(help="empty-stage video per camera (default: background_<cam>.* beside)")
+    ] = None,
+    background_frames: Annotated[int, typer.Option(min=1, help="frames of the empty stage averaged")] = 30,
+    config: Annotated[Path | None, typer.Option(help="estimator config YAML (default: paper values)")] = None,
+    posture_every: Annotated[int | None, typer.Option(min=1, help="posture on every n-th frame (paper: 4)")] = None,
+    renderer: Annotated[str | None, typer.Option(help="raster | pyrender")] = None,
+    bvh: Annotated[Path | None, typer.Option(help="also write the smoothed motion as BVH")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="print a JSON summary")] = False,
+) -> None:
+    """Estimate position and posture on recorded footage (paper sections 3-4, 6.1)."""
+    from app.estimate import estimate_record, read_frames, run_estimation, video_frame_count, write_smoothed_bvh
+    from estimator.camera import CameraSet, CameraSetError
+    from estimator.config import ConfigError, load_config
+
+    b = _load_body(body)
+    d = _load_dictionary(dictionary)
+    try:
+        cams = CameraSet.load(cameras)
+        cfg = load_config(config, posture_every=posture_every, renderer=renderer)
+    except (CameraSetError, ConfigError, FileNotFoundError) as exc:
+        raise _fail(str(exc)) from None
+    by_cam: dict[str, Path] = {}
+    for v in videos:
+        name = v.stem
+        if name not in cams.names:
+            raise _fail(f"--videos {v}: its name {name!r} is no camera of {cameras} ({', '.join(cams.names)})")
+        if not v.is_file():
+            raise _fail(f"--videos {v}: no such file")
+        by_cam[name] = v
+    unused = [n for n in cams.names if n not in by_cam]
+    if unused:
+        cams = cams.subset(list(by_cam))
+        if not cams.areas:
+            raise _fail(f"no video for cameras {unused}, and the rest form no area of {cameras}")
+    bg_paths: dict[str, Path] = {}
+    for n, v in by_cam.items():
+        given = [p for p in (background or []) if p.stem in (n, f"background_{n}")]
+        found = given[0] if given else next(iter(sorted(v.parent.glob(f"background_{n}.*"))), None)
+        if found is None:
+            raise _fail(f"no empty-stage video for camera {n}: pass --background background_{n}.mkv")
+        bg_paths[n] = found
+    try:
+        backgrounds = {n: read_frames(p, background_frames) for n, p in bg_paths.items()}
+    except ValueError as exc:
+        raise _fail(str(exc)) from None
+    total = min(video_frame_count(p) for p in by_cam.values())
+    bar = tqdm(total=total or None, desc="estimate", unit="frame", disable=as_json)
+    estimates = []
+    names = b.skeleton.names
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with open(out, "w") as f:
+
+        def on_estimate(e: Estimate) -> None:
+            f.write(json.dumps(estimate_record(e, names), separators=(",", ":")) + "\n")
+            estimates.append(e)
+
+        try:
+            result = run_estimation(b, d, cams, cfg, by_cam, backgrounds, on_estimate, lambda n: _tick(bar))
+        except ValueError as exc:
+            raise _fail(str(exc)) from None
+        finally:
+            bar.close()
+    summary: dict[str, object] = dict(result)
+    summary["realtime_factor"] = result["fps"] / cams.cameras[0].fps
+    if bvh is not None:
+        summary["bvh_frames"] = write_smoothed_bvh(b, estimates, 1.0 / cams.cameras[0].fps, bvh)
+    summary |= {"out": str(out), "posture_every": cfg.posture_every}
+    if as_json:
+        typer.echo(json.dumps(summary))
+    else:
+        typer.echo(
+            f"{result['frames']} frame sets in {result['pipeline_seconds']:.1f} s of pipeline time: "
+            f"{result['fps']:.1f} fps ({result['fps'] / cams.cameras[0].fps:.2f} x real time at "
+            f"{cams.cameras[0].fps:g} fps), posture every {cfg.posture_every} -> {out}"
+        )
+
+
+@app.command("evaluate")
+def evaluate(
+    estimates: Annotated[Path, typer.Option(help="estimates JSON Lines (vfs estimate)")],
+    ground_truth: Annotated[Path, typer.Option(help="ground truth JSON Lines (vfs synth)")],
+    scenario: Annotated[str | None, typer.Option(help="row name (default: the ground truth's folder)")] = None,
+    threshold_m: Annotated[float, typer.Option(min=0.001, help="failure: largest joint error above this")] = 0.15,
+    joints: Annotated[str | None, typer.Option(help="comma-separated joints (default: the paper's 21)")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="print JSON instead of the table")] = False,
+) -> None:
+    """Failures as in the paper's Table 1, plus MPJPE."""
+    from app.evaluate import evaluate_files
+    from estimator.evaluation import format_table, table_rows
+    from estimator.skeleton import DEFAULT_POSTURE_JOINTS
+
+    names = tuple(j.strip() for j in joints.split(",")) if joints else DEFAULT_POSTURE_JOINTS
+    row_name = scenario or ground_truth.parent.name
+    try:
+        result = evaluate_files(row_name, estimates, ground_truth, names, threshold_m)
+    except (ValueError, FileNotFoundError, KeyError) as exc:
+        raise _fail(str(exc)) from None
+    rows = table_rows({row_name: [result]})
+    if as_json:
+        typer.echo(json.dumps([r.__dict__ for r in rows]))
+    else:
+        typer.echo(format_table(rows))
 
 
 @app.command("preview")

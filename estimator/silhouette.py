@@ -100,6 +100,30 @@ def foreground_mask(
     g = f / gain
     diff = np.abs(g - background)
     fg = diff > config.threshold
+    ys, xs = np.nonzero(fg)
+    if ys.size == 0:
+        return fg, gain, f
+    # The shadow test and morphology only where something changed (a few % of the frame).
+    m_px = 8 + max(config.open_px, config.close_px)
+    H, W = fg.shape
+    y0, y1 = max(int(ys.min()) - m_px, 0), min(int(ys.max()) + m_px + 1, H)
+    x0, x1 = max(int(xs.min()) - m_px, 0), min(int(xs.max()) + m_px + 1, W)
+    out = np.zeros_like(fg)
+    out[y0:y1, x0:x1] = _refine(
+        g[y0:y1, x0:x1], background[y0:y1, x0:x1], fg[y0:y1, x0:x1], config, open_kernel, close_kernel
+    )
+    return out, gain, f
+
+
+def _refine(
+    g: np.ndarray,
+    background: np.ndarray,
+    fg: np.ndarray,
+    config: SilhouetteConfig,
+    open_kernel: np.ndarray | None,
+    close_kernel: np.ndarray | None,
+) -> np.ndarray:
+    """Shadow suppression and morphology of a thresholded difference (one window)."""
     # Cast shadow: locally the frame is the background darkened by a ratio in range, and
     # it keeps the floor's texture (zero-mean correlation of 7x7 patches); a dark object
     # in front of the floor has its own texture instead.
@@ -113,9 +137,9 @@ def foreground_mask(
     textured = var_b > config.shadow_texture_min**2
     ncc = cov / np.sqrt(np.maximum(var_g * var_b, 1e-6))
     fg &= ~(in_range & textured & (ncc > config.shadow_correlation_min))
-    m = fg.astype(np.uint8)
+    m: np.ndarray = fg.astype(np.uint8)
     if open_kernel is not None:
         m = cv2.morphologyEx(m, cv2.MORPH_OPEN, open_kernel)
     if close_kernel is not None:
         m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, close_kernel)
-    return m.astype(bool), gain, f
+    return m.astype(bool)
