@@ -362,6 +362,26 @@ def evaluate(
         typer.echo(format_table(rows))
 
 
+@app.command("evaluate-suite")
+def evaluate_suite(
+    suite: Annotated[Path, typer.Option(help="suite YAML")] = REPO_ROOT / "configs" / "suite.yaml",
+    work: Annotated[Path | None, typer.Option(help="folder for footage and estimates (cached)")] = None,
+    every: Annotated[list[int] | None, typer.Option(help="posture intervals to run (default: 4 and 1)")] = None,
+    workers: Annotated[int, typer.Option(min=1, help="processes")] = 2,
+) -> None:
+    """Render (cached), estimate and tabulate the benchmark suite (paper Table 1)."""
+    from app.suite import load_suite, run_suite
+
+    try:
+        cfg = load_suite(suite)
+    except (ValueError, FileNotFoundError) as exc:
+        raise _fail(str(exc)) from None
+    settings = get_settings()
+    run_suite(
+        cfg, work or settings.cache_dir / "suite" / cfg.name, settings.cache_dir, every or [4, 1], workers, typer.echo
+    )
+
+
 @app.command("preview")
 def preview(
     footage: Annotated[Path, typer.Option(help="folder written by `vfs synth`")],

@@ -117,11 +117,30 @@ class Gait:
 
 @dataclass(frozen=True)
 class Choreography:
+    """Steps, gait and how each held pose is performed.
+
+    pose_gain scales every pose's angles; pose_jitter_deg adds a random offset (seeded by
+    pose_seed) to each angle of each pose: another performance of the same choreography.
+    """
+
     start: tuple[float, float] = (1.5, 0.5)
     start_heading_deg: float = 0.0
     steps: tuple[Step, ...] = ()
     gait: Gait = field(default_factory=Gait)
     blend_s: float = 0.4
+    pose_gain: float = 1.0
+    pose_jitter_deg: float = 0.0
+    pose_seed: int = 0
+
+
+def varied_pose(name: str, gain: float, jitter_deg: float, rng: np.random.Generator) -> dict[str, Euler]:
+    """A held pose with its angles scaled by `gain` and jittered by N(0, jitter_deg)."""
+    return {
+        joint: tuple(
+            (axis, gain * deg + float(rng.normal(0.0, jitter_deg)) if jitter_deg else gain * deg) for axis, deg in spec
+        )
+        for joint, spec in POSES[name].items()
+    }
 
 
 def _pose_rotations(skel: Skeleton, base: Mapping[str, Euler], extra: Mapping[str, Euler]) -> np.ndarray:
@@ -261,11 +280,12 @@ def generate(choreo: Choreography, skeleton: Skeleton, hb: float, fps: float) ->
     walk = _walk_rotations(skeleton, arr[:, 3], arr[:, 4], gait)
     out = walk.copy()
     stand = _pose_rotations(skeleton, _ARMS_DOWN, {})
-    for name in set(poses):
+    rng = np.random.default_rng(choreo.pose_seed)
+    for name in sorted(set(poses)):
         sel = np.array([p == name for p in poses]) & (weights > 0)
         if not sel.any():
             continue
-        target = _pose_rotations(skeleton, _ARMS_DOWN, POSES[name])
+        target = _pose_rotations(skeleton, _ARMS_DOWN, varied_pose(name, choreo.pose_gain, choreo.pose_jitter_deg, rng))
         # Held poses are defined on top of standing; blend from the walk posture.
         for j in range(skeleton.num_joints):
             if np.allclose(target[j], stand[j]) and name != "stand":

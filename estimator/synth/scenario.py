@@ -72,6 +72,9 @@ class ProceduralConfig(_Frozen):
     steps: list[StepConfig] = Field(default_factory=list)
     gait: GaitConfig = GaitConfig()
     poses: Annotated[list[str], Field(min_length=2, max_length=2)] = ["hand_on_hip", "weight_shift"]
+    pose_gain: float = Field(1.0, gt=0, le=2)
+    pose_jitter_deg: float = Field(0.0, ge=0, le=30)
+    pose_seed: int = 0
 
 
 class BvhSegment(_Frozen):
@@ -174,7 +177,16 @@ def choreography_of(cfg: ProceduralConfig, stage: StageConfig) -> Choreography:
     gait = Gait(**cfg.gait.model_dump())
     if not cfg.steps:
         base = default_runway(stage.length_m, stage.width_m / 2, tuple(cfg.poses))
-        return Choreography(base.start, base.start_heading_deg, base.steps, gait)
+        return Choreography(
+            base.start,
+            base.start_heading_deg,
+            base.steps,
+            gait,
+            base.blend_s,
+            cfg.pose_gain,
+            cfg.pose_jitter_deg,
+            cfg.pose_seed,
+        )
     steps = tuple(
         Step(
             walk_to=(s.walk_to[0], s.walk_to[1]) if s.walk_to is not None else None,
@@ -185,7 +197,10 @@ def choreography_of(cfg: ProceduralConfig, stage: StageConfig) -> Choreography:
         )
         for s in cfg.steps
     )
-    return Choreography((cfg.start[0], cfg.start[1]), cfg.start_heading_deg, steps, gait)
+    start = (cfg.start[0], cfg.start[1])
+    return Choreography(
+        start, cfg.start_heading_deg, steps, gait, 0.4, cfg.pose_gain, cfg.pose_jitter_deg, cfg.pose_seed
+    )
 
 
 def _resolve(path: str, base_dir: Path) -> Path:

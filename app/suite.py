@@ -1,0 +1,247 @@
+"""`vfs evaluate-suite`: render the benchmark suite (cached), build each subject's dictionary
+from other performances (cached), estimate every sequence and print Table 1."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import math
+import os
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Annotated, Any
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from estimator.fileformat import describe_validation_error
+from estimator.synth.scenario import (
+    BodyConfig,
+    GaitConfig,
+    MotionConfig,
+    ProceduralConfig,
+    RealismConfig,
+    Scenario,
+    StageConfig,
+    StepConfig,
+)
+
+log = logging.getLogger(__name__)
+
+
+class ChoreoConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    start: Annotated[list[float], Field(min_length=2, max_length=2)]
+    steps: list[StepConfig]
+
+
+class SuiteDictionaryConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    variations: int = Field(3, ge=1)
+    fps: float = Field(60.0, gt=0)
+    threshold_deg: float = Field(7.0, gt=0)
+    pose_gain: Annotated[list[float], Field(min_length=2, max_length=2)] = [0.85, 1.15]
+    pose_jitter_deg: float = Field(3.0, ge=0)
+
+
+class SuiteConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    name: str
+    sequence_s: float = Field(5.0, gt=0)
+    sequences: int = Field(2, ge=1)
+    stage: StageConfig = StageConfig()
+    realism: RealismConfig = RealismConfig()
+    subjects: dict[str, BodyConfig]
+    scenarios: dict[str, ChoreoConfig]
+    dictionary: SuiteDictionaryConfig = SuiteDictionaryConfig()
+
+
+def load_suite(path: Path) -> SuiteConfig:
+    try:
+        return SuiteConfig.model_validate(yaml.safe_load(path.read_text()))
+    except ValidationError as exc:
+        raise ValueError(describe_validation_error(str(path), "suite", exc)) from None
+
+
+def _gait(rng: np.random.Generator) -> GaitConfig:
+    return GaitConfig(
+        speed_mps=float(rng.uniform(0.95, 1.25)),
+        stride_s=float(rng.uniform(0.95, 1.15)),
+        hip_swing_deg=float(rng.uniform(18, 26)),
+        knee_swing_deg=float(rng.uniform(40, 50)),
+        arm_swing_deg=float(rng.uniform(10, 20)),
+        elbow_deg=float(rng.uniform(8, 16)),
+        pelvis_yaw_deg=float(rng.uniform(3, 7)),
+    )
+
+
+def _seed(*parts: object) -> int:
+    return int(hashlib.sha256("/".join(map(str, parts)).encode()).hexdigest()[:8], 16)
+
+
+def performance(
+    suite: SuiteConfig, subject: str, scenario: str, variant: str, index: int, *, for_dictionary: bool
+) -> Scenario:
+    """One performance of a choreography. Test sequences and dictionary recordings draw
+    their gait, pose amplitudes, hold times and start from different seeds."""
+    rng = np.random.default_rng(_seed(suite.name, subject, scenario, variant, index))
+    ch = suite.scenarios[scenario]
+    steps = [
+        s.model_copy(update={"hold_s": s.hold_s * float(rng.uniform(0.85, 1.15))}) if s.pose else s for s in ch.steps
+    ]
+    start = [ch.start[0] + float(rng.uniform(-0.1, 0.1)), ch.start[1] + float(rng.uniform(-0.1, 0.1))]
+    if for_dictionary:
+        lo, hi = suite.dictionary.pose_gain
+        gain, jitter = float(rng.uniform(lo, hi)), suite.dictionary.pose_jitter_deg
+    else:
+        gain, jitter = float(rng.uniform(0.92, 1.08)), 1.5
+    proc = ProceduralConfig(
+        start=start,
+        steps=steps,
+        gait=_gait(rng),
+        pose_gain=gain,
+        pose_jitter_deg=jitter,
+        pose_seed=int(rng.integers(1 << 30)),
+    )
+    return Scenario(
+        name=f"{subject}-{scenario}-{variant}{index}",
+        seed=_seed("render", subject, scenario, variant, index) % 100_000,
+        duration_s=None if for_dictionary else suite.sequence_s,
+        background_s=0.5,
+        body=suite.subjects[subject],
+        motion=MotionConfig(procedural=proc),
+        stage=suite.stage,
+        realism=suite.realism,
+    )
+
+
+def _render_one(args: tuple[dict, str, str]) -> str:
+    scenario_json, out_dir, cache_dir = args
+    os.environ["NUMBA_NUM_THREADS"] = "1"
+    from app.assets import cached_body
+    from app.synth import render_scenario
+
+    sc = Scenario.model_validate(scenario_json)
+    out = Path(out_dir)
+    stamp = out / "synth.json"
+    key = hashlib.sha256(json.dumps(scenario_json, sort_keys=True).encode()).hexdigest()
+    if stamp.is_file() and json.loads(stamp.read_text()).get("scenario_key") == key:
+        return out_dir
+    body, _ = cached_body(Path(cache_dir), sc.body.phenotype(), sc.body.match_faces)
+    summary = render_scenario(sc, Path("."), body, out)
+    summary["scenario_key"] = key
+    stamp.write_text(json.dumps(summary, indent=2) + "\n")
+    return out_dir
+
+
+def _write(f: Any, record: dict[str, Any]) -> None:
+    f.write(json.dumps(record, separators=(",", ":")) + "\n")
+
+
+def _estimate_one(args: tuple[str, str, str, str, int]) -> dict[str, Any]:
+    foot, body_path, dict_path, out_path, every = args
+    os.environ["NUMBA_NUM_THREADS"] = "1"
+    from app.estimate import estimate_record, read_frames, run_estimation
+    from estimator.body import Body
+    from estimator.camera import CameraSet
+    from estimator.config import EstimatorConfig
+    from estimator.dictionary import PostureDictionary
+
+    folder = Path(foot)
+    body = Body.load(body_path)
+    d = PostureDictionary.load(dict_path)
+    cams = CameraSet.load(folder / "cameras.json")
+    bgs = {c.name: read_frames(folder / f"background_{c.name}.mkv", 30) for c in cams.cameras}
+    names = body.skeleton.names
+    with open(out_path, "w") as f:
+        res = run_estimation(
+            body,
+            d,
+            cams,
+            EstimatorConfig(posture_every=every),
+            {c.name: folder / f"{c.name}.mkv" for c in cams.cameras},
+            bgs,
+            lambda e: _write(f, estimate_record(e, names)),
+        )
+    return {"footage": foot, "estimates": out_path, **res}
+
+
+def run_suite(
+    suite: SuiteConfig,
+    work: Path,
+    cache_dir: Path,
+    intervals: list[int],
+    workers: int = 2,
+    echo: Callable[[str], None] = print,
+) -> dict[int, list[Any]]:
+    """Render, build dictionaries, estimate; returns per interval the table rows."""
+    from app.assets import cached_body
+    from app.evaluate import evaluate_files
+    from estimator.dictionary import build_dictionary
+    from estimator.evaluation import format_table, table_rows
+    from estimator.skeleton import DEFAULT_POSTURE_JOINTS
+    from estimator.synth.scenario import motion_for
+
+    work.mkdir(parents=True, exist_ok=True)
+    tests = [
+        performance(suite, subj, sc, "seq", i, for_dictionary=False)
+        for subj in suite.subjects
+        for sc in suite.scenarios
+        for i in range(suite.sequences)
+    ]
+    for bc in suite.subjects.values():
+        cached_body(cache_dir, bc.phenotype(), bc.match_faces)  # build bodies once, before forking
+    jobs = [(t.model_dump(), str(work / t.name), str(cache_dir)) for t in tests]
+    echo(f"rendering {len(jobs)} sequences (cached ones are skipped) ...")
+    with ProcessPoolExecutor(workers) as pool:
+        for i, done in enumerate(pool.map(_render_one, jobs), start=1):
+            echo(f"  [{i}/{len(jobs)}] {Path(done).name}")
+
+    dict_paths: dict[str, Path] = {}
+    body_paths: dict[str, Path] = {}
+    for subj, bc in suite.subjects.items():
+        body, body_paths[subj] = cached_body(cache_dir, bc.phenotype(), bc.match_faces)
+        path = work / f"dictionary_{subj}.npz"
+        key = hashlib.sha256(json.dumps([suite.model_dump(mode="json"), subj], sort_keys=True).encode()).hexdigest()
+        stamp = path.with_suffix(".key")
+        if not (path.is_file() and stamp.is_file() and stamp.read_text() == key):
+            motions = []
+            for sc in suite.scenarios:
+                for v in range(suite.dictionary.variations):
+                    perf = performance(suite, subj, sc, "dict", v, for_dictionary=True)
+                    motions.append(motion_for(perf, body.skeleton, body.hb, Path(".")).resample(suite.dictionary.fps))
+            d = build_dictionary(
+                body.skeleton, motions, DEFAULT_POSTURE_JOINTS, math.radians(suite.dictionary.threshold_deg)
+            )
+            d.save(path)
+            stamp.write_text(key)
+            echo(f"dictionary {subj}: {sum(m.num_frames for m in motions)} poses -> {d.num_prototypes} prototypes")
+        dict_paths[subj] = path
+
+    tables: dict[int, list[Any]] = {}
+    for every in intervals:
+        est_jobs = []
+        for t in tests:
+            subj = t.name.split("-")[0]
+            out = work / t.name / f"estimates_every{every}.jsonl"
+            est_jobs.append((str(work / t.name), str(body_paths[subj]), str(dict_paths[subj]), str(out), every))
+        echo(f"estimating {len(est_jobs)} sequences, posture every {every} frame(s) ...")
+        fps = []
+        with ProcessPoolExecutor(workers) as pool:
+            for r in pool.map(_estimate_one, est_jobs):
+                fps.append(r["fps"])
+        results: dict[str, list[Any]] = {}
+        for t, job in zip(tests, est_jobs, strict=True):
+            subj, sc, _ = t.name.split("-")
+            gt = Path(job[0]) / "ground_truth.jsonl"
+            res = evaluate_files(t.name, Path(job[3]), gt, DEFAULT_POSTURE_JOINTS, 0.15)
+            results.setdefault(f"{subj}-{sc}", []).append(res)
+        rows = table_rows(results)
+        tables[every] = rows
+        echo(f"\nposture every {every} frame(s) at 100 fps input (pipeline fps, median {np.median(fps):.1f})")
+        echo(format_table(rows))
+        (work / f"table_every{every}.json").write_text(json.dumps([r.__dict__ for r in rows], indent=2) + "\n")
+    return tables
