@@ -20,7 +20,8 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -58,6 +59,19 @@ def prototype_vertices(body: Body, dictionary: PostureDictionary, batch: int = 6
         R = matrix_from_quat_wxyz(dictionary.rotations[a : a + batch])
         out[a : a + batch] = skin(body.match, body.skeleton, R, np.zeros((R.shape[0], 3)))
     return out
+
+
+@dataclass(frozen=True)
+class FrameSearch:
+    """One frame's search problem: candidate prototype indices (sorted by d2), their
+    pairwise d2, and `score(positions) -> similarities`; per_camera collects, for every
+    scored position, camera -> (score, best shift in matching pixels)."""
+
+    candidates: np.ndarray
+    pairwise_d2: np.ndarray
+    score: Callable[[np.ndarray], np.ndarray]
+    per_camera: dict[int, dict[str, tuple[float, np.ndarray]]]
+    scale: float
 
 
 class Pipeline:
@@ -165,11 +179,9 @@ class Pipeline:
     def _initial_posture(self) -> int:
         return int(self.dictionary.sequence_labels[0])
 
-    def _estimate_posture(
-        self, g: np.ndarray, area: Area, masks: dict[str, np.ndarray]
-    ) -> tuple[int, float, dict[str, float], dict[str, np.ndarray]]:
-        """Best prototype at G, its total and per-camera scores, and the best shift (dx, dy)
-        in camera pixels per camera."""
+    def prepare_search(self, g: np.ndarray, area: Area, masks: dict[str, np.ndarray]) -> FrameSearch:
+        """Candidates for this frame and the function that scores them (renders their
+        silhouettes at G in the area's cameras and matches them with shifts)."""
         cfg = self.config.search
         s = cfg.matching_scale
         cams = [self.cameras.camera(n) for n in area.cameras]
@@ -212,14 +224,28 @@ class Pipeline:
                     per_cam.setdefault(int(i), {})[cam.name] = (float(v), d)
             return total
 
+        return FrameSearch(cands, pd2, score, per_cam, s)
+
+    def _estimate_posture(
+        self, g: np.ndarray, area: Area, masks: dict[str, np.ndarray]
+    ) -> tuple[int, float, dict[str, float], dict[str, np.ndarray]]:
+        """Best prototype at G, its total and per-camera scores, and the best shift (dx, dy)
+        in camera pixels per camera."""
+        cfg = self.config.search
+        fsr = self.prepare_search(g, area, masks)
         if cfg.exhaustive:
-            result: SearchResult = exhaustive_search(len(cands), score)
+            result: SearchResult = exhaustive_search(len(fsr.candidates), fsr.score)
         else:
-            result = two_level_search(len(cands), pd2, score, cfg.tree_step, cfg.tree_top)
+            result = two_level_search(len(fsr.candidates), fsr.pairwise_d2, fsr.score, cfg.tree_step, cfg.tree_top)
+        return self._winner(fsr, result)
+
+    @staticmethod
+    def _winner(fsr: FrameSearch, result: SearchResult) -> tuple[int, float, dict[str, float], dict[str, np.ndarray]]:
         best = result.best
-        cam_scores = {n: v for n, (v, _) in per_cam.get(best, {}).items()}
-        shifts = {n: d.astype(np.float64) / s for n, (_, d) in per_cam.get(best, {}).items()}
-        return int(cands[best]), result.scores[best], cam_scores, shifts
+        per = fsr.per_camera.get(best, {})
+        cam_scores = {n: v for n, (v, _) in per.items()}
+        shifts = {n: d.astype(np.float64) / fsr.scale for n, (_, d) in per.items()}
+        return int(fsr.candidates[best]), result.scores[best], cam_scores, shifts
 
     # ------------------------------------------------------------------ frame
     def update(self, fs: FrameSet) -> Estimate:

@@ -92,6 +92,7 @@ class AreaSelector:
     def reset(self) -> None:
         self.current: Area | None = None
         self._offset = np.zeros(3)
+        self._offset_left_s = 0.0
 
     def choose(self, position: np.ndarray | None, usable: set[str]) -> Area | None:
         """The area to use next, given the last position (None before the first) and the
@@ -125,9 +126,14 @@ class AreaSelector:
         a switch (None otherwise)."""
         if area is not self.current:
             if self.current is not None and g_old_pair is not None:
-                self._offset = g_old_pair - g_new_pair
+                self._offset = g_old_pair - g_new_pair + self._offset
+                self._offset_left_s = self.blend_s
             log.info("camera area %s -> %s", getattr(self.current, "name", None), area.name)
             self.current = area
         out = g_new_pair + self._offset
-        self._offset *= max(0.0, 1.0 - dt / self.blend_s)
+        # Linear decay to zero over blend_s.
+        if self._offset_left_s > 0:
+            step = min(dt, self._offset_left_s)
+            self._offset *= 1.0 - step / self._offset_left_s
+            self._offset_left_s -= step
         return out

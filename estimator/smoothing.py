@@ -7,9 +7,11 @@ the estimates:
 * Start: playback begins when an estimate is within `start_d1_deg` of the first recorded
   posture; until then the first recorded posture is shown.
 * Each new estimate is matched (by d1) against the recorded frames in a window around the
-  playhead (0.5 s back, `window_s` ahead). The playback rate becomes
-  1 + gain * (matched frame - playhead) in seconds, clamped to [0, max_rate]: ahead of the
-  performer it slows down (to a stop while she holds a pose), behind it catches up.
+  playhead (0.5 s back, `window_s` ahead). The playback rate becomes the performer's own
+  rate (how fast her matched frame advances, smoothed) plus gain * (matched frame -
+  playhead) in seconds, clamped to [0, max_rate]: ahead of the performer it slows down (to
+  a stop while she holds a pose), behind it catches up, and it does not lag when she moves
+  at another speed than the recording.
 * Out of order: when every frame of the window stays farther than `lost_d1_deg` from the
   estimates for `lost_s` seconds, the performer has left the recorded order; the playhead
   jumps to the best-matching frame of the whole recording and goes on from there.
@@ -58,6 +60,8 @@ class RetimedPlayback:
         self.playing = False
         self._last_t: float | None = None
         self._lost_since: float | None = None
+        self._last_match: tuple[float, float] | None = None  # (time, frame)
+        self._performer_rate = 1.0
 
     def posture(self, playhead: float) -> np.ndarray:
         """(J, 4) quaternions at a fractional frame (normalised lerp of neighbours)."""
@@ -93,10 +97,16 @@ class RetimedPlayback:
                     if t - self._lost_since >= cfg.lost_s:
                         self.playhead = float(np.argmin(d1(self.vectors, estimate)))
                         self.rate = 1.0
+                        self._last_match = None
                         self._lost_since = None
                         jumped = True
                 else:
                     self._lost_since = None
-                    ahead_s = (lo + k - self.playhead) / self.fps
-                    self.rate = float(np.clip(1.0 + cfg.gain * ahead_s, 0.0, cfg.max_rate))
+                    match = float(lo + k)
+                    if self._last_match is not None and t > self._last_match[0]:
+                        inst = (match - self._last_match[1]) / ((t - self._last_match[0]) * self.fps)
+                        self._performer_rate += 0.3 * (float(np.clip(inst, 0.0, cfg.max_rate)) - self._performer_rate)
+                    self._last_match = (t, match)
+                    ahead_s = (match - self.playhead) / self.fps
+                    self.rate = float(np.clip(self._performer_rate + cfg.gain * ahead_s, 0.0, cfg.max_rate))
         return self.posture(self.playhead), PlaybackState(self.playhead, self.rate, self.playing, jumped)

@@ -2,7 +2,10 @@
 
 Corner points on the foreground are tracked with pyramidal KLT on every frame; points that
 disagree with an affine motion model fitted by RANSAC are dropped; the target position is
-the mean of the remaining points and the tracking window their bounding box. Points are
+the mean of the remaining points and the tracking window their bounding box. When points
+are dropped or re-seeded the mean of the set jumps although the target did not move, so
+the target position is carried by the inliers' mean motion from frame to frame, starting
+at the mean of the first points. Points are
 re-seeded from the foreground when too few remain, and the target is lost after a few
 frames without points or foreground.
 """
@@ -26,7 +29,7 @@ class TrackState:
 
     Attributes:
         active: whether the target is being tracked.
-        position_px: (2,) float64 pixels, mean of the inlier points (None if inactive).
+        position_px: (2,) float64 pixels, the target position (None if inactive).
         window_px: (x0, y0, x1, y1) bounding box of the points (None if inactive).
         motion_px: (2,) float64 mean displacement of the inliers since the last frame.
         num_points: inlier count.
@@ -65,6 +68,7 @@ class TargetTracker:
     def reset(self) -> None:
         self._prev: np.ndarray | None = None
         self._pts: np.ndarray | None = None  # (N, 1, 2) float32
+        self._position = np.zeros(2)
         self._missing = 0
 
     @property
@@ -95,6 +99,7 @@ class TargetTracker:
         if self._pts is None or len(self._pts) < 4:
             self._pts = None
             return False
+        self._position = self._pts.reshape(-1, 2).mean(axis=0).astype(np.float64)
         return True
 
     def update(self, grey: np.ndarray, foreground: np.ndarray) -> TrackState:
@@ -136,11 +141,12 @@ class TargetTracker:
         else:
             self._missing = 0
         self._pts = p1.reshape(-1, 1, 2).astype(np.float32)
+        self._position = self._position + motion
         x0, y0 = p1.min(axis=0)
         x1, y1 = p1.max(axis=0)
         return TrackState(
             True,
-            position_px=p1.mean(axis=0).astype(np.float64),
+            position_px=self._position.copy(),
             window_px=(float(x0), float(y0), float(x1), float(y1)),
             motion_px=motion.astype(np.float64),
             num_points=len(p1),

@@ -1,0 +1,126 @@
+"""End to end on a short rendered clip: the performer walks into view, poses, walks on."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app.estimate import read_frames
+from app.groundtruth import read_jsonl
+from app.synth import read_grey_video, render_scenario
+from estimator.body import skin
+from estimator.camera import CameraSet
+from estimator.config import EstimatorConfig
+from estimator.dictionary import build_dictionary
+from estimator.frames import FrameSet
+from estimator.pipeline import Pipeline
+from estimator.render.raster import RasterRenderer
+from estimator.search import exhaustive_search, two_level_search
+from estimator.skeleton import DEFAULT_POSTURE_JOINTS, matrix_from_quat_wxyz
+from estimator.synth.scenario import GaitConfig, ProceduralConfig, Scenario, StepConfig, motion_for
+from tests.conftest import needs_gl
+
+STEPS = [
+    StepConfig(walk_to=[1.5, 1.5]),
+    StepConfig(pose="hand_on_hip", hold_s=0.8),
+    StepConfig(walk_to=[1.5, 2.4]),
+]
+
+
+def _scenario(gait: GaitConfig, seed: int, duration: float | None, jitter: float = 0.0) -> Scenario:
+    proc = ProceduralConfig(start=[1.5, -1.4], steps=STEPS, gait=gait, pose_jitter_deg=jitter, pose_seed=seed)
+    return Scenario.model_validate(
+        {
+            "name": f"walk_in_{seed}",
+            "seed": seed,
+            "duration_s": duration,
+            "background_s": 0.3,
+            "motion": {"procedural": proc.model_dump()},
+            "stage": {"pairs": [0]},
+        }
+    )
+
+
+@pytest.fixture(scope="module")
+def clip(body, tmp_path_factory):
+    out = tmp_path_factory.mktemp("walk_in")
+    scenario = _scenario(GaitConfig(), 11, 4.0)
+    render_scenario(scenario, Path("."), body, out)
+    # The dictionary: two other performances (other gait, jittered poses), never these frames.
+    motions = [
+        motion_for(
+            _scenario(GaitConfig(speed_mps=v, stride_s=s, arm_swing_deg=a), 100 + i, None, 3.0),
+            body.skeleton,
+            body.hb,
+            Path("."),
+        ).resample(60.0)
+        for i, (v, s, a) in enumerate([(1.0, 1.1, 13.0), (1.2, 0.95, 19.0)])
+    ]
+    d = build_dictionary(body.skeleton, motions, DEFAULT_POSTURE_JOINTS, math.radians(7))
+    return out, d
+
+
+class RecordingPipeline(Pipeline):
+    """Also runs the exhaustive search over the same candidates, for comparison."""
+
+    agree: list[bool]
+
+    def _estimate_posture(self, g, area, masks):  # type: ignore[no-untyped-def]
+        cfg = self.config.search
+        fsr = self.prepare_search(g, area, masks)
+        tree = two_level_search(len(fsr.candidates), fsr.pairwise_d2, fsr.score, cfg.tree_step, cfg.tree_top)
+        full = exhaustive_search(len(fsr.candidates), fsr.score)
+        self.agree.append(tree.best == full.best)
+        return self._winner(fsr, tree)
+
+
+def _run(body, d, folder: Path, every: int) -> tuple[list, RecordingPipeline]:
+    cams = CameraSet.load(folder / "cameras.json")
+    bgs = {c.name: read_frames(folder / f"background_{c.name}.mkv", 30) for c in cams.cameras}
+    pipe = RecordingPipeline(body, d, cams, EstimatorConfig(posture_every=every), bgs)
+    pipe.agree = []
+    videos = {c.name: read_grey_video(folder / f"{c.name}.mkv") for c in cams.cameras}
+    ests = [
+        pipe.update(FrameSet(f, f / 100.0, {n: v[f] for n, v in videos.items()})) for f in range(len(videos["cam0"]))
+    ]
+    return ests, pipe
+
+
+@needs_gl
+def test_walk_in_initialisation_search_and_accuracy(body, clip) -> None:
+    folder, d = clip
+    gt = read_jsonl(folder / "ground_truth.jsonl")
+    ests, pipe = _run(body, d, folder, every=2)
+
+    # Entering: both cameras see more than the silhouette area that starts tracking.
+    cams = CameraSet.load(folder / "cameras.json")
+    raster = RasterRenderer(body.match.faces)
+    R = matrix_from_quat_wxyz(np.array([[r["rotations"][n] for n in body.skeleton.names] for r in gt]))
+    root = np.array([r["position"] for r in gt])
+    verts = skin(body.match, body.skeleton, R, root)
+    area = np.stack([raster.render(verts, c, 1.0, (0, 0, 640, 480)).sum(axis=(1, 2)) for c in cams.cameras])
+    entered = int(np.argmax((area >= EstimatorConfig().tracking.min_silhouette_px).all(axis=0)))
+    started = next(e.frame for e in ests if e.position is not None)
+    assert entered > 5, "the clip must start with the performer out of view"
+    assert started - entered <= 50, (entered, started)
+
+    # The two-level search finds the exhaustive optimum over the same candidates.
+    assert np.mean(pipe.agree) >= 0.95, np.mean(pipe.agree)
+
+    # And the estimates are right: after the first second in view, joints within 15 cm.
+    names = list(body.skeleton.names)
+    pj = [names.index(n) for n in DEFAULT_POSTURE_JOINTS]
+    errs = [
+        np.linalg.norm(
+            e.joints[pj] - np.array([gt[e.frame]["joints"][n] for n in DEFAULT_POSTURE_JOINTS]), axis=1
+        ).max()
+        for e in ests
+        if e.posture_estimated and e.frame > started + 100
+    ]
+    assert np.mean(np.array(errs) > 0.15) < 0.1, np.mean(np.array(errs) > 0.15)
+    # Smooth playback started and every frame carries both postures.
+    late = ests[-1]
+    assert late.smoothed_rotations is not None and late.rotations is not None and late.playhead is not None

@@ -1,0 +1,52 @@
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from estimator.config import TrackingConfig
+from estimator.tracking import TargetTracker
+
+
+def _scene(
+    shift: np.ndarray, texture: np.ndarray, bg: np.ndarray, top_left: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Background with the textured patch translated by a sub-pixel shift."""
+    h, w = texture.shape
+    M = np.float32([[1, 0, top_left[0] + shift[0]], [0, 1, top_left[1] + shift[1]]])
+    H, W = bg.shape
+    patch = cv2.warpAffine(texture, M, (W, H), flags=cv2.INTER_CUBIC)
+    mask = cv2.warpAffine(np.ones_like(texture), M, (W, H), flags=cv2.INTER_NEAREST) > 0
+    img = np.where(mask, patch, bg)
+    return np.clip(img, 0, 255).astype(np.uint8), mask
+
+
+def test_klt_follows_a_translating_texture_within_half_a_pixel() -> None:
+    rng = np.random.default_rng(0)
+    texture = cv2.GaussianBlur(rng.uniform(0, 255, (120, 60)).astype(np.float32), (0, 0), 1.5)
+    texture = cv2.normalize(texture, None, 20, 235, cv2.NORM_MINMAX)
+    bg = np.full((480, 640), 90.0, np.float32)
+    top_left = np.array([200.0, 150.0])
+    velocity = np.array([1.37, -0.61])  # px per frame
+    tracker = TargetTracker(TrackingConfig())
+    img, mask = _scene(np.zeros(2), texture, bg, top_left)
+    assert tracker.start(img, mask)
+    p0 = tracker.update(img, mask).position_px
+    errors = []
+    for k in range(1, 41):
+        img, mask = _scene(velocity * k, texture, bg, top_left)
+        state = tracker.update(img, mask)
+        assert state.active
+        errors.append(np.linalg.norm((state.position_px - p0) - velocity * k))
+    assert max(errors) < 0.5, max(errors)
+
+
+def test_lost_when_the_target_leaves() -> None:
+    rng = np.random.default_rng(1)
+    texture = cv2.GaussianBlur(rng.uniform(0, 255, (80, 40)).astype(np.float32), (0, 0), 1.5)
+    bg = np.full((240, 320), 90.0, np.float32)
+    tracker = TargetTracker(TrackingConfig(lost_after=3))
+    img, mask = _scene(np.zeros(2), texture, bg, np.array([100.0, 80.0]))
+    assert tracker.start(img, mask)
+    empty = np.full((240, 320), 90, np.uint8)
+    states = [tracker.update(empty, np.zeros((240, 320), bool)) for _ in range(4)]
+    assert not states[-1].active and not tracker.active
