@@ -260,7 +260,9 @@ def estimate(
     background: Annotated[
         list[Path] | None, typer.Option(help="empty-stage video per camera (default: background_<cam>.* beside)")
     ] = None,
-    background_frames: Annotated[int, typer.Option(min=1, help="frames of the empty stage averaged")] = 30,
+    background_frames: Annotated[
+        int | None, typer.Option(min=1, help="frames of the empty stage averaged (default: the config's)")
+    ] = None,
     config: Annotated[Path | None, typer.Option(help="estimator config YAML (default: paper values)")] = None,
     posture_every: Annotated[int | None, typer.Option(min=1, help="posture on every n-th frame (paper: 4)")] = None,
     renderer: Annotated[str | None, typer.Option(help="raster | pyrender")] = None,
@@ -300,7 +302,8 @@ def estimate(
             raise _fail(f"no empty-stage video for camera {n}: pass --background background_{n}.mkv")
         bg_paths[n] = found
     try:
-        backgrounds = {n: read_frames(p, background_frames) for n, p in bg_paths.items()}
+        n_bg = background_frames or cfg.silhouette.background_frames
+        backgrounds = {n: read_frames(p, n_bg) for n, p in bg_paths.items()}
     except ValueError as exc:
         raise _fail(str(exc)) from None
     total = min(video_frame_count(p) for p in by_cam.values())
@@ -380,6 +383,27 @@ def evaluate_suite(
     run_suite(
         cfg, work or settings.cache_dir / "suite" / cfg.name, settings.cache_dir, every or [4, 1], workers, typer.echo
     )
+
+
+@app.command("overlay")
+def overlay(
+    body: Annotated[Path, typer.Option(help="body file")],
+    footage: Annotated[Path, typer.Option(help="folder with cameras.json and <cam>.mkv (vfs synth)")],
+    estimates: Annotated[Path, typer.Option(help="estimates JSON Lines (vfs estimate)")],
+    frames: Annotated[str, typer.Option(help="comma-separated frame numbers")],
+    out: Annotated[Path, typer.Option(help="folder for the PNGs")],
+) -> None:
+    """PNGs with the estimated silhouette contour (white), the smoothed posture (yellow) and
+    the ground truth (green, when the footage has it) on every camera (paper Fig. 4)."""
+    from app.overlay import draw_overlays
+
+    b = _load_body(body)
+    try:
+        paths = draw_overlays(b, footage, estimates, [int(x) for x in frames.split(",") if x.strip()], out)
+    except (ValueError, FileNotFoundError, KeyError) as exc:
+        raise _fail(str(exc)) from None
+    for p in paths:
+        typer.echo(str(p))
 
 
 @app.command("preview")

@@ -66,13 +66,16 @@ class EstimatorConfig(_Frozen):
     """Everything the pipeline needs besides body, dictionary and cameras."""
 
     posture_every: int = Field(4, ge=1, description="estimate posture on every n-th frame (paper: 4)")
-    initial_posture: Literal["standing", "first"] = "standing"
+    initial_posture: Literal["first", "search"] = Field(
+        "first",
+        description="first: start from the recording's first posture (the show's standing start, paper 4.3); "
+        "search: score every prototype once at the start",
+    )
     renderer: Literal["raster", "pyrender"] = "raster"
     silhouette: SilhouetteConfig = SilhouetteConfig()
     tracking: TrackingConfig = TrackingConfig()
     search: SearchConfig = SearchConfig()
     smoothing: SmoothingConfig = SmoothingConfig()
-    failure_error_m: float = Field(0.15, gt=0, description="evaluation: a frame fails above this joint error")
 
 
 class ConfigError(ValueError):

@@ -179,18 +179,24 @@ class Pipeline:
     def _initial_posture(self) -> int:
         return int(self.dictionary.sequence_labels[0])
 
-    def prepare_search(self, g: np.ndarray, area: Area, masks: dict[str, np.ndarray]) -> FrameSearch:
+    def prepare_search(
+        self, g: np.ndarray, area: Area, masks: dict[str, np.ndarray], everything: bool = False
+    ) -> FrameSearch:
         """Candidates for this frame and the function that scores them (renders their
-        silhouettes at G in the area's cameras and matches them with shifts)."""
+        silhouettes at G in the area's cameras and matches them with shifts). With
+        `everything`, every prototype is a candidate (initial search)."""
         cfg = self.config.search
         s = cfg.matching_scale
         cams = [self.cameras.camera(n) for n in area.cameras]
         depth = [float(np.linalg.norm(g - c.center_world)) for c in cams]
         ortho = orthographic_joints(self.dictionary.joints_body[:, self._posture_joint_idx], cams, depth, s)
         prev = self.posture if self.posture is not None else self._initial_posture()
-        cands, pd2 = select_candidates(
-            self.dictionary.vectors, ortho, prev, math.radians(cfg.d1_max_deg), cfg.n_candidates
-        )
+        if everything:
+            cands = np.arange(self.dictionary.num_prototypes)
+            pd2 = np.zeros((0, 0))
+        else:
+            d1_max = math.radians(cfg.d1_max_deg)
+            cands, pd2 = select_candidates(self.dictionary.vectors, ortho, prev, d1_max, cfg.n_candidates)
         offset = np.zeros((len(cands), 1, 3), np.float32)
         offset[:, 0, 0] = g[0]
         offset[:, 0, 1] = self.dictionary.root_height[cands]
@@ -232,8 +238,9 @@ class Pipeline:
         """Best prototype at G, its total and per-camera scores, and the best shift (dx, dy)
         in camera pixels per camera."""
         cfg = self.config.search
-        fsr = self.prepare_search(g, area, masks)
-        if cfg.exhaustive:
+        initial = self.posture is None and self.config.initial_posture == "search"
+        fsr = self.prepare_search(g, area, masks, everything=initial)
+        if cfg.exhaustive or initial:
             result: SearchResult = exhaustive_search(len(fsr.candidates), fsr.score)
         else:
             result = two_level_search(len(fsr.candidates), fsr.pairwise_d2, fsr.score, cfg.tree_step, cfg.tree_top)

@@ -11,7 +11,6 @@ def _scene(
     shift: np.ndarray, texture: np.ndarray, bg: np.ndarray, top_left: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Background with the textured patch translated by a sub-pixel shift."""
-    h, w = texture.shape
     M = np.float32([[1, 0, top_left[0] + shift[0]], [0, 1, top_left[1] + shift[1]]])
     H, W = bg.shape
     patch = cv2.warpAffine(texture, M, (W, H), flags=cv2.INTER_CUBIC)

@@ -1,0 +1,42 @@
+# Estimator parameters: the paper's values, as the defaults in estimator/config.py.
+# vfs estimate --config configs/estimator.yaml; every field is documented there.
+posture_every: 4
+initial_posture: first
+renderer: raster
+silhouette:
+  threshold: 12.0
+  shadow_ratio_min: 0.4
+  shadow_ratio_max: 0.9
+  shadow_texture_min: 2.0
+  shadow_correlation_min: 0.3
+  open_px: 2
+  close_px: 5
+  adapt_rate: 0.01
+  background_frames: 30
+tracking:
+  max_corners: 120
+  min_corners: 25
+  quality: 0.01
+  min_distance_px: 4.0
+  window_px: 15
+  pyramid_levels: 2
+  ransac_px: 1.5
+  lost_after: 5
+  min_silhouette_px: 1500
+  offset_gain: 0.5
+search:
+  d1_max_deg: 60.0
+  n_candidates: 60
+  tree_step: 3
+  tree_top: 3
+  shift_px: 4
+  matching_scale: 0.5
+  exhaustive: false
+smoothing:
+  start_d1_deg: 25.0
+  window_s: 1.0
+  gain: 2.0
+  max_rate: 2.5
+  lost_d1_deg: 35.0
+  lost_s: 0.5
+
