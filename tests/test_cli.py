@@ -1,0 +1,63 @@
+"""Command-line errors: non-zero exit and a message that says what was wrong."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from typer.testing import CliRunner
+
+from app.cli import app
+from estimator.config import ConfigError, load_config
+
+runner = CliRunner()
+
+
+def test_estimate_with_a_missing_body(tmp_path: Path) -> None:
+    r = runner.invoke(
+        app,
+        [
+            "estimate",
+            "--body",
+            str(tmp_path / "nope.npz"),
+            "--dictionary",
+            "d.npz",
+            "--cameras",
+            "c.json",
+            "--videos",
+            "cam0.mkv",
+            "--out",
+            str(tmp_path / "e.jsonl"),
+        ],
+    )
+    assert r.exit_code == 2
+    assert "vfs body build" in r.output
+
+
+def test_evaluate_rejects_other_files(tmp_path: Path) -> None:
+    gt = tmp_path / "gt.jsonl"
+    gt.write_text(json.dumps({"frame": 0, "joints": {"Hips": [0, 0, 0]}}) + "\n")
+    est = tmp_path / "e.jsonl"
+    est.write_text("{not json\n")
+    r = runner.invoke(app, ["evaluate", "--estimates", str(est), "--ground-truth", str(gt)])
+    assert r.exit_code == 2
+    assert "not valid JSON" in r.output
+
+
+def test_dictionary_build_without_files(tmp_path: Path) -> None:
+    r = runner.invoke(app, ["dictionary", "build", "--bvh", str(tmp_path / "none"), "--out", str(tmp_path / "d.npz")])
+    assert r.exit_code == 2
+    assert "no such file or folder" in r.output
+
+
+def test_config_errors_name_the_field(tmp_path: Path) -> None:
+    p = tmp_path / "c.yaml"
+    p.write_text("search: {n_candidates: 0, shift_px: -1}\nrenderer: opengl\n")
+    try:
+        load_config(p)
+    except ConfigError as exc:
+        msg = str(exc)
+    else:
+        raise AssertionError("invalid config accepted")
+    assert "search.n_candidates" in msg and "search.shift_px" in msg and "renderer" in msg
+    assert load_config(None, posture_every=1).posture_every == 1
