@@ -127,7 +127,9 @@ def _render_one(args: tuple[dict, str, str]) -> str:
     sc = Scenario.model_validate(scenario_json)
     out = Path(out_dir)
     stamp = out / "synth.json"
-    key = hashlib.sha256(json.dumps(scenario_json, sort_keys=True).encode()).hexdigest()
+    from estimator.synth.render import RENDER_VERSION
+
+    key = hashlib.sha256(json.dumps([scenario_json, RENDER_VERSION], sort_keys=True).encode()).hexdigest()
     if stamp.is_file() and json.loads(stamp.read_text()).get("scenario_key") == key:
         return out_dir
     body, _ = cached_body(Path(cache_dir), sc.body.phenotype(), sc.body.match_faces)

@@ -23,7 +23,7 @@ import yaml
 
 from app.groundtruth import pose_records, write_jsonl
 from estimator.body import Body
-from estimator.synth.render import SyntheticStage
+from estimator.synth.render import RENDER_VERSION, SyntheticStage
 from estimator.synth.scenario import Scenario, motion_for
 from estimator.synth.stage import build_rig
 
@@ -118,6 +118,7 @@ def render_scenario(
         "body": {"phenotype": body.phenotype.__dict__, "hb": body.hb},
         "foreground_fraction": dict(zip(cameras.names, fg_fraction.round(5).tolist(), strict=True)),
         "render_seconds": round(elapsed, 2),
+        "render_version": RENDER_VERSION,
     }
     (out_dir / "synth.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary

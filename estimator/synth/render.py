@@ -22,6 +22,9 @@ from estimator.synth.stage import StageSpec, floor_texture, room_boxes
 
 log = logging.getLogger(__name__)
 
+#: Bumped whenever the look of rendered footage changes, so that cached footage is redone.
+RENDER_VERSION = 2
+
 
 @dataclass(frozen=True)
 class Realism:
@@ -79,7 +82,7 @@ def clothing_colors(body: Body, textured: bool = True) -> np.ndarray:
         names.index(n) for n in names if n in ("Head", "Neck1") or "Hand" in n or "Thumb" in n or "Finger" in n
     ]
     skin_w = w[:, skin_joints].sum(axis=1)
-    suit = np.array([0.22, 0.26, 0.42])  # dark against the light runway floor, as on a stage
+    suit = np.array([0.05, 0.055, 0.09])  # a dark suit: it stands out on the light runway and the grey room
     if textured:
         cell = np.floor(body.full.vertices / 0.06)
         h = np.abs(np.sin(cell @ np.array([12.9898, 78.233, 37.719])) * 43758.5453) % 1.0
@@ -143,7 +146,7 @@ class SyntheticStage:
     def _lights(self, scene) -> None:
         pr = self._pyrender
         if self.realism.shading:
-            scene.add(pr.DirectionalLight(color=np.ones(3), intensity=3.0), pose=self._light_pose())
+            scene.add(pr.DirectionalLight(color=np.ones(3), intensity=2.5), pose=self._light_pose())
 
     def _camera(self, cam: Camera):
         K = cam.K
@@ -151,8 +154,8 @@ class SyntheticStage:
 
     def _render_background(self, cam: Camera) -> np.ndarray:
         pr, tm = self._pyrender, self._trimesh
-        amb = 0.45 if self.realism.shading else 1.0
-        scene = pr.Scene(bg_color=[0.15, 0.15, 0.17, 1.0], ambient_light=[amb] * 3)
+        amb = 0.6 if self.realism.shading else 1.0
+        scene = pr.Scene(bg_color=[0.7, 0.7, 0.72, 1.0], ambient_light=[amb] * 3)
         rng = np.random.default_rng(self.seed + 1000)
         if self.realism.clutter:
             tex, (x0, x1, z0, z1) = floor_texture(self.stage, rng)

@@ -85,12 +85,12 @@ def room_boxes(spec: StageSpec, rng: np.random.Generator) -> list[tuple[np.ndarr
             ext = rng.uniform([0.3, 0.3, 0.3], [1.2, 2.2, 1.2])
             cz = rng.uniform(-3.0, spec.length_m + 3.0)
             cx = xs + np.sign(xs - spec.width_m / 2) * rng.uniform(0.0, 1.5)
-            boxes.append((ext, np.array([cx, ext[1] / 2, cz]), rng.uniform(0.05, 0.55, 3)))
+            boxes.append((ext, np.array([cx, ext[1] / 2, cz]), rng.uniform(0.3, 0.9, 3)))
     for zs in (-4.0, spec.length_m + 4.0):
         for _ in range(6):
             ext = rng.uniform([0.4, 0.4, 0.3], [1.5, 2.5, 1.0])
             cx = rng.uniform(-spec.side_offset_m - 3, spec.width_m + spec.side_offset_m + 3)
-            boxes.append((ext, np.array([cx, ext[1] / 2, zs]), rng.uniform(0.05, 0.55, 3)))
+            boxes.append((ext, np.array([cx, ext[1] / 2, zs]), rng.uniform(0.3, 0.9, 3)))
     return boxes
 
 
@@ -106,8 +106,8 @@ def floor_texture(
     zs = np.linspace(z0, z1, H)
     X, Z = np.meshgrid(xs, zs)
     plank = np.floor(X / 0.25)
-    # A dark house floor around a light runway, as on a fashion stage.
-    tone = 0.2 + 0.08 * np.sin(plank * 12.9898) ** 2 + 0.03 * np.sin(Z * 9.0 + plank)
+    # A mid-grey plank floor around a light runway.
+    tone = 0.6 + 0.1 * np.sin(plank * 12.9898) ** 2 + 0.03 * np.sin(Z * 9.0 + plank)
     runway = (X >= 0) & (spec.width_m >= X) & (Z >= 0) & (spec.length_m >= Z)
     # The runway: a light floor with a visible grain (what lets shadows be told from objects).
     grain = np.asarray(cv2.GaussianBlur(rng.normal(0, 1.0, tone.shape).astype(np.float32), (0, 0), 1.2))
