@@ -49,6 +49,13 @@ class SearchConfig(_Frozen):
     tree_step: int = Field(3, ge=1, description="t: every t-th candidate forms the first level")
     tree_top: int = Field(3, ge=1, description="k: first-level postures whose subtrees are searched")
     shift_px: int = Field(4, ge=0, description="shifts D = [-s, s]^2 at the matching resolution")
+    successor_s: float = Field(
+        0.3,
+        ge=0,
+        description="beyond the paper: also try the postures that followed the last one in the recordings "
+        "within this many seconds (0: off)",
+    )
+    max_successors: int = Field(30, ge=0, description="at most this many such postures (the most frequent)")
     matching_scale: float = Field(0.5, gt=0, le=1, description="matching resolution / camera resolution")
     exhaustive: bool = Field(False, description="score every candidate (for tests and studies)")
 

@@ -36,9 +36,11 @@ from estimator.render import make_renderer
 from estimator.render.projection import project_scaled
 from estimator.search import (
     SearchResult,
+    d2,
     exhaustive_search,
     orthographic_joints,
     select_candidates,
+    successor_table,
     two_level_search,
 )
 from estimator.silhouette import BackgroundModel
@@ -113,6 +115,14 @@ class Pipeline:
         self.backgrounds = {n: BackgroundModel(backgrounds[n], config.silhouette) for n in cameras.names}
         self.trackers = {n: TargetTracker(config.tracking) for n in cameras.names}
         self._posture_joint_idx = idx
+        horizon = round(config.search.successor_s / dictionary.frame_time)
+        self._successors = successor_table(
+            dictionary.sequence_labels,
+            dictionary.sequence_file,
+            horizon,
+            config.search.max_successors,
+            dictionary.num_prototypes,
+        )
         self.reset()
 
     def reset(self) -> None:
@@ -197,6 +207,12 @@ class Pipeline:
         else:
             d1_max = math.radians(cfg.d1_max_deg)
             cands, pd2 = select_candidates(self.dictionary.vectors, ortho, prev, d1_max, cfg.n_candidates)
+            extra = np.setdiff1d(self._successors[prev], cands)
+            if extra.size:
+                # What followed the last posture in her recordings: fast changes (an arm
+                # coming down, a bow) that the d2-nearest n would reach only over many frames.
+                cands = np.concatenate([cands, extra])
+                pd2 = d2(ortho[:, cands], ortho[:, cands])
         offset = np.zeros((len(cands), 1, 3), np.float32)
         offset[:, 0, 0] = g[0]
         offset[:, 0, 1] = self.dictionary.root_height[cands]

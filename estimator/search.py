@@ -77,6 +77,27 @@ def select_candidates(
     return chosen, d2(ortho[:, chosen], ortho[:, chosen])
 
 
+def successor_table(
+    labels: np.ndarray, files: np.ndarray, horizon: int, limit: int, num_prototypes: int
+) -> list[np.ndarray]:
+    """For each prototype, the prototypes that followed it in the recorded sequence within
+    `horizon` frames (same recording only), the `limit` most frequent first.
+
+    Args:
+        labels: (F,) prototype of each recorded frame; files: (F,) recording of each frame.
+    """
+    from collections import Counter
+
+    counts: list[Counter[int]] = [Counter() for _ in range(num_prototypes)]
+    F = labels.size
+    for i in range(F):
+        p = int(labels[i])
+        j_end = min(F, i + horizon + 1)
+        nxt = labels[i + 1 : j_end][files[i + 1 : j_end] == files[i]]
+        counts[p].update(int(q) for q in set(nxt.tolist()) if q != p)
+    return [np.array([q for q, _ in c.most_common(limit)], dtype=np.int64) for c in counts]
+
+
 @dataclass(frozen=True)
 class SearchResult:
     """Outcome of one search: the winner's position in the candidate list, and every score
