@@ -116,7 +116,9 @@ def _load_body(path: Path) -> Body:
 
 @dict_app.command("build")
 def dictionary_build(
-    bvh: Annotated[list[Path], typer.Option("--bvh", help="BVH recordings (repeat, or give folders)")],
+    bvh: Annotated[
+        list[str], typer.Option("--bvh", help="BVH recordings (repeat, or give folders); FILE@START:END takes seconds")
+    ],
     out: Annotated[Path, typer.Option(help="dictionary file to write (.npz)")],
     body: Annotated[Path | None, typer.Option(help="body file; default: the cached default body")] = None,
     threshold_deg: Annotated[float, typer.Option(min=0.01, max=180, help="d1 clustering threshold")] = 7.0,
@@ -128,16 +130,25 @@ def dictionary_build(
     """Greedy clustering of recorded postures (paper section 2)."""
     from estimator.bvh import BvhError, read_bvh
     from estimator.dictionary import build_dictionary
-    from estimator.retarget import load_joint_map, retarget
+    from estimator.retarget import Motion, load_joint_map, retarget
     from estimator.skeleton import DEFAULT_POSTURE_JOINTS
 
     t0 = time.perf_counter()
     files: list[Path] = []
-    for p in bvh:
+    spans: dict[Path, tuple[float, float | None]] = {}
+    for arg in bvh:
+        spec, _, span = arg.partition("@")
+        p = Path(spec)
         if p.is_dir():
             files += sorted(p.rglob("*.bvh"))
         elif p.is_file():
             files.append(p)
+            if span:
+                try:
+                    start_txt, _, end_txt = span.partition(":")
+                    spans[p] = (float(start_txt or 0.0), float(end_txt) if end_txt else None)
+                except ValueError:
+                    raise _fail(f"--bvh {arg}: the part after @ must be START:END in seconds") from None
         else:
             raise _fail(f"--bvh {p}: no such file or folder")
     if not files:
@@ -162,6 +173,12 @@ def dictionary_build(
             m = retarget(read_bvh(f), b.skeleton, jm).resample(fps)
         except (BvhError, ValueError) as exc:
             raise _fail(f"{f}: {exc}") from None
+        if f in spans:
+            a_s, b_s = spans[f]
+            lo, hi = round(a_s * fps), m.num_frames if b_s is None else round(b_s * fps)
+            if hi <= lo or lo >= m.num_frames:
+                raise _fail(f"--bvh {f}@{a_s}:{b_s}: selects no frames of a {m.num_frames / fps:.2f} s recording")
+            m = Motion(m.local_rotations[lo:hi], m.root_positions[lo:hi], m.frame_time, f"{f}@{a_s}:{b_s}")
         motions.append(m)
         n_input += m.num_frames
     bar = tqdm(total=n_input, desc="cluster", unit="pose", disable=as_json)
