@@ -44,7 +44,7 @@ def read_frames(path: Path, limit: int | None = None) -> list[np.ndarray]:
     return out
 
 
-def frame_sets(videos: dict[str, Path], fps: float, start: int = 0, count: int | None = None) -> Iterator[FrameSet]:
+def frame_sets(videos: dict[str, Path], fps: float) -> Iterator[FrameSet]:
     """Frame sets of synchronised videos (one per camera), stopping at the shortest."""
     caps = {n: cv2.VideoCapture(str(p)) for n, p in videos.items()}
     for n, c in caps.items():
@@ -52,15 +52,14 @@ def frame_sets(videos: dict[str, Path], fps: float, start: int = 0, count: int |
             raise ValueError(f"cannot open video {videos[n]} for camera {n}")
     try:
         f = 0
-        while count is None or f < start + count:
+        while True:
             imgs = {}
             for n, c in caps.items():
                 ok, img = c.read()
                 if not ok:
                     return
                 imgs[n] = _grey(img)
-            if f >= start:
-                yield FrameSet(f, f / fps, imgs)
+            yield FrameSet(f, f / fps, imgs)
             f += 1
     finally:
         for c in caps.values():

@@ -43,6 +43,11 @@ def write_jsonl(records: Iterable[dict[str, Any]], out: IO[str]) -> int:
     return n
 
 
+def records_by_frame(path: str | Path) -> dict[int, dict[str, Any]]:
+    """JSON Lines records (estimates or ground truth) keyed by their frame number."""
+    return {r["frame"]: r for r in read_jsonl(path)}
+
+
 def read_jsonl(path: str | Path) -> list[dict[str, Any]]:
     rows = []
     with open(path) as f:

@@ -7,10 +7,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from app.groundtruth import read_jsonl
-from app.synth import VIDEO_EXT, read_grey_video
+from app.groundtruth import records_by_frame
+from app.synth import load_footage
 from estimator.body import Body, skin
-from estimator.camera import Camera, CameraSet
+from estimator.camera import Camera
 from estimator.render.raster import RasterRenderer
 from estimator.skeleton import matrix_from_quat_wxyz
 
@@ -33,11 +33,10 @@ def draw_overlays(
 ) -> list[Path]:
     """PNG per frame, cameras side by side: the estimate's contour in white, the ground
     truth's (when the footage has one) in green, the smoothed posture's in yellow."""
-    cameras = CameraSet.load(footage / "cameras.json")
-    est = {r["frame"]: r for r in read_jsonl(estimates)}
+    cameras, videos = load_footage(footage)
+    est = records_by_frame(estimates)
     gt_path = footage / "ground_truth.jsonl"
-    gt = {r["frame"]: r for r in read_jsonl(gt_path)} if with_truth and gt_path.is_file() else {}
-    videos = {c.name: read_grey_video(footage / f"{c.name}{VIDEO_EXT}") for c in cameras.cameras}
+    gt = records_by_frame(gt_path) if with_truth and gt_path.is_file() else {}
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
     for f in frames:

@@ -7,17 +7,15 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from app.groundtruth import read_jsonl
-from app.synth import VIDEO_EXT, read_grey_video
-from estimator.camera import CameraSet
+from app.groundtruth import records_by_frame
+from app.synth import VIDEO_EXT, load_footage
 
 
 def draw_poses(footage_dir: Path, frames: list[int], out_dir: Path, records_path: Path | None = None) -> list[Path]:
     """One PNG per frame: all cameras side by side, joints (dots) and bones (lines) of
     the records (default: the folder's ground_truth.jsonl) projected into each view."""
-    cameras = CameraSet.load(footage_dir / "cameras.json")
-    rows = {r["frame"]: r for r in read_jsonl(records_path or footage_dir / "ground_truth.jsonl")}
-    videos = {c.name: read_grey_video(footage_dir / f"{c.name}{VIDEO_EXT}") for c in cameras.cameras}
+    cameras, videos = load_footage(footage_dir)
+    rows = records_by_frame(records_path or footage_dir / "ground_truth.jsonl")
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
     for f in frames:

@@ -23,6 +23,7 @@ import yaml
 
 from app.groundtruth import pose_records, write_jsonl
 from estimator.body import Body
+from estimator.camera import CameraSet
 from estimator.synth.render import RENDER_VERSION, SyntheticStage
 from estimator.synth.scenario import Scenario, motion_for
 from estimator.synth.stage import build_rig
@@ -54,6 +55,12 @@ def read_grey_video(path: str | Path) -> list[np.ndarray]:
         frames.append(img[..., 0].copy() if img.ndim == 3 else img)
     cap.release()
     return frames
+
+
+def load_footage(folder: Path) -> tuple[CameraSet, dict[str, list[np.ndarray]]]:
+    """The camera set and every camera's frames of a folder written by `vfs synth`."""
+    cameras = CameraSet.load(folder / "cameras.json")
+    return cameras, {c.name: read_grey_video(folder / f"{c.name}{VIDEO_EXT}") for c in cameras.cameras}
 
 
 def render_scenario(

@@ -128,7 +128,7 @@ class TargetTracker:
 
         if len(p1) < cfg.min_corners:
             # Re-seed from the foreground around where the target is.
-            region = self._region(foreground, p1, motion)
+            region = self._region(foreground, p1)
             if region is not None:
                 merged = self._seed(grey, region, p1.reshape(-1, 1, 2) if len(p1) else None)
                 p1 = merged.reshape(-1, 2) if merged is not None else p1
@@ -153,7 +153,7 @@ class TargetTracker:
             points_px=p1.astype(np.float32),
         )
 
-    def _region(self, foreground: np.ndarray, pts: np.ndarray, motion: np.ndarray) -> np.ndarray | None:
+    def _region(self, foreground: np.ndarray, pts: np.ndarray) -> np.ndarray | None:
         """Foreground component under the remaining points (or the largest one)."""
         n, labels = cv2.connectedComponents(foreground.astype(np.uint8), connectivity=8)
         if n <= 1:
