@@ -1,5 +1,14 @@
-"""`vfs evaluate-suite`: render the benchmark suite (cached), build each subject's dictionary
-from other performances (cached), estimate every sequence and print Table 1."""
+"""`vfs evaluate-suite`: render the benchmark suite (cached), build the dictionaries from other
+performances (cached), estimate every sequence and print Table 1.
+
+Two kinds of performance (configs/suite.yaml):
+* recorded (used when the shared motion-capture folder exists): chains of time ranges of
+  real BVH recordings; the dictionary of each tested sequence is every shared recording with
+  that sequence's frames cut out;
+* procedural (otherwise, or with --procedural): the built-in choreography; a subject's
+  dictionary comes from other procedural performances of every scenario (other gaits, pose
+  amplitudes, jitter and seeds).
+"""
 
 from __future__ import annotations
 
@@ -18,8 +27,11 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from estimator.fileformat import describe_validation_error
+from estimator.retarget import Motion
 from estimator.synth.scenario import (
     BodyConfig,
+    BvhMotionConfig,
+    BvhSegment,
     GaitConfig,
     MotionConfig,
     ProceduralConfig,
@@ -47,6 +59,22 @@ class SuiteDictionaryConfig(BaseModel):
     pose_jitter_deg: float = Field(3.0, ge=0)
 
 
+class RecordedSequence(BaseModel):
+    """One tested sequence: segments of recordings (paths relative to `mocap_dir`)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    start: Annotated[list[float], Field(min_length=2, max_length=2)]
+    yaw_deg: float = 0.0
+    segments: Annotated[list[BvhSegment], Field(min_length=1)]
+
+
+class RecordedSuiteConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    mocap_dir: str
+    blend_s: float = Field(0.5, ge=0, le=5)
+    scenarios: dict[str, Annotated[list[RecordedSequence], Field(min_length=1)]]
+
+
 class SuiteConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
     name: str
@@ -57,13 +85,24 @@ class SuiteConfig(BaseModel):
     subjects: dict[str, BodyConfig]
     scenarios: dict[str, ChoreoConfig]
     dictionary: SuiteDictionaryConfig = SuiteDictionaryConfig()
+    recorded: RecordedSuiteConfig | None = None
+
+    def recorded_available(self) -> bool:
+        return self.recorded is not None and Path(self.recorded.mocap_dir).is_dir()
 
 
 def load_suite(path: Path) -> SuiteConfig:
+    """Parse a suite file; `recorded.mocap_dir` is made absolute (relative to the file)."""
+    if not path.is_file():
+        raise FileNotFoundError(f"suite file {path} does not exist")
     try:
-        return SuiteConfig.model_validate(yaml.safe_load(path.read_text()))
+        suite = SuiteConfig.model_validate(yaml.safe_load(path.read_text()))
     except ValidationError as exc:
         raise ValueError(describe_validation_error(str(path), "suite", exc)) from None
+    if suite.recorded is not None:
+        mocap = (path.parent / suite.recorded.mocap_dir).resolve()
+        suite = suite.model_copy(update={"recorded": suite.recorded.model_copy(update={"mocap_dir": str(mocap)})})
+    return suite
 
 
 def _gait(rng: np.random.Generator) -> GaitConfig:
@@ -116,6 +155,52 @@ def performance(
         stage=suite.stage,
         realism=suite.realism,
     )
+
+
+def recorded_performance(suite: SuiteConfig, subject: str, scenario: str, index: int) -> Scenario:
+    """Tested sequence `index` of a recorded scenario, with absolute BVH paths."""
+    rec = suite.recorded
+    assert rec is not None
+    seq = rec.scenarios[scenario][index]
+    segments = [seg.model_copy(update={"path": str(Path(rec.mocap_dir) / seg.path)}) for seg in seq.segments]
+    for seg in segments:
+        if not Path(seg.path).is_file():
+            raise FileNotFoundError(f"suite {suite.name!r}, {scenario} sequence {index}: no recording {seg.path}")
+    motion = BvhMotionConfig(segments=segments, start=seq.start, yaw_deg=seq.yaw_deg, blend_s=rec.blend_s)
+    return Scenario(
+        name=f"{subject}-{scenario}-seq{index}",
+        seed=_seed("render", subject, scenario, "rec", index) % 100_000,
+        duration_s=None,
+        background_s=0.5,
+        body=suite.subjects[subject],
+        motion=MotionConfig(bvh=motion),
+        stage=suite.stage,
+        realism=suite.realism,
+    )
+
+
+def tested_spans(scenario: Scenario) -> dict[Path, list[tuple[float, float | None]]]:
+    """Per recording, the time ranges (s) a recorded performance plays."""
+    spans: dict[Path, list[tuple[float, float | None]]] = {}
+    assert scenario.motion.bvh is not None
+    for seg in scenario.motion.bvh.segments:
+        spans.setdefault(Path(seg.path).resolve(), []).append((seg.start_s, seg.end_s))
+    return spans
+
+
+def untested_parts(motion: Motion, spans: list[tuple[float, float | None]], margin_s: float) -> list[Motion]:
+    """The runs of `motion`'s frames outside every span (widened by `margin_s`), as motions."""
+    t = np.arange(motion.num_frames) * motion.frame_time
+    keep = np.ones(motion.num_frames, dtype=bool)
+    for a, b in spans:
+        keep &= ~((t >= a - margin_s) & (t <= (np.inf if b is None else b) + margin_s))
+    parts = []
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], keep.astype(np.int8), [0]])))
+    for lo, hi in zip(edges[::2], edges[1::2], strict=True):
+        if hi - lo >= 2:
+            src = f"{motion.source}@{lo * motion.frame_time:.3f}:{hi * motion.frame_time:.3f}"
+            parts.append(Motion(motion.local_rotations[lo:hi], motion.root_positions[lo:hi], motion.frame_time, src))
+    return parts
 
 
 def _render_one(args: tuple[dict, str, str]) -> str:

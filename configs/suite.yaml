@@ -49,3 +49,67 @@ dictionary:
   threshold_deg: 7.0
   pose_gain: [0.85, 1.15]
   pose_jitter_deg: 3.0
+# The recorded-motion variant, used when the shared motion-capture folder exists (else the
+# procedural scenarios above are used; `vfs evaluate-suite --procedural` forces them). Every
+# sequence is a chain of time ranges of real recordings, each continuing where and in the
+# heading the previous one ended (cross-faded over blend_s); seq0 uses the "feminine"
+# recordings, seq1 the "normal" ones. The dictionary of each tested sequence is built from
+# every shared recording with that sequence's frames cut out: never the frames it is
+# tested on. Times in seconds of the source recording; turn_deg turns a segment relative to
+# the heading the previous one ended with.
+recorded:
+  mocap_dir: ../../shared/data/mocap  # relative to this file
+  blend_s: 0.5
+  scenarios:
+    M1:  # straight walk, bow, walk backwards, guiding gesture
+      - start: [1.5, 0.3]
+        segments:
+          - {path: bandai-namco-1/dataset-1_walk_feminine_001.bvh, start_s: 0.5, end_s: 2.3}
+          - {path: bandai-namco-1/dataset-1_bow_feminine_001.bvh, start_s: 1.0, end_s: 3.6}
+          - {path: bandai-namco-1/dataset-1_walk-back_feminine_001.bvh, start_s: 0.5, end_s: 2.0}
+          - {path: bandai-namco-1/dataset-1_guide_feminine_001.bvh, start_s: 0.3, end_s: 2.3}
+      - start: [1.5, 0.3]
+        segments:
+          - {path: bandai-namco-1/dataset-1_walk_normal_001.bvh, start_s: 0.3, end_s: 1.8}
+          - {path: bandai-namco-1/dataset-1_bow_normal_001.bvh, start_s: 1.0, end_s: 3.6}
+          - {path: bandai-namco-1/dataset-1_walk-back_normal_001.bvh, start_s: 0.0, end_s: 1.0}
+          - {path: bandai-namco-1/dataset-1_guide_normal_001.bvh, start_s: 0.0, end_s: 2.6}
+    M2:  # diagonal walk, guiding gesture, turn right and walk on, bow
+      - start: [0.8, 0.4]
+        yaw_deg: 35
+        segments:
+          - {path: bandai-namco-1/dataset-1_walk_feminine_001.bvh, start_s: 3.0, end_s: 4.5}
+          - {path: bandai-namco-1/dataset-1_guide_feminine_001.bvh, start_s: 4.6, end_s: 7.4}
+          - {path: bandai-namco-1/dataset-1_walk_feminine_001.bvh, start_s: 5.0, end_s: 6.3, turn_deg: -70}
+          - {path: bandai-namco-1/dataset-1_bow_feminine_001.bvh, start_s: 0.8, end_s: 3.4}
+      - start: [0.8, 0.4]
+        yaw_deg: 35
+        segments:
+          - {path: bandai-namco-1/dataset-1_walk_normal_001.bvh, start_s: 2.2, end_s: 3.4}
+          - {path: bandai-namco-1/dataset-1_guide_normal_001.bvh, start_s: 0.0, end_s: 2.6}
+          - {path: bandai-namco-1/dataset-1_walk_normal_001.bvh, start_s: 3.6, end_s: 4.8, turn_deg: -70}
+          - {path: bandai-namco-1/dataset-1_bow_normal_001.bvh, start_s: 0.8, end_s: 3.4}
+    M3:  # walk, sidestep route to the left, right hand raised and lowered, walk, bow
+      - start: [2.3, 0.4]
+        segments:
+          - {path: bandai-namco-1/dataset-1_walk-left_feminine_001.bvh, start_s: 0.5, end_s: 2.0, turn_deg: 0}
+          - {path: bandai-namco-1/dataset-1_bow_feminine_001.bvh, start_s: 3.6, end_s: 5.8}
+          - {path: bandai-namco-1/dataset-1_walk-right_feminine_001.bvh, start_s: 0.5, end_s: 2.0, turn_deg: 60}
+          - {path: bandai-namco-1/dataset-1_bow_feminine_001.bvh, start_s: 1.0, end_s: 3.2}
+      - start: [2.3, 0.4]
+        segments:
+          - {path: bandai-namco-1/dataset-1_walk-left_normal_001.bvh, start_s: 0.3, end_s: 1.6, turn_deg: 0}
+          - {path: bandai-namco-1/dataset-1_guide_normal_001.bvh, start_s: 0.0, end_s: 2.6}
+          - {path: bandai-namco-1/dataset-1_walk-right_normal_001.bvh, start_s: 0.3, end_s: 1.6, turn_deg: 60}
+          - {path: bandai-namco-1/dataset-1_bow_normal_001.bvh, start_s: 1.0, end_s: 3.2}
+    M4:  # another performer (CMU): start, walk with a turn, then a guiding gesture and a bow
+      - start: [1.2, 0.6]
+        segments:
+          - {path: cmu/131_01.bvh, start_s: 0.5, end_s: 3.8}
+          - {path: bandai-namco-1/dataset-1_guide_feminine_001.bvh, start_s: 0.3, end_s: 2.3}
+          - {path: bandai-namco-1/dataset-1_bow_normal_001.bvh, start_s: 1.0, end_s: 3.2}
+      - start: [1.5, 0.3]
+        segments:
+          - {path: cmu/131_02.bvh, start_s: 3.5, end_s: 6.5}
+          - {path: bandai-namco-1/dataset-1_bow_feminine_001.bvh, start_s: 1.0, end_s: 3.4}
+          - {path: bandai-namco-1/dataset-1_guide_normal_001.bvh, start_s: 0.0, end_s: 2.2}

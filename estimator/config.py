@@ -58,6 +58,35 @@ class SearchConfig(_Frozen):
     max_successors: int = Field(30, ge=0, description="at most this many such postures (the most frequent)")
     matching_scale: float = Field(0.5, gt=0, le=1, description="matching resolution / camera resolution")
     exhaustive: bool = Field(False, description="score every candidate (for tests and studies)")
+    heading: Literal["free", "recorded"] = Field(
+        "free",
+        description="beyond the paper: free = postures are matched at whatever heading she has (each candidate "
+        "turned to face where she faced); recorded = only at the headings of the recordings (the paper)",
+    )
+    heading_step_deg: float = Field(
+        5.0, ge=0, le=45, description="free heading: the winner is also tried at +-1 and +-2 steps (0: off)"
+    )
+    initial_headings: int = Field(9, ge=1, le=361, description="free heading: headings tried at the start")
+    initial_heading_range_deg: float = Field(
+        60.0,
+        ge=0,
+        le=180,
+        description="free heading: they span the standing posture's recorded heading +- this (front and back "
+        "look alike in silhouettes, so the show's start heading is the prior, as in paper 4.3)",
+    )
+    global_every_s: float = Field(
+        0.2,
+        ge=0,
+        description="beyond the paper: this often, also search the whole dictionary coarsely (one representative "
+        "per cluster, then the best cluster), so that a lost track recovers (0: never)",
+    )
+    global_clusters: int = Field(32, ge=1, description="clusters of the whole-dictionary search")
+    global_margin: float = Field(
+        0.06,
+        ge=0,
+        description="the whole-dictionary winner replaces the local one only when its summed score is higher by "
+        "this much (silhouettes are ambiguous; the local search carries her continuity)",
+    )
 
 
 class SmoothingConfig(_Frozen):

@@ -27,15 +27,17 @@ import cv2
 import numpy as np
 
 from estimator.body import Body, skin
-from estimator.camera import Area, CameraSet
+from estimator.camera import Area, Camera, CameraSet
 from estimator.config import EstimatorConfig
 from estimator.dictionary import PostureDictionary
 from estimator.frames import Estimate, FrameSet
+from estimator.heading import root_heading, turn_root, wrap, yaw_matrices
 from estimator.position import AreaSelector, position_from_pixels
 from estimator.render import make_renderer
 from estimator.render.projection import project_scaled
 from estimator.search import (
     SearchResult,
+    coarse_clusters,
     d2,
     exhaustive_search,
     orthographic_joints,
@@ -63,17 +65,34 @@ def prototype_vertices(body: Body, dictionary: PostureDictionary, batch: int = 6
     return out
 
 
+#: (camera, region R (x, y, w, h) at the matching resolution, observed silhouette in R)
+View = tuple[Camera, tuple[int, int, int, int], np.ndarray]
+
+
 @dataclass(frozen=True)
 class FrameSearch:
-    """One frame's search problem: candidate prototype indices (sorted by d2), their
-    pairwise d2, and `score(positions) -> similarities`; per_camera collects, for every
-    scored position, camera -> (score, best shift in matching pixels)."""
+    """One frame's search problem: candidate prototype indices (sorted by d2), the yaw
+    (radians) each is turned by, their pairwise d2, and `score(positions) -> similarities`;
+    per_camera collects, for every scored position, camera -> (score, best shift in
+    matching pixels)."""
 
     candidates: np.ndarray
+    yaws: np.ndarray
     pairwise_d2: np.ndarray
     score: Callable[[np.ndarray], np.ndarray]
     per_camera: dict[int, dict[str, tuple[float, np.ndarray]]]
     scale: float
+
+
+@dataclass(frozen=True)
+class PostureFit:
+    """The winner of one frame's search."""
+
+    prototype: int
+    yaw: float  # radians about +Y applied to the prototype's root
+    score: float
+    camera_scores: dict[str, float]
+    shifts_px: dict[str, np.ndarray]  # camera pixels (dx, dy) of the best shift
 
 
 class Pipeline:
@@ -108,6 +127,8 @@ class Pipeline:
         self.renderer = make_renderer(config.renderer, body.match.faces)
         seq_R = matrix_from_quat_wxyz(dictionary.sequence_rotations)
         idx = body.skeleton.indices(dictionary.posture_joints)
+        self._heading_free = config.search.heading == "free"
+        self._proto_heading = root_heading(matrix_from_quat_wxyz(dictionary.rotations[:, 0]))
         self.playback = RetimedPlayback(
             dictionary.sequence_rotations, posture_vectors(seq_R, idx), dictionary.frame_time, config.smoothing
         )
@@ -123,6 +144,12 @@ class Pipeline:
             config.search.max_successors,
             dictionary.num_prototypes,
         )
+        # Whole-dictionary search: clusters of root-relative joints turned to face +Z.
+        joints = dictionary.joints_body[:, idx] - dictionary.joints_body[:, :1]
+        facing = np.einsum("pab,pjb->pja", yaw_matrices(-self._proto_heading), joints)
+        self._cluster_reps, self._cluster_labels = coarse_clusters(
+            facing.reshape(len(facing), -1), config.search.global_clusters
+        )
         self.reset()
 
     def reset(self) -> None:
@@ -135,7 +162,9 @@ class Pipeline:
         self.offsets = {n: np.zeros(2) for n in self.cameras.names}
         self.position: np.ndarray | None = None
         self.posture: int | None = None
+        self.yaw = 0.0  # radians the current prototype is turned by (heading-free matching)
         self._since_init = 0
+        self._last_global_t: float | None = None
         self._last_t: float | None = None
         self._last_score: tuple[float | None, dict[str, float]] = (None, {})
 
@@ -189,51 +218,52 @@ class Pipeline:
     def _initial_posture(self) -> int:
         return int(self.dictionary.sequence_labels[0])
 
-    def prepare_search(
-        self, g: np.ndarray, area: Area, masks: dict[str, np.ndarray], everything: bool = False
-    ) -> FrameSearch:
-        """Candidates for this frame and the function that scores them (renders their
-        silhouettes at G in the area's cameras and matches them with shifts). With
-        `everything`, every prototype is a candidate (initial search)."""
+    def _views(self, verts: np.ndarray, area: Area, masks: dict[str, np.ndarray]) -> list[View]:
+        """Per camera of the area that sees the body: (camera, region R at the matching
+        resolution, observed silhouette in R). R holds every posed candidate of the set
+        (`verts`, (B, V, 3) world metres) plus the shifts. rho_out depends on R, so scores
+        compare only within one set; winners of different sets are re-scored together (`_fit_among`)."""
         cfg = self.config.search
         s = cfg.matching_scale
-        cams = [self.cameras.camera(n) for n in area.cameras]
-        depth = [float(np.linalg.norm(g - c.center_world)) for c in cams]
-        ortho = orthographic_joints(self.dictionary.joints_body[:, self._posture_joint_idx], cams, depth, s)
-        prev = self.posture if self.posture is not None else self._initial_posture()
-        if everything:
-            cands = np.arange(self.dictionary.num_prototypes)
-            pd2 = np.zeros((0, 0))
-        else:
-            d1_max = math.radians(cfg.d1_max_deg)
-            cands, pd2 = select_candidates(self.dictionary.vectors, ortho, prev, d1_max, cfg.n_candidates)
-            extra = np.setdiff1d(self._successors[prev], cands)
-            if extra.size:
-                # What followed the last posture in her recordings: fast changes (an arm
-                # coming down, a bow) that the d2-nearest n would reach only over many frames.
-                cands = np.concatenate([cands, extra])
-                pd2 = d2(ortho[:, cands], ortho[:, cands])
-        offset = np.zeros((len(cands), 1, 3), np.float32)
-        offset[:, 0, 0] = g[0]
-        offset[:, 0, 1] = self.dictionary.root_height[cands]
-        offset[:, 0, 2] = g[2]
-        verts = self.proto_vertices[cands] + offset
-
         views = []
-        for cam in cams:
+        for n in area.cameras:
+            cam = self.cameras.camera(n)
             px = project_scaled(verts, cam, s)
             W, H = round(cam.size_wh[0] * s), round(cam.size_wh[1] * s)
             ok = np.isfinite(px).all(axis=-1)
-            lo = np.floor(np.nanmin(px[ok], axis=0)) - cfg.shift_px - 1
-            hi = np.ceil(np.nanmax(px[ok], axis=0)) + cfg.shift_px + 1
+            if not ok.any():
+                continue
+            lo = np.floor(px[ok].min(axis=0)) - cfg.shift_px - 1
+            hi = np.ceil(px[ok].max(axis=0)) + cfg.shift_px + 1
             x0, y0 = int(max(lo[0], 0)), int(max(lo[1], 0))
             x1, y1 = int(min(hi[0], W - 1)), int(min(hi[1], H - 1))
             if x1 <= x0 or y1 <= y0:
                 continue  # the body is outside this view
-            roi = (x0, y0, x1 - x0 + 1, y1 - y0 + 1)
             fg = masks[cam.name].astype(np.float32)
             small = cv2.resize(fg, (W, H), interpolation=cv2.INTER_AREA) > 0.5
-            views.append((cam, roi, small[y0 : y1 + 1, x0 : x1 + 1]))
+            views.append((cam, (x0, y0, x1 - x0 + 1, y1 - y0 + 1), small[y0 : y1 + 1, x0 : x1 + 1]))
+        return views
+
+    def _posed_vertices(self, g: np.ndarray, protos: np.ndarray, yaws: np.ndarray) -> np.ndarray:
+        """(B, V, 3) float32 metres, world: prototypes turned by `yaws` and placed at G."""
+        verts = self.proto_vertices[protos]
+        if np.any(yaws != 0.0):
+            verts = np.einsum("nab,nvb->nva", yaw_matrices(yaws).astype(np.float32), verts)
+        offset = np.zeros((len(protos), 1, 3), np.float32)
+        offset[:, 0, 0] = g[0]
+        offset[:, 0, 1] = self.dictionary.root_height[protos]
+        offset[:, 0, 2] = g[2]
+        return verts + offset
+
+    def _scorer(
+        self, g: np.ndarray, area: Area, masks: dict[str, np.ndarray], protos: np.ndarray, yaws: np.ndarray
+    ) -> tuple[Callable[[np.ndarray], np.ndarray], dict[int, dict[str, tuple[float, np.ndarray]]]]:
+        """`score(positions) -> summed similarities` over the set (protos, yaws) posed at G,
+        and the dict it fills with per-camera scores and best shifts."""
+        cfg = self.config.search
+        s = cfg.matching_scale
+        verts = self._posed_vertices(g, protos, yaws)
+        views = self._views(verts, area, masks)
         per_cam: dict[int, dict[str, tuple[float, np.ndarray]]] = {}
 
         def score(idx: np.ndarray) -> np.ndarray:
@@ -246,29 +276,137 @@ class Pipeline:
                     per_cam.setdefault(int(i), {})[cam.name] = (float(v), d)
             return total
 
-        return FrameSearch(cands, pd2, score, per_cam, s)
+        return score, per_cam
 
-    def _estimate_posture(
-        self, g: np.ndarray, area: Area, masks: dict[str, np.ndarray]
-    ) -> tuple[int, float, dict[str, float], dict[str, np.ndarray]]:
-        """Best prototype at G, its total and per-camera scores, and the best shift (dx, dy)
-        in camera pixels per camera."""
+    def prepare_search(
+        self, g: np.ndarray, area: Area, masks: dict[str, np.ndarray], everything: bool = False
+    ) -> FrameSearch:
+        """Candidates for this frame and the function that scores them (renders their
+        silhouettes at G in the area's cameras and matches them with shifts). With
+        `everything`, every prototype is a candidate at its recorded heading (initial
+        search)."""
         cfg = self.config.search
-        initial = self.posture is None and self.config.initial_posture == "search"
-        fsr = self.prepare_search(g, area, masks, everything=initial)
-        if cfg.exhaustive or initial:
-            result: SearchResult = exhaustive_search(len(fsr.candidates), fsr.score)
+        s = cfg.matching_scale
+        cams = [self.cameras.camera(n) for n in area.cameras]
+        depth = [float(np.linalg.norm(g - c.center_world)) for c in cams]
+        prev = self.posture if self.posture is not None else self._initial_posture()
+        P = self.dictionary.num_prototypes
+        # Near the last posture, every prototype is turned by the same yaw as the last
+        # one, so the headings they differ by in the recordings (a turn) are kept.
+        yaw_all = np.full(P, self.yaw if self._heading_free and not everything else 0.0)
+        ortho = orthographic_joints(self._turned_joints(np.arange(P), yaw_all), cams, depth, s)
+        if everything:
+            cands = np.arange(P)
+            pd2 = np.zeros((0, 0))
+            yaws = yaw_all
         else:
-            result = two_level_search(len(fsr.candidates), fsr.pairwise_d2, fsr.score, cfg.tree_step, cfg.tree_top)
-        return self._winner(fsr, result)
+            d1_max = math.radians(cfg.d1_max_deg)
+            cands, pd2 = select_candidates(self.dictionary.vectors, ortho, prev, d1_max, cfg.n_candidates)
+            yaws = yaw_all[cands]
+            extra = np.setdiff1d(self._successors[prev], cands)
+            if extra.size:
+                # What followed the last posture in her recordings: fast changes (an arm
+                # coming down, a bow) that the d2-nearest n would reach only over many
+                # frames.
+                cands = np.concatenate([cands, extra])
+                yaws = np.concatenate([yaws, np.full(extra.size, self.yaw)])
+                pd2 = d2(ortho[:, cands], ortho[:, cands])
+        score, per_cam = self._scorer(g, area, masks, cands, yaws)
+        return FrameSearch(cands, np.asarray(yaws, np.float64), pd2, score, per_cam, s)
+
+    def _turned_joints(self, protos: np.ndarray, yaws: np.ndarray) -> np.ndarray:
+        """(B, N_b, 3) metres: posture joints of `protos` in the body frame, turned by `yaws`."""
+        joints = self.dictionary.joints_body[protos][:, self._posture_joint_idx]
+        if not np.any(yaws != 0.0):
+            return joints
+        return np.einsum("pab,pjb->pja", yaw_matrices(yaws), joints)
+
+    def _search(self, fsr: FrameSearch, exhaustive: bool, stage: str = "local") -> SearchResult:
+        """The two-level tree (or every candidate) over `fsr`; `stage` names which search
+        this is ("local": near the last posture; "cluster": the whole-dictionary one)."""
+        cfg = self.config.search
+        if exhaustive:
+            return exhaustive_search(len(fsr.candidates), fsr.score)
+        return two_level_search(len(fsr.candidates), fsr.pairwise_d2, fsr.score, cfg.tree_step, cfg.tree_top)
+
+    def _estimate_posture(self, g: np.ndarray, area: Area, masks: dict[str, np.ndarray]) -> PostureFit:
+        """Best (prototype, yaw) at G with its total and per-camera scores and best shifts."""
+        cfg = self.config.search
+        first = self.posture is None
+        if first and self._heading_free and self.config.initial_posture == "first":
+            # She starts in the standing posture, facing roughly as recorded; a silhouette
+            # cannot tell front from back, so only headings around that one are tried.
+            p0 = self._initial_posture()
+            span = math.radians(cfg.initial_heading_range_deg)
+            yaws = np.linspace(-span, span, cfg.initial_headings) if cfg.initial_headings > 1 else np.zeros(1)
+            fit = self._fit_among(g, area, masks, np.full(yaws.size, p0), yaws)
+        else:
+            everything = first and self.config.initial_posture == "search"
+            fsr = self.prepare_search(g, area, masks, everything)
+            fit = self._winner(fsr, self._search(fsr, cfg.exhaustive or first))
+        if cfg.global_every_s > 0 and (
+            self._last_global_t is None or self._now - self._last_global_t >= cfg.global_every_s - 1e-9
+        ):
+            self._last_global_t = self._now
+            fit = self._global_search(g, area, masks, fit)
+        if self._heading_free and cfg.heading_step_deg > 0:
+            step = math.radians(cfg.heading_step_deg)
+            yaws = fit.yaw + step * np.array([0.0, -2.0, -1.0, 1.0, 2.0])
+            fit = self._fit_among(g, area, masks, np.full(yaws.size, fit.prototype), yaws)
+        return fit
+
+    def _global_search(self, g: np.ndarray, area: Area, masks: dict[str, np.ndarray], local: PostureFit) -> PostureFit:
+        """One representative per cluster of the whole dictionary, turned to the local
+        winner's heading; if one beats the local winner (scored together), the two-level
+        search over its cluster's members nearest to it. Returns the better fit."""
+        cfg = self.config.search
+        heading = self._proto_heading[local.prototype] + local.yaw
+
+        def yaw_of(p: np.ndarray) -> np.ndarray:
+            return wrap(heading - self._proto_heading[p]) if self._heading_free else np.zeros(p.size)
+
+        reps = self._cluster_reps
+        rep_fit = self._fit_among(g, area, masks, np.append(reps, local.prototype), np.append(yaw_of(reps), local.yaw))
+        if rep_fit.prototype == local.prototype and rep_fit.yaw == local.yaw:
+            return local
+        members = np.flatnonzero(self._cluster_labels == self._cluster_labels[rep_fit.prototype])
+        cams = [self.cameras.camera(n) for n in area.cameras]
+        depth = [float(np.linalg.norm(g - c.center_world)) for c in cams]
+        yaws = yaw_of(members)
+        ortho = orthographic_joints(self._turned_joints(members, yaws), cams, depth, cfg.matching_scale)
+        at = int(np.flatnonzero(members == rep_fit.prototype)[0])
+        order = np.argsort(d2(ortho[:, [at]], ortho)[0], kind="stable")[: cfg.n_candidates]
+        cands = members[order]
+        score, per_cam = self._scorer(g, area, masks, cands, yaws[order])
+        fsr = FrameSearch(cands, yaws[order], d2(ortho[:, order], ortho[:, order]), score, per_cam, cfg.matching_scale)
+        found = self._winner(fsr, self._search(fsr, cfg.exhaustive, "cluster"))
+        # Found and local scored as one set, so that their scores compare.
+        protos, yaws2 = np.array([found.prototype, local.prototype]), np.array([found.yaw, local.yaw])
+        score2, per_cam2 = self._scorer(g, area, masks, protos, yaws2)
+        both = score2(np.arange(2))
+        pair = FrameSearch(protos, yaws2, np.zeros((0, 0)), score2, per_cam2, cfg.matching_scale)
+        pick = 0 if both[0] > both[1] + cfg.global_margin else 1
+        return self._winner(pair, SearchResult(pick, {0: float(both[0]), 1: float(both[1])}))
+
+    def _fit_among(
+        self, g: np.ndarray, area: Area, masks: dict[str, np.ndarray], protos: np.ndarray, yaws: np.ndarray
+    ) -> PostureFit:
+        """Score every (prototype, yaw) pair given, as one set, and return the best."""
+        score, per_cam = self._scorer(g, area, masks, protos, yaws)
+        fsr = FrameSearch(protos, yaws, np.zeros((0, 0)), score, per_cam, self.config.search.matching_scale)
+        return self._winner(fsr, exhaustive_search(len(protos), score))
 
     @staticmethod
-    def _winner(fsr: FrameSearch, result: SearchResult) -> tuple[int, float, dict[str, float], dict[str, np.ndarray]]:
+    def _winner(fsr: FrameSearch, result: SearchResult) -> PostureFit:
         best = result.best
         per = fsr.per_camera.get(best, {})
-        cam_scores = {n: v for n, (v, _) in per.items()}
-        shifts = {n: d.astype(np.float64) / fsr.scale for n, (_, d) in per.items()}
-        return int(fsr.candidates[best]), result.scores[best], cam_scores, shifts
+        return PostureFit(
+            prototype=int(fsr.candidates[best]),
+            yaw=float(fsr.yaws[best]),
+            score=result.scores[best],
+            camera_scores={n: v for n, (v, _) in per.items()},
+            shifts_px={n: d.astype(np.float64) / fsr.scale for n, (_, d) in per.items()},
+        )
 
     # ------------------------------------------------------------------ frame
     def update(self, fs: FrameSet) -> Estimate:
@@ -276,6 +414,7 @@ class Pipeline:
         t0 = time.perf_counter()
         dt = 0.0 if self._last_t is None else max(0.0, fs.t - self._last_t)
         self._last_t = fs.t
+        self._now = fs.t
         for n in self.cameras.names:
             if n not in fs.images:
                 raise ValueError(f"frame {fs.frame}: no image from camera {n}")
@@ -294,12 +433,13 @@ class Pipeline:
         new_vector = None
         if g is not None and area is not None:
             if self.posture is None or self._since_init % self.config.posture_every == 0:
-                m, total, cam_scores, shifts = self._estimate_posture(g, area, masks)
-                g = self._refine(g, area, states, shifts)
-                self.posture = m
-                self._last_score = (total, cam_scores)
+                fit = self._estimate_posture(g, area, masks)
+                g = self._refine(g, area, states, fit.shifts_px)
+                self.posture = fit.prototype
+                self.yaw = fit.yaw
+                self._last_score = (fit.score, fit.camera_scores)
                 estimated = True
-                new_vector = self.dictionary.vectors[m]
+                new_vector = self.dictionary.vectors[fit.prototype]
             self._since_init += 1
             self.position = g
         t4 = time.perf_counter()
@@ -312,11 +452,12 @@ class Pipeline:
         rotations = joints = smoothed_joints = None
         if self.posture is not None and self.position is not None:
             m = self.posture
-            rotations = self.dictionary.rotations[m]
+            rotations = turn_root(self.dictionary.rotations[m], self.yaw)
             root = np.array([self.position[0], self.dictionary.root_height[m], self.position[2]])
-            joints = self.dictionary.joints_body[m] + root
+            joints = self.dictionary.joints_body[m] @ yaw_matrices(self.yaw).T + root
             seq_root = self.dictionary.sequence_root[min(int(play.playhead), len(self.dictionary.sequence_root) - 1)]
             sroot = np.array([[self.position[0], seq_root[1], self.position[2]]])
+            smoothed_q = turn_root(smoothed_q, self.yaw)
             _, sj = forward_kinematics(self.body.skeleton, matrix_from_quat_wxyz(smoothed_q)[None], sroot)
             smoothed_joints = sj[0]
         timings["total"] = (time.perf_counter() - t0) * 1e3

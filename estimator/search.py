@@ -77,6 +77,35 @@ def select_candidates(
     return chosen, d2(ortho[:, chosen], ortho[:, chosen])
 
 
+def coarse_clusters(features: np.ndarray, k: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """k-means of the prototypes' heading-normalised joint positions (OpenCV), for the
+    periodic search of the whole dictionary.
+
+    Args:
+        features: (P, D) float, e.g. root-relative joints turned to face +Z, flattened.
+        k: clusters (at most P).
+
+    Returns:
+        representatives (k,) prototype indices (the member nearest each centre) and
+        labels (P,) cluster of each prototype.
+    """
+    import cv2
+
+    P = features.shape[0]
+    k = int(min(k, P))
+    data = np.ascontiguousarray(features, dtype=np.float32)
+    cv2.setRNGSeed(seed)
+    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-4)
+    _, labels, centres = cv2.kmeans(data, k, None, criteria, 3, cv2.KMEANS_PP_CENTERS)
+    labels = labels.ravel().astype(np.int64)
+    reps = []
+    for c in range(k):
+        members = np.flatnonzero(labels == c)
+        if members.size:
+            reps.append(members[np.argmin(((data[members] - centres[c]) ** 2).sum(axis=1))])
+    return np.array(reps, dtype=np.int64), labels
+
+
 def successor_table(
     labels: np.ndarray, files: np.ndarray, horizon: int, limit: int, num_prototypes: int
 ) -> list[np.ndarray]:

@@ -68,13 +68,11 @@ class RecordingPipeline(Pipeline):
 
     agree: list[bool]
 
-    def _estimate_posture(self, g, area, masks):  # type: ignore[no-untyped-def]
-        cfg = self.config.search
-        fsr = self.prepare_search(g, area, masks)
-        tree = two_level_search(len(fsr.candidates), fsr.pairwise_d2, fsr.score, cfg.tree_step, cfg.tree_top)
-        full = exhaustive_search(len(fsr.candidates), fsr.score)
-        self.agree.append(tree.best == full.best)
-        return self._winner(fsr, tree)
+    def _search(self, fsr, exhaustive, stage="local"):  # type: ignore[no-untyped-def]
+        tree = super()._search(fsr, exhaustive, stage)
+        if not exhaustive and stage == "local":
+            self.agree.append(tree.best == exhaustive_search(len(fsr.candidates), fsr.score).best)
+        return tree
 
 
 def _run(body, d, folder: Path, every: int) -> tuple[list, RecordingPipeline]:

@@ -78,19 +78,30 @@ class ProceduralConfig(_Frozen):
 
 
 class BvhSegment(_Frozen):
+    """A time range of one recording. `turn_deg` turns it about the vertical (counter-
+    clockwise seen from above) relative to the heading the previous segment ended with."""
+
     path: str
     start_s: float = Field(0.0, ge=0)
     end_s: float | None = Field(None, gt=0)
     joint_map: str | None = None
     unit: str | None = None
+    turn_deg: float = 0.0
 
 
 class BvhMotionConfig(_Frozen):
-    """Recorded motion: segments played one after the other, placed on the stage."""
+    """Recorded motion: segments played one after the other, placed on the stage.
+
+    The first segment starts at `start` (x, z metres) turned by `yaw_deg`; each later one
+    continues where and in the heading the previous one ended, cross-faded over `blend_s`
+    seconds (slerp of every joint, linear root), so the performance has no jump a person
+    could not make. `blend_s: 0` keeps hard cuts.
+    """
 
     segments: Annotated[list[BvhSegment], Field(min_length=1)]
     start: Annotated[list[float], Field(min_length=2, max_length=2)] = [1.5, 1.0]
     yaw_deg: float = 0.0
+    blend_s: float = Field(0.5, ge=0, le=5)
 
 
 class MotionConfig(_Frozen):
@@ -228,6 +239,41 @@ def place_motion(motion: Motion, start_xz: tuple[float, float], yaw_deg: float) 
     return Motion(rots, root, motion.frame_time, motion.source)
 
 
+def heading_deg(root_rotation: np.ndarray) -> float:
+    """Heading (degrees about +Y) of the rig's forward axis (+Z) under a root rotation."""
+    forward = root_rotation[:, 2]
+    return float(np.degrees(np.arctan2(forward[0], forward[2])))
+
+
+def append_blended(first: Motion, second: Motion, blend_frames: int, turn_deg: float = 0.0) -> Motion:
+    """`first` then `second`, the second turned to continue the first's final heading (plus
+    `turn_deg`) and overlapped with the first's last `blend_frames` frames, cross-faded with a
+    smoothstep weight. Both motions must have the same frame time."""
+    if abs(first.frame_time - second.frame_time) > 1e-9:
+        raise ValueError(f"frame times differ: {first.frame_time} s and {second.frame_time} s")
+    nb = int(min(max(blend_frames, 0), first.num_frames - 1, second.num_frames - 1))
+    anchor = first.num_frames - 1 - nb if nb > 0 else first.num_frames - 1
+    yaw = heading_deg(first.local_rotations[anchor, 0]) - heading_deg(second.local_rotations[0, 0]) + turn_deg
+    xz = (float(first.root_positions[anchor, 0]), float(first.root_positions[anchor, 2]))
+    placed = place_motion(second, xz, yaw)
+    # place_motion keeps the second's own hip height; only x and z are moved.
+    rots = [first.local_rotations[: first.num_frames - nb]]
+    roots = [first.root_positions[: first.num_frames - nb]]
+    if nb > 0:
+        w = (np.arange(nb) + 0.5) / nb
+        w = w * w * (3.0 - 2.0 * w)
+        a_rot = first.local_rotations[-nb:]
+        b_rot = placed.local_rotations[:nb]
+        # Per-frame slerp from a to b: a * exp(w * log(a^T b)).
+        rel = Rotation.from_matrix(np.einsum("fjba,fjbc->fjac", a_rot, b_rot).reshape(-1, 3, 3)).as_rotvec()
+        step = Rotation.from_rotvec(rel * np.repeat(w, a_rot.shape[1])[:, None]).as_matrix()
+        rots.append(np.einsum("fjab,fjbc->fjac", a_rot, step.reshape(a_rot.shape)))
+        roots.append((1 - w)[:, None] * first.root_positions[-nb:] + w[:, None] * placed.root_positions[:nb])
+    rots.append(placed.local_rotations[nb:])
+    roots.append(placed.root_positions[nb:])
+    return Motion(np.concatenate(rots), np.concatenate(roots), first.frame_time, f"{first.source};{second.source}")
+
+
 def motion_for(scenario: Scenario, skeleton: Skeleton, hb: float, base_dir: Path) -> Motion:
     """The scenario's performance as a rig motion at the stage's frame rate."""
     fps = scenario.stage.fps
@@ -250,18 +296,9 @@ def motion_for(scenario: Scenario, skeleton: Skeleton, hb: float, base_dir: Path
                     f"BVH segment {seg.path}: start_s..end_s selects no frames ({m.num_frames / fps:.2f} s long)"
                 )
             parts.append(Motion(m.local_rotations[a:b], m.root_positions[a:b], m.frame_time, str(path)))
-        start = (cfg.start[0], cfg.start[1])
-        placed: list[Motion] = []
-        for part in parts:
-            pm = place_motion(part, start, cfg.yaw_deg)
-            placed.append(pm)
-            start = (float(pm.root_positions[-1, 0]), float(pm.root_positions[-1, 2]))
-        motion = Motion(
-            np.concatenate([p.local_rotations for p in placed]),
-            np.concatenate([p.root_positions for p in placed]),
-            1.0 / fps,
-            ";".join(p.source for p in placed),
-        )
+        motion = place_motion(parts[0], (cfg.start[0], cfg.start[1]), cfg.yaw_deg + cfg.segments[0].turn_deg)
+        for part, seg in zip(parts[1:], cfg.segments[1:], strict=True):
+            motion = append_blended(motion, part, round(cfg.blend_s * fps), seg.turn_deg)
     if scenario.duration_s is not None:
         n = round(scenario.duration_s * fps)
         motion = Motion(motion.local_rotations[:n], motion.root_positions[:n], motion.frame_time, motion.source)
