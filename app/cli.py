@@ -388,8 +388,13 @@ def evaluate_suite(
     work: Annotated[Path | None, typer.Option(help="folder for footage and estimates (cached)")] = None,
     every: Annotated[list[int] | None, typer.Option(help="posture intervals to run (default: 4 and 1)")] = None,
     workers: Annotated[int, typer.Option(min=1, help="processes")] = 2,
+    procedural: Annotated[
+        bool, typer.Option(help="use the procedural performances even when the shared motion capture exists")
+    ] = False,
 ) -> None:
-    """Render (cached), estimate and tabulate the benchmark suite (paper Table 1)."""
+    """Render (cached), estimate and tabulate the benchmark suite (paper Table 1). With the
+    shared motion capture present, the performances are real recordings (configs/suite.yaml,
+    `recorded`); otherwise, or with --procedural, the built-in choreography."""
     from app.suite import load_suite, run_suite
 
     try:
@@ -397,9 +402,19 @@ def evaluate_suite(
     except (ValueError, FileNotFoundError) as exc:
         raise _fail(str(exc)) from None
     settings = get_settings()
-    run_suite(
-        cfg, work or settings.cache_dir / "suite" / cfg.name, settings.cache_dir, every or [4, 1], workers, typer.echo
-    )
+    kind = "recorded" if cfg.recorded_available() and not procedural else "procedural"
+    try:
+        run_suite(
+            cfg,
+            work or settings.cache_dir / "suite" / f"{cfg.name}-{kind}",
+            settings.cache_dir,
+            every or [4, 1],
+            workers,
+            typer.echo,
+            procedural,
+        )
+    except FileNotFoundError as exc:
+        raise _fail(str(exc)) from None
 
 
 @app.command("overlay")

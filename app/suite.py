@@ -28,6 +28,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from estimator.fileformat import describe_validation_error
 from estimator.retarget import Motion
+from estimator.skeleton import Skeleton
 from estimator.synth.scenario import (
     BodyConfig,
     BvhMotionConfig,
@@ -42,6 +43,9 @@ from estimator.synth.scenario import (
 )
 
 log = logging.getLogger(__name__)
+
+#: Bump when the way dictionaries are made changes, to rebuild cached ones.
+DICTIONARY_VERSION = 2
 
 
 class ChoreoConfig(BaseModel):
@@ -256,6 +260,53 @@ def _estimate_one(args: tuple[str, str, str, str, int]) -> dict[str, Any]:
     return {"footage": foot, "estimates": out_path, **res}
 
 
+def recorded_dictionary_motions(
+    suite: SuiteConfig, skeleton: Skeleton, test: Scenario, sources: dict[Path, Motion]
+) -> list[Motion]:
+    """A tested recorded sequence's dictionary recordings: every shared recording with the
+    sequence's frames cut out (plus a margin), and `variations` varied performances of the
+    cut-out parts (estimator/synth/variation.py), all at the dictionary rate.
+
+    Args:
+        sources: every shared recording retargeted to `skeleton` at the dictionary rate,
+            by resolved path.
+    """
+    from estimator.synth.variation import vary_motion
+
+    rec = suite.recorded
+    assert rec is not None
+    spans = tested_spans(test)
+    missing = [p for p in spans if p not in sources]
+    if missing:
+        raise FileNotFoundError(f"tested recordings outside {rec.mocap_dir}: {missing}")
+    margin = 1.0 / suite.dictionary.fps
+    motions: list[Motion] = []
+    for path, motion in sources.items():
+        motions += untested_parts(motion, spans.get(path, []), margin) if path in spans else [motion]
+    rng = np.random.default_rng(_seed(suite.name, test.name, "variations"))
+    lo, hi = suite.dictionary.pose_gain
+    for path, ranges in spans.items():
+        src = sources[path]
+        for a, b in ranges:
+            i0 = round(a * suite.dictionary.fps)
+            i1 = src.num_frames if b is None else min(src.num_frames, round(b * suite.dictionary.fps) + 1)
+            part = Motion(src.local_rotations[i0:i1], src.root_positions[i0:i1], src.frame_time, src.source)
+            for _ in range(suite.dictionary.variations):
+                motions.append(vary_motion(part, rng, (lo, hi), suite.dictionary.pose_jitter_deg))
+    return motions
+
+
+def _retargeted_sources(suite: SuiteConfig, skeleton: Skeleton) -> dict[Path, Motion]:
+    from estimator.bvh import read_bvh
+    from estimator.retarget import retarget
+
+    assert suite.recorded is not None
+    files = sorted(Path(suite.recorded.mocap_dir).rglob("*.bvh"))
+    if not files:
+        raise FileNotFoundError(f"no BVH files under {suite.recorded.mocap_dir}")
+    return {f.resolve(): retarget(read_bvh(f), skeleton).resample(suite.dictionary.fps) for f in files}
+
+
 def run_suite(
     suite: SuiteConfig,
     work: Path,
@@ -263,8 +314,10 @@ def run_suite(
     intervals: list[int],
     workers: int = 2,
     echo: Callable[[str], None] = print,
+    procedural: bool = False,
 ) -> dict[int, list[Any]]:
-    """Render, build dictionaries, estimate; returns per interval the table rows."""
+    """Render, build dictionaries, estimate; returns per interval the table rows. Recorded
+    performances when the suite has them and their folder exists (unless `procedural`)."""
     from app.assets import cached_body
     from app.evaluate import evaluate_files
     from estimator.dictionary import build_dictionary
@@ -272,13 +325,26 @@ def run_suite(
     from estimator.skeleton import DEFAULT_POSTURE_JOINTS
     from estimator.synth.scenario import motion_for
 
+    recorded = suite.recorded_available() and not procedural
+    if suite.recorded is not None and not recorded and not procedural:
+        echo(f"no shared motion capture at {suite.recorded.mocap_dir}: using the procedural performances")
+    echo(f"suite {suite.name}: {'recorded' if recorded else 'procedural'} performances")
     work.mkdir(parents=True, exist_ok=True)
-    tests = [
-        performance(suite, subj, sc, "seq", i, for_dictionary=False)
-        for subj in suite.subjects
-        for sc in suite.scenarios
-        for i in range(suite.sequences)
-    ]
+    if recorded:
+        assert suite.recorded is not None
+        tests = [
+            recorded_performance(suite, subj, sc, i)
+            for subj in suite.subjects
+            for sc, seqs in suite.recorded.scenarios.items()
+            for i in range(len(seqs))
+        ]
+    else:
+        tests = [
+            performance(suite, subj, sc, "seq", i, for_dictionary=False)
+            for subj in suite.subjects
+            for sc in suite.scenarios
+            for i in range(suite.sequences)
+        ]
     for bc in suite.subjects.values():
         cached_body(cache_dir, bc.phenotype(), bc.match_faces)  # build bodies once, before forking
     jobs = [(t.model_dump(), str(work / t.name), str(cache_dir)) for t in tests]
@@ -287,26 +353,39 @@ def run_suite(
         for i, done in enumerate(pool.map(_render_one, jobs), start=1):
             echo(f"  [{i}/{len(jobs)}] {Path(done).name}")
 
-    dict_paths: dict[str, Path] = {}
+    dict_paths: dict[str, Path] = {}  # test name -> dictionary
     body_paths: dict[str, Path] = {}
     for subj, bc in suite.subjects.items():
         body, body_paths[subj] = cached_body(cache_dir, bc.phenotype(), bc.match_faces)
-        path = work / f"dictionary_{subj}.npz"
-        key = hashlib.sha256(json.dumps([suite.model_dump(mode="json"), subj], sort_keys=True).encode()).hexdigest()
-        stamp = path.with_suffix(".key")
-        if not (path.is_file() and stamp.is_file() and stamp.read_text() == key):
-            motions = []
-            for sc in suite.scenarios:
-                for v in range(suite.dictionary.variations):
-                    perf = performance(suite, subj, sc, "dict", v, for_dictionary=True)
-                    motions.append(motion_for(perf, body.skeleton, body.hb, Path(".")).resample(suite.dictionary.fps))
-            d = build_dictionary(
-                body.skeleton, motions, DEFAULT_POSTURE_JOINTS, math.radians(suite.dictionary.threshold_deg)
-            )
-            d.save(path)
-            stamp.write_text(key)
-            echo(f"dictionary {subj}: {sum(m.num_frames for m in motions)} poses -> {d.num_prototypes} prototypes")
-        dict_paths[subj] = path
+        sources: dict[Path, Motion] | None = None
+        for t in [t for t in tests if t.name.split("-")[0] == subj] if recorded else [None]:
+            name = f"dictionary_{t.name}" if t is not None else f"dictionary_{subj}"
+            path = work / f"{name}.npz"
+            key_src = [suite.model_dump(mode="json"), subj, name, DICTIONARY_VERSION]
+            key = hashlib.sha256(json.dumps(key_src, sort_keys=True).encode()).hexdigest()
+            stamp = path.with_suffix(".key")
+            if not (path.is_file() and stamp.is_file() and stamp.read_text() == key):
+                if t is not None:
+                    if sources is None:
+                        sources = _retargeted_sources(suite, body.skeleton)
+                    motions = recorded_dictionary_motions(suite, body.skeleton, t, sources)
+                else:
+                    motions = []
+                    for sc in suite.scenarios:
+                        for v in range(suite.dictionary.variations):
+                            perf = performance(suite, subj, sc, "dict", v, for_dictionary=True)
+                            m = motion_for(perf, body.skeleton, body.hb, Path("."))
+                            motions.append(m.resample(suite.dictionary.fps))
+                d = build_dictionary(
+                    body.skeleton, motions, DEFAULT_POSTURE_JOINTS, math.radians(suite.dictionary.threshold_deg)
+                )
+                d.save(path)
+                stamp.write_text(key)
+                n_in = sum(m.num_frames for m in motions)
+                echo(f"{name}: {n_in} poses from {len(motions)} recordings -> {d.num_prototypes} prototypes")
+            for tt in tests:
+                if tt.name.split("-")[0] == subj and (t is None or tt.name == t.name):
+                    dict_paths[tt.name] = path
 
     tables: dict[int, list[Any]] = {}
     for every in intervals:
@@ -314,7 +393,7 @@ def run_suite(
         for t in tests:
             subj = t.name.split("-")[0]
             out = work / t.name / f"estimates_every{every}.jsonl"
-            est_jobs.append((str(work / t.name), str(body_paths[subj]), str(dict_paths[subj]), str(out), every))
+            est_jobs.append((str(work / t.name), str(body_paths[subj]), str(dict_paths[t.name]), str(out), every))
         echo(f"estimating {len(est_jobs)} sequences, posture every {every} frame(s) ...")
         fps = []
         with ProcessPoolExecutor(workers) as pool:

@@ -89,18 +89,18 @@ recorded:
           - {path: bandai-namco-1/dataset-1_guide_normal_001.bvh, start_s: 0.0, end_s: 2.6}
           - {path: bandai-namco-1/dataset-1_walk_normal_001.bvh, start_s: 3.6, end_s: 4.8, turn_deg: -70}
           - {path: bandai-namco-1/dataset-1_bow_normal_001.bvh, start_s: 0.8, end_s: 3.4}
-    M3:  # walk, sidestep route to the left, right hand raised and lowered, walk, bow
-      - start: [2.3, 0.4]
+    M3:  # walk across the stage, right hand raised and lowered (or a guide), turn and walk up, bow
+      - start: [0.5, 0.9]
         segments:
-          - {path: bandai-namco-1/dataset-1_walk-left_feminine_001.bvh, start_s: 0.5, end_s: 2.0, turn_deg: 0}
+          - {path: bandai-namco-1/dataset-1_walk-left_feminine_001.bvh, start_s: 0.5, end_s: 2.0}
           - {path: bandai-namco-1/dataset-1_bow_feminine_001.bvh, start_s: 3.6, end_s: 5.8}
-          - {path: bandai-namco-1/dataset-1_walk-right_feminine_001.bvh, start_s: 0.5, end_s: 2.0, turn_deg: 60}
+          - {path: bandai-namco-1/dataset-1_walk-right_feminine_001.bvh, start_s: 0.5, end_s: 2.0, turn_deg: -80}
           - {path: bandai-namco-1/dataset-1_bow_feminine_001.bvh, start_s: 1.0, end_s: 3.2}
-      - start: [2.3, 0.4]
+      - start: [0.5, 0.9]
         segments:
-          - {path: bandai-namco-1/dataset-1_walk-left_normal_001.bvh, start_s: 0.3, end_s: 1.6, turn_deg: 0}
+          - {path: bandai-namco-1/dataset-1_walk-left_normal_001.bvh, start_s: 0.3, end_s: 1.6}
           - {path: bandai-namco-1/dataset-1_guide_normal_001.bvh, start_s: 0.0, end_s: 2.6}
-          - {path: bandai-namco-1/dataset-1_walk-right_normal_001.bvh, start_s: 0.3, end_s: 1.6, turn_deg: 60}
+          - {path: bandai-namco-1/dataset-1_walk-right_normal_001.bvh, start_s: 0.3, end_s: 1.6, turn_deg: -80}
           - {path: bandai-namco-1/dataset-1_bow_normal_001.bvh, start_s: 1.0, end_s: 3.2}
     M4:  # another performer (CMU): start, walk with a turn, then a guiding gesture and a bow
       - start: [1.2, 0.6]

@@ -34,6 +34,8 @@ from estimator.frames import Estimate, FrameSet
 from estimator.heading import root_heading, turn_root, wrap, yaw_matrices
 from estimator.position import AreaSelector, position_from_pixels
 from estimator.render import make_renderer
+from estimator.render.fused import FusedScorer
+from estimator.render.fused import supports as fused_supports
 from estimator.render.projection import project_scaled
 from estimator.search import (
     SearchResult,
@@ -125,6 +127,13 @@ class Pipeline:
         self.config = config
         self.proto_vertices = prototype_vertices(body, dictionary)
         self.renderer = make_renderer(config.renderer, body.match.faces)
+        # The raster renderer's silhouettes are scored without leaving compiled code.
+        self._fused = FusedScorer(body.match.faces, self.proto_vertices) if config.renderer == "raster" else None
+        horizontal = np.linalg.norm(self.proto_vertices[..., [0, 2]], axis=-1)
+        self._proto_radius = horizontal.max(axis=1).astype(np.float64)  # (P,) metres about the root
+        self._proto_y_range = np.stack(
+            [self.proto_vertices[..., 1].min(axis=1), self.proto_vertices[..., 1].max(axis=1)], axis=1
+        ).astype(np.float64)
         seq_R = matrix_from_quat_wxyz(dictionary.sequence_rotations)
         idx = body.skeleton.indices(dictionary.posture_joints)
         self._heading_free = config.search.heading == "free"
@@ -165,6 +174,7 @@ class Pipeline:
         self.yaw = 0.0  # radians the current prototype is turned by (heading-free matching)
         self._since_init = 0
         self._last_global_t: float | None = None
+        self._small_masks: tuple[object, dict[str, np.ndarray]] = (None, {})
         self._last_t: float | None = None
         self._last_score: tuple[float | None, dict[str, float]] = (None, {})
 
@@ -218,17 +228,35 @@ class Pipeline:
     def _initial_posture(self) -> int:
         return int(self.dictionary.sequence_labels[0])
 
-    def _views(self, verts: np.ndarray, area: Area, masks: dict[str, np.ndarray]) -> list[View]:
+    def _matching_masks(self, masks: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The frame's foreground masks at the matching resolution (computed once per frame)."""
+        if self._small_masks[0] is not masks:
+            s = self.config.search.matching_scale
+            small = {}
+            for n, fg in masks.items():
+                W, H = self.cameras.camera(n).size_wh
+                size = (round(W * s), round(H * s))
+                small[n] = cv2.resize(fg.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0.5
+            self._small_masks = (masks, small)
+        return self._small_masks[1]
+
+    def _views(self, g: np.ndarray, area: Area, masks: dict[str, np.ndarray], protos: np.ndarray) -> list[View]:
         """Per camera of the area that sees the body: (camera, region R at the matching
-        resolution, observed silhouette in R). R holds every posed candidate of the set
-        (`verts`, (B, V, 3) world metres) plus the shifts. rho_out depends on R, so scores
-        compare only within one set; winners of different sets are re-scored together (`_fit_among`)."""
+        resolution, observed silhouette in R). R is the image of the upright cylinder about
+        G that holds every prototype of the set (precomputed radius and height range), plus
+        the shifts. rho_out depends on R, so scores compare only within one set; winners
+        of different sets are re-scored together (`_fit_among`)."""
         cfg = self.config.search
         s = cfg.matching_scale
+        small = self._matching_masks(masks)
+        r = float(self._proto_radius[protos].max())
+        lo_y = float((self.dictionary.root_height[protos] + self._proto_y_range[protos, 0]).min())
+        hi_y = float((self.dictionary.root_height[protos] + self._proto_y_range[protos, 1]).max())
+        box = np.array([[g[0] + dx, y, g[2] + dz] for dx in (-r, r) for dz in (-r, r) for y in (lo_y, hi_y)])
         views = []
         for n in area.cameras:
             cam = self.cameras.camera(n)
-            px = project_scaled(verts, cam, s)
+            px = project_scaled(box, cam, s)
             W, H = round(cam.size_wh[0] * s), round(cam.size_wh[1] * s)
             ok = np.isfinite(px).all(axis=-1)
             if not ok.any():
@@ -239,9 +267,7 @@ class Pipeline:
             x1, y1 = int(min(hi[0], W - 1)), int(min(hi[1], H - 1))
             if x1 <= x0 or y1 <= y0:
                 continue  # the body is outside this view
-            fg = masks[cam.name].astype(np.float32)
-            small = cv2.resize(fg, (W, H), interpolation=cv2.INTER_AREA) > 0.5
-            views.append((cam, (x0, y0, x1 - x0 + 1, y1 - y0 + 1), small[y0 : y1 + 1, x0 : x1 + 1]))
+            views.append((cam, (x0, y0, x1 - x0 + 1, y1 - y0 + 1), small[n][y0 : y1 + 1, x0 : x1 + 1]))
         return views
 
     def _posed_vertices(self, g: np.ndarray, protos: np.ndarray, yaws: np.ndarray) -> np.ndarray:
@@ -249,11 +275,15 @@ class Pipeline:
         verts = self.proto_vertices[protos]
         if np.any(yaws != 0.0):
             verts = np.einsum("nab,nvb->nva", yaw_matrices(yaws).astype(np.float32), verts)
-        offset = np.zeros((len(protos), 1, 3), np.float32)
-        offset[:, 0, 0] = g[0]
-        offset[:, 0, 1] = self.dictionary.root_height[protos]
-        offset[:, 0, 2] = g[2]
-        return verts + offset
+        return verts + self._root_offsets(g, protos)[:, None].astype(np.float32)
+
+    def _root_offsets(self, g: np.ndarray, protos: np.ndarray) -> np.ndarray:
+        """(B, 3) metres: where each prototype's root goes (G's x and z, its own hip height)."""
+        out = np.empty((len(protos), 3))
+        out[:, 0] = g[0]
+        out[:, 1] = self.dictionary.root_height[protos]
+        out[:, 2] = g[2]
+        return out
 
     def _scorer(
         self, g: np.ndarray, area: Area, masks: dict[str, np.ndarray], protos: np.ndarray, yaws: np.ndarray
@@ -262,9 +292,24 @@ class Pipeline:
         and the dict it fills with per-camera scores and best shifts."""
         cfg = self.config.search
         s = cfg.matching_scale
-        verts = self._posed_vertices(g, protos, yaws)
-        views = self._views(verts, area, masks)
+        views = self._views(g, area, masks, protos)
         per_cam: dict[int, dict[str, tuple[float, np.ndarray]]] = {}
+        fused = self._fused if all(fused_supports(cam) for cam, _, _ in views) else None
+        if fused is not None and views:
+            packed = FusedScorer.views(
+                [v[0] for v in views], s, [v[1] for v in views], [v[2] for v in views], cfg.shift_px
+            )
+            offsets = self._root_offsets(g, protos)
+
+            def score_fused(idx: np.ndarray) -> np.ndarray:
+                sc, sh = fused.score(packed, protos[idx], yaws[idx], offsets[idx])
+                for k, i in enumerate(idx):
+                    per_cam[int(i)] = {n: (float(sc[k, c]), sh[k, c]) for c, n in enumerate(packed.names)}
+                return sc.sum(axis=1)
+
+            return score_fused, per_cam
+
+        verts = self._posed_vertices(g, protos, yaws)
 
         def score(idx: np.ndarray) -> np.ndarray:
             total = np.zeros(len(idx))

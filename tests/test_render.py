@@ -48,3 +48,64 @@ def test_raster_window_and_scale(body) -> None:
     roi = (int(xs.min()) - 3, int(ys.min()) - 3, int(np.ptp(xs)) + 7, int(np.ptp(ys)) + 7)
     part = r.render(verts, cam, 0.5, roi)[0]
     np.testing.assert_array_equal(part, full[roi[1] : roi[1] + roi[3], roi[0] : roi[0] + roi[2]])
+
+
+def _walk_postures(body, n: int, seed: int):  # type: ignore[no-untyped-def]
+    motion = generate(default_runway(), body.skeleton, body.hb, 30.0)
+    rng = np.random.default_rng(seed)
+    frames = rng.choice(motion.num_frames, n, replace=False)
+    return motion.local_rotations[frames], motion.root_positions[frames, 1], rng
+
+
+def test_fused_scorer_equals_render_then_match(body) -> None:
+    """Projection, fill and popcount matching in one call give exactly the scores and
+    shifts of RasterRenderer masks scored by best_shift_scores."""
+    from estimator.render.fused import FusedScorer
+    from estimator.similarity import best_shift_scores
+
+    rig = build_rig(StageSpec(pairs=(0,)))
+    cams = [rig.camera("cam0"), rig.camera("cam1")]
+    rots, heights, rng = _walk_postures(body, 24, 1)
+    root = np.stack([np.full(24, 1.5), heights, np.full(24, 1.4)], axis=1)
+    world = skin(body.match, body.skeleton, rots, root).astype(np.float32)
+    raster = RasterRenderer(body.match.faces)
+    scale, s = 0.5, 4
+    rois, observed = [], []
+    for cam in cams:
+        full = raster.render(world[:1], cam, scale, (0, 0, 320, 240))[0]
+        ys, xs = np.nonzero(full)
+        roi = (int(xs.min()) - 20, int(ys.min()) - 15, int(np.ptp(xs)) + 41, int(np.ptp(ys)) + 31)
+        obs = raster.render(world[1:2], cam, scale, roi)[0].astype(bool)
+        obs |= rng.random(obs.shape) < 0.05  # noise, so that rho_out matters
+        rois.append(roi)
+        observed.append(obs)
+    fused = FusedScorer(body.match.faces, world)  # world vertices as "prototypes": no turn, no offset
+    views = FusedScorer.views(cams, scale, rois, observed, s)
+    scores, shifts = fused.score(views, np.arange(24), np.zeros(24), np.zeros((24, 3)))
+    for c, cam in enumerate(cams):
+        masks = raster.render(world, cam, scale, rois[c])
+        ref, ref_shift = best_shift_scores(masks, observed[c], s)
+        np.testing.assert_array_equal(scores[:, c], ref)
+        np.testing.assert_array_equal(shifts[:, c], ref_shift)
+
+
+def test_fused_scorer_turns_and_places_prototypes(body) -> None:
+    """Yaw and offset applied inside the kernel match turning and moving the mesh first."""
+    from estimator.heading import yaw_matrices
+    from estimator.render.fused import FusedScorer
+
+    rig = build_rig(StageSpec(pairs=(0,)))
+    cam = rig.camera("cam0")
+    rots, heights, rng = _walk_postures(body, 12, 2)
+    local = skin(body.match, body.skeleton, rots, np.zeros((12, 3))).astype(np.float32)
+    yaws = rng.uniform(-np.pi, np.pi, 12)
+    offsets = np.stack([rng.uniform(1.0, 2.0, 12), heights, rng.uniform(1.0, 2.0, 12)], axis=1)
+    world = (np.einsum("nab,nvb->nva", yaw_matrices(yaws), local) + offsets[:, None]).astype(np.float32)
+    raster = RasterRenderer(body.match.faces)
+    roi = (40, 20, 240, 200)
+    obs = raster.render(world[:1], cam, 0.5, roi)[0].astype(bool)
+    views = FusedScorer.views([cam], 0.5, [roi], [obs], 4)
+    turned, _ = FusedScorer(body.match.faces, local).score(views, np.arange(12), yaws, offsets)
+    moved, _ = FusedScorer(body.match.faces, world).score(views, np.arange(12), np.zeros(12), np.zeros((12, 3)))
+    np.testing.assert_allclose(turned, moved, atol=2e-3)  # float32 vs float64 world coordinates
+    assert turned[0, 0] > 0.95  # the observed one

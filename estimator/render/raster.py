@@ -11,6 +11,7 @@ import numpy as np
 from numba import njit, prange
 
 from estimator.camera import Camera
+from estimator.render.fused import pack_camera, project_batch, supports
 from estimator.render.projection import project_scaled
 
 
@@ -72,7 +73,12 @@ class RasterRenderer:
         self, vertices_world: np.ndarray, camera: Camera, scale: float, roi: tuple[int, int, int, int]
     ) -> np.ndarray:
         x0, y0, w, h = roi
-        px = project_scaled(vertices_world, camera, scale)
-        px[..., 0] -= x0
-        px[..., 1] -= y0
+        if supports(camera):
+            # The fused scorer's projection, so that both see the very same pixels.
+            verts = np.ascontiguousarray(vertices_world, dtype=np.float32)
+            px = project_batch(verts, pack_camera(camera, scale), np.array([x0, y0], np.int64))
+        else:
+            px = project_scaled(vertices_world, camera, scale)
+            px[..., 0] -= x0
+            px[..., 1] -= y0
         return rasterize_batch(np.ascontiguousarray(px), self.faces, int(h), int(w))

@@ -1,0 +1,279 @@
+"""Candidate silhouettes scored in one compiled call: turn, place, project, fill, match.
+
+The posture search scores ~50-100 (candidate, camera) pairs per frame. Rendering masks and
+handing them to the matcher costs Python round trips, big temporaries and a per-pixel
+inner loop over 81 shifts; here every pair is one parallel iteration that
+
+1. turns the prototype's pre-skinned vertices about the vertical, moves them to G and
+   projects them (pinhole + OpenCV k1 k2 p1 p2 k3 distortion, the pixel-centre convention
+   of `project_scaled`),
+2. fills the triangles into a bit-packed mask (one bit per pixel, 64 pixels per word),
+3. counts |S_p and S_o| for every shift with AND + popcount against the observed mask,
+   pre-shifted once per frame for each horizontal shift.
+
+The counts are integers, so the scores are the same numbers `best_shift_scores` gives on
+the masks `RasterRenderer` draws (tests/test_render.py checks equality). Written by hand
+because no library offers a batched silhouette rasteriser with popcount matching.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit, prange
+
+from estimator.camera import Camera
+
+_M1 = np.uint64(0x5555555555555555)
+_M2 = np.uint64(0x3333333333333333)
+_M4 = np.uint64(0x0F0F0F0F0F0F0F0F)
+_H01 = np.uint64(0x0101010101010101)
+
+
+@njit(cache=True, inline="always")
+def _popcount(x: np.uint64) -> np.uint64:
+    x = x - ((x >> np.uint64(1)) & _M1)
+    x = (x & _M2) + ((x >> np.uint64(2)) & _M2)
+    x = (x + (x >> np.uint64(4))) & _M4
+    return (x * _H01) >> np.uint64(56)
+
+
+#: Layout of a packed camera: R (9), t (3), fx fy cx cy skew, k1 k2 p1 p2 k3, scale.
+CAMERA_PACK = 23
+
+
+@njit(cache=True, nogil=True)
+def project_into(
+    verts: np.ndarray, yaw: float, offset: np.ndarray, cam: np.ndarray, roi_xy: np.ndarray, out: np.ndarray
+) -> None:
+    """Pixel coordinates (float32, relative to the window's corner) of `verts` (V, 3)
+    body-frame metres turned by `yaw` about +Y and moved by `offset` (3,), in the camera
+    packed as `pack_camera` does, at its matching scale; NaN behind the camera. Same
+    convention as `project_scaled`: u' = (u + 0.5) * scale - 0.5."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    fx, fy, cx, cy, skew = cam[12], cam[13], cam[14], cam[15], cam[16]
+    k1, k2, p1, p2, k3 = cam[17], cam[18], cam[19], cam[20], cam[21]
+    sc = cam[22]
+    x0, y0 = np.float32(roi_xy[0]), np.float32(roi_xy[1])
+    for i in range(verts.shape[0]):
+        bx, by, bz = np.float64(verts[i, 0]), np.float64(verts[i, 1]), np.float64(verts[i, 2])
+        wx = c * bx + s * bz + offset[0]
+        wy = by + offset[1]
+        wz = -s * bx + c * bz + offset[2]
+        X = cam[0] * wx + cam[1] * wy + cam[2] * wz + cam[9]
+        Y = cam[3] * wx + cam[4] * wy + cam[5] * wz + cam[10]
+        Z = cam[6] * wx + cam[7] * wy + cam[8] * wz + cam[11]
+        if Z <= 1e-6:
+            out[i, 0] = np.nan
+            out[i, 1] = np.nan
+            continue
+        x, y = X / Z, Y / Z
+        r2 = x * x + y * y
+        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        u = fx * xd + skew * yd + cx
+        v = fy * yd + cy
+        out[i, 0] = np.float32((u + 0.5) * sc - 0.5) - x0
+        out[i, 1] = np.float32((v + 0.5) * sc - 0.5) - y0
+
+
+@njit(cache=True, parallel=True)
+def project_batch(verts: np.ndarray, cam: np.ndarray, roi_xy: np.ndarray) -> np.ndarray:
+    """(B, V, 2) float32 window pixels of world vertices (B, V, 3)."""
+    B, V = verts.shape[0], verts.shape[1]
+    out = np.empty((B, V, 2), np.float32)
+    zero = np.zeros(3)
+    for b in prange(B):
+        project_into(verts[b], 0.0, zero, cam, roi_xy, out[b])
+    return out
+
+
+@njit(cache=True, nogil=True)
+def fill_bits(px: np.ndarray, faces: np.ndarray, bits: np.ndarray, width: int) -> None:
+    """Fill triangles into a (H, words) uint64 bit mask (same rule as raster._fill)."""
+    H = bits.shape[0]
+    W = width
+    for f in range(faces.shape[0]):
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        ax, ay = px[a, 0], px[a, 1]
+        bx, by = px[b, 0], px[b, 1]
+        cx, cy = px[c, 0], px[c, 1]
+        if not (np.isfinite(ax) and np.isfinite(bx) and np.isfinite(cx)):
+            continue
+        area = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+        if area == 0.0:
+            continue
+        x0 = max(int(np.ceil(min(ax, bx, cx))), 0)
+        x1 = min(int(np.floor(max(ax, bx, cx))), W - 1)
+        y0 = max(int(np.ceil(min(ay, by, cy))), 0)
+        y1 = min(int(np.floor(max(ay, by, cy))), H - 1)
+        if x0 > x1 or y0 > y1:
+            continue
+        sg = 1.0 if area > 0 else -1.0
+        for y in range(y0, y1 + 1):
+            for x in range(x0, x1 + 1):
+                w0 = sg * ((bx - ax) * (y - ay) - (by - ay) * (x - ax))
+                w1 = sg * ((cx - bx) * (y - by) - (cy - by) * (x - bx))
+                w2 = sg * ((ax - cx) * (y - cy) - (ay - cy) * (x - cx))
+                if w0 >= 0 and w1 >= 0 and w2 >= 0:
+                    bits[y, x >> 6] |= np.uint64(1) << np.uint64(x & 63)
+
+
+@njit(cache=True, nogil=True)
+def _match(bits: np.ndarray, obs_shifted: np.ndarray, obs_total: float, area_r: float, s: int) -> tuple:
+    H, nw = bits.shape
+    n_shift = 2 * s + 1
+    area_p = 0.0
+    for y in range(H):
+        for w in range(nw):
+            area_p += float(_popcount(bits[y, w]))
+    if area_p == 0.0 or area_p >= area_r:
+        return -2.0, 0, 0
+    best, bdx, bdy = -2.0, 0, 0
+    for dy in range(n_shift):
+        for dx in range(n_shift):
+            ov = np.uint64(0)
+            for y in range(H):
+                for w in range(nw):
+                    m = bits[y, w]
+                    if m:
+                        ov += _popcount(m & obs_shifted[dx, y + dy, w])
+            o = float(ov)
+            v = o / area_p - (obs_total - o) / (area_r - area_p)
+            if v > best:
+                best, bdx, bdy = v, dx - s, dy - s
+    return best, bdx, bdy
+
+
+@njit(cache=True, parallel=True)
+def _score_all(
+    proto_verts: np.ndarray,
+    protos: np.ndarray,
+    yaws: np.ndarray,
+    offsets: np.ndarray,
+    faces: np.ndarray,
+    cams: np.ndarray,
+    rois: np.ndarray,
+    obs_shifted: np.ndarray,
+    obs_totals: np.ndarray,
+    s: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    B, C = protos.shape[0], cams.shape[0]
+    V = proto_verts.shape[1]
+    best = np.full((B, C), -2.0)
+    sdx = np.zeros((B, C), np.int64)
+    sdy = np.zeros((B, C), np.int64)
+    for k in prange(B * C):
+        b, c = k // C, k % C
+        W, H = rois[c, 2], rois[c, 3]
+        px = np.empty((V, 2), np.float32)
+        project_into(proto_verts[protos[b]], yaws[b], offsets[b], cams[c], rois[c, :2], px)
+        bits = np.zeros((H, (W + 63) // 64), np.uint64)
+        fill_bits(px, faces, bits, W)
+        v, dx, dy = _match(bits, obs_shifted[c], obs_totals[c], float(W * H), s)
+        best[b, c] = v
+        sdx[b, c] = dx
+        sdy[b, c] = dy
+    return best, sdx, sdy
+
+
+def pack_camera(camera: Camera, scale: float) -> np.ndarray:
+    """The CAMERA_PACK numbers `project_into` reads; distortion models up to k3 only."""
+    if not supports(camera):
+        raise ValueError(f"camera {camera.name}: the fused scorer supports distortion up to k3 only")
+    k = np.zeros(5)
+    k[: min(5, camera.dist.size)] = camera.dist[:5]
+    K = camera.K
+    return np.concatenate(
+        [camera.R.ravel(), camera.t, [K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1]], k, [scale]]
+    ).astype(np.float64)
+
+
+def supports(camera: Camera) -> bool:
+    return not (camera.dist.size > 5 and np.any(camera.dist[5:] != 0))
+
+
+def pack_observed(observed: np.ndarray, s: int, max_height: int, words: int) -> tuple[np.ndarray, float]:
+    """(2s+1, max_height + 2s, words) uint64: the observed window, padded by s with empty
+    pixels, bit-packed once per horizontal shift (bit x of shift dx holds pixel x + dx - s);
+    and the number of observed pixels in the window."""
+    H, W = observed.shape
+    padded = np.zeros((H + 2 * s, W + 2 * s), bool)
+    padded[s : s + H, s : s + W] = observed.astype(bool)
+    out = np.zeros((2 * s + 1, max_height + 2 * s, words), np.uint64)
+    for dx in range(2 * s + 1):
+        rows = np.zeros((H + 2 * s, words * 64), bool)
+        rows[:, :W] = padded[:, dx : dx + W]
+        packed = np.packbits(rows, axis=1, bitorder="little").view(np.uint64)
+        out[dx, : H + 2 * s] = packed
+    return out, float(observed.astype(bool).sum())
+
+
+@dataclass(frozen=True)
+class FusedViews:
+    """One frame's cameras, windows R and packed observations for `FusedScorer.score`."""
+
+    names: tuple[str, ...]
+    cams: np.ndarray  # (C, CAMERA_PACK)
+    rois: np.ndarray  # (C, 4) int64 x0 y0 w h
+    obs_shifted: np.ndarray  # (C, 2s+1, Hmax+2s, words) uint64
+    obs_totals: np.ndarray  # (C,)
+    shift_px: int
+
+
+class FusedScorer:
+    """Scores (prototype, yaw, offset) candidates against observed masks, all cameras in one
+    compiled call. `proto_vertices` (P, V, 3) float32: body-frame meshes, root at the origin."""
+
+    def __init__(self, faces: np.ndarray, proto_vertices: np.ndarray) -> None:
+        self.faces = np.ascontiguousarray(faces, dtype=np.int32)
+        self.proto_vertices = np.ascontiguousarray(proto_vertices, dtype=np.float32)
+
+    @staticmethod
+    def views(
+        cameras: list[Camera],
+        scale: float,
+        rois: list[tuple[int, int, int, int]],
+        observed: list[np.ndarray],
+        shift_px: int,
+    ) -> FusedViews:
+        """Pack one frame's observations (each (h, w) bool in its window R)."""
+        s = int(shift_px)
+        hmax = max(r[3] for r in rois)
+        words = max((r[2] + 63) // 64 for r in rois)
+        packed = [pack_observed(o, s, hmax, words) for o in observed]
+        return FusedViews(
+            tuple(c.name for c in cameras),
+            np.stack([pack_camera(c, scale) for c in cameras]),
+            np.array(rois, dtype=np.int64).reshape(-1, 4),
+            np.stack([p[0] for p in packed]),
+            np.array([p[1] for p in packed]),
+            s,
+        )
+
+    def score(
+        self, views: FusedViews, protos: np.ndarray, yaws: np.ndarray, offsets: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Scores (B, C) float64 (rho_in - rho_out at the best shift) and best shifts
+        (B, C, 2) int (dx, dy) matching pixels.
+
+        Args:
+            protos: (B,) prototype indices; yaws: (B,) radians about +Y; offsets: (B, 3)
+                metres, world position of each root.
+        """
+        protos = np.ascontiguousarray(protos, dtype=np.int64)
+        best, dx, dy = _score_all(
+            self.proto_vertices,
+            protos,
+            np.ascontiguousarray(yaws, dtype=np.float64).reshape(protos.size),
+            np.ascontiguousarray(offsets, dtype=np.float64).reshape(protos.size, 3),
+            self.faces,
+            views.cams,
+            views.rois,
+            views.obs_shifted,
+            views.obs_totals,
+            views.shift_px,
+        )
+        return best, np.stack([dx, dy], axis=-1)

@@ -1,0 +1,63 @@
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from app.suite import untested_parts
+from estimator.retarget import Motion
+from estimator.synth.scenario import append_blended, heading_deg
+from estimator.synth.variation import vary_motion
+
+
+def _walk(n: int = 120, heading_deg_: float = 0.0, fps: float = 60.0) -> Motion:
+    """A synthetic 3-joint motion walking along its heading at 1 m/s, knee swinging."""
+    t = np.arange(n) / fps
+    rots = np.tile(np.eye(3), (n, 3, 1, 1))
+    rots[:, 0] = Rotation.from_euler("y", heading_deg_, degrees=True).as_matrix()
+    rots[:, 2] = Rotation.from_euler("x", 40 * np.sin(2 * np.pi * t)[:, None], degrees=True).as_matrix()
+    h = np.radians(heading_deg_)
+    root = np.stack([np.sin(h) * t, np.full(n, 0.9), np.cos(h) * t], axis=1)
+    return Motion(rots, root, 1 / fps, "walk")
+
+
+def test_blended_segments_continue_without_a_jump() -> None:
+    a, b = _walk(120, 0.0), _walk(120, -50.0)
+    out = append_blended(a, b, 30)
+    assert out.num_frames == 120 + 120 - 30
+    # The second part was turned to continue the first's heading (plus no extra turn).
+    assert abs(heading_deg(out.local_rotations[-1, 0]) - 0.0) < 1e-6
+    steps = np.linalg.norm(np.diff(out.root_positions, axis=0), axis=1)
+    assert steps.max() < 2.5 / 60  # never faster than 2.5 m/s
+    angle_steps = [
+        (Rotation.from_matrix(out.local_rotations[i + 1, 2]) * Rotation.from_matrix(out.local_rotations[i, 2]).inv())
+        .magnitude()
+        for i in range(out.num_frames - 1)
+    ]
+    assert max(angle_steps) < np.radians(8)
+    turned = append_blended(a, b, 30, turn_deg=90.0)
+    assert abs(heading_deg(turned.local_rotations[-1, 0]) - 90.0) < 1e-6
+
+
+def test_variations_differ_from_every_source_frame_but_stay_close() -> None:
+    m = _walk(120)
+    v = vary_motion(m, np.random.default_rng(3), fps=60.0)
+    assert abs(v.num_frames - 120) < 20
+    knee_src = Rotation.from_matrix(m.local_rotations[:, 2]).as_rotvec()
+    knee_var = Rotation.from_matrix(v.local_rotations[:, 2]).as_rotvec()
+    nearest = np.linalg.norm(knee_var[:, None] - knee_src[None], axis=-1).min(axis=1)
+    assert nearest.min() > 1e-6  # no frame is a copy
+    assert np.degrees(nearest).max() < 12  # and every one is near the recorded movement
+    np.testing.assert_allclose(
+        [heading_deg(R) for R in v.local_rotations[:, 0]], 0.0, atol=3.01
+    )  # the root only gets the jitter
+
+
+def test_untested_parts_cut_out_the_spans() -> None:
+    m = _walk(600, fps=100.0)  # 6 s
+    parts = untested_parts(m, [(1.0, 2.0), (4.5, None)], margin_s=0.005)
+    spans = [tuple(float(x) for x in p.source.split("@")[1].split(":")) for p in parts]
+    assert len(parts) == 2
+    # Frames k / 100 s: kept 0..99 and 201..449 (the margin keeps clear of ties).
+    assert spans == [(0.0, 1.0), (2.01, 4.5)]  # [start, end) in seconds
+    assert [p.num_frames for p in parts] == [100, 249]
+    np.testing.assert_array_equal(parts[1].root_positions, m.root_positions[201:450])
