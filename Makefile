@@ -9,7 +9,7 @@ STAMP := $(VENV)/.installed
 DEBIAN_PACKAGES := libosmesa6 libgl1
 export PYOPENGL_PLATFORM ?= osmesa
 
-.PHONY: install system-deps test lint typecheck pytest demo clean
+.PHONY: install system-deps test lint typecheck pytest demo bench clean
 
 system-deps:
 	@if ! ldconfig -p | grep -q libOSMesa; then \
@@ -31,11 +31,12 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 lint: install
-	$(BIN)/ruff check estimator app tests
-	$(BIN)/ruff format --check estimator app tests
+	$(BIN)/ruff check estimator app tests bench
+	$(BIN)/ruff format --check estimator app tests bench
 
 typecheck: install
 	$(BIN)/mypy
+	$(BIN)/mypy bench/run.py
 
 pytest: install
 	$(BIN)/pytest -q
@@ -44,6 +45,10 @@ test: lint typecheck pytest
 
 demo: install
 	$(BIN)/vfs demo
+
+# The speed table (issue 4); not part of `make test`. Builds its assets once (a few minutes).
+bench: install
+	$(BIN)/python bench/run.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

@@ -64,7 +64,7 @@ class CameraModel(BaseModel):
 class AreaModel(BaseModel):
     model_config = ConfigDict(extra="forbid")
     name: str = Field(min_length=1)
-    cameras: Annotated[list[str], Field(min_length=2, max_length=2)]
+    cameras: Annotated[list[str], Field(min_length=2)]
     x_range: Annotated[list[float], Field(min_length=2, max_length=2)]
     z_range: Annotated[list[float], Field(min_length=2, max_length=2)]
 
@@ -97,8 +97,8 @@ class CameraSetModel(BaseModel):
             for c in a.cameras:
                 if c not in names:
                     raise ValueError(f"areas[{i}] ({a.name!r}) uses camera {c!r}, not among cameras {names}")
-            if a.cameras[0] == a.cameras[1]:
-                raise ValueError(f"areas[{i}] ({a.name!r}) needs two different cameras")
+            if len(set(a.cameras)) != len(a.cameras):
+                raise ValueError(f"areas[{i}] ({a.name!r}) lists a camera twice: {a.cameras}")
         return self
 
 
@@ -192,10 +192,11 @@ class Camera:
 
 @dataclass(frozen=True)
 class Area:
-    """A floor region covered by a pair of cameras (paper section 3)."""
+    """A floor region covered by a pair of cameras (paper section 3), or by more: position
+    and posture then use all of them."""
 
     name: str
-    cameras: tuple[str, str]
+    cameras: tuple[str, ...]
     x_range: tuple[float, float]
     z_range: tuple[float, float]
 
@@ -292,7 +293,7 @@ class CameraSet:
         areas = tuple(
             Area(
                 a.name,
-                (a.cameras[0], a.cameras[1]),
+                tuple(a.cameras),
                 (a.x_range[0], a.x_range[1]),
                 (a.z_range[0], a.z_range[1]),
             )

@@ -58,6 +58,11 @@ class SearchConfig(_Frozen):
     max_successors: int = Field(30, ge=0, description="at most this many such postures (the most frequent)")
     matching_scale: float = Field(0.5, gt=0, le=1, description="matching resolution / camera resolution")
     exhaustive: bool = Field(False, description="score every candidate (for tests and studies)")
+    fused: bool = Field(
+        True,
+        description="with the raster renderer, render and score in one compiled call (false: draw masks, then "
+        "match them; the same numbers, slower; the benchmark's baseline)",
+    )
     heading: Literal["free", "recorded"] = Field(
         "free",
         description="beyond the paper: free = postures are matched at whatever heading she has (each candidate "

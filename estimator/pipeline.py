@@ -128,7 +128,8 @@ class Pipeline:
         self.proto_vertices = prototype_vertices(body, dictionary)
         self.renderer = make_renderer(config.renderer, body.match.faces)
         # The raster renderer's silhouettes are scored without leaving compiled code.
-        self._fused = FusedScorer(body.match.faces, self.proto_vertices) if config.renderer == "raster" else None
+        fused = config.renderer == "raster" and config.search.fused
+        self._fused = FusedScorer(body.match.faces, self.proto_vertices) if fused else None
         horizontal = np.linalg.norm(self.proto_vertices[..., [0, 2]], axis=-1)
         self._proto_radius = horizontal.max(axis=1).astype(np.float64)  # (P,) metres about the root
         self._proto_y_range = np.stack(

@@ -1,0 +1,377 @@
+"""`make bench`: the speed table of issue 4, every figure next to its baseline from the same run.
+
+    .venv/bin/python bench/run.py [--quick] [--json OUT.json]
+
+Prints the machine (CPU, cores, load before and after) and one table:
+  a. silhouettes rendered and scored per second: fused raster vs raster masks + matcher vs
+     pyrender (OSMesa) masks + matcher, same 2000-face body and 60 candidates, 3 resolutions;
+  b. posture estimation per frame (p50/p95/p99 ms), 2 cameras, n = 60, t = 3, k = 3,
+     +-4 px, posture on every frame; baseline: the same with the unfused renderer path;
+  c. tracking per camera-frame and foreground per frame (ms);
+  d. end to end: real-time factor (frames processed per second / 100) with posture every
+     4th frame and every frame;
+  e. scaling of the posture stage with cameras (2, 4, 6), dictionary size and n;
+  f. dictionary build time for about 3600 input postures.
+Footage, body and dictionaries are built once into $VFS_CACHE_DIR/bench (a few minutes).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import sys
+import time
+from collections.abc import Callable
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+
+from app.assets import cached_body
+from app.settings import get_settings
+from estimator.body import Body, Phenotype, skin
+from estimator.camera import Area, Camera, CameraSet, look_at
+from estimator.config import EstimatorConfig
+from estimator.dictionary import PostureDictionary, build_dictionary
+from estimator.frames import FrameSet
+from estimator.pipeline import Pipeline
+from estimator.render.fused import FusedScorer
+from estimator.render.gl import PyrenderRenderer
+from estimator.render.raster import RasterRenderer
+from estimator.retarget import Motion
+from estimator.similarity import best_shift_scores
+from estimator.skeleton import DEFAULT_POSTURE_JOINTS
+from estimator.synth.scenario import GaitConfig, ProceduralConfig, Scenario, StepConfig, motion_for
+
+ROWS: list[tuple[str, str, str, str]] = []  # (section, what, value, baseline / note)
+
+
+def log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def row(section: str, what: str, value: str, note: str = "") -> None:
+    ROWS.append((section, what, value, note))
+
+
+def machine() -> str:
+    cpu = platform.processor() or "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    load = " ".join(f"{x:.2f}" for x in os.getloadavg())
+    return f"{cpu}, {os.cpu_count()} cores, load {load}, Python {platform.python_version()}"
+
+
+# ---------------------------------------------------------------------------- assets
+
+STEPS = [
+    StepConfig(walk_to=[1.5, 1.6]),
+    StepConfig(pose="hand_on_hip", hold_s=0.8),
+    StepConfig(turn_deg=180),
+    StepConfig(walk_to=[1.4, 0.8]),
+    StepConfig(pose="arm_raised", hold_s=0.8),
+]
+
+
+def scenario(gait: GaitConfig, seed: int, duration: float | None, jitter: float = 0.0, gain: float = 1.0) -> Scenario:
+    proc = ProceduralConfig(
+        start=[1.5, 0.3], steps=STEPS, gait=gait, pose_gain=gain, pose_jitter_deg=jitter, pose_seed=seed
+    )
+    return Scenario.model_validate(
+        {
+            "name": f"bench_{seed}",
+            "seed": seed,
+            "duration_s": duration,
+            "background_s": 0.5,
+            "motion": {"procedural": proc.model_dump()},
+            "stage": {"pairs": [0]},
+        }
+    )
+
+
+def variations(body: Body, count: int) -> list[Motion]:
+    rng = np.random.default_rng(7)
+    out = []
+    for i in range(count):
+        gait = GaitConfig(
+            speed_mps=float(rng.uniform(0.95, 1.25)),
+            stride_s=float(rng.uniform(0.95, 1.15)),
+            arm_swing_deg=float(rng.uniform(10, 20)),
+        )
+        sc = scenario(gait, 100 + i, None, jitter=3.0, gain=float(rng.uniform(0.85, 1.15)))
+        out.append(motion_for(sc, body.skeleton, body.hb, Path(".")).resample(60.0))
+    return out
+
+
+def assets(cache: Path) -> tuple[Body, Path, PostureDictionary]:
+    from app.synth import render_scenario
+
+    body, _ = cached_body(cache.parent, Phenotype())
+    clip = cache / "clip"
+    if not (clip / "ground_truth.jsonl").is_file():
+        log("bench: rendering the 4-second test clip once ...")
+        render_scenario(scenario(GaitConfig(), 11, 4.0), Path("."), body, clip)
+    dpath = cache / "dictionary.npz"
+    if not dpath.is_file():
+        d = build_dictionary(body.skeleton, variations(body, 3), DEFAULT_POSTURE_JOINTS, math.radians(7.0))
+        d.save(dpath)
+    return body, clip, PostureDictionary.load(dpath)
+
+
+def clip_frames(clip: Path) -> tuple[CameraSet, dict[str, list[np.ndarray]], dict[str, list[np.ndarray]]]:
+    from app.estimate import read_frames
+    from app.synth import read_grey_video
+
+    cams = CameraSet.load(clip / "cameras.json")
+    bgs = {c.name: read_frames(clip / f"background_{c.name}.mkv", 30) for c in cams.cameras}
+    videos = {c.name: read_grey_video(clip / f"{c.name}.mkv") for c in cams.cameras}
+    return cams, bgs, videos
+
+
+def run_clip(pipe: Pipeline, videos: dict[str, list[np.ndarray]], fps: float) -> tuple[list[dict], float]:
+    pipe.reset()
+    timings = []
+    t0 = time.perf_counter()
+    n = len(next(iter(videos.values())))
+    for f in range(n):
+        e = pipe.update(FrameSet(f, f / fps, {k: v[f] for k, v in videos.items()}))
+        if e.posture_estimated:
+            timings.append(e.timings_ms)
+    return timings, n / (time.perf_counter() - t0)
+
+
+def pct(values: list[float]) -> str:
+    p = np.percentile(values, [50, 95, 99])
+    return f"p50 {p[0]:.1f} / p95 {p[1]:.1f} / p99 {p[2]:.1f} ms"
+
+
+# ---------------------------------------------------------------------------- sections
+
+
+def per_second(fn: Callable[[], object], reps: int, batch: int = 60) -> float:
+    """Candidate-views per second of `fn` (one call = `batch` views), after one warm-up."""
+    fn()
+    t = time.perf_counter()
+    for _ in range(reps):
+        fn()
+    return batch * reps / (time.perf_counter() - t)
+
+
+def masks_then_match(
+    renderer: RasterRenderer | PyrenderRenderer,
+    world: np.ndarray,
+    cam: Camera,
+    scale: float,
+    roi: tuple[int, int, int, int],
+    obs: np.ndarray,
+    s: int,
+) -> object:
+    return best_shift_scores(renderer.render(world, cam, scale, roi), obs, s)
+
+
+def bench_throughput(body: Body, dictionary: PostureDictionary, quick: bool) -> None:
+    from estimator.pipeline import prototype_vertices
+    from estimator.synth.stage import StageSpec, build_rig
+
+    cam = build_rig(StageSpec(pairs=(0,))).camera("cam0")
+    rng = np.random.default_rng(0)
+    protos = rng.choice(dictionary.num_prototypes, 60, replace=dictionary.num_prototypes < 60)
+    local = prototype_vertices(body, dictionary)
+    offsets = np.stack([np.full(60, 1.5), dictionary.root_height[protos], np.full(60, 1.4)], axis=1)
+    world = (local[protos] + offsets[:, None]).astype(np.float32)
+    raster, gl = RasterRenderer(body.match.faces), PyrenderRenderer(body.match.faces)
+    fused = FusedScorer(body.match.faces, local)
+    reps = 3 if quick else 10
+    for scale in (0.25, 0.5, 1.0):
+        W, H = round(640 * scale), round(480 * scale)
+        full = raster.render(world[:1], cam, scale, (0, 0, W, H))[0]
+        ys, xs = np.nonzero(full)
+        m = int(40 * scale) + 4
+        roi = (max(int(xs.min()) - m, 0), max(int(ys.min()) - m, 0), int(np.ptp(xs)) + 2 * m, int(np.ptp(ys)) + 2 * m)
+        obs = raster.render(world[1:2], cam, scale, roi)[0].astype(bool)
+        s = max(1, round(8 * scale))
+        views = FusedScorer.views([cam], scale, [roi], [obs], s)
+        f_rate = per_second(partial(fused.score, views, protos, np.zeros(60), offsets), reps)
+        r_rate = per_second(partial(masks_then_match, raster, world, cam, scale, roi, obs, s), reps)
+        g_rate = per_second(partial(masks_then_match, gl, world, cam, scale, roi, obs, s), max(1, reps // 3))
+        label = f"{W}x{H} (window {roi[2]}x{roi[3]}, shifts +-{s})"
+        row("a", f"fused raster, {label}", f"{f_rate:,.0f} views/s", f"{f_rate / g_rate:.0f}x pyrender")
+        row("a", f"raster masks + matcher, {label}", f"{r_rate:,.0f} views/s", f"{r_rate / g_rate:.0f}x pyrender")
+        row("a", f"pyrender (OSMesa) masks + matcher, {label}", f"{g_rate:,.0f} views/s", "baseline")
+        log(f"bench a: {label} done")
+
+
+def bench_pipeline(body: Body, clip: Path, dictionary: PostureDictionary) -> None:
+    cams, bgs, videos = clip_frames(clip)
+    fps = cams.cameras[0].fps
+    results = {}
+    for label, cfg in (
+        ("fused (default)", EstimatorConfig(posture_every=1)),
+        ("unfused raster (baseline)", EstimatorConfig.model_validate({"posture_every": 1, "search": {"fused": False}})),
+    ):
+        pipe = Pipeline(body, dictionary, cams, cfg, bgs)
+        timings, _ = run_clip(pipe, videos, fps)
+        results[label] = timings
+        log(f"bench b: {label} done")
+    base = np.median([t["posture"] for t in results["unfused raster (baseline)"]])
+    for label, timings in results.items():
+        post = [t["posture"] for t in timings]
+        row("b", f"posture per frame, {label}", pct(post), f"{base / np.median(post):.1f}x baseline p50")
+    t = results["fused (default)"]
+    C = len(cams.cameras)
+    row("c", "tracking per camera-frame", pct([x["tracking"] / C for x in t]))
+    row("c", "foreground per frame (2 cameras)", pct([x["foreground"] for x in t]))
+    for every in (4, 1):
+        pipe = Pipeline(body, dictionary, cams, EstimatorConfig(posture_every=every), bgs)
+        _, rate = run_clip(pipe, videos, fps)
+        row(
+            "d",
+            f"end to end, posture every {every}",
+            f"{rate / fps:.2f} x real time",
+            f"{rate:.0f} frames/s of 100 fps",
+        )
+    log("bench c/d done")
+
+
+def ring_cameras(n: int, target: np.ndarray) -> list[Camera]:
+    K = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
+    cams = []
+    for i in range(n):
+        a = 2 * np.pi * i / n
+        centre = target + np.array([4.0 * np.sin(a), 1.1, -4.0 * np.cos(a)])
+        R, t = look_at(centre, target)
+        cams.append(Camera(f"ring{i}", (640, 480), 100.0, K, np.zeros(5), R, t))
+    return cams
+
+
+def posture_cost(body: Body, dictionary: PostureDictionary, cameras: list[Camera], n: int, frames: int) -> float:
+    """Median ms of one posture search with `cameras` seeing the body from a ring."""
+    g = np.array([1.5, body.hb, 1.5])
+    cs = CameraSet(tuple(cameras), (Area("ring", tuple(c.name for c in cameras), (0.0, 3.0), (0.0, 3.0)),))
+    bg = {c.name: np.zeros((480, 640), np.uint8) for c in cameras}
+    cfg = EstimatorConfig.model_validate({"search": {"n_candidates": n, "global_every_s": 0.0}})
+    pipe = Pipeline(body, dictionary, cs, cfg, bg)
+    raster = RasterRenderer(body.match.faces)
+    from estimator.skeleton import matrix_from_quat_wxyz
+
+    rng = np.random.default_rng(1)
+    times = []
+    for _ in range(frames):
+        p = int(rng.integers(dictionary.num_prototypes))
+        R = matrix_from_quat_wxyz(dictionary.rotations[p])[None]
+        verts = skin(body.match, body.skeleton, R, np.array([[g[0], dictionary.root_height[p], g[2]]]))
+        masks = {c.name: raster.render(verts, c, 1.0, (0, 0, 640, 480))[0].astype(bool) for c in cameras}
+        pipe.posture = p
+        pipe._now = 0.0
+        t = time.perf_counter()
+        pipe._estimate_posture(g, cs.areas[0], masks)
+        times.append((time.perf_counter() - t) * 1e3)
+    return float(np.median(times))
+
+
+def bench_scaling(body: Body, quick: bool) -> None:
+    frames = 10 if quick else 30
+    target = np.array([1.5, 0.9, 1.5])
+    pool = jittered_pool(body, 14)
+    mid = build_dictionary(body.skeleton, first_poses(pool, 2000), DEFAULT_POSTURE_JOINTS, math.radians(12.0))
+    base = None
+    for n_cams in (2, 4, 6):
+        ms = posture_cost(body, mid, ring_cameras(n_cams, target), 60, frames)
+        base = base or ms
+        row(
+            "e",
+            f"{n_cams} cameras (n = 60, {mid.num_prototypes} prototypes)",
+            f"{ms:.1f} ms",
+            f"{ms / base:.2f}x the 2-camera cost",
+        )
+    base = None
+    two = ring_cameras(2, target)
+    for n in (60, 120, 240):
+        ms = posture_cost(body, mid, two, n, frames)
+        base = base or ms
+        row("e", f"n = {n} (2 cameras)", f"{ms:.1f} ms", f"{ms / base:.2f}x the n = 60 cost")
+    base = None
+    for size in (500, 2000, 5000):
+        t = time.perf_counter()
+        d = build_dictionary(body.skeleton, first_poses(pool, size), DEFAULT_POSTURE_JOINTS, math.radians(12.0))
+        log(f"bench e: dictionary of {d.num_prototypes} built in {time.perf_counter() - t:.0f} s")
+        ms = posture_cost(body, d, two, 60, frames)
+        base = base or ms
+        label = f"dictionary of {d.num_prototypes} prototypes (2 cameras, n = 60)"
+        row("e", label, f"{ms:.1f} ms", f"{ms / base:.2f}x the smallest")
+
+
+def jittered_pool(body: Body, count: int) -> list[Motion]:
+    """Procedural performances with every joint jittered per frame (6 degrees rms per
+    axis), so that nearly every frame is its own prototype at 12 degrees: dictionaries of a
+    chosen size for the scaling rows."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(5)
+    out = []
+    for m in variations(body, count):
+        F, J = m.local_rotations.shape[:2]
+        jitter = Rotation.from_rotvec(rng.normal(size=(F * J, 3)) * np.radians(6.0)).as_matrix().reshape(F, J, 3, 3)
+        jitter[:, 0] = np.eye(3)
+        rots = np.einsum("fjab,fjbc->fjac", m.local_rotations, jitter)
+        out.append(Motion(rots, m.root_positions, m.frame_time, m.source))
+    return out
+
+
+def first_poses(pool: list[Motion], n: int) -> list[Motion]:
+    out, left = [], n
+    for m in pool:
+        k = min(left, m.num_frames)
+        out.append(Motion(m.local_rotations[:k], m.root_positions[:k], m.frame_time, m.source))
+        left -= k
+        if left == 0:
+            break
+    return out
+
+
+def bench_dictionary(body: Body) -> None:
+    motions = variations(body, 4)
+    n = sum(m.num_frames for m in motions)
+    t = time.perf_counter()
+    d = build_dictionary(body.skeleton, motions, DEFAULT_POSTURE_JOINTS, math.radians(7.0))
+    row(
+        "f",
+        f"dictionary build, {n} postures at 60 fps",
+        f"{time.perf_counter() - t:.1f} s",
+        f"{d.num_prototypes} prototypes",
+    )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="fewer repetitions (a smoke run)")
+    ap.add_argument("--json", type=Path, help="also write the rows as JSON")
+    args = ap.parse_args()
+    os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+    before = machine()
+    cache = get_settings().cache_dir / "bench"
+    cache.mkdir(parents=True, exist_ok=True)
+    body, clip, dictionary = assets(cache)
+    bench_throughput(body, dictionary, args.quick)
+    bench_pipeline(body, clip, dictionary)
+    bench_scaling(body, args.quick)
+    bench_dictionary(body)
+    print(f"machine: {before}")
+    print(f"after:   load {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    w = [max(len(r[i]) for r in ROWS) for i in range(4)]
+    for r in ROWS:
+        print(f"{r[0]:<{w[0]}}  {r[1]:<{w[1]}}  {r[2]:<{w[2]}}  {r[3]}")
+    if args.json:
+        args.json.write_text(json.dumps({"machine": before, "rows": ROWS}, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
