@@ -42,8 +42,9 @@ from estimator.search import (
     coarse_clusters,
     d2,
     exhaustive_search,
+    near_postures,
+    nearest_by_d2,
     orthographic_joints,
-    select_candidates,
     successor_table,
     two_level_search,
 )
@@ -340,23 +341,22 @@ class Pipeline:
         # Near the last posture, every prototype is turned by the same yaw as the last
         # one, so the headings they differ by in the recordings (a turn) are kept.
         yaw_all = np.full(P, self.yaw if self._heading_free and not everything else 0.0)
-        ortho = orthographic_joints(self._turned_joints(np.arange(P), yaw_all), cams, depth, s)
         if everything:
             cands = np.arange(P)
             pd2 = np.zeros((0, 0))
             yaws = yaw_all
         else:
-            d1_max = math.radians(cfg.d1_max_deg)
-            cands, pd2 = select_candidates(self.dictionary.vectors, ortho, prev, d1_max, cfg.n_candidates)
+            near = near_postures(self.dictionary.vectors, prev, math.radians(cfg.d1_max_deg))
+            # What followed the last posture in her recordings: fast changes (an arm coming
+            # down, a bow) that the d2-nearest n would reach only over many frames.
+            pool = np.concatenate([near, np.setdiff1d(self._successors[prev], near)])
+            ortho = orthographic_joints(self._turned_joints(pool, yaw_all[pool]), cams, depth, s)
+            rows = nearest_by_d2(ortho[:, : near.size], int(np.flatnonzero(near == prev)[0]), cfg.n_candidates)
+            extra_rows = np.setdiff1d(np.flatnonzero(np.isin(pool, self._successors[prev])), rows, assume_unique=True)
+            rows = np.concatenate([rows, extra_rows])
+            cands = pool[rows]
             yaws = yaw_all[cands]
-            extra = np.setdiff1d(self._successors[prev], cands)
-            if extra.size:
-                # What followed the last posture in her recordings: fast changes (an arm
-                # coming down, a bow) that the d2-nearest n would reach only over many
-                # frames.
-                cands = np.concatenate([cands, extra])
-                yaws = np.concatenate([yaws, np.full(extra.size, self.yaw)])
-                pd2 = d2(ortho[:, cands], ortho[:, cands])
+            pd2 = d2(ortho[:, rows], ortho[:, rows])
         score, per_cam = self._scorer(g, area, masks, cands, yaws)
         return FrameSearch(cands, np.asarray(yaws, np.float64), pd2, score, per_cam, s)
 

@@ -13,6 +13,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from estimator.camera import Camera
 from estimator.skeleton import d1
@@ -39,42 +40,53 @@ def orthographic_joints(
     return np.stack(out)
 
 
+@njit(cache=True)
+def _d2(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    C, A, J = a.shape[0], a.shape[1], a.shape[2]
+    B = b.shape[1]
+    out = np.zeros((A, B))
+    for i in range(A):
+        for k in range(B):
+            m = 0.0
+            for c in range(C):
+                for j in range(J):
+                    dx = a[c, i, j, 0] - b[c, k, j, 0]
+                    dy = a[c, i, j, 1] - b[c, k, j, 1]
+                    q = dx * dx + dy * dy
+                    if q > m:
+                        m = q
+            out[i, k] = np.sqrt(m)
+    return out
+
+
 def d2(ortho_a: np.ndarray, ortho_b: np.ndarray) -> np.ndarray:
     """Paper eq. 3 over all cameras: max over cameras and joints of |p_a - p_b| (pixels).
+    Compiled, because the tree needs the pairwise matrix of ~90 candidates every frame.
 
     Args:
-        ortho_a: (C, A, J, 2); ortho_b: (C, B, J, 2) or broadcastable.
+        ortho_a: (C, A, J, 2); ortho_b: (C, B, J, 2).
 
     Returns:
         (A, B) float64 pixels.
     """
-    diff = ortho_a[:, :, None] - ortho_b[:, None, :]
-    return np.sqrt((diff**2).sum(-1)).max(axis=(0, 3))
+    a = np.ascontiguousarray(ortho_a, dtype=np.float64)
+    b = np.ascontiguousarray(ortho_b, dtype=np.float64)
+    if a.ndim != 4 or b.ndim != 4 or a.shape[0] != b.shape[0] or a.shape[2:] != b.shape[2:]:
+        raise ValueError(f"d2 needs (C, A, J, 2) and (C, B, J, 2); got {a.shape} and {b.shape}")
+    return _d2(a, b)
 
 
-def select_candidates(
-    vectors: np.ndarray, ortho: np.ndarray, previous: int, d1_max_rad: float, n: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """Candidate set M.
-
-    Args:
-        vectors: (P, D) posture vectors of the dictionary.
-        ortho: (C, P, J, 2) orthographic joints of all prototypes (see `orthographic_joints`).
-        previous: index of the last estimated posture.
-        d1_max_rad: d1 threshold.
-        n: how many to keep.
-
-    Returns:
-        indices (<= n,) sorted by d2 to the previous posture (the previous one first), and
-        their (n, n) pairwise d2 matrix.
-    """
+def near_postures(vectors: np.ndarray, previous: int, d1_max_rad: float) -> np.ndarray:
+    """Indices of the prototypes within d1 < threshold of `previous` (always including it)."""
     near = np.flatnonzero(d1(vectors, vectors[previous]) < d1_max_rad)
-    if previous not in near:
-        near = np.append(near, previous)
-    dist = d2(ortho[:, [previous]], ortho[:, near])[0]
-    order = np.argsort(dist, kind="stable")[:n]
-    chosen = near[order]
-    return chosen, d2(ortho[:, chosen], ortho[:, chosen])
+    return near if previous in near else np.append(near, previous)
+
+
+def nearest_by_d2(ortho: np.ndarray, reference: int, n: int) -> np.ndarray:
+    """Positions (<= n,) of the rows of `ortho` (C, K, J, 2) nearest by d2 to row
+    `reference`, nearest first (the reference itself first)."""
+    dist = d2(ortho[:, [reference]], ortho)[0]
+    return np.argsort(dist, kind="stable")[:n]
 
 
 def coarse_clusters(features: np.ndarray, k: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:

@@ -103,7 +103,10 @@ def fill_bits(px: np.ndarray, faces: np.ndarray, bits: np.ndarray, width: int) -
         if not (np.isfinite(ax) and np.isfinite(bx) and np.isfinite(cx)):
             continue
         area = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
-        if area == 0.0:
+        if not area > 0.0:
+            # Only triangles wound one way on screen: on the body's surface every line of
+            # sight through the silhouette crosses one of each, so the union is the same
+            # (tests/test_render.py) at half the work.
             continue
         x0 = max(int(np.ceil(min(ax, bx, cx))), 0)
         x1 = min(int(np.floor(max(ax, bx, cx))), W - 1)
@@ -111,12 +114,11 @@ def fill_bits(px: np.ndarray, faces: np.ndarray, bits: np.ndarray, width: int) -
         y1 = min(int(np.floor(max(ay, by, cy))), H - 1)
         if x0 > x1 or y0 > y1:
             continue
-        sg = 1.0 if area > 0 else -1.0
         for y in range(y0, y1 + 1):
             for x in range(x0, x1 + 1):
-                w0 = sg * ((bx - ax) * (y - ay) - (by - ay) * (x - ax))
-                w1 = sg * ((cx - bx) * (y - by) - (cy - by) * (x - bx))
-                w2 = sg * ((ax - cx) * (y - cy) - (ay - cy) * (x - cx))
+                w0 = (bx - ax) * (y - ay) - (by - ay) * (x - ax)
+                w1 = (cx - bx) * (y - by) - (cy - by) * (x - bx)
+                w2 = (ax - cx) * (y - cy) - (ay - cy) * (x - cx)
                 if w0 >= 0 and w1 >= 0 and w2 >= 0:
                     bits[y, x >> 6] |= np.uint64(1) << np.uint64(x & 63)
 

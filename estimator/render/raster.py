@@ -26,7 +26,10 @@ def _fill(px: np.ndarray, faces: np.ndarray, out: np.ndarray) -> None:
         if not (np.isfinite(ax) and np.isfinite(bx) and np.isfinite(cx)):
             continue
         area = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
-        if area == 0.0:
+        if not area > 0.0:
+            # Only triangles wound one way on screen: on the body's surface every line of
+            # sight through the silhouette crosses one of each, so the union is the same
+            # (tests/test_render.py) at half the work.
             continue
         x0 = max(int(np.ceil(min(ax, bx, cx))), 0)
         x1 = min(int(np.floor(max(ax, bx, cx))), W - 1)
@@ -34,12 +37,11 @@ def _fill(px: np.ndarray, faces: np.ndarray, out: np.ndarray) -> None:
         y1 = min(int(np.floor(max(ay, by, cy))), H - 1)
         if x0 > x1 or y0 > y1:
             continue
-        s = 1.0 if area > 0 else -1.0
         for y in range(y0, y1 + 1):
             for x in range(x0, x1 + 1):
-                w0 = s * ((bx - ax) * (y - ay) - (by - ay) * (x - ax))
-                w1 = s * ((cx - bx) * (y - by) - (cy - by) * (x - bx))
-                w2 = s * ((ax - cx) * (y - cy) - (ay - cy) * (x - cx))
+                w0 = (bx - ax) * (y - ay) - (by - ay) * (x - ax)
+                w1 = (cx - bx) * (y - by) - (cy - by) * (x - bx)
+                w2 = (ax - cx) * (y - cy) - (ay - cy) * (x - cx)
                 if w0 >= 0 and w1 >= 0 and w2 >= 0:
                     out[y, x] = 1
 
