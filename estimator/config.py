@@ -27,6 +27,9 @@ class SilhouetteConfig(_Frozen):
     open_px: int = Field(2, ge=0, description="opening radius (removes speckle)")
     close_px: int = Field(5, ge=0, description="closing radius (fills holes)")
     adapt_rate: float = Field(0.01, ge=0, le=1, description="background update per frame where no one stands")
+    adapt_every: int = Field(
+        4, ge=1, description="adapt on every n-th frame only, at n times the rate (the same drift, less cost)"
+    )
     background_frames: int = Field(30, ge=1, description="frames averaged into the initial background")
 
 

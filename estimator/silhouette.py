@@ -43,11 +43,13 @@ class BackgroundModel:
         self._initial = np.median(frames, axis=0).astype(np.float32)
         self._open = _disk(config.open_px) if config.open_px else None
         self._close = _disk(config.close_px) if config.close_px else None
+        self._grow = _disk(6)
         self.reset()
 
     def reset(self) -> None:
         self.background = self._initial.copy()
         self.gain = 1.0
+        self._frames = 0
 
     @property
     def size_wh(self) -> tuple[int, int]:
@@ -61,9 +63,13 @@ class BackgroundModel:
         """Foreground mask (H, W) bool of `frame`, then adapt the background."""
         mask, gain, frame_f = foreground_mask(frame, self.background, self.config, self._open, self._close)
         self.gain = gain
-        if self.config.adapt_rate > 0:
-            still = ~cv2.dilate(mask.astype(np.uint8), _disk(6)).astype(bool)
-            cv2.accumulateWeighted(frame_f / gain, self.background, self.config.adapt_rate, still.astype(np.uint8))
+        self._frames += 1
+        n = self.config.adapt_every
+        if self.config.adapt_rate > 0 and self._frames % n == 0:
+            # Where nobody stands (the mask grown by 6 px), at n times the per-frame rate.
+            still = cv2.dilate(mask.view(np.uint8), self._grow) == 0
+            rate = min(1.0, self.config.adapt_rate * n)
+            cv2.accumulateWeighted(frame_f * (1.0 / gain), self.background, rate, still.view(np.uint8))
         return mask
 
 
@@ -97,20 +103,22 @@ def foreground_mask(
         raise ValueError(f"frame shape {frame.shape} differs from background shape {background.shape}")
     f = frame.astype(np.float32)
     gain = estimate_gain(f, background)
-    g = f / gain
-    diff = np.abs(g - background)
-    fg = diff > config.threshold
-    ys, xs = np.nonzero(fg)
-    if ys.size == 0:
-        return fg, gain, f
+    # |f / gain - b| > threshold, in OpenCV calls (whole-frame numpy temporaries cost ms).
+    diff = cv2.absdiff(f, background * gain)
+    _, fg8 = cv2.threshold(diff, config.threshold * gain, 1, cv2.THRESH_BINARY)
+    fg8 = fg8.astype(np.uint8)
+    box = cv2.boundingRect(fg8)
+    if box[2] == 0:
+        return fg8.astype(bool), gain, f
     # The shadow test and morphology only where something changed (a few % of the frame).
     m_px = 8 + max(config.open_px, config.close_px)
-    H, W = fg.shape
-    y0, y1 = max(int(ys.min()) - m_px, 0), min(int(ys.max()) + m_px + 1, H)
-    x0, x1 = max(int(xs.min()) - m_px, 0), min(int(xs.max()) + m_px + 1, W)
-    out = np.zeros_like(fg)
+    H, W = fg8.shape
+    y0, y1 = max(box[1] - m_px, 0), min(box[1] + box[3] + m_px, H)
+    x0, x1 = max(box[0] - m_px, 0), min(box[0] + box[2] + m_px, W)
+    out = np.zeros((H, W), bool)
+    g = f[y0:y1, x0:x1] * (1.0 / gain)
     out[y0:y1, x0:x1] = _refine(
-        g[y0:y1, x0:x1], background[y0:y1, x0:x1], fg[y0:y1, x0:x1], config, open_kernel, close_kernel
+        g, background[y0:y1, x0:x1], fg8[y0:y1, x0:x1].astype(bool), config, open_kernel, close_kernel
     )
     return out, gain, f
 
