@@ -6,6 +6,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -119,18 +120,20 @@ def run_estimation(
 ) -> dict[str, float]:
     """Run the pipeline over the videos; returns frames, seconds and fps achieved."""
     fps_in = cameras.cameras[0].fps
-    pipe = Pipeline(body, dictionary, cameras, config, backgrounds)
     n = 0
     busy = 0.0
     t0 = time.perf_counter()
-    for fs in frame_sets(videos, fps_in):
-        a = time.perf_counter()
-        est = pipe.update(fs)
-        busy += time.perf_counter() - a
-        on_estimate(est)
-        n += 1
-        if progress is not None:
-            progress(n)
+    # One thread per camera for foreground and tracking (OpenCV releases the GIL).
+    with ThreadPoolExecutor(max_workers=len(cameras.cameras), thread_name_prefix="camera") as pool:
+        pipe = Pipeline(body, dictionary, cameras, config, backgrounds, pool.map)
+        for fs in frame_sets(videos, fps_in):
+            a = time.perf_counter()
+            est = pipe.update(fs)
+            busy += time.perf_counter() - a
+            on_estimate(est)
+            n += 1
+            if progress is not None:
+                progress(n)
     wall = time.perf_counter() - t0
     return {"frames": n, "seconds": wall, "pipeline_seconds": busy, "fps": n / busy if busy else 0.0}
 

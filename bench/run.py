@@ -24,9 +24,11 @@ import os
 import platform
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
+from concurrent.futures import ThreadPoolExecutor
 from functools import partial
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -210,6 +212,14 @@ def bench_throughput(body: Body, dictionary: PostureDictionary, quick: bool) -> 
 
 
 def bench_pipeline(body: Body, clip: Path, dictionary: PostureDictionary) -> None:
+    """As `vfs estimate` runs it: one thread per camera for foreground and tracking."""
+    with ThreadPoolExecutor(max_workers=2, thread_name_prefix="camera") as pool:
+        _bench_pipeline(body, clip, dictionary, pool.map)
+
+
+def _bench_pipeline(
+    body: Body, clip: Path, dictionary: PostureDictionary, map_cameras: Callable[..., Iterable[Any]]
+) -> None:
     cams, bgs, videos = clip_frames(clip)
     fps = cams.cameras[0].fps
     results = {}
@@ -217,7 +227,7 @@ def bench_pipeline(body: Body, clip: Path, dictionary: PostureDictionary) -> Non
         ("fused (default)", EstimatorConfig(posture_every=1)),
         ("unfused raster (baseline)", EstimatorConfig.model_validate({"posture_every": 1, "search": {"fused": False}})),
     ):
-        pipe = Pipeline(body, dictionary, cams, cfg, bgs)
+        pipe = Pipeline(body, dictionary, cams, cfg, bgs, map_cameras)
         timings, _ = run_clip(pipe, videos, fps)
         results[label] = timings
         log(f"bench b: {label} done")
@@ -230,7 +240,7 @@ def bench_pipeline(body: Body, clip: Path, dictionary: PostureDictionary) -> Non
     row("c", "tracking per camera-frame", pct([x["tracking"] / C for x in t]))
     row("c", "foreground per frame (2 cameras)", pct([x["foreground"] for x in t]))
     for every in (4, 1):
-        pipe = Pipeline(body, dictionary, cams, EstimatorConfig(posture_every=every), bgs)
+        pipe = Pipeline(body, dictionary, cams, EstimatorConfig(posture_every=every), bgs, map_cameras)
         _, rate = run_clip(pipe, videos, fps)
         row(
             "d",

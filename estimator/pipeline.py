@@ -20,8 +20,9 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -107,6 +108,9 @@ class Pipeline:
         cameras: calibrated cameras with areas.
         config: algorithm parameters.
         backgrounds: camera name -> (H, W) or (N, H, W) grey empty-stage images.
+        map_cameras: how per-camera work (foreground, tracking) is mapped over the
+            cameras: the builtin `map` (default), or an executor's `map` from the
+            application, which owns the threads (OpenCV releases the GIL).
     """
 
     def __init__(
@@ -116,7 +120,9 @@ class Pipeline:
         cameras: CameraSet,
         config: EstimatorConfig,
         backgrounds: Mapping[str, np.ndarray | Sequence[np.ndarray]],
+        map_cameras: Callable[..., Iterable[Any]] = map,
     ) -> None:
+        self._map = map_cameras
         if tuple(dictionary.joint_names) != tuple(body.skeleton.names):
             raise ValueError("the dictionary was built for another rig than the body's; rebuild it with this body")
         missing = [c for c in cameras.names if c not in backgrounds]
@@ -182,19 +188,20 @@ class Pipeline:
 
     # ------------------------------------------------------------------ stages
     def _track(self, fs: FrameSet, masks: dict[str, np.ndarray]) -> dict[str, TrackState]:
-        states = {}
-        for name, tracker in self.trackers.items():
-            img, fg = fs.images[name], masks[name]
-            state = tracker.update(img, fg)
-            if not state.active:
-                comp, area = largest_component(fg)
-                if area >= self.config.tracking.min_silhouette_px and tracker.start(img, comp):
-                    state = tracker.update(img, fg)  # zero motion: reports the seeded points
-                    if state.active and state.position_px is not None:
-                        ys, xs = np.nonzero(comp)
-                        self.offsets[name] = np.array([xs.mean(), ys.mean()]) - state.position_px
-            states[name] = state
-        return states
+        names = list(self.trackers)
+        return dict(zip(names, self._map(lambda n: self._track_one(n, fs.images[n], masks[n]), names), strict=True))
+
+    def _track_one(self, name: str, img: np.ndarray, fg: np.ndarray) -> TrackState:
+        tracker = self.trackers[name]
+        state = tracker.update(img, fg)
+        if not state.active:
+            comp, area = largest_component(fg)
+            if area >= self.config.tracking.min_silhouette_px and tracker.start(img, comp):
+                state = tracker.update(img, fg)  # zero motion: reports the seeded points
+                if state.active and state.position_px is not None:
+                    ys, xs = np.nonzero(comp)
+                    self.offsets[name] = np.array([xs.mean(), ys.mean()]) - state.position_px
+        return state
 
     def _target_px(self, name: str, state: TrackState) -> np.ndarray:
         assert state.position_px is not None
@@ -464,7 +471,8 @@ class Pipeline:
         for n in self.cameras.names:
             if n not in fs.images:
                 raise ValueError(f"frame {fs.frame}: no image from camera {n}")
-        masks = {n: self.backgrounds[n].update(fs.images[n]) for n in self.cameras.names}
+        names = list(self.cameras.names)
+        masks = dict(zip(names, self._map(lambda n: self.backgrounds[n].update(fs.images[n]), names), strict=True))
         t1 = time.perf_counter()
         timings["foreground"] = (t1 - t0) * 1e3
         states = self._track(fs, masks)
