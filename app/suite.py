@@ -232,8 +232,8 @@ def _write(f: Any, record: dict[str, Any]) -> None:
     f.write(json.dumps(record, separators=(",", ":")) + "\n")
 
 
-def _estimate_one(args: tuple[str, str, str, str, int]) -> dict[str, Any]:
-    foot, body_path, dict_path, out_path, every = args
+def _estimate_one(args: tuple[str, str, str, str, int, float]) -> dict[str, Any]:
+    foot, body_path, dict_path, out_path, every, start_heading_deg = args
     os.environ["NUMBA_NUM_THREADS"] = "1"
     from app.estimate import estimate_record, read_frames, run_estimation
     from estimator.body import Body
@@ -252,7 +252,7 @@ def _estimate_one(args: tuple[str, str, str, str, int]) -> dict[str, Any]:
             body,
             d,
             cams,
-            EstimatorConfig(posture_every=every),
+            EstimatorConfig(posture_every=every, initial_heading_deg=start_heading_deg),
             {c.name: folder / f"{c.name}.mkv" for c in cams.cameras},
             bgs,
             lambda e: _write(f, estimate_record(e, names)),
@@ -320,6 +320,7 @@ def run_suite(
     performances when the suite has them and their folder exists (unless `procedural`)."""
     from app.assets import cached_body
     from app.evaluate import evaluate_files
+    from estimator.body import Body
     from estimator.dictionary import build_dictionary
     from estimator.evaluation import format_table, table_rows
     from estimator.skeleton import DEFAULT_POSTURE_JOINTS
@@ -387,13 +388,31 @@ def run_suite(
                 if tt.name.split("-")[0] == subj and (t is None or tt.name == t.name):
                     dict_paths[tt.name] = path
 
+    # The show's start heading is configuration the crew gives (where she faces as she
+    # enters), as the standing start posture is in the paper (4.3).
+    from estimator.synth.scenario import heading_deg
+
+    start_heading: dict[str, float] = {}
+    for t in tests:
+        body = Body.load(body_paths[t.name.split("-")[0]])
+        start_heading[t.name] = heading_deg(motion_for(t, body.skeleton, body.hb, Path(".")).local_rotations[0, 0])
+
     tables: dict[int, list[Any]] = {}
     for every in intervals:
         est_jobs = []
         for t in tests:
             subj = t.name.split("-")[0]
             out = work / t.name / f"estimates_every{every}.jsonl"
-            est_jobs.append((str(work / t.name), str(body_paths[subj]), str(dict_paths[t.name]), str(out), every))
+            est_jobs.append(
+                (
+                    str(work / t.name),
+                    str(body_paths[subj]),
+                    str(dict_paths[t.name]),
+                    str(out),
+                    every,
+                    start_heading[t.name],
+                )
+            )
         echo(f"estimating {len(est_jobs)} sequences, posture every {every} frame(s) ...")
         fps = []
         with ProcessPoolExecutor(workers) as pool:

@@ -138,6 +138,18 @@ def clip_frames(clip: Path) -> tuple[CameraSet, dict[str, list[np.ndarray]], dic
     return cams, bgs, videos
 
 
+def shared_dictionary(body: Body, mocap: Path) -> PostureDictionary:
+    """All shared BVH recordings at 60 fps, 7 degrees (as `vfs dictionary build`)."""
+    from estimator.bvh import read_bvh
+    from estimator.retarget import retarget
+
+    path = get_settings().cache_dir / "bench" / "dictionary_shared.npz"
+    if not path.is_file():
+        motions = [retarget(read_bvh(f), body.skeleton).resample(60.0) for f in sorted(mocap.rglob("*.bvh"))]
+        build_dictionary(body.skeleton, motions, DEFAULT_POSTURE_JOINTS, math.radians(7.0)).save(path)
+    return PostureDictionary.load(path)
+
+
 def run_clip(pipe: Pipeline, videos: dict[str, list[np.ndarray]], fps: float) -> tuple[list[dict], float]:
     pipe.reset()
     timings = []
@@ -222,20 +234,29 @@ def _bench_pipeline(
 ) -> None:
     cams, bgs, videos = clip_frames(clip)
     fps = cams.cameras[0].fps
-    results = {}
-    for label, cfg in (
-        ("fused (default)", EstimatorConfig(posture_every=1)),
-        ("unfused raster (baseline)", EstimatorConfig.model_validate({"posture_every": 1, "search": {"fused": False}})),
-    ):
-        pipe = Pipeline(body, dictionary, cams, cfg, bgs, map_cameras)
-        timings, _ = run_clip(pipe, videos, fps)
-        results[label] = timings
-        log(f"bench b: {label} done")
-    base = np.median([t["posture"] for t in results["unfused raster (baseline)"]])
-    for label, timings in results.items():
-        post = [t["posture"] for t in timings]
-        row("b", f"posture per frame, {label}", pct(post), f"{base / np.median(post):.1f}x baseline p50")
-    t = results["fused (default)"]
+    dictionaries = [("procedural", dictionary)]
+    shared = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "mocap"
+    if shared.is_dir():
+        dictionaries.append(("shared recordings", shared_dictionary(body, shared)))
+    else:
+        row("b", "posture per frame, shared-recordings dictionary", "skipped", f"no {shared}")
+    fused_cfg = EstimatorConfig(posture_every=1)
+    unfused_cfg = EstimatorConfig.model_validate({"posture_every": 1, "search": {"fused": False}})
+    default_timings: list[dict] = []
+    for name, d in dictionaries:
+        results = {}
+        for label, cfg in (("fused (default)", fused_cfg), ("unfused raster (baseline)", unfused_cfg)):
+            pipe = Pipeline(body, d, cams, cfg, bgs, map_cameras)
+            timings, _ = run_clip(pipe, videos, fps)
+            results[label] = timings
+            log(f"bench b: {name} dictionary, {label} done")
+        base = np.median([t["posture"] for t in results["unfused raster (baseline)"]])
+        for label, timings in results.items():
+            post = [t["posture"] for t in timings]
+            what = f"posture per frame, {label}, {name} dictionary ({d.num_prototypes} prototypes)"
+            row("b", what, pct(post), f"{base / np.median(post):.1f}x baseline p50")
+        default_timings = default_timings or results["fused (default)"]
+    t = default_timings
     C = len(cams.cameras)
     row("c", "tracking per camera-frame", pct([x["tracking"] / C for x in t]))
     row("c", "foreground per frame (2 cameras)", pct([x["foreground"] for x in t]))
@@ -348,7 +369,7 @@ def first_poses(pool: list[Motion], n: int) -> list[Motion]:
 
 
 def bench_dictionary(body: Body) -> None:
-    motions = variations(body, 4)
+    motions = first_poses(variations(body, 10), 3600)
     n = sum(m.num_frames for m in motions)
     t = time.perf_counter()
     d = build_dictionary(body.skeleton, motions, DEFAULT_POSTURE_JOINTS, math.radians(7.0))

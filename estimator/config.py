@@ -83,14 +83,15 @@ class SearchConfig(_Frozen):
         "look alike in silhouettes, so the show's start heading is the prior, as in paper 4.3)",
     )
     global_every_s: float = Field(
-        0.2,
+        0.1,
         ge=0,
         description="beyond the paper: this often, also search the whole dictionary coarsely (one representative "
         "per cluster, then the best cluster), so that a lost track recovers (0: never)",
     )
     global_clusters: int = Field(32, ge=1, description="clusters of the whole-dictionary search")
+    global_top: int = Field(3, ge=1, description="best-scoring clusters whose members are searched")
     global_margin: float = Field(
-        0.06,
+        0.03,
         ge=0,
         description="the whole-dictionary winner replaces the local one only when its summed score is higher by "
         "this much (silhouettes are ambiguous; the local search carries her continuity)",
@@ -110,6 +111,11 @@ class EstimatorConfig(_Frozen):
     """Everything the pipeline needs besides body, dictionary and cameras."""
 
     posture_every: int = Field(4, ge=1, description="estimate posture on every n-th frame (paper: 4)")
+    initial_heading_deg: float | None = Field(
+        None,
+        description="heading (degrees about +Y, 0 = facing +Z) the performer faces when the show starts; "
+        "default: the heading the standing posture was recorded with",
+    )
     initial_posture: Literal["first", "search"] = Field(
         "first",
         description="first: start from the recording's first posture (the show's standing start, paper 4.3); "

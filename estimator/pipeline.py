@@ -392,6 +392,8 @@ class Pipeline:
             p0 = self._initial_posture()
             span = math.radians(cfg.initial_heading_range_deg)
             yaws = np.linspace(-span, span, cfg.initial_headings) if cfg.initial_headings > 1 else np.zeros(1)
+            if self.config.initial_heading_deg is not None:
+                yaws = yaws + wrap(math.radians(self.config.initial_heading_deg) - self._proto_heading[p0])
             fit = self._fit_among(g, area, masks, np.full(yaws.size, p0), yaws)
         else:
             everything = first and self.config.initial_posture == "search"
@@ -410,8 +412,9 @@ class Pipeline:
 
     def _global_search(self, g: np.ndarray, area: Area, masks: dict[str, np.ndarray], local: PostureFit) -> PostureFit:
         """One representative per cluster of the whole dictionary, turned to the local
-        winner's heading; if one beats the local winner (scored together), the two-level
-        search over its cluster's members nearest to it. Returns the better fit."""
+        winner's heading; the two-level search over the members nearest to the
+        `global_top` best representatives; its winner replaces the local one only when
+        it scores higher by `global_margin` when the two are scored together."""
         cfg = self.config.search
         heading = self._proto_heading[local.prototype] + local.yaw
 
@@ -419,19 +422,24 @@ class Pipeline:
             return wrap(heading - self._proto_heading[p]) if self._heading_free else np.zeros(p.size)
 
         reps = self._cluster_reps
-        rep_fit = self._fit_among(g, area, masks, np.append(reps, local.prototype), np.append(yaw_of(reps), local.yaw))
-        if rep_fit.prototype == local.prototype and rep_fit.yaw == local.yaw:
-            return local
-        members = np.flatnonzero(self._cluster_labels == self._cluster_labels[rep_fit.prototype])
+        rep_score, _ = self._scorer(g, area, masks, reps, yaw_of(reps))
+        best_reps = reps[np.argsort(-rep_score(np.arange(reps.size)), kind="stable")[: cfg.global_top]]
         cams = [self.cameras.camera(n) for n in area.cameras]
         depth = [float(np.linalg.norm(g - c.center_world)) for c in cams]
-        yaws = yaw_of(members)
-        ortho = orthographic_joints(self._turned_joints(members, yaws), cams, depth, cfg.matching_scale)
-        at = int(np.flatnonzero(members == rep_fit.prototype)[0])
-        order = np.argsort(d2(ortho[:, [at]], ortho)[0], kind="stable")[: cfg.n_candidates]
-        cands = members[order]
-        score, per_cam = self._scorer(g, area, masks, cands, yaws[order])
-        fsr = FrameSearch(cands, yaws[order], d2(ortho[:, order], ortho[:, order]), score, per_cam, cfg.matching_scale)
+        per_cluster = max(1, cfg.n_candidates // len(best_reps))
+        chosen = []
+        for rep in best_reps:
+            members = np.flatnonzero(self._cluster_labels == self._cluster_labels[rep])
+            ortho_m = orthographic_joints(
+                self._turned_joints(members, yaw_of(members)), cams, depth, cfg.matching_scale
+            )
+            at = int(np.flatnonzero(members == rep)[0])
+            chosen.append(members[nearest_by_d2(ortho_m, at, per_cluster)])
+        cands = np.concatenate(chosen)
+        yaws = yaw_of(cands)
+        ortho = orthographic_joints(self._turned_joints(cands, yaws), cams, depth, cfg.matching_scale)
+        score, per_cam = self._scorer(g, area, masks, cands, yaws)
+        fsr = FrameSearch(cands, yaws, d2(ortho, ortho), score, per_cam, cfg.matching_scale)
         found = self._winner(fsr, self._search(fsr, cfg.exhaustive, "cluster"))
         # Found and local scored as one set, so that their scores compare.
         protos, yaws2 = np.array([found.prototype, local.prototype]), np.array([found.yaw, local.yaw])
