@@ -90,6 +90,20 @@ class SearchConfig(_Frozen):
     )
     global_clusters: int = Field(32, ge=1, description="clusters of the whole-dictionary search")
     global_top: int = Field(3, ge=1, description="best-scoring clusters whose members are searched")
+    global_turn_deg: float = Field(
+        0.0,
+        ge=0,
+        le=90,
+        description="free heading: the representatives are also tried turned by +- this (20 made the recorded "
+        "suite's M3/M4 sequences worse, hence off)",
+    )
+    heading_sweep_deg: float = Field(
+        60.0,
+        ge=0,
+        le=180,
+        description="free heading: with each whole-dictionary pass the winner is also tried turned by +-1/2 and +-1 "
+        "times this; kept only when better by the margin (0: off)",
+    )
     global_margin: float = Field(
         0.03,
         ge=0,

@@ -405,6 +405,12 @@ class Pipeline:
             self._last_global_t = self._now
             fit = self._global_search(g, area, masks, fit)
         if self._heading_free and cfg.heading_step_deg > 0:
+            if self._last_global_t == self._now and cfg.heading_sweep_deg > 0:
+                # With the whole-dictionary pass: wider turns of the winner, so that a
+                # heading that drifted while the posture compensated is put right.
+                wide = math.radians(cfg.heading_sweep_deg) * np.array([-1.0, -0.5, 0.5, 1.0])
+                turned = self._fit_among(g, area, masks, np.full(5, fit.prototype), np.append(fit.yaw, fit.yaw + wide))
+                fit = self._with_margin(g, area, masks, turned, fit)
             step = math.radians(cfg.heading_step_deg)
             yaws = fit.yaw + step * np.array([0.0, -2.0, -1.0, 1.0, 2.0])
             fit = self._fit_among(g, area, masks, np.full(yaws.size, fit.prototype), yaws)
@@ -412,40 +418,59 @@ class Pipeline:
 
     def _global_search(self, g: np.ndarray, area: Area, masks: dict[str, np.ndarray], local: PostureFit) -> PostureFit:
         """One representative per cluster of the whole dictionary, turned to the local
-        winner's heading; the two-level search over the members nearest to the
-        `global_top` best representatives; its winner replaces the local one only when
-        it scores higher by `global_margin` when the two are scored together."""
+        winner's heading and to that heading +- `global_turn_deg`; the two-level search
+        over the members nearest to the `global_top` best (representative, heading)
+        pairs; its winner replaces the local one only when it scores higher by
+        `global_margin` when the two are scored together."""
         cfg = self.config.search
         heading = self._proto_heading[local.prototype] + local.yaw
+        turns = [0.0]
+        if self._heading_free and cfg.global_turn_deg > 0:
+            turns += [-math.radians(cfg.global_turn_deg), math.radians(cfg.global_turn_deg)]
 
-        def yaw_of(p: np.ndarray) -> np.ndarray:
-            return wrap(heading - self._proto_heading[p]) if self._heading_free else np.zeros(p.size)
+        def yaw_of(p: np.ndarray, turn: float = 0.0) -> np.ndarray:
+            if not self._heading_free:
+                return np.zeros(p.size)
+            return wrap(heading + turn - self._proto_heading[p])
 
         reps = self._cluster_reps
-        rep_score, _ = self._scorer(g, area, masks, reps, yaw_of(reps))
-        best_reps = reps[np.argsort(-rep_score(np.arange(reps.size)), kind="stable")[: cfg.global_top]]
+        rep_protos = np.tile(reps, len(turns))
+        rep_turns = np.repeat(turns, reps.size)
+        rep_score, _ = self._scorer(g, area, masks, rep_protos, np.concatenate([yaw_of(reps, t) for t in turns]))
+        top = np.argsort(-rep_score(np.arange(rep_protos.size)), kind="stable")[: cfg.global_top]
         cams = [self.cameras.camera(n) for n in area.cameras]
         depth = [float(np.linalg.norm(g - c.center_world)) for c in cams]
-        per_cluster = max(1, cfg.n_candidates // len(best_reps))
-        chosen = []
-        for rep in best_reps:
+        per_cluster = max(1, cfg.n_candidates // len(top))
+        chosen, chosen_yaws = [], []
+        for k in top:
+            rep, turn = rep_protos[k], float(rep_turns[k])
             members = np.flatnonzero(self._cluster_labels == self._cluster_labels[rep])
-            ortho_m = orthographic_joints(
-                self._turned_joints(members, yaw_of(members)), cams, depth, cfg.matching_scale
-            )
+            member_yaws = yaw_of(members, turn)
+            ortho_m = orthographic_joints(self._turned_joints(members, member_yaws), cams, depth, cfg.matching_scale)
             at = int(np.flatnonzero(members == rep)[0])
-            chosen.append(members[nearest_by_d2(ortho_m, at, per_cluster)])
-        cands = np.concatenate(chosen)
-        yaws = yaw_of(cands)
+            near = nearest_by_d2(ortho_m, at, per_cluster)
+            chosen.append(members[near])
+            chosen_yaws.append(member_yaws[near])
+        cands, yaws = np.concatenate(chosen), np.concatenate(chosen_yaws)
         ortho = orthographic_joints(self._turned_joints(cands, yaws), cams, depth, cfg.matching_scale)
         score, per_cam = self._scorer(g, area, masks, cands, yaws)
         fsr = FrameSearch(cands, yaws, d2(ortho, ortho), score, per_cam, cfg.matching_scale)
         found = self._winner(fsr, self._search(fsr, cfg.exhaustive, "cluster"))
-        # Found and local scored as one set, so that their scores compare.
-        protos, yaws2 = np.array([found.prototype, local.prototype]), np.array([found.yaw, local.yaw])
-        score2, per_cam2 = self._scorer(g, area, masks, protos, yaws2)
-        both = score2(np.arange(2))
-        pair = FrameSearch(protos, yaws2, np.zeros((0, 0)), score2, per_cam2, cfg.matching_scale)
+        return self._with_margin(g, area, masks, found, local)
+
+    def _with_margin(
+        self, g: np.ndarray, area: Area, masks: dict[str, np.ndarray], challenger: PostureFit, current: PostureFit
+    ) -> PostureFit:
+        """`challenger` if it scores higher than `current` by `global_margin` when both are
+        scored as one set (so that their scores compare), else `current`."""
+        cfg = self.config.search
+        if challenger.prototype == current.prototype and challenger.yaw == current.yaw:
+            return current
+        protos = np.array([challenger.prototype, current.prototype])
+        yaws = np.array([challenger.yaw, current.yaw])
+        score, per_cam = self._scorer(g, area, masks, protos, yaws)
+        both = score(np.arange(2))
+        pair = FrameSearch(protos, yaws, np.zeros((0, 0)), score, per_cam, cfg.matching_scale)
         pick = 0 if both[0] > both[1] + cfg.global_margin else 1
         return self._winner(pair, SearchResult(pick, {0: float(both[0]), 1: float(both[1])}))
 
