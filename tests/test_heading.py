@@ -26,6 +26,8 @@ def test_quaternion_and_matrix_forms_agree() -> None:
     rots = np.concatenate([q, q[:2]])  # 7 "joints"
     out = turn_root(rots, 0.7)
     np.testing.assert_allclose(out[1:], rots[1:])
-    np.testing.assert_allclose(matrix_from_quat_wxyz(out[0]), yaw_matrices(0.7) @ matrix_from_quat_wxyz(rots[0]), atol=1e-12)
+    np.testing.assert_allclose(
+        matrix_from_quat_wxyz(out[0]), yaw_matrices(0.7) @ matrix_from_quat_wxyz(rots[0]), atol=1e-12
+    )
     ident = quat_multiply(yaw_quaternions(0.3), yaw_quaternions(-0.3))
     np.testing.assert_allclose(ident, [1, 0, 0, 0], atol=1e-12)

@@ -18,7 +18,7 @@ from estimator.dictionary import build_dictionary
 from estimator.frames import FrameSet
 from estimator.pipeline import Pipeline
 from estimator.render.raster import RasterRenderer
-from estimator.search import exhaustive_search, two_level_search
+from estimator.search import exhaustive_search
 from estimator.skeleton import DEFAULT_POSTURE_JOINTS, matrix_from_quat_wxyz
 from estimator.synth.scenario import GaitConfig, ProceduralConfig, Scenario, StepConfig, motion_for
 from tests.conftest import needs_gl

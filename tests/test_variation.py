@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -7,6 +9,7 @@ from app.suite import untested_parts
 from estimator.retarget import Motion
 from estimator.synth.scenario import append_blended, heading_deg
 from estimator.synth.variation import vary_motion
+from tests.conftest import REPO, needs_shared
 
 
 def _walk(n: int = 120, heading_deg_: float = 0.0, fps: float = 60.0) -> Motion:
@@ -29,8 +32,9 @@ def test_blended_segments_continue_without_a_jump() -> None:
     steps = np.linalg.norm(np.diff(out.root_positions, axis=0), axis=1)
     assert steps.max() < 2.5 / 60  # never faster than 2.5 m/s
     angle_steps = [
-        (Rotation.from_matrix(out.local_rotations[i + 1, 2]) * Rotation.from_matrix(out.local_rotations[i, 2]).inv())
-        .magnitude()
+        (
+            Rotation.from_matrix(out.local_rotations[i + 1, 2]) * Rotation.from_matrix(out.local_rotations[i, 2]).inv()
+        ).magnitude()
         for i in range(out.num_frames - 1)
     ]
     assert max(angle_steps) < np.radians(8)
@@ -61,3 +65,42 @@ def test_untested_parts_cut_out_the_spans() -> None:
     assert spans == [(0.0, 1.0), (2.01, 4.5)]  # [start, end) in seconds
     assert [p.num_frames for p in parts] == [100, 249]
     np.testing.assert_array_equal(parts[1].root_positions, m.root_positions[201:450])
+
+
+@needs_shared
+def test_recorded_suite_dictionaries_never_hold_tested_frames(body) -> None:
+    """Every dictionary recording of a tested sequence lies outside the sequence's spans
+    (by at least the margin), and the varied performances copy no frame."""
+    from app.suite import (
+        _retargeted_sources,
+        load_suite,
+        recorded_dictionary_motions,
+        recorded_performance,
+        tested_spans,
+    )
+
+    suite = load_suite(REPO / "configs" / "suite.yaml")
+    assert suite.recorded_available()
+    test = recorded_performance(suite, "S", "M1", 0)
+    sources = _retargeted_sources(suite, body.skeleton)
+    motions = recorded_dictionary_motions(suite, body.skeleton, test, sources)
+    spans = tested_spans(test)
+    margin = 1.0 / suite.dictionary.fps
+    for m in motions:
+        if "(variation)" in m.source:
+            continue
+        path, _, times = m.source.partition("@")
+        if not times:
+            assert Path(path).resolve() not in spans
+            continue
+        a, b = (float(x) for x in times.split(":"))
+        for lo, hi in spans.get(Path(path).resolve(), []):
+            hi = np.inf if hi is None else hi
+            assert b <= lo - margin + 1e-6 or a >= hi + margin - 1e-6, (m.source, lo, hi)
+    tested = np.concatenate(
+        [sources[p].local_rotations[round(a * 60) : round(b * 60)] for p, rs in spans.items() for a, b in rs]
+    )
+    for m in motions:
+        if "(variation)" in m.source:
+            d = np.abs(m.local_rotations[:, None, 1:] - tested[None, :, 1:]).max(axis=(2, 3, 4))
+            assert d.min() > 1e-6
