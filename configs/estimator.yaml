@@ -1,6 +1,9 @@
-# Estimator parameters: the paper's values, as the defaults in estimator/config.py.
-# vfs estimate --config configs/estimator.yaml; every field is documented there.
+# Estimator parameters: the defaults of estimator/config.py (the paper's values where the
+# paper gives one; the fields marked "beyond the paper" there are our additions).
+# vfs estimate --config configs/estimator.yaml; every field is documented in config.py.
+# tests/test_cli.py checks that this file equals the defaults.
 posture_every: 4
+initial_heading_deg: null
 initial_posture: first
 renderer: raster
 silhouette:
@@ -12,6 +15,7 @@ silhouette:
   open_px: 2
   close_px: 5
   adapt_rate: 0.01
+  adapt_every: 4
   background_frames: 30
 tracking:
   max_corners: 120
@@ -30,8 +34,21 @@ search:
   tree_step: 3
   tree_top: 3
   shift_px: 4
+  successor_s: 0.3
+  max_successors: 30
   matching_scale: 0.5
   exhaustive: false
+  fused: true
+  heading: free
+  heading_step_deg: 5.0
+  initial_headings: 9
+  initial_heading_range_deg: 60.0
+  global_every_s: 0.1
+  global_clusters: 32
+  global_top: 3
+  global_turn_deg: 0.0
+  heading_sweep_deg: 60.0
+  global_margin: 0.03
 smoothing:
   start_d1_deg: 25.0
   window_s: 1.0
@@ -39,4 +56,3 @@ smoothing:
   max_rate: 2.5
   lost_d1_deg: 35.0
   lost_s: 0.5
-

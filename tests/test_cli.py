@@ -61,3 +61,10 @@ def test_config_errors_name_the_field(tmp_path: Path) -> None:
         raise AssertionError("invalid config accepted")
     assert "search.n_candidates" in msg and "search.shift_px" in msg and "renderer" in msg
     assert load_config(None, posture_every=1).posture_every == 1
+
+
+def test_the_shipped_config_shows_the_defaults() -> None:
+    from estimator.config import EstimatorConfig
+    from tests.conftest import REPO
+
+    assert load_config(REPO / "configs" / "estimator.yaml") == EstimatorConfig()
