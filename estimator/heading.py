@@ -60,7 +60,3 @@ def turn_root(rotations_wxyz: np.ndarray, yaw: float) -> np.ndarray:
     out = np.array(rotations_wxyz, dtype=np.float64, copy=True)
     out[0] = quat_multiply(yaw_quaternions(float(yaw)), out[0])
     return out
-
-
-def wrap(a: np.ndarray | float) -> np.ndarray:
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi

@@ -32,7 +32,7 @@ from estimator.camera import Area, Camera, CameraSet
 from estimator.config import EstimatorConfig
 from estimator.dictionary import PostureDictionary
 from estimator.frames import Estimate, FrameSet
-from estimator.heading import root_heading, turn_root, wrap, yaw_matrices
+from estimator.heading import root_heading, turn_root, yaw_matrices
 from estimator.position import AreaSelector, position_from_pixels
 from estimator.render import make_renderer
 from estimator.render.fused import FusedScorer
@@ -51,7 +51,7 @@ from estimator.search import (
 )
 from estimator.silhouette import BackgroundModel
 from estimator.similarity import best_shift_scores
-from estimator.skeleton import forward_kinematics, matrix_from_quat_wxyz, posture_vectors
+from estimator.skeleton import forward_kinematics, matrix_from_quat_wxyz, posture_vectors, wrap_angle
 from estimator.smoothing import RetimedPlayback
 from estimator.tracking import TargetTracker, TrackState, largest_component
 
@@ -393,7 +393,7 @@ class Pipeline:
             span = math.radians(cfg.initial_heading_range_deg)
             yaws = np.linspace(-span, span, cfg.initial_headings) if cfg.initial_headings > 1 else np.zeros(1)
             if self.config.initial_heading_deg is not None:
-                yaws = yaws + wrap(math.radians(self.config.initial_heading_deg) - self._proto_heading[p0])
+                yaws = yaws + wrap_angle(math.radians(self.config.initial_heading_deg) - self._proto_heading[p0])
             fit = self._fit_among(g, area, masks, np.full(yaws.size, p0), yaws)
         else:
             everything = first and self.config.initial_posture == "search"
@@ -431,7 +431,7 @@ class Pipeline:
         def yaw_of(p: np.ndarray, turn: float = 0.0) -> np.ndarray:
             if not self._heading_free:
                 return np.zeros(p.size)
-            return wrap(heading + turn - self._proto_heading[p])
+            return wrap_angle(heading + turn - self._proto_heading[p])
 
         reps = self._cluster_reps
         rep_protos = np.tile(reps, len(turns))

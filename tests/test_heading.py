@@ -5,8 +5,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from estimator.heading import quat_multiply, root_heading, turn_root, wrap, yaw_matrices, yaw_quaternions
+from estimator.heading import quat_multiply, root_heading, turn_root, yaw_matrices, yaw_quaternions
 from estimator.skeleton import matrix_from_quat_wxyz, quat_wxyz_from_matrix
+from estimator.skeleton import wrap_angle as wrap
 
 
 @settings(max_examples=50, deadline=None)

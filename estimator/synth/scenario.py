@@ -18,6 +18,7 @@ from scipy.spatial.transform import Rotation
 from estimator.body import Phenotype
 from estimator.bvh import read_bvh
 from estimator.fileformat import describe_validation_error
+from estimator.heading import root_heading
 from estimator.retarget import Motion, retarget
 from estimator.skeleton import Skeleton
 from estimator.synth.choreography import Choreography, Gait, Step, default_runway, generate
@@ -241,8 +242,7 @@ def place_motion(motion: Motion, start_xz: tuple[float, float], yaw_deg: float) 
 
 def heading_deg(root_rotation: np.ndarray) -> float:
     """Heading (degrees about +Y) of the rig's forward axis (+Z) under a root rotation."""
-    forward = root_rotation[:, 2]
-    return float(np.degrees(np.arctan2(forward[0], forward[2])))
+    return float(np.degrees(root_heading(root_rotation)))
 
 
 def append_blended(first: Motion, second: Motion, blend_frames: int, turn_deg: float = 0.0) -> Motion:
