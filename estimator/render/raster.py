@@ -11,39 +11,8 @@ import numpy as np
 from numba import njit, prange
 
 from estimator.camera import Camera
-from estimator.render.fused import pack_camera, project_batch, supports
+from estimator.render.fused import fill_bits, pack_camera, project_batch, supports
 from estimator.render.projection import project_scaled
-
-
-@njit(cache=True, nogil=True)
-def _fill(px: np.ndarray, faces: np.ndarray, out: np.ndarray) -> None:
-    H, W = out.shape
-    for f in range(faces.shape[0]):
-        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
-        ax, ay = px[a, 0], px[a, 1]
-        bx, by = px[b, 0], px[b, 1]
-        cx, cy = px[c, 0], px[c, 1]
-        if not (np.isfinite(ax) and np.isfinite(bx) and np.isfinite(cx)):
-            continue
-        area = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
-        if not area > 0.0:
-            # Only triangles wound one way on screen: on the body's surface every line of
-            # sight through the silhouette crosses one of each, so the union is the same
-            # (tests/test_render.py) at half the work.
-            continue
-        x0 = max(int(np.ceil(min(ax, bx, cx))), 0)
-        x1 = min(int(np.floor(max(ax, bx, cx))), W - 1)
-        y0 = max(int(np.ceil(min(ay, by, cy))), 0)
-        y1 = min(int(np.floor(max(ay, by, cy))), H - 1)
-        if x0 > x1 or y0 > y1:
-            continue
-        for y in range(y0, y1 + 1):
-            for x in range(x0, x1 + 1):
-                w0 = (bx - ax) * (y - ay) - (by - ay) * (x - ax)
-                w1 = (cx - bx) * (y - by) - (cy - by) * (x - bx)
-                w2 = (ax - cx) * (y - cy) - (ay - cy) * (x - cx)
-                if w0 >= 0 and w1 >= 0 and w2 >= 0:
-                    out[y, x] = 1
 
 
 @njit(cache=True, parallel=True)
@@ -61,7 +30,12 @@ def rasterize_batch(px: np.ndarray, faces: np.ndarray, height: int, width: int) 
     B = px.shape[0]
     out = np.zeros((B, height, width), np.uint8)
     for b in prange(B):
-        _fill(px[b], faces, out[b])
+        # The fused scorer's fill (one triangle rule for both), unpacked to bytes.
+        bits = np.zeros((height, (width + 63) // 64), np.uint64)
+        fill_bits(px[b], faces, bits, width)
+        for y in range(height):
+            for x in range(width):
+                out[b, y, x] = (bits[y, x >> 6] >> np.uint64(x & 63)) & np.uint64(1)
     return out
 
 
