@@ -46,7 +46,6 @@ search:
   global_every_s: 0.1
   global_clusters: 32
   global_top: 3
-  global_turn_deg: 0.0
   heading_sweep_deg: 60.0
   global_margin: 0.03
 smoothing:

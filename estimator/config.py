@@ -86,17 +86,10 @@ class SearchConfig(_Frozen):
         0.1,
         ge=0,
         description="beyond the paper: this often, also search the whole dictionary coarsely (one representative "
-        "per cluster, then the best cluster), so that a lost track recovers (0: never)",
+        "per cluster, then the members of the best clusters), so that a lost track recovers (0: never)",
     )
     global_clusters: int = Field(32, ge=1, description="clusters of the whole-dictionary search")
     global_top: int = Field(3, ge=1, description="best-scoring clusters whose members are searched")
-    global_turn_deg: float = Field(
-        0.0,
-        ge=0,
-        le=90,
-        description="free heading: the representatives are also tried turned by +- this (20 made the recorded "
-        "suite's M3/M4 sequences worse, hence off)",
-    )
     heading_sweep_deg: float = Field(
         60.0,
         ge=0,

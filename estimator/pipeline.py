@@ -341,8 +341,6 @@ class Pipeline:
         search)."""
         cfg = self.config.search
         s = cfg.matching_scale
-        cams = [self.cameras.camera(n) for n in area.cameras]
-        depth = [float(np.linalg.norm(g - c.center_world)) for c in cams]
         prev = self.posture if self.posture is not None else self._initial_posture()
         P = self.dictionary.num_prototypes
         # Near the last posture, every prototype is turned by the same yaw as the last
@@ -357,7 +355,7 @@ class Pipeline:
             # What followed the last posture in her recordings: fast changes (an arm coming
             # down, a bow) that the d2-nearest n would reach only over many frames.
             pool = np.concatenate([near, np.setdiff1d(self._successors[prev], near)])
-            ortho = orthographic_joints(self._turned_joints(pool, yaw_all[pool]), cams, depth, s)
+            ortho = self._ortho(g, area, pool, yaw_all[pool])
             rows = nearest_by_d2(ortho[:, : near.size], int(np.flatnonzero(near == prev)[0]), cfg.n_candidates)
             extra_rows = np.setdiff1d(np.flatnonzero(np.isin(pool, self._successors[prev])), rows, assume_unique=True)
             rows = np.concatenate([rows, extra_rows])
@@ -367,12 +365,15 @@ class Pipeline:
         score, per_cam = self._scorer(g, area, masks, cands, yaws)
         return FrameSearch(cands, np.asarray(yaws, np.float64), pd2, score, per_cam, s)
 
-    def _turned_joints(self, protos: np.ndarray, yaws: np.ndarray) -> np.ndarray:
-        """(B, N_b, 3) metres: posture joints of `protos` in the body frame, turned by `yaws`."""
+    def _ortho(self, g: np.ndarray, area: Area, protos: np.ndarray, yaws: np.ndarray) -> np.ndarray:
+        """(C, B, N_b, 2) pixels: posture joints of `protos`, turned by `yaws`, projected
+        orthographically into the area's cameras at G's distance (for d2)."""
         joints = self.dictionary.joints_body[protos][:, self._posture_joint_idx]
-        if not np.any(yaws != 0.0):
-            return joints
-        return np.einsum("pab,pjb->pja", yaw_matrices(yaws), joints)
+        if np.any(yaws != 0.0):
+            joints = np.einsum("pab,pjb->pja", yaw_matrices(yaws), joints)
+        cams = [self.cameras.camera(n) for n in area.cameras]
+        depth = [float(np.linalg.norm(g - c.center_world)) for c in cams]
+        return orthographic_joints(joints, cams, depth, self.config.search.matching_scale)
 
     def _search(self, fsr: FrameSearch, exhaustive: bool, stage: str = "local") -> SearchResult:
         """The two-level tree (or every candidate) over `fsr`; `stage` names which search
@@ -418,41 +419,27 @@ class Pipeline:
 
     def _global_search(self, g: np.ndarray, area: Area, masks: dict[str, np.ndarray], local: PostureFit) -> PostureFit:
         """One representative per cluster of the whole dictionary, turned to the local
-        winner's heading and to that heading +- `global_turn_deg`; the two-level search
-        over the members nearest to the `global_top` best (representative, heading)
-        pairs; its winner replaces the local one only when it scores higher by
-        `global_margin` when the two are scored together."""
+        winner's heading; the two-level search over the members nearest to the
+        `global_top` best representatives; its winner replaces the local one only when
+        it scores higher by `global_margin` when the two are scored together."""
         cfg = self.config.search
         heading = self._proto_heading[local.prototype] + local.yaw
-        turns = [0.0]
-        if self._heading_free and cfg.global_turn_deg > 0:
-            turns += [-math.radians(cfg.global_turn_deg), math.radians(cfg.global_turn_deg)]
 
-        def yaw_of(p: np.ndarray, turn: float = 0.0) -> np.ndarray:
-            if not self._heading_free:
-                return np.zeros(p.size)
-            return wrap_angle(heading + turn - self._proto_heading[p])
+        def yaw_of(p: np.ndarray) -> np.ndarray:
+            return wrap_angle(heading - self._proto_heading[p]) if self._heading_free else np.zeros(p.size)
 
         reps = self._cluster_reps
-        rep_protos = np.tile(reps, len(turns))
-        rep_turns = np.repeat(turns, reps.size)
-        rep_score, _ = self._scorer(g, area, masks, rep_protos, np.concatenate([yaw_of(reps, t) for t in turns]))
-        top = np.argsort(-rep_score(np.arange(rep_protos.size)), kind="stable")[: cfg.global_top]
-        cams = [self.cameras.camera(n) for n in area.cameras]
-        depth = [float(np.linalg.norm(g - c.center_world)) for c in cams]
-        per_cluster = max(1, cfg.n_candidates // len(top))
-        chosen, chosen_yaws = [], []
-        for k in top:
-            rep, turn = rep_protos[k], float(rep_turns[k])
+        rep_score, _ = self._scorer(g, area, masks, reps, yaw_of(reps))
+        best_reps = reps[np.argsort(-rep_score(np.arange(reps.size)), kind="stable")[: cfg.global_top]]
+        per_cluster = max(1, cfg.n_candidates // len(best_reps))
+        chosen = []
+        for rep in best_reps:
             members = np.flatnonzero(self._cluster_labels == self._cluster_labels[rep])
-            member_yaws = yaw_of(members, turn)
-            ortho_m = orthographic_joints(self._turned_joints(members, member_yaws), cams, depth, cfg.matching_scale)
             at = int(np.flatnonzero(members == rep)[0])
-            near = nearest_by_d2(ortho_m, at, per_cluster)
-            chosen.append(members[near])
-            chosen_yaws.append(member_yaws[near])
-        cands, yaws = np.concatenate(chosen), np.concatenate(chosen_yaws)
-        ortho = orthographic_joints(self._turned_joints(cands, yaws), cams, depth, cfg.matching_scale)
+            chosen.append(members[nearest_by_d2(self._ortho(g, area, members, yaw_of(members)), at, per_cluster)])
+        cands = np.concatenate(chosen)
+        yaws = yaw_of(cands)
+        ortho = self._ortho(g, area, cands, yaws)
         score, per_cam = self._scorer(g, area, masks, cands, yaws)
         fsr = FrameSearch(cands, yaws, d2(ortho, ortho), score, per_cam, cfg.matching_scale)
         found = self._winner(fsr, self._search(fsr, cfg.exhaustive, "cluster"))
