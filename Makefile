@@ -36,7 +36,7 @@ lint: install
 
 typecheck: install
 	$(BIN)/mypy
-	$(BIN)/mypy bench/run.py
+	$(BIN)/mypy bench/run.py bench/oracle.py
 
 pytest: install
 	$(BIN)/pytest -q
