@@ -17,15 +17,18 @@ import math
 import sys
 import time
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from tqdm import tqdm
 
-from app.settings import get_settings
+from app.settings import Settings, get_settings
 from estimator.body import Body
 from estimator.dictionary import PostureDictionary
 from estimator.frames import Estimate
+
+if TYPE_CHECKING:
+    from app.console import Console
 
 log = logging.getLogger(__name__)
 
@@ -457,21 +460,71 @@ def preview(
         typer.echo(str(p))
 
 
-@app.command("demo")
-def demo(
-    out: Annotated[Path | None, typer.Option(help="where the demo footage goes")] = None,
+def _urls(settings: Settings, viewer: bool) -> list[str]:
+    host = settings.host if settings.host not in ("0.0.0.0", "::") else "127.0.0.1"
+    urls = [
+        f"dashboard:  http://{host}:{settings.port}/",
+        f"API docs:   http://{host}:{settings.port}/docs",
+        f"pose stream: ws://{host}:{settings.port}/ws/pose",
+    ]
+    if viewer:
+        urls.append(f"3D view:    http://{host}:{settings.viewer_port}/")
+    return urls
+
+
+def _serve(settings: Settings, viewer: bool, demo: bool, t0: float) -> None:
+    from app.server import check_exposure, serve
+
+    try:
+        check_exposure(settings)
+    except ValueError as exc:
+        raise _fail(str(exc)) from None
+    spec = None
+    if demo:
+        from app.demo import prepare_demo
+        from app.store import Store
+
+        store = Store(settings.db_path)
+        bar: tqdm | None = None
+
+        def progress(i: int, n: int) -> None:
+            nonlocal bar
+            if bar is None:
+                bar = tqdm(total=n, desc="render demo footage", unit="frame")
+            bar.update(i - bar.n)
+
+        spec = prepare_demo(settings, store, typer.echo, progress)
+        if bar is not None:
+            bar.close()
+        store.close()
+
+    def start_demo(console: Console) -> None:
+        if spec is None:
+            return
+        show = console.create_show(spec)
+        console.start_show(show["id"])
+        typer.echo(
+            f"demo show {show['id']} running, looping the synthetic stage ({time.time() - t0:.1f} s after start)"
+        )
+
+    typer.echo("\n".join(_urls(settings, viewer)))
+    serve(settings, with_viewer=viewer, on_start=start_demo)
+
+
+@app.command("serve")
+def serve_cmd(
+    demo: Annotated[bool, typer.Option(help="prepare (cached) and start the looping demo show")] = False,
+    viewer: Annotated[bool, typer.Option(help="run the viser 3D view on VFS_VIEWER_PORT")] = True,
 ) -> None:
-    """Build the default body and render the demo show once (cached)."""
-    target = out or (get_settings().cache_dir / "demo" / DEFAULT_SCENARIO.stem)
-    if (target / "synth.json").is_file():
-        typer.echo(f"demo footage already rendered in {target} (delete it to render again)")
-    else:
-        summary = _synth(DEFAULT_SCENARIO, target, None, False)
-        typer.echo(f"rendered {summary['frames']} frames in {summary['render_seconds']} s -> {target}")
-    typer.echo(
-        "The live console (vfs serve) is not built yet; open the videos in "
-        f"{target} with any player that reads FFV1, e.g. ffplay or VLC."
-    )
+    """The operator console: REST API, /ws/pose, dashboard and 3D view (settings from VFS_* environment
+    variables: VFS_HOST, VFS_PORT, VFS_VIEWER_PORT, VFS_DATA_DIR, VFS_DATABASE, VFS_TOKEN, VFS_CACHE_DIR)."""
+    _serve(get_settings(), viewer, demo, time.time())
+
+
+@app.command("demo")
+def demo() -> None:
+    """Prepare the demo once (default body, footage, dictionary; cached) and serve the looping show."""
+    _serve(get_settings(), True, True, time.time())
 
 
 def main() -> None:

@@ -11,16 +11,23 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 class Settings(BaseSettings):
     """Where the product keeps its files and how the service listens.
 
-    Environment variables: VFS_CACHE_DIR, VFS_DATA_DIR, VFS_HOST, VFS_PORT, VFS_TOKEN.
+    Environment variables: VFS_CACHE_DIR, VFS_DATA_DIR, VFS_DATABASE, VFS_HOST, VFS_PORT,
+    VFS_VIEWER_PORT, VFS_TOKEN.
     """
 
     model_config = SettingsConfigDict(env_prefix="VFS_")
 
     cache_dir: Path = Field(default=Path.home() / ".cache" / "vfs", description="built bodies, model data")
     data_dir: Path = Field(default=Path("data"), description="shows, footage, dictionaries")
-    host: str = "127.0.0.1"
-    port: int = 8000
-    token: str | None = None
+    database: Path | None = Field(default=None, description="SQLite file; default: <data_dir>/vfs.sqlite")
+    host: str = Field(default="127.0.0.1", description="address the console listens on")
+    port: int = Field(default=8000, ge=1, le=65535, description="REST API, dashboard and /ws/pose")
+    viewer_port: int = Field(default=8080, ge=1, le=65535, description="the viser 3D view")
+    token: str | None = Field(default=None, description="bearer token for control endpoints and the stream")
+
+    @property
+    def db_path(self) -> Path:
+        return self.database or self.data_dir / "vfs.sqlite"
 
 
 def get_settings() -> Settings:

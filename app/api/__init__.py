@@ -1,0 +1,1 @@
+"""The console's HTTP interface: one router per domain, all thin over `app.console.Console`."""

@@ -1,0 +1,69 @@
+"""/api/cameras (the running show's cameras) and /api/camera-sets (calibration and areas)."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Body, Depends, Response
+
+from app.api.deps import ConsoleDep, require_token
+from app.api.models import CameraStatus
+from app.console import Console, ConsoleError
+from app.show import ShowRunner
+
+router = APIRouter(tags=["cameras"], dependencies=[Depends(require_token)])
+
+
+def _runner(console: Console) -> ShowRunner:
+    runner = console.runner
+    if runner is None:
+        raise ConsoleError(409, "no show has run since the server started: start one to see its cameras")
+    return runner
+
+
+@router.get("/api/cameras", response_model=list[CameraStatus])
+def list_cameras(console: ConsoleDep) -> list[dict]:
+    """State, fps and dropped frames of the current (or last) show's cameras."""
+    return _runner(console).status()["cameras"]
+
+
+@router.get("/api/cameras/{name}", response_model=CameraStatus)
+def camera_state(name: str, console: ConsoleDep) -> dict:
+    for cam in _runner(console).status()["cameras"]:
+        if cam["name"] == name:
+            return cam
+    raise ConsoleError(404, f"the show has no camera {name!r}")
+
+
+@router.get("/api/cameras/{name}/frame.jpg", responses={200: {"content": {"image/jpeg": {}}}})
+def camera_frame(name: str, console: ConsoleDep) -> Response:
+    """The newest image with the estimated silhouette contour (white), the smoothed
+    posture's (yellow) and the tracked target (red cross)."""
+    runner = _runner(console)
+    if name not in runner.cameras.names:
+        raise ConsoleError(404, f"the show has no camera {name!r}; cameras: {list(runner.cameras.names)}")
+    jpeg = runner.overlay_jpeg(name)
+    if jpeg is None:
+        raise ConsoleError(409, f"camera {name!r} has delivered no frame yet")
+    return Response(jpeg, media_type="image/jpeg", headers={"Cache-Control": "no-store"})
+
+
+@router.get("/api/camera-sets", response_model=list[str])
+def list_camera_sets(console: ConsoleDep) -> list[str]:
+    return console.store.camera_sets()
+
+
+@router.get("/api/camera-sets/{name}")
+def get_camera_set(name: str, console: ConsoleDep) -> dict[str, Any]:
+    """The camera set in the JSON schema of docs/formats.md (cameras and areas)."""
+    return console.camera_set(name).to_dict()
+
+
+@router.put("/api/camera-sets/{name}")
+def put_camera_set(
+    name: str,
+    data: Annotated[dict[str, Any], Body(description="camera set JSON (docs/formats.md)")],
+    console: ConsoleDep,
+) -> dict[str, Any]:
+    """Replace or create a camera set; 422 with the reason when it is not valid."""
+    return console.put_camera_set(name, data).to_dict()

@@ -1,0 +1,72 @@
+"""Pydantic models of the REST API's answers (requests reuse the show and camera-set models)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pydantic import BaseModel, Field
+
+
+class Health(BaseModel):
+    status: str = "ok"
+    version: str
+    show_running: int | None = Field(None, description="id of the running show, if any")
+    stream_clients: int
+    viewer_port: int | None = Field(None, description="port of the viser 3D view on this host")
+
+
+class CameraStatus(BaseModel):
+    name: str
+    state: str = Field(description="waiting, searching, tracking, ended or error")
+    fps: float
+    captured: int
+    dropped: int = Field(description="frames overwritten in the capture queue (the pipeline was behind)")
+    unmatched: int = Field(description="frames without a partner of the other cameras within half a frame")
+    score: float | None = None
+    error: str | None = None
+
+
+class ShowStatus(BaseModel):
+    id: int
+    state: str
+    error: str | None = None
+    frames: int
+    fps: float
+    posture_every: int
+    latency_ms: dict[str, float | None] = Field(description="capture to estimate, p50 and p99")
+    capture_to_send_ms: dict[str, float | None] = Field(description="capture to websocket send, p50 and p99")
+    posture_ms_p50: float | None = None
+    stream_clients: int
+    position: list[float] | None = None
+    area: str | None = None
+    cameras: list[CameraStatus]
+
+
+class Show(BaseModel):
+    id: int
+    name: str
+    created_at: float
+    started_at: float | None = None
+    stopped_at: float | None = None
+    state: str = Field(description="created, running, stopped, failed or interrupted (the server died)")
+    config: dict[str, Any]
+    stats: dict[str, Any]
+    error: str | None = None
+    frames: int = Field(description="estimated frames stored")
+    live: ShowStatus | None = None
+
+
+class Asset(BaseModel):
+    name: str
+    path: str
+    created_at: float
+    meta: dict[str, Any]
+
+
+class JobStatus(BaseModel):
+    id: str
+    kind: str
+    state: str
+    progress: float
+    message: str
+    result: dict[str, Any]

@@ -1,0 +1,196 @@
+"""The console's database: SQLite in WAL mode.
+
+Tables: `shows` (configuration, start/stop times, statistics), `motion` (one row per
+estimated frame of a show: the estimate record of docs/formats.md, zlib-compressed JSON),
+`camera_sets` (the camera set JSON, areas included) and `assets` (bodies and dictionaries:
+files on disk referenced by name). A show's motion is written by its pipeline thread in
+small transactions (at most `flush_s` apart), so a killed server loses at most that much.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import threading
+import time
+import zlib
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS shows (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    name TEXT NOT NULL,
+    created_at REAL NOT NULL,
+    started_at REAL,
+    stopped_at REAL,
+    state TEXT NOT NULL,
+    config TEXT NOT NULL,
+    stats TEXT NOT NULL DEFAULT '{}',
+    error TEXT
+);
+CREATE TABLE IF NOT EXISTS motion (
+    show_id INTEGER NOT NULL REFERENCES shows(id),
+    frame INTEGER NOT NULL,
+    t REAL NOT NULL,
+    record BLOB NOT NULL,
+    PRIMARY KEY (show_id, frame)
+);
+CREATE TABLE IF NOT EXISTS camera_sets (
+    name TEXT PRIMARY KEY,
+    data TEXT NOT NULL,
+    updated_at REAL NOT NULL
+);
+CREATE TABLE IF NOT EXISTS assets (
+    kind TEXT NOT NULL,
+    name TEXT NOT NULL,
+    path TEXT NOT NULL,
+    created_at REAL NOT NULL,
+    meta TEXT NOT NULL DEFAULT '{}',
+    PRIMARY KEY (kind, name)
+);
+"""
+
+ASSET_KINDS = ("body", "dictionary")
+
+
+class Store:
+    """Thread-safe access to the database (one connection, one lock: writes are small)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._db = sqlite3.connect(str(self.path), check_same_thread=False, isolation_level=None)
+        self._db.execute("PRAGMA journal_mode=WAL")
+        # NORMAL: a committed transaction survives a killed process (not a power cut).
+        self._db.execute("PRAGMA synchronous=NORMAL")
+        self._db.execute("PRAGMA foreign_keys=ON")
+        self._db.executescript(SCHEMA)
+        self._lock = threading.Lock()
+        self._recover_interrupted()
+
+    def close(self) -> None:
+        with self._lock:
+            self._db.close()
+
+    def _recover_interrupted(self) -> None:
+        """Shows left 'running' by a killed server are marked interrupted; their motion stays."""
+        with self._lock:
+            self._db.execute(
+                "UPDATE shows SET state='interrupted', stopped_at=COALESCE(stopped_at, ?) WHERE state IN "
+                "('running', 'starting')",
+                (time.time(),),
+            )
+
+    # ----------------------------------------------------------------- shows
+
+    def create_show(self, name: str, config: dict[str, Any]) -> int:
+        with self._lock:
+            cur = self._db.execute(
+                "INSERT INTO shows (name, created_at, state, config) VALUES (?, ?, 'created', ?)",
+                (name, time.time(), json.dumps(config)),
+            )
+            return int(cur.lastrowid or 0)
+
+    def update_show(self, show_id: int, **fields: Any) -> None:
+        allowed = {"state", "started_at", "stopped_at", "stats", "error"}
+        bad = set(fields) - allowed
+        if bad:
+            raise ValueError(f"unknown show fields {sorted(bad)}")
+        if "stats" in fields:
+            fields["stats"] = json.dumps(fields["stats"])
+        sets = ", ".join(f"{k}=?" for k in fields)
+        with self._lock:
+            self._db.execute(f"UPDATE shows SET {sets} WHERE id=?", (*fields.values(), show_id))
+
+    def show(self, show_id: int) -> dict[str, Any] | None:
+        with self._lock:
+            row = self._db.execute(
+                "SELECT id, name, created_at, started_at, stopped_at, state, config, stats, error, "
+                "(SELECT COUNT(*) FROM motion m WHERE m.show_id = shows.id) FROM shows WHERE id=?",
+                (show_id,),
+            ).fetchone()
+        return None if row is None else _show_row(row)
+
+    def shows(self) -> list[dict[str, Any]]:
+        with self._lock:
+            rows = self._db.execute(
+                "SELECT id, name, created_at, started_at, stopped_at, state, config, stats, error, "
+                "(SELECT COUNT(*) FROM motion m WHERE m.show_id = shows.id) FROM shows ORDER BY id DESC"
+            ).fetchall()
+        return [_show_row(r) for r in rows]
+
+    # ----------------------------------------------------------------- motion
+
+    def append_motion(self, show_id: int, records: list[dict[str, Any]]) -> None:
+        """One transaction for a batch of estimate records (docs/formats.md schema)."""
+        if not records:
+            return
+        rows = [(show_id, r["frame"], r["t"], zlib.compress(json.dumps(r).encode(), 1)) for r in records]
+        with self._lock:
+            self._db.execute("BEGIN")
+            self._db.executemany("INSERT OR REPLACE INTO motion (show_id, frame, t, record) VALUES (?, ?, ?, ?)", rows)
+            self._db.execute("COMMIT")
+
+    def motion(self, show_id: int) -> Iterator[dict[str, Any]]:
+        """The show's records in frame order."""
+        with self._lock:
+            rows = self._db.execute("SELECT record FROM motion WHERE show_id=? ORDER BY frame", (show_id,)).fetchall()
+        for (blob,) in rows:
+            yield json.loads(zlib.decompress(blob))
+
+    # ----------------------------------------------------------------- camera sets
+
+    def put_camera_set(self, name: str, data: dict[str, Any]) -> None:
+        with self._lock:
+            self._db.execute(
+                "INSERT OR REPLACE INTO camera_sets (name, data, updated_at) VALUES (?, ?, ?)",
+                (name, json.dumps(data), time.time()),
+            )
+
+    def camera_set(self, name: str) -> dict[str, Any] | None:
+        with self._lock:
+            row = self._db.execute("SELECT data FROM camera_sets WHERE name=?", (name,)).fetchone()
+        return None if row is None else json.loads(row[0])
+
+    def camera_sets(self) -> list[str]:
+        with self._lock:
+            return [r[0] for r in self._db.execute("SELECT name FROM camera_sets ORDER BY name")]
+
+    # ----------------------------------------------------------------- bodies, dictionaries
+
+    def put_asset(self, kind: str, name: str, path: Path, meta: dict[str, Any] | None = None) -> None:
+        if kind not in ASSET_KINDS:
+            raise ValueError(f"asset kind must be one of {ASSET_KINDS}, got {kind!r}")
+        with self._lock:
+            self._db.execute(
+                "INSERT OR REPLACE INTO assets (kind, name, path, created_at, meta) VALUES (?, ?, ?, ?, ?)",
+                (kind, name, str(path), time.time(), json.dumps(meta or {})),
+            )
+
+    def asset(self, kind: str, name: str) -> dict[str, Any] | None:
+        with self._lock:
+            row = self._db.execute(
+                "SELECT name, path, created_at, meta FROM assets WHERE kind=? AND name=?", (kind, name)
+            ).fetchone()
+        return None if row is None else _asset_row(row)
+
+    def assets(self, kind: str) -> list[dict[str, Any]]:
+        with self._lock:
+            rows = self._db.execute(
+                "SELECT name, path, created_at, meta FROM assets WHERE kind=? ORDER BY name", (kind,)
+            ).fetchall()
+        return [_asset_row(r) for r in rows]
+
+
+def _show_row(row: tuple) -> dict[str, Any]:
+    keys = ("id", "name", "created_at", "started_at", "stopped_at", "state", "config", "stats", "error", "frames")
+    d = dict(zip(keys, row, strict=True))
+    d["config"] = json.loads(d["config"])
+    d["stats"] = json.loads(d["stats"])
+    return d
+
+
+def _asset_row(row: tuple) -> dict[str, Any]:
+    return {"name": row[0], "path": row[1], "created_at": row[2], "meta": json.loads(row[3])}

@@ -1,0 +1,112 @@
+"""A small stage for the console tests: 2.5 s of the demo choreography on two cameras, its
+dictionary from rehearsals (other performances), registered in a console database."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import httpx
+
+from app.demo import DEMO_SCENARIO, demo_dictionary
+from app.store import Store
+from app.synth import VIDEO_EXT, render_scenario
+from estimator.body import Body
+from estimator.camera import CameraSet
+from estimator.synth.scenario import load_scenario
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+@dataclass(frozen=True)
+class Stage:
+    body_path: Path
+    dictionary_path: Path
+    footage: Path
+    cameras: CameraSet
+
+    def register(self, store: Store, name: str = "test") -> None:
+        store.put_asset("body", name, self.body_path)
+        store.put_asset("dictionary", name, self.dictionary_path)
+        store.put_camera_set(name, self.cameras.to_dict())
+
+    def show_spec(self, name: str = "test", loop: bool = True, every: int = 4) -> dict:
+        paths = {c.name: str(self.footage / f"{c.name}{VIDEO_EXT}") for c in self.cameras.cameras}
+        return {
+            "name": name,
+            "body": name,
+            "dictionary": name,
+            "camera_set": name,
+            "posture_every": every,
+            "source": {"kind": "recorded", "paths": paths, "loop": loop},
+        }
+
+
+def build_stage(body: Body, folder: Path) -> Stage:
+    scenario, base_dir = load_scenario(DEMO_SCENARIO)
+    scenario = scenario.model_copy(update={"name": "console_test", "duration_s": 2.5, "background_s": 0.3})
+    body_path = folder / "body.npz"
+    body.save(body_path)
+    footage = folder / "footage"
+    render_scenario(scenario, base_dir, body, footage)
+    dictionary = demo_dictionary(body, scenario, base_dir, folder / "dictionary.npz")
+    return Stage(body_path, dictionary, footage, CameraSet.load(footage / "cameras.json"))
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class ServerProcess:
+    """`vfs serve` in a child process on free ports, with its own data folder."""
+
+    def __init__(self, data_dir: Path, token: str | None = None, viewer: bool = False) -> None:
+        self.port = free_port()
+        self.viewer_port = free_port()
+        self.env = os.environ | {
+            "VFS_DATA_DIR": str(data_dir),
+            "VFS_PORT": str(self.port),
+            "VFS_VIEWER_PORT": str(self.viewer_port),
+            "VFS_HOST": "127.0.0.1",
+        }
+        if token:
+            self.env["VFS_TOKEN"] = token
+        self.viewer = viewer
+        self.proc: subprocess.Popen | None = None
+        self.url = f"http://127.0.0.1:{self.port}"
+
+    def start(self, timeout_s: float = 60.0) -> ServerProcess:
+        args = [sys.executable, "-m", "app.cli", "serve"] + ([] if self.viewer else ["--no-viewer"])
+        self.proc = subprocess.Popen(args, env=self.env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        deadline = time.time() + timeout_s
+        while time.time() < deadline:
+            if self.proc.poll() is not None:
+                out = self.proc.stdout.read().decode() if self.proc.stdout else ""
+                raise RuntimeError(f"vfs serve exited with {self.proc.returncode}:\n{out}")
+            try:
+                if httpx.get(f"{self.url}/api/health", timeout=1).status_code == 200:
+                    return self
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.2)
+        raise RuntimeError("vfs serve did not answer within the timeout")
+
+    def kill(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(10)
+
+    def stop(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.kill()

@@ -1,0 +1,121 @@
+"""Frame sources, capture threads and frame-set assembly by timestamp."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from app.sources import (
+    CaptureThread,
+    FrameSetAssembler,
+    ImageFolderSource,
+    SourceError,
+    VideoSource,
+    open_recorded,
+)
+from app.synth import open_writer
+
+
+def _numbered_video(path: Path, n: int, fps: float = 100.0) -> Path:
+    """Frame i is uniformly grey level 2 * i (FFV1 is lossless, so it reads back exactly)."""
+    w = open_writer(path, fps, (64, 48))
+    for i in range(n):
+        w.write(np.full((48, 64), 2 * i, np.uint8))
+    w.release()
+    return path
+
+
+def _level(img: np.ndarray) -> int:
+    return int(img[0, 0]) // 2
+
+
+def test_video_source_reads_every_frame_in_order(tmp_path: Path) -> None:
+    src = VideoSource(_numbered_video(tmp_path / "a.mkv", 12))
+    assert src.fps == pytest.approx(100.0)
+    got = []
+    while (img := src.read()) is not None:
+        assert img.shape == (48, 64) and img.dtype == np.uint8
+        got.append(_level(img))
+    assert got == list(range(12))
+    src.rewind()
+    first = src.read()
+    assert first is not None and _level(first) == 0
+
+
+def test_image_folder_source_sorted_by_name(tmp_path: Path) -> None:
+    for i in (2, 0, 1):
+        cv2.imwrite(str(tmp_path / f"f{i:03d}.png"), np.full((8, 8), 10 * i, np.uint8))
+    src = open_recorded(tmp_path, 25.0)
+    assert isinstance(src, ImageFolderSource)
+    levels = []
+    while (img := src.read()) is not None:
+        levels.append(int(img[0, 0]))
+    assert levels == [0, 10, 20]
+
+
+@pytest.mark.parametrize(
+    ("make", "message"),
+    [
+        (lambda p: p / "missing.mkv", "does not exist"),
+        (lambda p: (p / "empty").mkdir() or p / "empty", "holds no images"),
+        (lambda p: (p / "x.mkv").write_text("not a video") and p / "x.mkv", "cannot open video"),
+    ],
+)
+def test_bad_recorded_sources_say_what_is_wrong(tmp_path: Path, make, message: str) -> None:
+    with pytest.raises(SourceError, match=message):
+        open_recorded(make(tmp_path), 100.0)
+
+
+def test_capture_is_paced_loops_and_stamps_shared_times(tmp_path: Path) -> None:
+    video = _numbered_video(tmp_path / "a.mkv", 5)
+    start = time.time() + 0.05
+    th = CaptureThread("cam0", VideoSource(video), loop=True, start_ts=start, queue_size=100)
+    th.start()
+    time.sleep(0.05 + 0.125)  # about 12 frames at 100 fps
+    th.stop()
+    th.join(2)
+    frames = []
+    while (f := th.pop()) is not None:
+        frames.append(f)
+    assert 6 <= len(frames) <= 20, len(frames)
+    for i, f in enumerate(frames):
+        assert f.index == i
+        assert f.capture_ts == pytest.approx(start + i / 100.0)
+        assert f.take == i // 5 and _level(f.image) == i % 5
+
+
+def test_a_full_queue_drops_the_oldest_and_counts(tmp_path: Path) -> None:
+    video = _numbered_video(tmp_path / "a.mkv", 30)
+    th = CaptureThread("cam0", VideoSource(video), loop=False, start_ts=time.time() - 10, queue_size=4)
+    th.start()
+    th.join(5)
+    assert th.stats.ended and th.stats.captured == 30 and th.stats.dropped == 26
+    kept = [th.pop() for _ in range(4)]
+    assert [f.index for f in kept if f is not None] == [26, 27, 28, 29]
+
+
+def test_assembler_pairs_by_time_and_skips_unmatched(tmp_path: Path) -> None:
+    a = _numbered_video(tmp_path / "a.mkv", 10)
+    b = _numbered_video(tmp_path / "b.mkv", 10)
+    start = time.time()
+    threads = {
+        "a": CaptureThread("a", VideoSource(a), loop=False, start_ts=start, queue_size=100),
+        # camera b starts 2 frames late: its frame i is captured with a's frame i + 2
+        "b": CaptureThread("b", VideoSource(b), loop=False, start_ts=start + 0.02, queue_size=100),
+    }
+    for th in threads.values():
+        th.start()
+    asm = FrameSetAssembler(threads, tolerance_s=0.005)
+    sets = []
+    while (s := asm.next(timeout_s=1.0)) is not None:
+        sets.append(s)
+    assert len(sets) == 8
+    for k, s in enumerate(sets):
+        assert s.frame_set.frame == k
+        assert _level(s.frame_set.images["a"]) == k + 2 and _level(s.frame_set.images["b"]) == k
+    assert asm.unmatched == {"a": 2, "b": 0}
+    assert sets[1].frame_set.t == pytest.approx(0.01)

@@ -1,0 +1,217 @@
+// The operator dashboard: show controls and status, camera overlays, the pose stream.
+// Plain JavaScript against the REST API (/docs) and /ws/pose; no build step.
+"use strict";
+
+const $ = (id) => document.getElementById(id);
+let token = localStorage.getItem("vfs-token") || "";
+let shows = [];
+let currentId = null;
+let cameraNames = [];
+const cameraBusy = {};
+
+function authHeaders() {
+  return token ? { Authorization: `Bearer ${token}` } : {};
+}
+
+async function api(path, options = {}) {
+  const res = await fetch(path, { ...options, headers: { ...authHeaders(), ...(options.headers || {}) } });
+  if (res.status === 401) {
+    $("token-box").hidden = false;
+    throw new Error("this console needs its token");
+  }
+  if (!res.ok) {
+    let detail = res.statusText;
+    try { const body = await res.json(); detail = typeof body.detail === "string" ? body.detail : JSON.stringify(body.detail); } catch (e) { /* not JSON */ }
+    throw new Error(`${res.status}: ${detail}`);
+  }
+  return res;
+}
+
+function say(text, isError = false) {
+  $("message").textContent = text;
+  $("message").className = isError ? "error" : "";
+}
+
+function fmt(v, digits = 1) {
+  return v === null || v === undefined ? "–" : Number(v).toFixed(digits);
+}
+
+function fillSelect(select, items, selected) {
+  select.replaceChildren(...items.map((name) => {
+    const o = document.createElement("option");
+    o.value = o.textContent = name;
+    if (name === selected) o.selected = true;
+    return o;
+  }));
+}
+
+async function loadLists() {
+  const [bodies, dicts, sets] = await Promise.all(
+    ["/api/bodies", "/api/dictionaries", "/api/camera-sets"].map((p) => api(p).then((r) => r.json())));
+  const last = shows[0] ? shows[0].config : null;
+  fillSelect($("ns-body"), bodies.map((a) => a.name), last && last.body);
+  fillSelect($("ns-dictionary"), dicts.map((a) => a.name), last && last.dictionary);
+  fillSelect($("ns-camera-set"), sets, last && last.camera_set);
+  if (last && !$("ns-source").value) $("ns-source").value = JSON.stringify(last.source, null, 1);
+}
+
+async function loadShows() {
+  shows = await (await api("/api/shows")).json();
+  const running = shows.find((s) => s.state === "running");
+  if (currentId === null || !shows.some((s) => s.id === currentId)) {
+    currentId = running ? running.id : (shows[0] ? shows[0].id : null);
+  }
+  fillSelect($("show-select"), shows.map((s) => `${s.id}`), `${currentId}`);
+  [...$("show-select").options].forEach((o, i) => { o.textContent = `#${shows[i].id} ${shows[i].name} (${shows[i].state})`; });
+}
+
+function renderStatus(show) {
+  const live = show.live;
+  $("st-state").textContent = show.state + (show.error ? ` — ${show.error}` : "");
+  $("st-frames").textContent = live ? live.frames : show.frames;
+  $("st-fps").textContent = live ? fmt(live.fps) : "–";
+  $("st-every").textContent = show.config.posture_every;
+  $("st-latency").textContent = live ? `${fmt(live.latency_ms.p50)} / ${fmt(live.latency_ms.p99)} ms (p50/p99)` : "–";
+  $("st-send").textContent = live ? `${fmt(live.capture_to_send_ms.p50)} / ${fmt(live.capture_to_send_ms.p99)} ms` : "–";
+  $("st-position").textContent = live && live.position ? live.position.map((v) => v.toFixed(2)).join(", ") : "–";
+  $("st-area").textContent = live && live.area ? live.area : "–";
+  $("st-clients").textContent = live ? live.stream_clients : "–";
+  $("st-posture").textContent = live ? fmt(live.posture_ms_p50) : "–";
+  $("start").disabled = show.state !== "created";
+  $("stop").disabled = show.state !== "running" && show.state !== "starting";
+  renderCameras(live ? live.cameras : []);
+}
+
+function renderCameras(cams) {
+  const names = cams.map((c) => c.name);
+  if (names.join() !== cameraNames.join()) {
+    cameraNames = names;
+    $("cameras").replaceChildren(...cams.map((c) => {
+      const tile = document.createElement("figure");
+      tile.className = "camera";
+      tile.dataset.camera = c.name;
+      tile.innerHTML = `<img alt="camera ${c.name} with the estimated silhouette"><figcaption class="caption">` +
+        `<span class="name">${c.name}</span><span class="state"></span><span class="stats"></span></figcaption>`;
+      return tile;
+    }));
+  }
+  for (const c of cams) {
+    const tile = $("cameras").querySelector(`[data-camera="${c.name}"]`);
+    const st = tile.querySelector(".state");
+    st.textContent = c.state;
+    st.className = `state state-${c.state}`;
+    tile.querySelector(".stats").textContent =
+      `${fmt(c.fps)} fps · dropped ${c.dropped} · unmatched ${c.unmatched}` + (c.score !== null ? ` · score ${fmt(c.score, 2)}` : "");
+  }
+}
+
+async function refreshImages() {
+  for (const name of cameraNames) {
+    if (cameraBusy[name]) continue;
+    cameraBusy[name] = true;
+    api(`/api/cameras/${encodeURIComponent(name)}/frame.jpg`).then((r) => r.blob()).then((blob) => {
+      const img = $("cameras").querySelector(`[data-camera="${name}"] img`);
+      if (!img) return;
+      const old = img.src;
+      img.src = URL.createObjectURL(blob);
+      img.dataset.loaded = "1";
+      if (old.startsWith("blob:")) URL.revokeObjectURL(old);
+    }).catch(() => { /* no frame yet */ }).finally(() => { cameraBusy[name] = false; });
+  }
+}
+
+async function refreshStatus() {
+  try {
+    const health = await (await api("/api/health")).json();
+    $("health").textContent = health.show_running ? `show ${health.show_running} running` : "idle";
+    $("health").className = "pill ok";
+    if (health.viewer_port) {
+      $("viewer-link").href = `${location.protocol}//${location.hostname}:${health.viewer_port}/`;
+      $("viewer-link").hidden = false;
+    }
+    await loadShows();
+    if (currentId !== null) renderStatus(await (await api(`/api/shows/${currentId}`)).json());
+  } catch (e) {
+    $("health").textContent = "disconnected";
+    $("health").className = "pill bad";
+    say(e.message, true);
+  }
+}
+
+async function control(action) {
+  if (currentId === null) return;
+  try {
+    const show = await (await api(`/api/shows/${currentId}/${action}`, { method: "POST" })).json();
+    say(`show ${show.id}: ${show.state}`);
+    renderStatus(show);
+  } catch (e) { say(e.message, true); }
+}
+
+async function createShow() {
+  let source;
+  try { source = JSON.parse($("ns-source").value); } catch (e) { say(`source is not JSON: ${e.message}`, true); return; }
+  const spec = {
+    name: $("ns-name").value, body: $("ns-body").value, dictionary: $("ns-dictionary").value,
+    camera_set: $("ns-camera-set").value, posture_every: Number($("ns-every").value), source,
+  };
+  try {
+    const show = await (await api("/api/shows", {
+      method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(spec),
+    })).json();
+    currentId = show.id;
+    say(`created show ${show.id}`);
+    await refreshStatus();
+  } catch (e) { say(e.message, true); }
+}
+
+// ------------------------------------------------------------------ pose stream
+const stream = { count: 0, times: [], latency: [] };
+
+function connectStream() {
+  const proto = location.protocol === "https:" ? "wss" : "ws";
+  const query = token ? `?access_token=${encodeURIComponent(token)}` : "";
+  const ws = new WebSocket(`${proto}://${location.host}/ws/pose${query}`);
+  ws.onopen = () => { $("ws-state").textContent = "open"; };
+  ws.onclose = () => { $("ws-state").textContent = "closed (retrying)"; setTimeout(connectStream, 2000); };
+  ws.onmessage = (ev) => {
+    const msg = JSON.parse(ev.data);
+    if (msg.type === "hello") {
+      $("ws-skeleton").textContent = `${msg.skeleton.joints.length} joints, show ${msg.show}, ${msg.units}, up ${msg.axes.up}`;
+      return;
+    }
+    const now = Date.now() / 1000;
+    stream.count += 1;
+    stream.times.push(now);
+    stream.latency.push(now - msg.capture_ts);
+    if (stream.times.length > 200) { stream.times.shift(); stream.latency.shift(); }
+    $("ws-count").textContent = stream.count;
+    $("ws-frame").textContent = msg.frame;
+    $("ws-score").textContent = fmt(msg.score, 3);
+  };
+}
+
+setInterval(() => {
+  const t = stream.times;
+  if (t.length > 1) $("ws-rate").textContent = `${fmt((t.length - 1) / (t[t.length - 1] - t[0]))} messages/s`;
+  if (stream.latency.length) {
+    const sorted = [...stream.latency].sort((a, b) => a - b);
+    $("ws-latency").textContent = `${fmt(sorted[Math.floor(sorted.length / 2)] * 1000)} ms (p50)`;
+  }
+}, 500);
+
+$("start").onclick = () => control("start");
+$("stop").onclick = () => control("stop");
+$("show-select").onchange = (e) => { currentId = Number(e.target.value); refreshStatus(); };
+$("ns-create").onclick = createShow;
+$("new-show").ontoggle = () => loadLists().catch((e) => say(e.message, true));
+$("token-save").onclick = () => {
+  token = $("token").value.trim();
+  localStorage.setItem("vfs-token", token);
+  $("token-box").hidden = true;
+  refreshStatus();
+};
+
+refreshStatus();
+connectStream();
+setInterval(refreshStatus, 1000);
+setInterval(refreshImages, 200);
