@@ -6,18 +6,19 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-DEBIAN_PACKAGES := libosmesa6 libgl1
+# libosmesa6 + libgl1: off-screen rendering; chromium: the dashboard's browser tests.
+DEBIAN_PACKAGES := libosmesa6 libgl1 chromium
 export PYOPENGL_PLATFORM ?= osmesa
 
-.PHONY: install system-deps test lint typecheck pytest demo bench clean
+.PHONY: install system-deps test lint typecheck pytest demo bench bench-stream clean
 
 system-deps:
-	@if ! ldconfig -p | grep -q libOSMesa; then \
+	@if ! ldconfig -p | grep -q libOSMesa || ! command -v chromium >/dev/null; then \
 	  if [ "$$(id -u)" = "0" ] && command -v apt-get >/dev/null; then \
 	    echo "installing Debian packages: $(DEBIAN_PACKAGES)"; \
 	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(DEBIAN_PACKAGES) >/dev/null; \
 	  else \
-	    echo "warning: libOSMesa not found; install $(DEBIAN_PACKAGES) (rendering tests will skip)"; \
+	    echo "warning: install $(DEBIAN_PACKAGES) (rendering and browser tests will skip)"; \
 	  fi; \
 	fi
 
@@ -36,7 +37,7 @@ lint: install
 
 typecheck: install
 	$(BIN)/mypy
-	$(BIN)/mypy bench/run.py bench/oracle.py
+	$(BIN)/mypy bench/run.py bench/oracle.py bench/stream.py
 
 pytest: install
 	$(BIN)/pytest -q
@@ -49,6 +50,10 @@ demo: install
 # The speed table (issue 4); not part of `make test`. Builds its assets once (a few minutes).
 bench: install
 	$(BIN)/python bench/run.py
+
+# The pose stream's figures (issue 5): 20 websocket clients at 100 Hz, and the demo show's latency.
+bench-stream: install
+	$(BIN)/python bench/stream.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

@@ -521,6 +521,22 @@ def serve_cmd(
     _serve(get_settings(), viewer, demo, time.time())
 
 
+@app.command("listen")
+def listen_cmd(
+    url: Annotated[str, typer.Option(help="the console's pose stream")] = "ws://127.0.0.1:8000/ws/pose",
+    seconds: Annotated[float | None, typer.Option(help="stop after this long (default: until Ctrl-C)")] = None,
+) -> None:
+    """Reference client of /ws/pose: prints the skeleton, then rate and latency (token from VFS_TOKEN)."""
+    from app.stream_client import listen
+
+    try:
+        listen(url, get_settings().token, seconds, typer.echo)
+    except (OSError, TimeoutError) as exc:
+        raise _fail(f"cannot connect to {url}: {exc} (is `vfs serve` running?)") from None
+    except Exception as exc:  # websockets' handshake errors (401/403) name the status
+        raise _fail(f"{url}: {exc}") from None
+
+
 @app.command("demo")
 def demo() -> None:
     """Prepare the demo once (default body, footage, dictionary; cached) and serve the looping show."""

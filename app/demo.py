@@ -64,10 +64,7 @@ def demo_dictionary(body: Body, scenario: Scenario, base_dir: Path, path: Path) 
     stamp = path.with_suffix(".key")
     if path.is_file() and stamp.is_file() and stamp.read_text() == key:
         return path
-    motions = [
-        motion_for(r, body.skeleton, body.hb, base_dir).resample(60.0)
-        for r in rehearsals(scenario)
-    ]
+    motions = [motion_for(r, body.skeleton, body.hb, base_dir).resample(60.0) for r in rehearsals(scenario)]
     d = build_dictionary(body.skeleton, motions, DEFAULT_POSTURE_JOINTS, math.radians(7.0))
     path.parent.mkdir(parents=True, exist_ok=True)
     d.save(path)

@@ -92,9 +92,13 @@ def create_app(console: Console, on_start: Callable[[Console], None] | None = No
 
 def serve(settings: Settings, with_viewer: bool = True, on_start: Callable[[Console], None] | None = None) -> None:
     """Run the console until interrupted."""
+    import faulthandler
+    import signal
+
     import uvicorn
 
     check_exposure(settings)
+    faulthandler.register(signal.SIGUSR1)  # `kill -USR1 <pid>` prints every thread's stack
     console = Console(settings, viewer_port=settings.viewer_port if with_viewer else None)
     app = create_app(console, on_start)
     uvicorn.run(app, host=settings.host, port=settings.port, log_level="warning", ws_ping_interval=20)

@@ -28,8 +28,8 @@ from app.sources import (
     FrameSetAssembler,
     FrameSource,
     LiveSource,
-    SourceError,
     PreloadedSource,
+    SourceError,
     open_recorded,
 )
 from app.store import Store
@@ -53,7 +53,11 @@ class RecordedSourceSpec(BaseModel):
     kind: Literal["recorded"] = "recorded"
     paths: dict[str, str] = Field(description="camera name -> video file or image folder")
     loop: bool = Field(True, description="start again at the end (a looping show)")
-    preload: bool = Field(False, description="decode the footage into memory before the show starts")
+    preload: bool = Field(
+        True,
+        description="decode the footage into memory before the show starts (up to 4 GB), so that playback "
+        "costs no decoding; false streams from disk (FFV1 at 640x480 decodes at about 5 ms a frame here)",
+    )
     backgrounds: dict[str, str] = Field(
         default_factory=dict,
         description="camera name -> empty-stage clip; default: background_<cam>.* beside the footage, "
@@ -297,11 +301,15 @@ class ShowRunner:
             }
             period = 1.0 / self.cameras.cameras[0].fps
             self._assembler = FrameSetAssembler(self._threads, tolerance_s=0.5 * period)
-            for th in self._threads.values():
-                th.start()
             take = 0
             with ThreadPoolExecutor(max_workers=len(self._threads), thread_name_prefix="camera") as pool:
+                # The pipeline is built (a second or two) before capture starts, so that a
+                # recording is not half over when the first frame set is estimated.
                 pipe = Pipeline(self.body, self.dictionary, self.cameras, self.config, self.backgrounds, pool.map)
+                start_ts = time.time() + 0.05
+                for th in self._threads.values():
+                    th.start_ts = start_ts
+                    th.start()
                 self.state = "running"
                 while not self._stop.is_set():
                     got = self._assembler.next(timeout_s=0.5)

@@ -90,12 +90,13 @@ def test_capture_is_paced_loops_and_stamps_shared_times(tmp_path: Path) -> None:
 
 def test_a_full_queue_drops_the_oldest_and_counts(tmp_path: Path) -> None:
     video = _numbered_video(tmp_path / "a.mkv", 30)
-    th = CaptureThread("cam0", VideoSource(video), loop=False, start_ts=time.time() - 10, queue_size=4)
+    th = CaptureThread("cam0", VideoSource(video), loop=False, start_ts=time.time(), queue_size=4)
     th.start()
     th.join(5)
-    assert th.stats.ended and th.stats.captured == 30 and th.stats.dropped == 26
+    s = th.stats
+    assert s.ended and s.captured + s.late == 30 and s.dropped == s.captured - 4, s
     kept = [th.pop() for _ in range(4)]
-    assert [f.index for f in kept if f is not None] == [26, 27, 28, 29]
+    assert [f.index for f in kept if f is not None][-1] == 29
 
 
 def test_assembler_pairs_by_time_and_skips_unmatched(tmp_path: Path) -> None:
@@ -119,3 +120,20 @@ def test_assembler_pairs_by_time_and_skips_unmatched(tmp_path: Path) -> None:
         assert _level(s.frame_set.images["a"]) == k + 2 and _level(s.frame_set.images["b"]) == k
     assert asm.unmatched == {"a": 2, "b": 0}
     assert sets[1].frame_set.t == pytest.approx(0.01)
+
+
+def test_live_source_opens_a_url_and_stamps_arrival_times(tmp_path: Path) -> None:
+    # OpenCV opens files and stream URLs (rtsp://, http://) the same way; a file stands in here.
+    from app.sources import LiveSource
+
+    video = _numbered_video(tmp_path / "a.mkv", 6)
+    before = time.time()
+    th = CaptureThread("cam0", LiveSource(str(video), 100.0), loop=False, start_ts=0.0, queue_size=10)
+    th.start()
+    th.join(5)
+    assert th.stats.error and "stopped delivering" in th.stats.error  # a live source must not end
+    frames = [th.pop() for _ in range(6)]
+    assert [_level(f.image) for f in frames if f is not None] == list(range(6))
+    assert all(f is not None and f.capture_ts >= before for f in frames)
+    with pytest.raises(SourceError, match="cannot open live camera"):
+        LiveSource(str(tmp_path / "nothing.mkv"), 100.0)

@@ -1,0 +1,173 @@
+"""The console's REST API and pose stream, in-process (TestClient), on a small rendered stage."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import time
+from pathlib import Path
+
+import pytest
+from fastapi.testclient import TestClient
+
+from app.console import Console
+from app.server import check_exposure, create_app
+from app.settings import Settings
+from estimator.bvh import read_bvh
+from tests.conftest import needs_gl
+from tests.console_env import Stage, build_stage
+
+pytestmark = needs_gl
+
+
+@pytest.fixture(scope="module")
+def stage(body, tmp_path_factory) -> Stage:
+    return build_stage(body, tmp_path_factory.mktemp("console_stage"))
+
+
+def _client(tmp_path: Path, stage: Stage, token: str | None = None) -> tuple[TestClient, Console]:
+    console = Console(Settings(data_dir=tmp_path / "data", token=token))
+    stage.register(console.store)
+    return TestClient(create_app(console)), console
+
+
+def _wait(pred, timeout_s: float = 30.0) -> None:  # type: ignore[no-untyped-def]
+    deadline = time.time() + timeout_s
+    while time.time() < deadline:
+        if pred():
+            return
+        time.sleep(0.1)
+    raise AssertionError("condition not reached in time")
+
+
+def test_a_show_runs_streams_and_exports(tmp_path: Path, stage: Stage) -> None:
+    client, _console = _client(tmp_path, stage)
+    with client:
+        assert client.get("/api/health").json()["status"] == "ok"
+        show = client.post("/api/shows", json=stage.show_spec(loop=True)).json()
+        assert show["state"] == "created"
+        with client.websocket_connect("/ws/pose") as ws:
+            started = client.post(f"/api/shows/{show['id']}/start").json()
+            assert started["state"] in ("starting", "running")
+            hello = json.loads(ws.receive_text())
+            if hello["type"] == "frame":  # the hello precedes the first frame of a show
+                hello = json.loads(ws.receive_text())
+            first = json.loads(ws.receive_text())
+            assert hello["type"] == "hello" and len(hello["skeleton"]["joints"]) == 31
+            assert first["type"] == "frame" and first["show"] == show["id"]
+            assert first["capture_ts"] <= first["estimate_ts"] <= first["send_ts"]
+            frames = [first]
+            while len(frames) < 40:
+                frames.append(json.loads(ws.receive_text()))
+        assert all(b["frame"] > a["frame"] for a, b in itertools.pairwise(frames))
+        assert any(f["rotations"] is not None for f in frames), "the pose never arrived"
+
+        status = client.get(f"/api/shows/{show['id']}").json()["live"]
+        assert {c["name"] for c in status["cameras"]} == {"cam0", "cam1"}
+        jpeg = client.get("/api/cameras/cam0/frame.jpg")
+        assert jpeg.status_code == 200 and jpeg.content[:2] == b"\xff\xd8"
+        assert client.get("/api/cameras/nope/frame.jpg").status_code == 404
+
+        assert client.post(f"/api/shows/{show['id']}/stop").json()["state"] == "stopped"
+        done = client.get(f"/api/shows/{show['id']}").json()
+        lines = client.get(f"/api/shows/{show['id']}/motion.jsonl").text.splitlines()
+        assert len(lines) == done["frames"] >= 40
+        rec = json.loads(lines[-1])
+        assert {"frame", "t", "position", "rotations", "smoothed", "capture_ts"} <= set(rec)
+        bvh = client.get(f"/api/shows/{show['id']}/motion.bvh")
+        assert bvh.status_code == 200
+        path = tmp_path / "show.bvh"
+        path.write_bytes(bvh.content)
+        assert read_bvh(path).num_frames > 10
+        assert done["stats"]["cameras"][0]["captured"] > 0
+        history = client.get("/api/shows").json()
+        assert history[0]["id"] == show["id"] and history[0]["state"] == "stopped"
+
+
+def test_bad_requests_are_answered_with_reasons(tmp_path: Path, stage: Stage) -> None:
+    client, _ = _client(tmp_path, stage)
+    with client:
+        spec = stage.show_spec()
+        r = client.post("/api/shows", json=spec | {"body": "nobody"})
+        assert r.status_code == 404 and "no body named 'nobody'" in r.json()["detail"]
+        src = {"kind": "recorded", "paths": {"cam0": spec["source"]["paths"]["cam0"]}}
+        r = client.post("/api/shows", json=spec | {"source": src})
+        assert r.status_code == 422 and "camera set" in r.json()["detail"]
+        bad_paths = {"cam0": "/nowhere/a.mkv", "cam1": "/nowhere/b.mkv"}
+        r = client.post("/api/shows", json=spec | {"source": {"kind": "recorded", "paths": bad_paths}})
+        assert r.status_code == 422 and "footage not found" in r.json()["detail"]
+        r = client.post("/api/shows", json=spec | {"posture_every": 0})
+        assert r.status_code == 422
+        assert client.post("/api/shows/999/start").status_code == 404
+        show = client.post("/api/shows", json=spec).json()
+        assert client.post(f"/api/shows/{show['id']}/stop").status_code == 409
+        assert client.post(f"/api/shows/{show['id']}/start").status_code == 200
+        other = client.post("/api/shows", json=spec).json()
+        r = client.post(f"/api/shows/{other['id']}/start")
+        assert r.status_code == 409 and "is running" in r.json()["detail"]
+        assert client.post(f"/api/shows/{show['id']}/stop").status_code == 200
+        assert client.post(f"/api/shows/{show['id']}/start").status_code == 409  # a show runs once
+
+        cams = client.get("/api/camera-sets/test").json()
+        broken = cams | {"areas": [{"name": "a", "cameras": ["cam0", "cam9"], "x_range": [0, 1], "z_range": [0, 1]}]}
+        r = client.put("/api/camera-sets/test", json=broken)
+        assert r.status_code == 422 and "cam9" in r.json()["detail"]
+        assert client.get("/api/camera-sets/test").json() == cams  # nothing saved
+        assert client.put("/api/camera-sets/copy", json=cams).status_code == 200
+        assert client.get("/api/camera-sets").json() == ["copy", "test"]
+
+        r = client.post(
+            "/api/dictionaries",
+            data={"name": "x", "body": "test"},
+            files=[("files", ("a.txt", b"hello", "text/plain"))],
+        )
+        assert r.status_code == 422 and "only BVH" in r.json()["detail"]
+        r = client.post(
+            "/api/dictionaries",
+            data={"name": "x", "body": "test"},
+            files=[("files", ("a.bvh", b"HIERARCHY\nnonsense", "text/plain"))],
+        )
+        assert r.status_code == 422 and "a.bvh" in r.json()["detail"]
+        assert [d["name"] for d in client.get("/api/dictionaries").json()] == ["test"]
+
+
+def test_dictionary_from_uploaded_bvh(tmp_path: Path, stage: Stage) -> None:
+    from tests.conftest import shared_bvh_files
+
+    files = shared_bvh_files()[:2]
+    if not files:
+        pytest.skip("no shared BVH files (../shared/data/mocap) to upload")
+    client, _ = _client(tmp_path, stage)
+    with client:
+        r = client.post(
+            "/api/dictionaries",
+            data={"name": "uploaded", "body": "test"},
+            files=[("files", (f.name, f.read_bytes(), "text/plain")) for f in files],
+        )
+        assert r.status_code == 202, r.text
+        job = r.json()
+        _wait(lambda: client.get(f"/api/jobs/{job['id']}").json()["state"] != "running", 120)
+        job = client.get(f"/api/jobs/{job['id']}").json()
+        assert job["state"] == "done" and job["progress"] == 1.0 and job["result"]["prototypes"] > 10
+        assert "uploaded" in [d["name"] for d in client.get("/api/dictionaries").json()]
+
+
+def test_token_guards_control_and_stream(tmp_path: Path, stage: Stage) -> None:
+    client, _ = _client(tmp_path, stage, token="s3cret")
+    with client:
+        assert client.get("/api/health").status_code == 200
+        assert client.get("/api/shows").status_code == 401
+        assert client.get("/api/shows", headers={"Authorization": "Bearer wrong"}).status_code == 401
+        assert client.get("/api/shows", headers={"Authorization": "Bearer s3cret"}).status_code == 200
+        assert client.get("/api/shows?access_token=s3cret").status_code == 200
+        with pytest.raises(Exception), client.websocket_connect("/ws/pose") as ws:  # noqa: B017
+            ws.receive_text()
+        with client.websocket_connect("/ws/pose", headers={"Authorization": "Bearer s3cret"}):
+            pass
+
+
+def test_no_token_means_loopback_only() -> None:
+    check_exposure(Settings(host="127.0.0.1"))
+    check_exposure(Settings(host="0.0.0.0", token="t"))
+    with pytest.raises(ValueError, match="VFS_TOKEN"):
+        check_exposure(Settings(host="0.0.0.0"))

@@ -1,0 +1,123 @@
+"""`vfs serve` as a process: a kill -9 during a show loses at most the last second of motion;
+and the dashboard in real headless Chromium (start a show, see overlays and poses, stop)."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+from websockets.sync.client import connect
+
+from app.store import Store
+from tests.conftest import needs_gl
+from tests.console_env import ServerProcess, Stage, build_stage
+
+pytestmark = needs_gl
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+SCREENSHOTS = Path(os.environ.get("VFS_SCREENSHOT_DIR", "/tmp/vfs-screenshots"))
+
+
+@pytest.fixture(scope="module")
+def stage(body, tmp_path_factory) -> Stage:
+    return build_stage(body, tmp_path_factory.mktemp("server_stage"))
+
+
+def test_kill_9_loses_at_most_the_last_second(tmp_path: Path, stage: Stage) -> None:
+    data = tmp_path / "data"
+    store = Store(data / "vfs.sqlite")
+    stage.register(store)
+    store.close()
+    server = ServerProcess(data).start()
+    try:
+        show = httpx.post(f"{server.url}/api/shows", json=stage.show_spec(loop=True)).json()
+        assert httpx.post(f"{server.url}/api/shows/{show['id']}/start").status_code == 200
+        last_frame, last_capture = -1, 0.0
+        with connect(f"ws://127.0.0.1:{server.port}/ws/pose") as ws:
+            deadline = time.time() + 60
+            while time.time() < deadline:
+                msg = json.loads(ws.recv(timeout=30))
+                if msg["type"] == "frame":
+                    last_frame, last_capture = msg["frame"], msg["capture_ts"]
+                    if last_frame >= 150:
+                        break
+            server.kill()  # SIGKILL right after a frame went out
+        assert last_frame >= 150
+    finally:
+        server.kill()
+
+    server = ServerProcess(data).start()
+    try:
+        rec = httpx.get(f"{server.url}/api/shows/{show['id']}").json()
+        assert rec["state"] == "interrupted"
+        lines = httpx.get(f"{server.url}/api/shows/{show['id']}/motion.jsonl").text.splitlines()
+        frames = [json.loads(line)["frame"] for line in lines]
+        assert frames == list(range(len(frames))), "stored motion has gaps"
+        # Frame numbers count processed frame sets; capture times say how much motion is lost.
+        last = json.loads(lines[-1])
+        assert frames[-1] <= last_frame
+        lost_s = last_capture - last["capture_ts"]
+        assert 0.0 <= lost_s <= 1.0, f"lost {lost_s:.2f} s of motion ({last_frame - frames[-1]} frames)"
+        assert httpx.get(f"{server.url}/api/shows/{show['id']}/motion.bvh").status_code == 200
+    finally:
+        server.stop()
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="Debian chromium is not installed (make test installs it as root)")
+def test_dashboard_in_headless_chromium(tmp_path: Path, stage: Stage) -> None:
+    from playwright.sync_api import sync_playwright
+
+    data = tmp_path / "data"
+    store = Store(data / "vfs.sqlite")
+    stage.register(store)
+    show_id = store.create_show("browser", stage.show_spec(loop=True))
+    store.close()
+    SCREENSHOTS.mkdir(parents=True, exist_ok=True)
+    server = ServerProcess(data, viewer=True).start()
+    args = [
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+    ]
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=args)
+            page = browser.new_page(viewport={"width": 1400, "height": 1000})
+            page.goto(server.url + "/")
+            page.wait_for_function(f"document.querySelector('#show-select').value === '{show_id}'", timeout=15000)
+            page.click("#start")
+            page.wait_for_selector("#cameras img[data-loaded='1']", timeout=30000)
+            page.wait_for_function("Number(document.querySelector('#ws-count').textContent) > 20", timeout=30000)
+            page.wait_for_function(
+                "document.querySelectorAll('#cameras img[data-loaded=\"1\"]').length === 2", timeout=15000
+            )
+            page.wait_for_timeout(3000)  # let the status panel catch up before looking
+            assert page.text_content("#st-state") == "running"
+            assert "31 joints" in (page.text_content("#ws-skeleton") or "")
+            states = page.locator("#cameras .state").all_text_contents()
+            assert set(states) <= {"tracking", "searching"} and len(states) == 2
+            page.screenshot(path=str(SCREENSHOTS / "dashboard.png"), full_page=True)
+            viewer = page.get_attribute("#viewer-link", "href")
+            assert viewer == f"http://127.0.0.1:{server.viewer_port}/"
+            page.click("#stop")
+            page.wait_for_function("document.querySelector('#st-state').textContent === 'stopped'", timeout=15000)
+            assert page.is_disabled("#start")
+
+            view = browser.new_page(viewport={"width": 1200, "height": 800})
+            view.goto(viewer)
+            view.wait_for_timeout(6000)  # the viser client builds its scene
+            view.screenshot(path=str(SCREENSHOTS / "viewer.png"))
+            browser.close()
+        show = httpx.get(f"{server.url}/api/shows/{show_id}").json()
+        assert show["state"] == "stopped" and show["frames"] > 20
+    finally:
+        server.stop()
