@@ -113,6 +113,10 @@ def test_bad_requests_are_answered_with_reasons(tmp_path: Path, stage: Stage) ->
         r = client.put("/api/camera-sets/test", json=broken)
         assert r.status_code == 422 and "cam9" in r.json()["detail"]
         assert client.get("/api/camera-sets/test").json() == cams  # nothing saved
+        r = client.put("/api/camera-sets/test/areas", json=[{"name": "a", "cameras": ["cam0"], "x_range": [0, 1]}])
+        assert r.status_code == 422
+        assert client.get("/api/camera-sets/test/areas").json() == cams["areas"]
+        assert client.put("/api/camera-sets/test/areas", json=cams["areas"]).json() == cams["areas"]
         assert client.put("/api/camera-sets/copy", json=cams).status_code == 200
         assert client.get("/api/camera-sets").json() == ["copy", "test"]
 
@@ -131,25 +135,37 @@ def test_bad_requests_are_answered_with_reasons(tmp_path: Path, stage: Stage) ->
         assert [d["name"] for d in client.get("/api/dictionaries").json()] == ["test"]
 
 
-def test_dictionary_from_uploaded_bvh(tmp_path: Path, stage: Stage) -> None:
-    from tests.conftest import shared_bvh_files
+def test_dictionary_from_uploaded_bvh(tmp_path: Path, stage: Stage, body) -> None:
+    """A BVH recording of the rig (as a show exports it) uploaded, built into a dictionary."""
+    from app.demo import DEMO_SCENARIO, rehearsals
+    from estimator.bvh import motion_from_rotations, write_bvh
+    from estimator.synth.scenario import load_scenario, motion_for
 
-    files = shared_bvh_files()[:2]
-    if not files:
-        pytest.skip("no shared BVH files (../shared/data/mocap) to upload")
+    scenario, base_dir = load_scenario(DEMO_SCENARIO)
+    m = motion_for(rehearsals(scenario)[0], body.skeleton, body.hb, base_dir).resample(30.0)
+    bvh = tmp_path / "rehearsal.bvh"
+    write_bvh(motion_from_rotations(body.skeleton, m.local_rotations, m.root_positions, m.frame_time), bvh)
     client, _ = _client(tmp_path, stage)
     with client:
         r = client.post(
             "/api/dictionaries",
-            data={"name": "uploaded", "body": "test"},
-            files=[("files", (f.name, f.read_bytes(), "text/plain")) for f in files],
+            data={"name": "uploaded", "body": "test", "fps": "30"},
+            files=[("files", (bvh.name, bvh.read_bytes(), "text/plain"))],
         )
         assert r.status_code == 202, r.text
         job = r.json()
         _wait(lambda: client.get(f"/api/jobs/{job['id']}").json()["state"] != "running", 120)
         job = client.get(f"/api/jobs/{job['id']}").json()
-        assert job["state"] == "done" and job["progress"] == 1.0 and job["result"]["prototypes"] > 10
+        assert job["state"] == "done", job
+        assert job["progress"] == 1.0 and abs(job["result"]["input_poses"] - m.num_frames) <= 1  # resampling ends
+        assert 10 < job["result"]["prototypes"] < m.num_frames
         assert "uploaded" in [d["name"] for d in client.get("/api/dictionaries").json()]
+        r = client.post(
+            "/api/dictionaries",
+            data={"name": "uploaded", "body": "test"},
+            files=[("files", (bvh.name, bvh.read_bytes(), "text/plain"))],
+        )
+        assert r.status_code == 409 and "exists" in r.json()["detail"]
 
 
 def test_token_guards_control_and_stream(tmp_path: Path, stage: Stage) -> None:

@@ -67,3 +67,21 @@ def put_camera_set(
 ) -> dict[str, Any]:
     """Replace or create a camera set; 422 with the reason when it is not valid."""
     return console.put_camera_set(name, data).to_dict()
+
+
+@router.get("/api/camera-sets/{name}/areas")
+def get_areas(name: str, console: ConsoleDep) -> list[dict[str, Any]]:
+    """The camera areas: which camera pair tracks the performer where on the floor."""
+    return console.camera_set(name).to_dict()["areas"]
+
+
+@router.put("/api/camera-sets/{name}/areas")
+def put_areas(
+    name: str,
+    areas: Annotated[list[dict[str, Any]], Body(description="areas as in docs/formats.md")],
+    console: ConsoleDep,
+) -> list[dict[str, Any]]:
+    """Replace the areas of a camera set; 422 with the reason (unknown camera, fewer than two
+    cameras, empty ranges) and nothing saved when they are not valid."""
+    data = console.camera_set(name).to_dict() | {"areas": areas}
+    return console.put_camera_set(name, data).to_dict()["areas"]
