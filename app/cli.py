@@ -460,15 +460,15 @@ def preview(
         typer.echo(str(p))
 
 
-def _urls(settings: Settings, viewer: bool) -> list[str]:
+def _urls(settings: Settings, viewer_port: int | None) -> list[str]:
     host = settings.host if settings.host not in ("0.0.0.0", "::") else "127.0.0.1"
     urls = [
-        f"dashboard:  http://{host}:{settings.port}/",
-        f"API docs:   http://{host}:{settings.port}/docs",
+        f"dashboard:   http://{host}:{settings.port}/",
+        f"API docs:    http://{host}:{settings.port}/docs",
         f"pose stream: ws://{host}:{settings.port}/ws/pose",
     ]
-    if viewer:
-        urls.append(f"3D view:    http://{host}:{settings.viewer_port}/")
+    if viewer_port is not None:  # viser moves to the next free port when its own is taken
+        urls.append(f"3D view:     http://{host}:{viewer_port}/")
     return urls
 
 

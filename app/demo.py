@@ -21,7 +21,7 @@ from app.settings import Settings
 from app.show import RecordedSourceSpec, ShowSpec
 from app.store import Store
 from app.synth import VIDEO_EXT, render_scenario
-from estimator.body import Body
+from estimator.body import Body, body_cache_key
 from estimator.camera import CameraSet
 from estimator.dictionary import build_dictionary
 from estimator.skeleton import DEFAULT_POSTURE_JOINTS
@@ -78,7 +78,10 @@ def prepare_demo(
 ) -> ShowSpec:
     """Build or read from the cache everything the demo show needs; register it; return its spec."""
     scenario, base_dir = load_scenario(DEMO_SCENARIO)
-    body, body_path = cached_body(settings.cache_dir, scenario.body.phenotype())
+    phenotype = scenario.body.phenotype()
+    if not (settings.cache_dir / "bodies" / (body_cache_key(phenotype, scenario.body.match_faces) + ".npz")).is_file():
+        echo("building the default body once (MakeHuman data from the anny wheel on PyPI; about 40 s) ...")
+    body, body_path = cached_body(settings.cache_dir, phenotype, scenario.body.match_faces)
     store.put_asset("body", "demo", body_path, {"phenotype": scenario.body.model_dump()})
     footage = settings.cache_dir / "demo" / scenario.name
     if not (footage / "synth.json").is_file():

@@ -1,0 +1,280 @@
+"""Extrinsics of a camera set from simultaneous board views.
+
+1. Board pose per (camera, view) with solvePnP.
+2. The world frame from one view of the board lying on the floor, face up: world X = board
+   x, world Z = board y, world Y = up (= -board z); the board's origin at `floor_origin`.
+3. Cameras that did not see the floor board are chained in through views they shared with
+   cameras already placed (relative poses averaged over the shared views).
+4. A joint refinement (bundle adjustment) of all camera poses, board poses and the
+   cameras' intrinsics (focal lengths, principal point, k1 k2 p1 p2 k3), by scipy
+   least_squares on the reprojection error with a robust loss: the views two cameras share
+   constrain the intrinsics too.
+
+The share graph (which camera pairs saw the board at once, how often) is returned and used
+to explain a camera that cannot be placed.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import defaultdict
+from dataclasses import dataclass, replace
+
+import cv2
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+from estimator.calibration.board import BoardDetection, BoardSpec
+from estimator.calibration.intrinsics import CalibrationError, Intrinsics
+
+log = logging.getLogger(__name__)
+
+MIN_SHARED_VIEWS = 2
+
+# Board frame -> world for a board lying face up on the floor (columns: board x, y, z in world).
+R_WORLD_FLOORBOARD = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+
+
+@dataclass(frozen=True)
+class CameraPose:
+    """x_cam = R @ X_world + t (metres). rms_px: reprojection RMS after the refinement."""
+
+    R: np.ndarray
+    t: np.ndarray
+    rms_px: float
+    views: int
+
+    @property
+    def center_world(self) -> np.ndarray:
+        return -self.R.T @ self.t
+
+
+@dataclass(frozen=True)
+class Extrinsics:
+    poses: dict[str, CameraPose]
+    intrinsics: dict[str, Intrinsics]  # refined jointly with the poses
+    shared_views: dict[tuple[str, str], int]  # camera pair (sorted) -> simultaneous board views
+    rms_px: float
+
+
+def _T(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, np.asarray(t).ravel()
+    return T
+
+
+def _inv(T: np.ndarray) -> np.ndarray:
+    R, t = T[:3, :3], T[:3, 3]
+    return _T(R.T, -R.T @ t)
+
+
+def _mean_pose(Ts: list[np.ndarray]) -> np.ndarray:
+    """Average of rigid transforms: rotation mean (chordal L2) and mean translation."""
+    R = Rotation.from_matrix(np.stack([T[:3, :3] for T in Ts])).mean().as_matrix()
+    return _T(R, np.mean([T[:3, 3] for T in Ts], axis=0))
+
+
+def board_pose(board: BoardSpec, det: BoardDetection, intr: Intrinsics) -> np.ndarray | None:
+    """(4, 4) T_cam_board, or None when the pose cannot be solved."""
+    obj = board.object_points()[det.ids]
+    ok, rvec, tvec = cv2.solvePnP(obj, det.corners, intr.K, intr.dist, flags=cv2.SOLVEPNP_ITERATIVE)
+    if not ok:
+        return None
+    return _T(cv2.Rodrigues(rvec)[0], tvec)
+
+
+def share_graph(detections: dict[str, dict[int, BoardDetection]]) -> dict[tuple[str, str], int]:
+    """Camera pair -> number of views in which both found the board."""
+    names = sorted(detections)
+    out: dict[tuple[str, str], int] = {}
+    for i, a in enumerate(names):
+        for b in names[i + 1 :]:
+            shared = [v for v, d in detections[a].items() if d.ok and v in detections[b] and detections[b][v].ok]
+            out[(a, b)] = len(shared)
+    return out
+
+
+def describe_graph(graph: dict[tuple[str, str], int]) -> str:
+    return ", ".join(f"{a}-{b}: {n}" for (a, b), n in sorted(graph.items())) or "no camera pairs"
+
+
+def calibrate_extrinsics(
+    board: BoardSpec,
+    intrinsics: dict[str, Intrinsics],
+    detections: dict[str, dict[int, BoardDetection]],
+    floor_view: int,
+    floor_origin: tuple[float, float, float] = (0.0, 0.0, 0.0),
+) -> Extrinsics:
+    """Camera poses in the world set by the board on the floor in view `floor_view`.
+
+    Args:
+        intrinsics: camera name -> its intrinsics.
+        detections: camera name -> view index -> board found (views with the same index were
+            captured at the same moment by the cameras).
+        floor_view: the view in which the board lies face up on the floor.
+        floor_origin: metres, world position of the board's origin in that view.
+    """
+    if board.kind != "charuco":
+        raise CalibrationError(
+            "extrinsics need a ChArUco board: a plain chessboard's corner order is ambiguous between cameras"
+        )
+    missing = sorted(set(detections) - set(intrinsics))
+    if missing:
+        raise CalibrationError(f"no intrinsics for cameras {missing}: calibrate their intrinsics first")
+    T_cb: dict[tuple[str, int], np.ndarray] = {}
+    for cam, views in detections.items():
+        for v, det in views.items():
+            if det.ok:
+                T = board_pose(board, det, intrinsics[cam])
+                if T is not None:
+                    T_cb[(cam, v)] = T
+    graph = share_graph(detections)
+    T_world_floor = _T(R_WORLD_FLOORBOARD, np.asarray(floor_origin, dtype=float))
+    placed: dict[str, np.ndarray] = {}  # camera -> T_cam_world
+    for cam in detections:
+        if (cam, floor_view) in T_cb:
+            placed[cam] = T_cb[(cam, floor_view)] @ _inv(T_world_floor)
+    if not placed:
+        raise CalibrationError(
+            f"no camera found the board in the floor view {floor_view}: lay it flat, face up, where at least one "
+            "camera sees all of it"
+        )
+    # Chain the others in through shared views (breadth first, most shared views first).
+    while len(placed) < len(detections):
+        best: tuple[int, str, str] | None = None
+        for cam in detections:
+            if cam in placed:
+                continue
+            for ref in placed:
+                n = graph.get(tuple(sorted((cam, ref))), 0)  # type: ignore[arg-type]
+                if n >= MIN_SHARED_VIEWS and (best is None or n > best[0]):
+                    best = (n, cam, ref)
+        if best is None:
+            lost = sorted(set(detections) - set(placed))
+            raise CalibrationError(
+                f"cameras {lost} share fewer than {MIN_SHARED_VIEWS} board views with any placed camera "
+                f"({sorted(placed)}); shared views: {describe_graph(graph)}. Show the board to {lost[0]} and a "
+                "placed camera at the same time"
+            )
+        _, cam, ref = best
+        rel = [T_cb[(cam, v)] @ _inv(T_cb[(ref, v)]) for (c, v) in T_cb if c == ref and (cam, v) in T_cb]
+        placed[cam] = _mean_pose(rel) @ placed[ref]
+    return _refine(board, intrinsics, detections, T_cb, placed, floor_view, T_world_floor, graph)
+
+
+def _sparsity(n_cams: int, n_views: int, obs: list[tuple[int, int, int]], NI: int) -> np.ndarray:
+    """Which parameters each residual depends on: its camera's lens and pose, its view's board."""
+    rows = sum(2 * n for _, _, n in obs)
+    A = np.zeros((rows, (NI + 6) * n_cams + 6 * n_views), dtype=bool)
+    r = 0
+    for ci, vi, n in obs:
+        A[r : r + 2 * n, NI * ci : NI * ci + NI] = True
+        A[r : r + 2 * n, NI * n_cams + 6 * ci : NI * n_cams + 6 * ci + 6] = True
+        if vi >= 0:
+            o = (NI + 6) * n_cams + 6 * vi
+            A[r : r + 2 * n, o : o + 6] = True
+        r += 2 * n
+    return A
+
+
+def _refine(
+    board: BoardSpec,
+    intrinsics: dict[str, Intrinsics],
+    detections: dict[str, dict[int, BoardDetection]],
+    T_cb: dict[tuple[str, int], np.ndarray],
+    placed: dict[str, np.ndarray],
+    floor_view: int,
+    T_world_floor: np.ndarray,
+    graph: dict[tuple[str, str], int],
+) -> Extrinsics:
+    cams = sorted(placed)
+    views = sorted({v for (_, v) in T_cb if v != floor_view})
+    # Initial board poses in the world: the mean over the cameras that saw each view.
+    T_wb: dict[int, np.ndarray] = {}
+    for v in views:
+        Ts = [_inv(placed[c]) @ T_cb[(c, v)] for c in cams if (c, v) in T_cb]
+        T_wb[v] = _mean_pose(Ts)
+    obs = [(c, v) for (c, v) in T_cb if c in placed]
+    obj = board.object_points()
+
+    NI = 9  # fx fy cx cy k1 k2 p1 p2 k3
+
+    def pack() -> np.ndarray:
+        parts = []
+        for c in cams:
+            K, d = intrinsics[c].K, intrinsics[c].dist
+            parts += [np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2]]), np.pad(d, (0, 5 - len(d)))[:5]]
+        for c in cams:
+            parts += [cv2.Rodrigues(placed[c][:3, :3])[0].ravel(), placed[c][:3, 3]]
+        for v in views:
+            parts += [cv2.Rodrigues(T_wb[v][:3, :3])[0].ravel(), T_wb[v][:3, 3]]
+        return np.concatenate(parts)
+
+    def unpack(
+        x: np.ndarray,
+    ) -> tuple[dict[str, tuple[np.ndarray, np.ndarray]], dict[str, np.ndarray], dict[int, np.ndarray]]:
+        lens = {}
+        for i, c in enumerate(cams):
+            fx, fy, cx, cy, *d = x[NI * i : NI * i + NI]
+            lens[c] = (np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]]), np.array(d))
+        x = x[NI * len(cams) :]
+        cam_T = {c: _T(cv2.Rodrigues(x[6 * i : 6 * i + 3])[0], x[6 * i + 3 : 6 * i + 6]) for i, c in enumerate(cams)}
+        o = 6 * len(cams)
+        board_T = {
+            v: _T(cv2.Rodrigues(x[o + 6 * j : o + 6 * j + 3])[0], x[o + 6 * j + 3 : o + 6 * j + 6])
+            for j, v in enumerate(views)
+        }
+        board_T[floor_view] = T_world_floor
+        return lens, cam_T, board_T
+
+    def residuals(x: np.ndarray) -> np.ndarray:
+        lens, cam_T, board_T = unpack(x)
+        res = []
+        for c, v in obs:
+            det = detections[c][v]
+            T = cam_T[c] @ board_T[v]
+            rvec = cv2.Rodrigues(T[:3, :3])[0]
+            proj, _ = cv2.projectPoints(obj[det.ids], rvec, T[:3, 3], *lens[c])
+            res.append((proj.reshape(-1, 2) - det.corners).ravel())
+        return np.concatenate(res)
+
+    # Residuals depend on few parameters each: finite differences only where they do.
+    vidx = {v: j for j, v in enumerate(views)}
+    pattern = _sparsity(
+        len(cams), len(views), [(cams.index(c), vidx.get(v, -1), len(detections[c][v].ids)) for c, v in obs], NI
+    )
+    sol = least_squares(
+        residuals,
+        pack(),
+        jac_sparsity=pattern,
+        loss="soft_l1",
+        f_scale=2.0,
+        x_scale="jac",
+        max_nfev=300,
+        xtol=1e-10,
+        ftol=1e-9,
+    )
+    log.info(
+        "bundle adjustment: %s after %d evaluations, cost %.3g -> %.3g",
+        sol.message,
+        sol.nfev,
+        0.5 * np.sum(residuals(pack()) ** 2),
+        sol.cost,
+    )
+    lens, cam_T, _ = unpack(sol.x)
+    r = residuals(sol.x).reshape(-1, 2)
+    per_cam: dict[str, list[float]] = defaultdict(list)
+    i = 0
+    for c, v in obs:
+        n = len(detections[c][v].ids)
+        per_cam[c] += list(np.sum(r[i : i + n] ** 2, axis=1))
+        i += n
+    poses = {
+        c: CameraPose(
+            cam_T[c][:3, :3], cam_T[c][:3, 3], float(np.sqrt(np.mean(per_cam[c]))), sum(1 for (cc, _) in obs if cc == c)
+        )
+        for c in cams
+    }
+    refined = {c: replace(intrinsics[c], K=lens[c][0], dist=lens[c][1]) for c in cams}
+    return Extrinsics(poses, refined, graph, float(np.sqrt(np.mean(np.sum(r**2, axis=1)))))

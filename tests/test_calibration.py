@@ -1,0 +1,96 @@
+"""Calibration on synthetic board footage with exact ground truth (estimator/synth/board.py)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import cv2
+import numpy as np
+import pytest
+
+from estimator.calibration.board import BoardDetection, BoardDetector, BoardSpec
+from estimator.calibration.extrinsics import calibrate_extrinsics
+from estimator.calibration.intrinsics import CalibrationError, calibrate_intrinsics
+from estimator.camera import CameraSet
+from estimator.synth.board import BoardRenderer, board_poses
+from estimator.synth.stage import StageSpec, build_rig
+
+BOARD = BoardSpec(squares_x=8, squares_y=6, square_m=0.2, marker_m=0.15, dictionary="DICT_4X4_50")
+VIEWS = 48
+
+
+@pytest.fixture(scope="module")
+def session():
+    """Two camera pairs (4 cameras, lens distortion), 48 hand-held views and a floor view."""
+    rig = build_rig(StageSpec(pairs=(0, 1)))
+    dist = np.array([-0.12, 0.05, 0.0, 0.0, 0.0])
+    rig = CameraSet(tuple(replace(c, dist=dist) for c in rig.cameras), rig.areas)
+    poses = board_poses(BOARD, rig, VIEWS, seed=1)
+    renderer, detector = BoardRenderer(BOARD, seed=2), BoardDetector(BOARD)
+    dets = {c.name: {v: detector.detect(renderer.render(c, p)) for v, p in enumerate(poses)} for c in rig.cameras}
+    intr = {
+        c.name: calibrate_intrinsics(BOARD, {v: d for v, d in dets[c.name].items() if v != VIEWS}, c.size_wh)
+        for c in rig.cameras
+    }
+    ext = calibrate_extrinsics(BOARD, intr, dets, floor_view=VIEWS, floor_origin=tuple(poses[VIEWS].t))
+    return rig, poses, dets, intr, ext
+
+
+def test_intrinsics_recover_the_focal_length(session) -> None:
+    rig, _, _, intr, _ = session
+    for cam in rig.cameras:
+        got = intr[cam.name]
+        assert abs(got.K[0, 0] / cam.K[0, 0] - 1) < 0.005 and abs(got.K[1, 1] / cam.K[1, 1] - 1) < 0.005, got.K
+        assert got.rms_px < 0.5
+        assert abs(got.dist[0] - cam.dist[0]) < 0.02
+        assert got.coverage.max() > 0.9  # the views reach the centre of the image
+        assert all(isinstance(r, str) and r for r in got.rejected.values())
+
+
+def test_extrinsics_place_every_camera(session) -> None:
+    rig, _, _, _, ext = session
+    assert set(ext.poses) == set(rig.names)
+    for cam in rig.cameras:
+        p = ext.poses[cam.name]
+        assert np.linalg.norm(p.center_world - cam.center_world) < 0.03
+        assert np.degrees(np.linalg.norm(cv2.Rodrigues(p.R @ cam.R.T)[0])) < 0.5
+        assert p.rms_px < 0.5
+        assert abs(ext.intrinsics[cam.name].K[0, 0] / cam.K[0, 0] - 1) < 0.005
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="target of issue 6 not met yet: 0.5-1.1 cm and 0.15-0.18 degrees here; the world frame comes from "
+    "one oblique view of the floor board",
+)
+def test_extrinsics_within_1cm_and_0_2_degrees(session) -> None:
+    rig, _, _, _, ext = session
+    for cam in rig.cameras:
+        p = ext.poses[cam.name]
+        assert np.linalg.norm(p.center_world - cam.center_world) < 0.01
+        assert np.degrees(np.linalg.norm(cv2.Rodrigues(p.R @ cam.R.T)[0])) < 0.2
+
+
+def test_bad_inputs_say_why(session) -> None:
+    rig, poses, dets, intr, _ = session
+    cam = rig.cameras[0]
+    blank = np.full((480, 640), 120, np.uint8)
+    d = BoardDetector(BOARD).detect(blank)
+    assert not d.ok and "no ArUco markers of DICT_4X4_50" in (d.reason or "")
+    # A board of another size: too few or no corners, said so.
+    img = BoardRenderer(BOARD, seed=3).render(cam, poses[0])
+    wrong = BoardDetector(BOARD.model_copy(update={"dictionary": "DICT_5X5_100"})).detect(img)
+    assert not wrong.ok and "no ArUco markers of DICT_5X5_100" in (wrong.reason or "")
+    few = {v: dets[cam.name][v] for v in list(dets[cam.name])[:3]}
+    with pytest.raises(CalibrationError, match="at least 4 needed"):
+        calibrate_intrinsics(BOARD, few, cam.size_wh)
+    # cam3 saw the board only in the first 20 views, the others only later: nothing shared.
+    empty = BoardDetection(np.zeros(0, np.int32), np.zeros((0, 2)), "no board")
+    lonely = {n: {v: d if (v < 20) == (n == "cam3") else empty for v, d in views.items()} for n, views in dets.items()}
+    with pytest.raises(CalibrationError, match=r"cameras \['cam3'\] share fewer than 2 board views") as exc:
+        calibrate_extrinsics(BOARD, intr, lonely, floor_view=VIEWS, floor_origin=tuple(poses[VIEWS].t))
+    assert "cam0-cam3: 0" in str(exc.value)
+    with pytest.raises(CalibrationError, match="ChArUco"):
+        calibrate_extrinsics(BOARD.model_copy(update={"kind": "chessboard"}), intr, dets, VIEWS)
+    with pytest.raises(ValueError, match="marker_m"):
+        BoardSpec(square_m=0.1, marker_m=0.2)
