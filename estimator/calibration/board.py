@@ -58,7 +58,11 @@ class BoardSpec(BaseModel):
 
     def describe(self) -> str:
         cx, cy = self.inner_corners
-        extra = f", markers {self.marker_m * 1000:g} mm {self.dictionary}" if self.kind == "charuco" and self.marker_m else ""
+        extra = (
+            f", markers {self.marker_m * 1000:g} mm {self.dictionary}"
+            if self.kind == "charuco" and self.marker_m
+            else ""
+        )
         squares = f"{self.squares_x}x{self.squares_y} squares ({cx}x{cy} inner corners)"
         return f"{self.kind} {squares}, {self.square_m * 1000:g} mm{extra}"
 
