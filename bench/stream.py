@@ -82,7 +82,7 @@ def _publisher_server(port: int, rate_hz: float, data_dir: str) -> None:
     uvicorn.run(create_app(console), host="127.0.0.1", port=port, log_level="error")
 
 
-async def _reader(url: str, seconds: float, out: list[float], rates: list[float]) -> None:
+async def _reader(url: str, seconds: float, out: list[float], rates: list[float], pub: list[float]) -> None:
     """Read for `seconds`; appends send->receive latencies and this client's message rate."""
     import websockets
 
@@ -98,6 +98,7 @@ async def _reader(url: str, seconds: float, out: list[float], rates: list[float]
             msg = json.loads(text)
             if msg["type"] == "frame":
                 out.append(now - msg["send_ts"])
+                pub.append(now - msg["estimate_ts"])  # the publisher stamps estimate_ts when it publishes
                 first = first or now
                 last = now
                 n += 1
@@ -131,11 +132,12 @@ def fan_out(clients: int, seconds: float, rate_hz: float) -> dict:
             stuck = _never_reading_client(port) if clients > 1 else None
             lat: list[float] = []
             rates: list[float] = []
+            pub: list[float] = []
 
             async def run() -> None:
                 url = f"ws://127.0.0.1:{port}/ws/pose"
                 n_read = clients - 1 if clients > 1 else 1
-                await asyncio.gather(*(_reader(url, seconds, lat, rates) for _ in range(n_read)))
+                await asyncio.gather(*(_reader(url, seconds, lat, rates, pub) for _ in range(n_read)))
 
             asyncio.run(run())
             if stuck is not None:
@@ -144,7 +146,10 @@ def fan_out(clients: int, seconds: float, rate_hz: float) -> dict:
             proc.terminate()
             proc.join(5)
     a = np.array(lat) * 1e3
+    b = np.array(pub) * 1e3
     return {
+        "publish_to_receive_ms_p50": float(np.percentile(b, 50)),
+        "publish_to_receive_ms_p99": float(np.percentile(b, 99)),
         "reading_clients": len(rates),
         "never_reading": 1 if clients > 1 else 0,
         "rate_hz_min": min(rates),
@@ -191,11 +196,12 @@ def main() -> None:
     base = fan_out(1, args.seconds, args.rate)
     many = fan_out(args.clients, args.seconds, args.rate)
     print(f"\nfan-out at {args.rate:g} Hz for {args.seconds:g} s (server in a child process, clients here)")
-    print(f"{'clients':>28} | rate min/mean (Hz) | send->receive p50 | p99 (ms)")
+    print(f"{'clients':>28} | rate min/mean (Hz) | send->receive p50 / p99 | publish->receive p50 / p99 (ms)")
     for label, r in (("1 reading (baseline)", base), (f"{args.clients - 1} reading + 1 never reading", many)):
         print(
             f"{label:>28} | {r['rate_hz_min']:7.1f} / {r['rate_hz_mean']:6.1f} | "
-            f"{r['send_to_receive_ms_p50']:17.2f} | {r['send_to_receive_ms_p99']:8.2f}"
+            f"{r['send_to_receive_ms_p50']:10.2f} / {r['send_to_receive_ms_p99']:6.2f} | "
+            f"{r['publish_to_receive_ms_p50']:13.2f} / {r['publish_to_receive_ms_p99']:6.2f}"
         )
     if not args.skip_pipeline:
         p = pipeline_latency(20.0)
