@@ -17,22 +17,24 @@ from estimator.synth.stage import StageSpec, build_rig
 
 BOARD = BoardSpec(squares_x=8, squares_y=6, square_m=0.2, marker_m=0.15, dictionary="DICT_4X4_50")
 VIEWS = 48
+FLOORS = 4  # the board laid on the floor: at the origin (view VIEWS), then at 3 other places
 
 
 @pytest.fixture(scope="module")
 def session():
-    """Two camera pairs (4 cameras, lens distortion), 48 hand-held views and a floor view."""
+    """Two camera pairs (4 cameras, lens distortion), 48 hand-held views and 4 floor views."""
     rig = build_rig(StageSpec(pairs=(0, 1)))
     dist = np.array([-0.12, 0.05, 0.0, 0.0, 0.0])
     rig = CameraSet(tuple(replace(c, dist=dist) for c in rig.cameras), rig.areas)
-    poses = board_poses(BOARD, rig, VIEWS, seed=1)
+    poses = board_poses(BOARD, rig, VIEWS, seed=1, floors=FLOORS)
     renderer, detector = BoardRenderer(BOARD, seed=2), BoardDetector(BOARD)
     dets = {c.name: {v: detector.detect(renderer.render(c, p)) for v, p in enumerate(poses)} for c in rig.cameras}
     intr = {
-        c.name: calibrate_intrinsics(BOARD, {v: d for v, d in dets[c.name].items() if v != VIEWS}, c.size_wh)
+        c.name: calibrate_intrinsics(BOARD, {v: d for v, d in dets[c.name].items() if v < VIEWS}, c.size_wh)
         for c in rig.cameras
     }
-    ext = calibrate_extrinsics(BOARD, intr, dets, floor_view=VIEWS, floor_origin=tuple(poses[VIEWS].t))
+    floors = list(range(VIEWS + 1, VIEWS + FLOORS))
+    ext = calibrate_extrinsics(BOARD, intr, dets, VIEWS, tuple(poses[VIEWS].t), more_floor_views=floors)
     return rig, poses, dets, intr, ext
 
 
@@ -47,28 +49,15 @@ def test_intrinsics_recover_the_focal_length(session) -> None:
         assert all(isinstance(r, str) and r for r in got.rejected.values())
 
 
-def test_extrinsics_place_every_camera(session) -> None:
+def test_extrinsics_within_1cm_and_0_2_degrees(session) -> None:
     rig, _, _, _, ext = session
     assert set(ext.poses) == set(rig.names)
     for cam in rig.cameras:
         p = ext.poses[cam.name]
-        assert np.linalg.norm(p.center_world - cam.center_world) < 0.03
-        assert np.degrees(np.linalg.norm(cv2.Rodrigues(p.R @ cam.R.T)[0])) < 0.5
+        assert np.linalg.norm(p.center_world - cam.center_world) < 0.01, cam.name
+        assert np.degrees(np.linalg.norm(cv2.Rodrigues(p.R @ cam.R.T)[0])) < 0.2, cam.name
         assert p.rms_px < 0.5
         assert abs(ext.intrinsics[cam.name].K[0, 0] / cam.K[0, 0] - 1) < 0.005
-
-
-@pytest.mark.xfail(
-    strict=True,
-    reason="target of issue 6 not met yet: 0.5-1.1 cm and 0.15-0.18 degrees here; the world frame comes from "
-    "one oblique view of the floor board",
-)
-def test_extrinsics_within_1cm_and_0_2_degrees(session) -> None:
-    rig, _, _, _, ext = session
-    for cam in rig.cameras:
-        p = ext.poses[cam.name]
-        assert np.linalg.norm(p.center_world - cam.center_world) < 0.01
-        assert np.degrees(np.linalg.norm(cv2.Rodrigues(p.R @ cam.R.T)[0])) < 0.2
 
 
 def test_bad_inputs_say_why(session) -> None:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import logging
 from collections import defaultdict
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import cv2
@@ -105,6 +106,7 @@ def calibrate_extrinsics(
     detections: dict[str, dict[int, BoardDetection]],
     floor_view: int,
     floor_origin: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    more_floor_views: Sequence[int] = (),
 ) -> Extrinsics:
     """Camera poses in the world set by the board on the floor in view `floor_view`.
 
@@ -114,6 +116,8 @@ def calibrate_extrinsics(
             captured at the same moment by the cameras).
         floor_view: the view in which the board lies face up on the floor.
         floor_origin: metres, world position of the board's origin in that view.
+        more_floor_views: views of the board lying face up on the floor elsewhere (position
+            and turn unknown): they pin down the floor plane, i.e. which way is up.
     """
     if board.kind != "charuco":
         raise CalibrationError(
@@ -160,22 +164,27 @@ def calibrate_extrinsics(
         _, cam, ref = best
         rel = [T_cb[(cam, v)] @ _inv(T_cb[(ref, v)]) for (c, v) in T_cb if c == ref and (cam, v) in T_cb]
         placed[cam] = _mean_pose(rel) @ placed[ref]
-    return _refine(board, intrinsics, detections, T_cb, placed, floor_view, T_world_floor, graph)
+    floors = [v for v in more_floor_views if v != floor_view]
+    return _refine(board, intrinsics, detections, T_cb, placed, floor_view, T_world_floor, floors, graph)
 
 
-def _sparsity(n_cams: int, n_views: int, obs: list[tuple[int, int, int]], NI: int) -> np.ndarray:
+def _sparsity(n_cams: int, n_params: int, obs: list[tuple[int, slice | None, int]], NI: int) -> np.ndarray:
     """Which parameters each residual depends on: its camera's lens and pose, its view's board."""
     rows = sum(2 * n for _, _, n in obs)
-    A = np.zeros((rows, (NI + 6) * n_cams + 6 * n_views), dtype=bool)
+    A = np.zeros((rows, n_params), dtype=bool)
     r = 0
-    for ci, vi, n in obs:
+    for ci, board_params, n in obs:
         A[r : r + 2 * n, NI * ci : NI * ci + NI] = True
         A[r : r + 2 * n, NI * n_cams + 6 * ci : NI * n_cams + 6 * ci + 6] = True
-        if vi >= 0:
-            o = (NI + 6) * n_cams + 6 * vi
-            A[r : r + 2 * n, o : o + 6] = True
+        if board_params is not None:
+            A[r : r + 2 * n, board_params] = True
         r += 2 * n
     return A
+
+
+def _yaw(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
 def _refine(
@@ -186,10 +195,14 @@ def _refine(
     placed: dict[str, np.ndarray],
     floor_view: int,
     T_world_floor: np.ndarray,
+    floors: list[int],
     graph: dict[tuple[str, str], int],
 ) -> Extrinsics:
     cams = sorted(placed)
     views = sorted({v for (_, v) in T_cb if v != floor_view})
+    # Board parameters: 6 (rotation vector, translation) for a held board; 3 (x, z, turn about
+    # +Y) for one lying on the floor.
+    sizes = {v: 3 if v in floors else 6 for v in views}
     # Initial board poses in the world: the mean over the cameras that saw each view.
     T_wb: dict[int, np.ndarray] = {}
     for v in views:
@@ -208,7 +221,11 @@ def _refine(
         for c in cams:
             parts += [cv2.Rodrigues(placed[c][:3, :3])[0].ravel(), placed[c][:3, 3]]
         for v in views:
-            parts += [cv2.Rodrigues(T_wb[v][:3, :3])[0].ravel(), T_wb[v][:3, 3]]
+            if sizes[v] == 3:
+                R = T_wb[v][:3, :3] @ R_WORLD_FLOORBOARD.T  # ~ a turn about +Y
+                parts += [np.array([T_wb[v][0, 3], T_wb[v][2, 3], np.arctan2(R[0, 2], R[0, 0])])]
+            else:
+                parts += [cv2.Rodrigues(T_wb[v][:3, :3])[0].ravel(), T_wb[v][:3, 3]]
         return np.concatenate(parts)
 
     def unpack(
@@ -221,10 +238,14 @@ def _refine(
         x = x[NI * len(cams) :]
         cam_T = {c: _T(cv2.Rodrigues(x[6 * i : 6 * i + 3])[0], x[6 * i + 3 : 6 * i + 6]) for i, c in enumerate(cams)}
         o = 6 * len(cams)
-        board_T = {
-            v: _T(cv2.Rodrigues(x[o + 6 * j : o + 6 * j + 3])[0], x[o + 6 * j + 3 : o + 6 * j + 6])
-            for j, v in enumerate(views)
-        }
+        board_T = {}
+        for v in views:
+            p = x[o : o + sizes[v]]
+            if sizes[v] == 3:
+                board_T[v] = _T(_yaw(p[2]) @ R_WORLD_FLOORBOARD, np.array([p[0], 0.0, p[1]]))
+            else:
+                board_T[v] = _T(cv2.Rodrigues(p[:3])[0], p[3:])
+            o += sizes[v]
         board_T[floor_view] = T_world_floor
         return lens, cam_T, board_T
 
@@ -240,9 +261,13 @@ def _refine(
         return np.concatenate(res)
 
     # Residuals depend on few parameters each: finite differences only where they do.
-    vidx = {v: j for j, v in enumerate(views)}
+    start = (NI + 6) * len(cams)
+    where: dict[int, slice] = {}
+    for v in views:
+        where[v] = slice(start, start + sizes[v])
+        start += sizes[v]
     pattern = _sparsity(
-        len(cams), len(views), [(cams.index(c), vidx.get(v, -1), len(detections[c][v].ids)) for c, v in obs], NI
+        len(cams), start, [(cams.index(c), where.get(v), len(detections[c][v].ids)) for c, v in obs], NI
     )
     sol = least_squares(
         residuals,

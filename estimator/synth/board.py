@@ -91,14 +91,15 @@ def _facing(center: np.ndarray, toward: np.ndarray, roll_deg: float, tilt: np.nd
     return cv2.Rodrigues(tilt)[0] @ R_wb @ roll
 
 
-def board_poses(board: BoardSpec, cameras: CameraSet, n: int, seed: int) -> list[BoardPose]:
+def board_poses(board: BoardSpec, cameras: CameraSet, n: int, seed: int, floors: int = 1) -> list[BoardPose]:
     """A calibration session of `n` hand-held board poses, then the board laid on the floor.
 
     Per area, in turn: the board held 1.5-3.2 m in front of one of the area's cameras, somewhere
     in its central field of view, facing it (tilted up to about 25 degrees, rolled up to 30:
     views for intrinsics); or held between the area's cameras facing their midpoint, which
     both see at once (views for extrinsics). Last, the board face up on the floor at the first
-    area's centre (the world origin view)."""
+    area's centre (the world origin view), then `floors - 1` more floor placements, one per
+    area in turn, turned at random (they fix the floor plane)."""
     rng = np.random.default_rng(seed)
     size = np.array([board.squares_x * board.square_m, board.squares_y * board.square_m, 0.0])
     poses = []
@@ -129,4 +130,12 @@ def board_poses(board: BoardSpec, cameras: CameraSet, n: int, seed: int) -> list
     spot = np.array([eyes[:, 0].mean(), 0.0, eyes[:, 2].mean() + 3.0])
     origin = spot - np.array([size[0] / 2, 0.0, size[1] / 2])
     poses.append(BoardPose(R_WORLD_FLOORBOARD.copy(), origin, floor=True))
+    for k in range(1, floors):
+        a = areas[k % len(areas)]
+        eyes = np.array([cameras.camera(c).center_world for c in a.cameras])
+        spot = np.array([eyes[:, 0].mean() + rng.uniform(-0.8, 0.8), 0.0, eyes[:, 2].mean() + rng.uniform(2.5, 3.5)])
+        turn = rng.uniform(-0.5, 0.5)
+        c, s = np.cos(turn), np.sin(turn)
+        R = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]) @ R_WORLD_FLOORBOARD
+        poses.append(BoardPose(R, spot - R @ (size / 2), floor=True))
     return poses
