@@ -45,9 +45,7 @@ def main() -> None:
     t3 = time.perf_counter()
     print(f"board: {board.describe()}; {views} held views + {floors} on the floor")
     print(f"render + detect {t1 - t0:.1f} s, intrinsics {t2 - t1:.1f} s, extrinsics {t3 - t2:.1f} s")
-    print(
-        "camera | views used | rejected | focal err % (intrinsics / refined) | centre err cm | rotation err deg | rms px"
-    )
+    print("camera | views used | rejected | focal err % (intrinsics / refined) | centre err cm | rot. err deg | rms px")
     for c in rig.cameras:
         i, p = intr[c.name], ext.poses[c.name]
         f0 = (i.K[0, 0] / c.K[0, 0] - 1) * 100
