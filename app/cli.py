@@ -521,6 +521,83 @@ def serve_cmd(
     _serve(get_settings(), viewer, demo, time.time())
 
 
+@app.command("synth-board")
+def synth_board(
+    out: Annotated[Path, typer.Option(help="folder for <camera>/viewNNN.png, board.json, cameras_truth.json")],
+    pairs: Annotated[str, typer.Option(help="camera pairs of the default rig, comma-separated")] = "0,1",
+    views: Annotated[int, typer.Option(min=4, max=500, help="hand-held board views")] = 48,
+    floors: Annotated[int, typer.Option(min=1, max=20, help="views of the board on the floor (first: origin)")] = 6,
+    seed: Annotated[int, typer.Option(help="random seed of the session")] = 1,
+) -> None:
+    """Render a ChArUco calibration session of the default rig with exact ground truth."""
+    from app.calibrate import synth_board_footage
+
+    try:
+        pair_ids = tuple(int(p) for p in pairs.split(",") if p.strip())
+    except ValueError:
+        raise _fail(f"--pairs {pairs!r}: give pair numbers such as 0,1") from None
+    bar = tqdm(desc="render board views", unit="image")
+
+    def progress(i: int, n: int) -> None:
+        bar.total = n
+        bar.update(i - bar.n)
+
+    summary = synth_board_footage(out, pair_ids, views, floors, seed, progress)
+    bar.close()
+    typer.echo(f"{summary['views']} views x {summary['cameras']} cameras -> {out} (ground truth: cameras_truth.json)")
+
+
+@app.command("calibrate")
+def calibrate_cmd(
+    images: Annotated[Path, typer.Option(help="folder with board.json and one image folder per camera")],
+    out: Annotated[Path, typer.Option(help="camera set to write (JSON); the report goes beside it")],
+    truth: Annotated[Path | None, typer.Option(help="known camera set to compare with (synthetic footage)")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="print the report as JSON")] = False,
+) -> None:
+    """Intrinsics and extrinsics of every camera from board images; world frame from the floor view."""
+    from app.calibrate import calibrate_folder, compare_to_truth, write_report
+    from estimator.calibration.intrinsics import CalibrationError
+    from estimator.camera import CameraSet, CameraSetError
+
+    bar = tqdm(desc="detect board", unit="image", disable=as_json)
+
+    def progress(i: int, n: int) -> None:
+        bar.total = n
+        bar.update(i - bar.n)
+
+    try:
+        report = calibrate_folder(images, progress)
+    except CalibrationError as exc:
+        bar.close()
+        raise _fail(f"{exc} (nothing written)") from None
+    bar.close()
+    write_report(report, out)
+    summary = report.summary()
+    if truth is not None:
+        try:
+            summary["truth"] = compare_to_truth(report.cameras, CameraSet.load(truth))
+        except (CameraSetError, FileNotFoundError) as exc:
+            raise _fail(f"--truth {truth}: {exc}") from None
+    if as_json:
+        typer.echo(json.dumps(summary))
+        return
+    typer.echo("camera | views used | rejected | intrinsics rms px | fx px | pose rms px | centre m")
+    for name, c in summary["cameras"].items():
+        typer.echo(
+            f"{name:6} | {c['views_used']:10} | {len(c['rejected']):8} | {c['intrinsics_rms_px']:17.3f} | "
+            f"{c['fx_fy_px'][0]:7.2f} | {c['pose_rms_px']:11.3f} | {c['centre_m']}"
+        )
+        for why, n in c["rejected_by_reason"].items():
+            typer.echo(f"         rejected {n} x: {why}")
+    typer.echo("shared views: " + ", ".join(f"{k} {v}" for k, v in summary["shared_views"].items()))
+    for name, e in summary.get("truth", {}).items():
+        typer.echo(
+            f"{name} against the truth: focal {e['focal_err_pct']:+.3f} %, centre {e['centre_err_m'] * 100:.2f} cm, "
+            f"rotation {e['rotation_err_deg']:.3f} deg"
+        )
+    typer.echo(f"wrote {out} and {out.with_suffix('.report.json')}")
+
+
 @app.command("listen")
 def listen_cmd(
     url: Annotated[str, typer.Option(help="the console's pose stream")] = "ws://127.0.0.1:8000/ws/pose",

@@ -17,12 +17,12 @@ from estimator.synth.stage import StageSpec, build_rig
 
 BOARD = BoardSpec(squares_x=8, squares_y=6, square_m=0.2, marker_m=0.15, dictionary="DICT_4X4_50")
 VIEWS = 48
-FLOORS = 4  # the board laid on the floor: at the origin (view VIEWS), then at 3 other places
+FLOORS = 6  # the board laid on the floor: at the origin (view VIEWS), then at 5 other places
 
 
 @pytest.fixture(scope="module")
 def session():
-    """Two camera pairs (4 cameras, lens distortion), 48 hand-held views and 4 floor views."""
+    """Two camera pairs (4 cameras, lens distortion), 48 hand-held views and 6 floor views."""
     rig = build_rig(StageSpec(pairs=(0, 1)))
     dist = np.array([-0.12, 0.05, 0.0, 0.0, 0.0])
     rig = CameraSet(tuple(replace(c, dist=dist) for c in rig.cameras), rig.areas)

@@ -11,7 +11,8 @@ import numpy as np
 from estimator.calibration.board import BoardDetection, BoardSpec
 
 MIN_VIEWS = 4
-OUTLIER_FACTOR = 3.0  # a view whose error exceeds this many times the median is rejected
+OUTLIER_FACTOR = 3.0  # a view whose error exceeds this many times the median is rejected ...
+OUTLIER_MIN_PX = 1.0  # ... and at least this (sub-pixel differences between good views are noise)
 COVERAGE_GRID = (8, 6)
 
 
@@ -88,7 +89,7 @@ def calibrate_intrinsics(
             per_view[v] = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - i) ** 2, axis=1))))
         med = float(np.median(list(per_view.values())))
         worst = max(per_view, key=lambda v: per_view[v])
-        if per_view[worst] > OUTLIER_FACTOR * max(med, 0.1) and len(usable) > MIN_VIEWS:
+        if per_view[worst] > max(OUTLIER_FACTOR * med, OUTLIER_MIN_PX) and len(usable) > MIN_VIEWS:
             rejected[worst] = (
                 f"reprojection error {per_view[worst]:.2f} px is over {OUTLIER_FACTOR:g}x the median {med:.2f} px "
                 "(motion blur, a bent board, or corners found on something else)"

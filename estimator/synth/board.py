@@ -91,6 +91,17 @@ def _facing(center: np.ndarray, toward: np.ndarray, roll_deg: float, tilt: np.nd
     return cv2.Rodrigues(tilt)[0] @ R_wb @ roll
 
 
+def _floor_spot(cam: Camera, ahead_m: float, aside_m: float) -> np.ndarray:
+    """(3,) metres: a point on the floor `ahead_m` in front of the camera (along its optical
+    axis projected onto the floor) and `aside_m` to its right."""
+    fwd = cam.R[2].copy()
+    fwd[1] = 0.0
+    fwd /= np.linalg.norm(fwd)
+    right = np.array([-fwd[2], 0.0, fwd[0]])
+    c = cam.center_world
+    return np.array([c[0], 0.0, c[2]]) + ahead_m * fwd + aside_m * right
+
+
 def board_poses(board: BoardSpec, cameras: CameraSet, n: int, seed: int, floors: int = 1) -> list[BoardPose]:
     """A calibration session of `n` hand-held board poses, then the board laid on the floor.
 
@@ -125,15 +136,15 @@ def board_poses(board: BoardSpec, cameras: CameraSet, n: int, seed: int, floors:
         R = _facing(centre, toward, rng.uniform(-30, 30), rng.uniform(-0.45, 0.45, 3))
         poses.append(BoardPose(R, centre - R @ (size / 2)))
     a = areas[0]
-    # On the floor between the first area's cameras, ahead of them, where both see it.
-    eyes = np.array([cameras.camera(c).center_world for c in a.cameras])
-    spot = np.array([eyes[:, 0].mean(), 0.0, eyes[:, 2].mean() + 3.0])
+    # On the floor 2.5 m in front of the first area's first camera, where it sees the board
+    # at a usable angle (from a side camera the runway's centre is too oblique).
+    spot = _floor_spot(cameras.camera(a.cameras[0]), 2.5, 0.0)
     origin = spot - np.array([size[0] / 2, 0.0, size[1] / 2])
     poses.append(BoardPose(R_WORLD_FLOORBOARD.copy(), origin, floor=True))
     for k in range(1, floors):
         a = areas[k % len(areas)]
-        eyes = np.array([cameras.camera(c).center_world for c in a.cameras])
-        spot = np.array([eyes[:, 0].mean() + rng.uniform(-0.8, 0.8), 0.0, eyes[:, 2].mean() + rng.uniform(2.5, 3.5)])
+        cam = cameras.camera(a.cameras[k // len(areas) % len(a.cameras)])
+        spot = _floor_spot(cam, rng.uniform(2.2, 3.0), rng.uniform(-0.6, 0.6))
         turn = rng.uniform(-0.5, 0.5)
         c, s = np.cos(turn), np.sin(turn)
         R = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]) @ R_WORLD_FLOORBOARD

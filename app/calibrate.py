@@ -1,0 +1,207 @@
+"""`vfs synth-board` and `vfs calibrate`: board footage with ground truth, and a camera set
+from a folder of board images per camera.
+
+Image folder layout (what `vfs synth-board` writes, and what a crew records):
+  <dir>/board.json           the board (BoardSpec) and which views lie on the floor
+  <dir>/<camera>/<view>.png  one image per camera and moment; the same file name in two
+                             camera folders means the same moment (shared view)
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import re
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from estimator.calibration.board import BoardDetection, BoardDetector, BoardSpec
+from estimator.calibration.extrinsics import Extrinsics, calibrate_extrinsics
+from estimator.calibration.intrinsics import CalibrationError, Intrinsics, calibrate_intrinsics
+from estimator.camera import Camera, CameraSet
+
+log = logging.getLogger(__name__)
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+
+
+class BoardSession(BaseModel):
+    """board.json: the board, and the floor views (file stems) of the session."""
+
+    model_config = ConfigDict(extra="forbid")
+    board: BoardSpec
+    floor_view: str | None = Field(None, description="view with the board face up on the floor at the origin")
+    floor_origin: tuple[float, float, float] = Field((0.0, 0.0, 0.0), description="metres, world, of that view")
+    more_floor_views: list[str] = Field(default_factory=list, description="the board on the floor elsewhere")
+    fps: float = Field(100.0, gt=0, description="the cameras' frame rate, written into the camera set")
+
+
+def synth_board_footage(
+    out: Path, pairs: tuple[int, ...], views: int, floors: int, seed: int, progress: Callable[[int, int], None]
+) -> dict[str, Any]:
+    """Render a calibration session of the default rig (with lens distortion) into `out`."""
+    from estimator.synth.board import BoardRenderer, board_poses
+    from estimator.synth.stage import StageSpec, build_rig
+
+    board = BoardSpec(squares_x=8, squares_y=6, square_m=0.2, marker_m=0.15, dictionary="DICT_4X4_50")
+    rig = build_rig(StageSpec(pairs=pairs))
+    rig = CameraSet(tuple(replace(c, dist=np.array([-0.12, 0.05, 0.0, 0.0, 0.0])) for c in rig.cameras), rig.areas)
+    poses = board_poses(board, rig, views, seed, floors)
+    renderer = BoardRenderer(board, seed + 1)
+    out.mkdir(parents=True, exist_ok=True)
+    total = len(poses) * len(rig.cameras)
+    for i, cam in enumerate(rig.cameras):
+        (out / cam.name).mkdir(exist_ok=True)
+        for v, pose in enumerate(poses):
+            cv2.imwrite(str(out / cam.name / f"view{v:03d}.png"), renderer.render(cam, pose))
+            progress(i * len(poses) + v + 1, total)
+    floor_names = [f"view{v:03d}" for v, p in enumerate(poses) if p.floor]
+    session = BoardSession(
+        board=board,
+        floor_view=floor_names[0],
+        floor_origin=(float(poses[views].t[0]), float(poses[views].t[1]), float(poses[views].t[2])),
+        more_floor_views=floor_names[1:],
+        fps=rig.cameras[0].fps,
+    )
+    (out / "board.json").write_text(session.model_dump_json(indent=2) + "\n")
+    rig.save(out / "cameras_truth.json")
+    return {"cameras": len(rig.cameras), "views": len(poses), "out": str(out)}
+
+
+@dataclass(frozen=True)
+class CalibrationReport:
+    cameras: CameraSet
+    intrinsics: dict[str, Intrinsics]
+    extrinsics: Extrinsics
+    view_names: list[str]
+
+    def summary(self) -> dict[str, Any]:
+        cams = {}
+        for name, intr in self.intrinsics.items():
+            reasons = Counter(
+                re.sub(r"\d+(\.\d+)?", "#", r.split(":")[0].split("(")[0].strip()) for r in intr.rejected.values()
+            )
+            pose = self.extrinsics.poses[name]
+            K = self.extrinsics.intrinsics[name].K
+            cams[name] = {
+                "views_used": len(intr.view_rms_px),
+                "rejected": {self.view_names[v]: r for v, r in sorted(intr.rejected.items())},
+                "rejected_by_reason": dict(reasons),
+                "intrinsics_rms_px": round(intr.rms_px, 3),
+                "coverage": np.round(intr.coverage, 2).tolist(),
+                "fx_fy_px": [round(K[0, 0], 2), round(K[1, 1], 2)],
+                "pose_rms_px": round(pose.rms_px, 3),
+                "centre_m": np.round(pose.center_world, 4).tolist(),
+            }
+        return {
+            "cameras": cams,
+            "shared_views": {f"{a}-{b}": n for (a, b), n in sorted(self.extrinsics.shared_views.items())},
+            "rms_px": round(self.extrinsics.rms_px, 3),
+        }
+
+
+def load_session(folder: Path) -> tuple[BoardSession, dict[str, dict[str, Path]]]:
+    """board.json and the image files per camera; CalibrationError names what is missing."""
+    if not folder.is_dir():
+        raise CalibrationError(f"{folder} is not a folder of board images")
+    try:
+        session = BoardSession.model_validate_json((folder / "board.json").read_text())
+    except FileNotFoundError:
+        raise CalibrationError(f"{folder}/board.json is missing: it names the board (see `vfs synth-board`)") from None
+    except ValidationError as exc:
+        raise CalibrationError(f"{folder}/board.json: {exc.errors()[0]['loc']}: {exc.errors()[0]['msg']}") from None
+    files = {
+        d.name: {p.stem: p for p in sorted(d.iterdir()) if p.suffix.lower() in IMAGE_SUFFIXES}
+        for d in sorted(folder.iterdir())
+        if d.is_dir()
+    }
+    files = {c: f for c, f in files.items() if f}
+    if not files:
+        raise CalibrationError(f"{folder} has no camera folders with images ({', '.join(IMAGE_SUFFIXES)})")
+    return session, files
+
+
+def calibrate_folder(folder: Path, progress: Callable[[int, int], None] | None = None) -> CalibrationReport:
+    """Detect, calibrate intrinsics per camera, then the extrinsics of them all."""
+    session, files = load_session(folder)
+    names = sorted({stem for f in files.values() for stem in f})
+    index = {n: i for i, n in enumerate(names)}
+    detector = BoardDetector(session.board)
+    dets: dict[str, dict[int, BoardDetection]] = {}
+    sizes: dict[str, tuple[int, int]] = {}
+    total, done = sum(len(f) for f in files.values()), 0
+    for cam, imgs in files.items():
+        dets[cam] = {}
+        for stem, path in imgs.items():
+            img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+            if img is None:
+                raise CalibrationError(f"{path} cannot be read as an image; replace or remove it")
+            size = (img.shape[1], img.shape[0])
+            if sizes.setdefault(cam, size) != size:
+                raise CalibrationError(f"{path} is {size[0]}x{size[1]}, other images of {cam} are {sizes[cam]}")
+            dets[cam][index[stem]] = detector.detect(img)
+            done += 1
+            if progress is not None:
+                progress(done, total)
+    floor_stems = [s for s in [session.floor_view, *session.more_floor_views] if s is not None]
+    unknown = [s for s in floor_stems if s not in index]
+    if unknown:
+        raise CalibrationError(f"board.json names floor views {unknown} that no camera folder has")
+    floors = {index[s] for s in floor_stems}
+    intr = {}
+    for cam in dets:
+        try:
+            intr[cam] = calibrate_intrinsics(
+                session.board, {v: d for v, d in dets[cam].items() if v not in floors}, sizes[cam]
+            )
+        except CalibrationError as exc:
+            found = sum(d.ok for d in dets[cam].values())
+            raise CalibrationError(
+                f"camera {cam}: the board ({session.board.describe()}) was found in {found} of {len(dets[cam])} "
+                f"images. {exc}"
+            ) from None
+    if session.floor_view is None:
+        raise CalibrationError("board.json names no floor_view: the world frame needs the board laid on the floor")
+    ext = calibrate_extrinsics(
+        session.board,
+        intr,
+        dets,
+        index[session.floor_view],
+        session.floor_origin,
+        [index[s] for s in session.more_floor_views],
+    )
+    cams = []
+    for cam in sorted(dets):
+        lens, pose = ext.intrinsics[cam], ext.poses[cam]
+        cams.append(Camera(cam, sizes[cam], session.fps, lens.K, lens.dist, pose.R, pose.t))
+    return CalibrationReport(CameraSet(tuple(cams), ()), intr, ext, names)
+
+
+def write_report(report: CalibrationReport, out: Path) -> None:
+    """The camera set (docs/formats.md) and, beside it, the report as JSON."""
+    report.cameras.save(out)
+    out.with_suffix(".report.json").write_text(json.dumps(report.summary(), indent=2) + "\n")
+
+
+def compare_to_truth(cameras: CameraSet, truth: CameraSet) -> dict[str, dict[str, float]]:
+    """Per camera: focal error (%), centre error (m) and rotation error (degrees) against a
+    known camera set (e.g. `cameras_truth.json` of `vfs synth-board`)."""
+    out = {}
+    for cam in cameras.cameras:
+        if cam.name not in truth.names:
+            continue
+        ref = truth.camera(cam.name)
+        rot = np.degrees(np.linalg.norm(cv2.Rodrigues(cam.R @ ref.R.T)[0]))
+        out[cam.name] = {
+            "focal_err_pct": float((cam.K[0, 0] / ref.K[0, 0] - 1) * 100),
+            "centre_err_m": float(np.linalg.norm(cam.center_world - ref.center_world)),
+            "rotation_err_deg": float(rot),
+        }
+    return out
