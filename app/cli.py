@@ -39,7 +39,6 @@ app.add_typer(body_app, name="body")
 app.add_typer(dict_app, name="dictionary")
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
-DEFAULT_SCENARIO = REPO_ROOT / "configs" / "scenarios" / "pair0_short.yaml"
 
 
 def _tick(bar: tqdm) -> None:

@@ -142,10 +142,7 @@ class Console:
             missing = [f"{c}: {p}" for c, p in spec.source.paths.items() if not Path(p).exists()]
             if missing:
                 raise ConsoleError(422, f"footage not found: {', '.join(missing)}")
-        show_id = self.store.create_show(spec.name, spec.model_dump())
-        rec = self.store.show(show_id)
-        assert rec is not None
-        return rec
+        return self.show(self.store.create_show(spec.name, spec.model_dump()))
 
     def show(self, show_id: int) -> dict[str, Any]:
         rec = self.store.show(show_id)

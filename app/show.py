@@ -350,9 +350,10 @@ class ShowRunner:
             for th in self._threads.values():
                 th.join(2.0)
             self.store.append_motion(self.show_id, pending)
-            stats = {k: v for k, v in self.status().items() if k not in ("cameras", "position")}
+            final = self.status()
+            stats = {k: v for k, v in final.items() if k not in ("cameras", "position")}
             stats["cameras"] = [
-                {k: c[k] for k in ("name", "captured", "dropped", "unmatched")} for c in self.status()["cameras"]
+                {k: c[k] for k in ("name", "captured", "dropped", "unmatched")} for c in final["cameras"]
             ]
             self.store.update_show(
                 self.show_id, state=self.state, stopped_at=time.time(), stats=stats, error=self.error
