@@ -86,7 +86,7 @@ class CalibrationReport:
         cams = {}
         for name, intr in self.intrinsics.items():
             reasons = Counter(
-                re.sub(r"\d+(\.\d+)?", "#", r.split(":")[0].split("(")[0].strip()) for r in intr.rejected.values()
+                re.sub(r"\b\d+(\.\d+)?\b", "#", r.split(":")[0].split("(")[0].strip()) for r in intr.rejected.values()
             )
             pose = self.extrinsics.poses[name]
             K = self.extrinsics.intrinsics[name].K
@@ -101,6 +101,7 @@ class CalibrationReport:
                 "centre_m": np.round(pose.center_world, 4).tolist(),
             }
         return {
+            "views": self.view_names,
             "cameras": cams,
             "shared_views": {f"{a}-{b}": n for (a, b), n in sorted(self.extrinsics.shared_views.items())},
             "rms_px": round(self.extrinsics.rms_px, 3),

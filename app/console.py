@@ -122,6 +122,18 @@ class Console:
         self.store.put_camera_set(name, cams.to_dict())
         return cams
 
+    def area_problems(
+        self, name: str, data: dict[str, Any], stage: tuple[tuple[float, float], tuple[float, float]] | None
+    ) -> list[str]:
+        """Schema errors (422 at once), else what estimator.areas finds wrong with the areas."""
+        from estimator.areas import area_problems
+
+        try:
+            cams = CameraSet.from_dict(data, where=f"camera set {name!r}")
+        except CameraSetError as exc:
+            raise ConsoleError(422, str(exc)) from None
+        return area_problems(cams, stage)
+
     # ----------------------------------------------------------------- shows
 
     def create_show(self, spec: ShowSpec) -> dict[str, Any]:
@@ -234,6 +246,58 @@ class Console:
                 job.result, job.progress, job.state = {"name": name, **meta}, 1.0, "done"
             except Exception as exc:
                 log.exception("dictionary job %s failed", job.id)
+                job.state, job.message = "failed", f"{type(exc).__name__}: {exc}"
+
+        threading.Thread(target=run, name=f"job-{job.id}", daemon=True).start()
+        return job
+
+    def calibration_job(self, camera_set: str, archive: bytes) -> Job:
+        """Unpack a zip of board images (the `vfs synth-board` layout: board.json and one
+        folder per camera), calibrate on a thread, save the camera set (keeping its areas when
+        the cameras are the same) and keep the report in the job."""
+        import io
+        import zipfile
+
+        from app.calibrate import calibrate_folder, load_session
+        from estimator.calibration.intrinsics import CalibrationError
+
+        job = Job(id=uuid.uuid4().hex[:12], kind="calibration")
+        folder = self.settings.data_dir / "calibrations" / job.id
+        try:
+            with zipfile.ZipFile(io.BytesIO(archive)) as zf:
+                bad = [n for n in zf.namelist() if n.startswith("/") or ".." in Path(n).parts]
+                if bad:
+                    raise ConsoleError(422, f"the archive holds unsafe paths such as {bad[0]!r}")
+                zf.extractall(folder)
+        except zipfile.BadZipFile:
+            raise ConsoleError(422, "the upload is not a zip archive (zip the folder of board images)") from None
+        roots = [p for p in folder.rglob("board.json")]
+        if not roots:
+            raise ConsoleError(422, "the archive has no board.json (it names the board and the floor views)")
+        root = roots[0].parent
+        try:
+            load_session(root)
+        except CalibrationError as exc:
+            raise ConsoleError(422, str(exc)) from None
+        self.jobs[job.id] = job
+
+        def progress(i: int, n: int) -> None:
+            job.progress = 0.8 * i / max(n, 1)  # detection; the solve takes the rest
+
+        def run() -> None:
+            try:
+                report = calibrate_folder(root, progress)
+                data = report.cameras.to_dict()
+                old = self.store.camera_set(camera_set)
+                if old is not None and {c["name"] for c in old["cameras"]} == {c["name"] for c in data["cameras"]}:
+                    data["areas"] = old["areas"]
+                self.put_camera_set(camera_set, data)
+                job.result = {"camera_set": camera_set, "folder": str(root), **report.summary()}
+                job.progress, job.state = 1.0, "done"
+            except (CalibrationError, ConsoleError) as exc:
+                job.state, job.message = "failed", str(exc)
+            except Exception as exc:
+                log.exception("calibration job %s failed", job.id)
                 job.state, job.message = "failed", f"{type(exc).__name__}: {exc}"
 
         threading.Thread(target=run, name=f"job-{job.id}", daemon=True).start()

@@ -14,7 +14,7 @@ from fastapi import FastAPI, Request
 from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
-from app.api import assets, cameras, shows, stream
+from app.api import assets, calibration, cameras, shows, stream
 from app.api.models import Health
 from app.console import Console, ConsoleError
 from app.settings import Settings
@@ -79,13 +79,21 @@ def create_app(console: Console, on_start: Callable[[Console], None] | None = No
             viewer_port=None if viewer is None else viewer.port,
         )
 
-    for r in (shows.router, cameras.router, assets.router, stream.router):
+    for r in (shows.router, cameras.router, assets.router, calibration.router, stream.router):
         app.include_router(r)
     app.mount("/static", StaticFiles(directory=WEB_DIR), name="static")
 
     @app.get("/", include_in_schema=False)
     def index() -> FileResponse:
         return FileResponse(WEB_DIR / "index.html")
+
+    @app.get("/calibration", include_in_schema=False)
+    def calibration_page() -> FileResponse:
+        return FileResponse(WEB_DIR / "calibration.html")
+
+    @app.get("/areas", include_in_schema=False)
+    def areas_page() -> FileResponse:
+        return FileResponse(WEB_DIR / "areas.html")
 
     return app
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Body, Depends, Response
+from pydantic import BaseModel, Field
 
 from app.api.deps import ConsoleDep, require_token
 from app.api.models import CameraStatus
@@ -81,7 +82,25 @@ def put_areas(
     areas: Annotated[list[dict[str, Any]], Body(description="areas as in docs/formats.md")],
     console: ConsoleDep,
 ) -> list[dict[str, Any]]:
-    """Replace the areas of a camera set; 422 with the reason (unknown camera, fewer than two
-    cameras, empty ranges) and nothing saved when they are not valid."""
+    """Replace the areas of a camera set; 422 with the reasons (unknown camera, fewer than two
+    cameras, empty ranges, a camera not seeing its area, gaps between areas) and nothing saved
+    when they are not valid."""
     data = console.camera_set(name).to_dict() | {"areas": areas}
+    problems = console.area_problems(name, data, None)
+    if problems:
+        raise ConsoleError(422, "; ".join(problems))
     return console.put_camera_set(name, data).to_dict()["areas"]
+
+
+class AreaCheck(BaseModel):
+    areas: list[dict[str, Any]]
+    stage_x: tuple[float, float] | None = Field(None, description="metres: the stage the areas must cover")
+    stage_z: tuple[float, float] | None = None
+
+
+@router.post("/api/camera-sets/{name}/areas/check")
+def check_areas(name: str, body: AreaCheck, console: ConsoleDep) -> dict[str, Any]:
+    """Problems of proposed areas (nothing saved), and per area how much each camera misses."""
+    data = console.camera_set(name).to_dict() | {"areas": body.areas}
+    stage = (body.stage_x, body.stage_z) if body.stage_x and body.stage_z else None
+    return {"problems": console.area_problems(name, data, stage)}

@@ -1,0 +1,101 @@
+"""The calibration page and the area editor in real headless Chromium (issue 6)."""
+
+from __future__ import annotations
+
+import shutil
+import zipfile
+from pathlib import Path
+
+import httpx
+import pytest
+from typer.testing import CliRunner
+
+from app.cli import app
+from tests.console_env import ServerProcess
+from tests.test_server_process import CHROMIUM, SCREENSHOTS
+
+pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="Debian chromium is not installed (make test installs it)")
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+        "--disable-background-networking", "--disable-component-update", "--disable-sync"]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def board_zip(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("board_zip")
+    out = root / "session"
+    r = CliRunner().invoke(app, ["synth-board", "--out", str(out), "--pairs", "0", "--views", "15", "--floors", "1"])
+    assert r.exit_code == 0, r.output
+    archive = root / "session.zip"
+    with zipfile.ZipFile(archive, "w") as zf:
+        for p in sorted(out.rglob("*")):
+            if p.is_file() and p.name != "cameras_truth.json":
+                zf.write(p, p.relative_to(out))
+    return archive
+
+
+def test_calibrate_then_draw_areas(tmp_path: Path, board_zip: Path) -> None:
+    from playwright.sync_api import sync_playwright
+
+    SCREENSHOTS.mkdir(parents=True, exist_ok=True)
+    server = ServerProcess(tmp_path / "data").start()
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+            page = browser.new_page(viewport={"width": 1300, "height": 1000})
+            page.goto(server.url + "/calibration")
+            page.fill("#cal-set", "stage")
+            # A file that is not a zip: refused with the reason, nothing saved.
+            bad = tmp_path / "notes.zip"
+            bad.write_text("not an archive")
+            page.set_input_files("#cal-file", str(bad))
+            page.click("#cal-start")
+            page.wait_for_selector("#message.error", timeout=10000)
+            assert "not a zip archive" in (page.text_content("#message") or "")
+            assert httpx.get(f"{server.url}/api/camera-sets").json() == []
+
+            page.set_input_files("#cal-file", str(board_zip))
+            page.click("#cal-start")
+            page.wait_for_function("document.querySelector('#message').textContent.startsWith('saved')", timeout=120000)
+            page.wait_for_function("document.querySelectorAll('#cal-detections img').length === 2", timeout=20000)
+            rows = page.locator("#cal-cameras > tbody > tr").all_text_contents()
+            assert len(rows) == 2 and rows[0].startswith("cam0")
+            assert page.locator("#cal-rejected li").count() > 0  # views without the board, with reasons
+            assert "cam0-cam1" in (page.text_content("#cal-graph") or "")
+            page.screenshot(path=str(SCREENSHOTS / "calibration.png"), full_page=True)
+
+            page.goto(server.url + "/areas")
+            page.wait_for_function("document.querySelector('#set-select').value === 'stage'", timeout=10000)
+            page.fill("#stage-z", "0,2")  # one camera pair: the stage is its 3 m x 2 m
+            page.click("#add-area")
+            page.click("#check")
+            page.wait_for_function("document.querySelector('#message').textContent.length > 0", timeout=10000)
+            assert page.text_content("#message") == "the areas are valid", page.locator(
+                "#problems li"
+            ).all_text_contents()
+            # Drag the area's corner far beyond what cam0 sees: the check says so, Save refuses.
+            corner = page.evaluate("toPx(areas[0].x_range[1], areas[0].z_range[0])")
+            far = page.evaluate("toPx(9.0, -4.0)")
+            box = page.locator("#stage-canvas").bounding_box()
+            assert box is not None
+            sx, sy = box["width"] / 900, box["height"] / 560
+            page.mouse.move(box["x"] + corner[0] * sx, box["y"] + corner[1] * sy)
+            page.mouse.down()
+            page.mouse.move(box["x"] + far[0] * sx, box["y"] + far[1] * sy, steps=5)
+            page.mouse.up()
+            page.click("#save")
+            page.wait_for_function("document.querySelector('#message').textContent.startsWith('not saved')")
+            problems = page.locator("#problems li").all_text_contents()
+            assert any("does not see" in t for t in problems), problems
+            page.screenshot(path=str(SCREENSHOTS / "areas_invalid.png"), full_page=True)
+            assert httpx.get(f"{server.url}/api/camera-sets/stage/areas").json() == []
+            # Back to a size both cameras see, and saved.
+            page.evaluate("areas[0].x_range = [0, 3]; areas[0].z_range = [0, 2]; renderTable(); draw();")
+            page.click("#save")
+            page.wait_for_function("document.querySelector('#message').textContent.startsWith('saved')")
+            page.screenshot(path=str(SCREENSHOTS / "areas.png"), full_page=True)
+            browser.close()
+        saved = httpx.get(f"{server.url}/api/camera-sets/stage/areas").json()
+        assert saved == [{"name": "area0", "cameras": ["cam0", "cam1"], "x_range": [0.0, 3.0], "z_range": [0.0, 2.0]}]
+    finally:
+        server.stop()
+        shutil.rmtree(tmp_path / "data", ignore_errors=True)

@@ -1,0 +1,38 @@
+// Shared by the console's pages: the token and fetch with errors in words.
+"use strict";
+
+const $ = (id) => document.getElementById(id);
+let token = localStorage.getItem("vfs-token") || "";
+
+function authHeaders() {
+  return token ? { Authorization: `Bearer ${token}` } : {};
+}
+
+async function api(path, options = {}) {
+  const res = await fetch(path, { ...options, headers: { ...authHeaders(), ...(options.headers || {}) } });
+  if (res.status === 401) {
+    const box = $("token-box");
+    if (box) box.hidden = false;
+    throw new Error("this console needs its token");
+  }
+  if (!res.ok) {
+    let detail = res.statusText;
+    try { const body = await res.json(); detail = typeof body.detail === "string" ? body.detail : JSON.stringify(body.detail); } catch (e) { /* not JSON */ }
+    throw new Error(`${res.status}: ${detail}`);
+  }
+  return res;
+}
+
+function say(text, isError = false) {
+  $("message").textContent = text;
+  $("message").className = isError ? "error" : "";
+}
+
+function bindToken(onSaved) {
+  $("token-save").onclick = () => {
+    token = $("token").value.trim();
+    localStorage.setItem("vfs-token", token);
+    $("token-box").hidden = true;
+    onSaved();
+  };
+}
