@@ -198,6 +198,35 @@ class Console:
         runner.stop()
         return self.show(show_id)
 
+    def recover_camera(self, name: str) -> dict[str, Any]:
+        import cv2
+        import numpy as np
+
+        runner = self.runner
+        if runner is None or name not in runner.cameras.names:
+            raise ConsoleError(404, f"no camera {name!r} in the current show")
+        bump = runner.bumps.get(name)
+        if bump is None or not bump.bumped:
+            moved = "no check yet" if bump is None else f"{bump.displacement_px:.2f} px"
+            raise ConsoleError(409, f"camera {name} is not bumped (static features moved {moved}); nothing to recover")
+        data = self.store.camera_set(runner.spec.camera_set)
+        if data is None:
+            raise ConsoleError(404, f"camera set {runner.spec.camera_set!r} is gone")
+        cam = runner.cameras.camera(name)
+        R = bump.R_delta @ cam.R
+        t = -R @ cam.center_world  # a turn about the optical centre: the centre stays
+        for c in data["cameras"]:
+            if c["name"] == name:
+                c["R"], c["t"] = R.tolist(), t.tolist()
+        self.store.put_camera_set(runner.spec.camera_set, data)
+        turn = float(np.degrees(np.linalg.norm(cv2.Rodrigues(bump.R_delta)[0])))
+        return {
+            "camera": name,
+            "camera_set": runner.spec.camera_set,
+            "turn_deg": round(turn, 3),
+            "note": "saved; start a new show to use the recovered pose",
+        }
+
     def _on_frame(self, frame: ShowFrame) -> None:
         if self.viewer is not None:
             try:

@@ -24,6 +24,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from app.estimate import estimate_record
 from app.sources import (
     VIDEO_SUFFIXES,
+    AssembledSet,
     CaptureThread,
     FrameSetAssembler,
     FrameSource,
@@ -35,6 +36,7 @@ from app.sources import (
 from app.store import Store
 from app.stream import LatestHub, frame_body, hello_message, message_prefix
 from estimator.body import Body
+from estimator.bump import BumpDetector, BumpState
 from estimator.camera import CameraSet
 from estimator.config import EstimatorConfig
 from estimator.dictionary import PostureDictionary
@@ -44,6 +46,8 @@ from estimator.pipeline import Pipeline
 log = logging.getLogger(__name__)
 
 BACKGROUND_FRAMES = 30
+BUMP_CHECK_S = 1.0  # how often each camera's static background features are checked
+BUMP_THRESHOLD_PX = 1.5
 
 
 class RecordedSourceSpec(BaseModel):
@@ -208,6 +212,13 @@ class ShowRunner:
         self._done_ts: collections.deque[float] = collections.deque(maxlen=200)
         self._latency: collections.deque[float] = collections.deque(maxlen=2000)
         self._posture_ms: collections.deque[float] = collections.deque(maxlen=500)
+        # Camera health: timestamp skew against the others, and bumps against the background.
+        self._skew: dict[str, collections.deque[float]] = {n: collections.deque(maxlen=200) for n in cameras.names}
+        self.bumps: dict[str, BumpState] = {}
+        self._bump_detectors = {
+            c.name: BumpDetector(self.backgrounds[c.name][0], c.K, BUMP_THRESHOLD_PX) for c in cameras.cameras
+        }
+        self._last_bump_check = 0.0
 
     # ----------------------------------------------------------------- control
 
@@ -240,6 +251,8 @@ class ShowRunner:
             tracked = est is not None and est.tracking.get(name) is not None
             if th.stats.error:
                 state = "error"
+            elif name in self.bumps and self.bumps[name].bumped:
+                state = "bumped"
             elif th.stats.ended:
                 state = "ended"
             elif th.stats.captured == 0:
@@ -256,6 +269,10 @@ class ShowRunner:
                     "unmatched": self._assembler.unmatched[name] if self._assembler else 0,
                     "score": None if est is None else est.camera_scores.get(name),
                     "error": th.stats.error,
+                    "late": th.stats.late,
+                    "skew_ms": round(float(np.mean(np.abs(self._skew[name]))) * 1000, 3) if self._skew[name] else None,
+                    "bumped": bool(self.bumps[name].bumped) if name in self.bumps else False,
+                    "bump_px": round(self.bumps[name].displacement_px, 2) if name in self.bumps else None,
                 }
             )
 
@@ -325,6 +342,7 @@ class ShowRunner:
                         pipe.reset()
                     est = pipe.update(got.frame_set)
                     done = time.time()
+                    self._health(got, done)
                     self._done_ts.append(done)
                     self._latency.append(done - got.capture_ts)
                     if est.posture_estimated and "posture" in est.timings_ms:
@@ -358,6 +376,15 @@ class ShowRunner:
             self.store.update_show(
                 self.show_id, state=self.state, stopped_at=time.time(), stats=stats, error=self.error
             )
+
+    def _health(self, got: AssembledSet, now: float) -> None:
+        mid = float(np.median(list(got.camera_ts.values())))
+        for name, ts in got.camera_ts.items():
+            self._skew[name].append(ts - mid)
+        if now - self._last_bump_check >= BUMP_CHECK_S:
+            self._last_bump_check = now
+            for name, img in got.frame_set.images.items():
+                self.bumps[name] = self._bump_detectors[name].update(img)
 
     # ----------------------------------------------------------------- overlays
 

@@ -333,6 +333,7 @@ class AssembledSet:
     frame_set: FrameSet
     capture_ts: float  # seconds, time.time(): the latest capture time among the cameras
     take: int
+    camera_ts: dict[str, float]  # each camera's own capture time of its frame in the set
 
 
 class FrameSetAssembler:
@@ -381,5 +382,5 @@ class FrameSetAssembler:
                 self._t0 = newest
             fs = FrameSet(self._frame, newest - self._t0, images)
             self._frame += 1
-            return AssembledSet(fs, newest, take)
+            return AssembledSet(fs, newest, take, {n: f.capture_ts for n, f in frames.items() if f is not None})
         return None

@@ -187,3 +187,45 @@ def test_no_token_means_loopback_only() -> None:
     check_exposure(Settings(host="0.0.0.0", token="t"))
     with pytest.raises(ValueError, match="VFS_TOKEN"):
         check_exposure(Settings(host="0.0.0.0"))
+
+
+def test_a_bumped_camera_is_flagged_and_recovered(tmp_path: Path, stage: Stage) -> None:
+    """cam1's footage turned by 0.8 degrees after its empty-stage clip was taken."""
+    import shutil
+
+    import cv2
+    import numpy as np
+
+    from app.synth import open_writer, read_grey_video
+
+    folder = tmp_path / "bumped"
+    shutil.copytree(stage.footage, folder)
+    cam = stage.cameras.camera("cam1")
+    R_turn = cv2.Rodrigues(np.radians([0.0, 0.8, 0.0]))[0]
+    H = cam.K @ R_turn @ np.linalg.inv(cam.K)
+    frames = read_grey_video(folder / "cam1.mkv")
+    w = open_writer(folder / "cam1.mkv", cam.fps, cam.size_wh)
+    for f in frames:
+        w.write(cv2.warpPerspective(f, H, cam.size_wh, borderMode=cv2.BORDER_REPLICATE))
+    w.release()
+    client, _ = _client(tmp_path, stage)
+    spec = stage.show_spec()
+    spec["source"]["paths"] = {c: str(folder / Path(p).name) for c, p in spec["source"]["paths"].items()}
+    with client:
+        show = client.post("/api/shows", json=spec).json()
+        client.post(f"/api/shows/{show['id']}/start")
+
+        def states() -> dict[str, str]:
+            return {c["name"]: c["state"] for c in client.get("/api/cameras").json()}
+
+        _wait(lambda: states().get("cam1") == "bumped", 30)
+        cams = {c["name"]: c for c in client.get("/api/cameras").json()}
+        assert cams["cam0"]["state"] != "bumped" and cams["cam1"]["bump_px"] > 3
+        assert cams["cam0"]["skew_ms"] == 0.0  # recorded footage: one clock
+        assert client.post("/api/cameras/cam0/recover").status_code == 409
+        r = client.post("/api/cameras/cam1/recover").json()
+        assert abs(r["turn_deg"] - 0.8) < 0.1, r
+        client.post(f"/api/shows/{show['id']}/stop")
+        saved = client.get("/api/camera-sets/test").json()["cameras"][1]
+        err = np.degrees(np.linalg.norm(cv2.Rodrigues(np.array(saved["R"]) @ (R_turn @ cam.R).T)[0]))
+        assert err < 0.1, err

@@ -101,7 +101,23 @@ function renderCameras(cams) {
     st.textContent = c.state;
     st.className = `state state-${c.state}`;
     tile.querySelector(".stats").textContent =
-      `${fmt(c.fps)} fps · dropped ${c.dropped} · unmatched ${c.unmatched}` + (c.score !== null ? ` · score ${fmt(c.score, 2)}` : "");
+      `${fmt(c.fps)} fps · dropped ${c.dropped} · late ${c.late} · unmatched ${c.unmatched}` +
+      (c.skew_ms !== null ? ` · skew ${fmt(c.skew_ms, 1)} ms` : "") +
+      (c.score !== null ? ` · score ${fmt(c.score, 2)}` : "") +
+      (c.bumped ? ` · moved ${fmt(c.bump_px, 1)} px` : "");
+    let fix = tile.querySelector(".recover");
+    if (c.bumped && !fix) {
+      fix = Object.assign(document.createElement("button"), { className: "recover halt", textContent: "Recover pose" });
+      fix.onclick = async () => {
+        try {
+          const r = await (await api(`/api/cameras/${encodeURIComponent(c.name)}/recover`, { method: "POST" })).json();
+          say(`${r.camera}: turned ${r.turn_deg} deg, ${r.note}`);
+        } catch (e) { say(e.message, true); }
+      };
+      tile.querySelector(".caption").appendChild(fix);
+    } else if (!c.bumped && fix) {
+      fix.remove();
+    }
   }
 }
 

@@ -104,3 +104,11 @@ def check_areas(name: str, body: AreaCheck, console: ConsoleDep) -> dict[str, An
     data = console.camera_set(name).to_dict() | {"areas": body.areas}
     stage = (body.stage_x, body.stage_z) if body.stage_x and body.stage_z else None
     return {"problems": console.area_problems(name, data, stage)}
+
+
+@router.post("/api/cameras/{name}/recover")
+def recover_camera(name: str, console: ConsoleDep) -> dict[str, Any]:
+    """Re-estimate a bumped camera's orientation from its static background (the turn that
+    maps the empty-stage features onto where they are now) and save it into the show's camera
+    set. The running show keeps the old pose: start a new show to use the recovered one."""
+    return console.recover_camera(name)

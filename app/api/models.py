@@ -17,13 +17,17 @@ class Health(BaseModel):
 
 class CameraStatus(BaseModel):
     name: str
-    state: str = Field(description="waiting, searching, tracking, ended or error")
+    state: str = Field(description="waiting, searching, tracking, bumped, ended or error")
     fps: float
     captured: int
     dropped: int = Field(description="frames overwritten in the capture queue (the pipeline was behind)")
     unmatched: int = Field(description="frames without a partner of the other cameras within half a frame")
     score: float | None = None
     error: str | None = None
+    late: int = Field(0, description="recorded frames skipped because reading fell behind")
+    skew_ms: float | None = Field(None, description="mean |capture time - the set's median| of recent sets")
+    bumped: bool = Field(False, description="static background features moved beyond the threshold")
+    bump_px: float | None = Field(None, description="median motion of the static background features")
 
 
 class ShowStatus(BaseModel):
