@@ -5,6 +5,8 @@ Image folder layout (what `vfs synth-board` writes, and what a crew records):
   <dir>/board.json           the board (BoardSpec) and which views lie on the floor
   <dir>/<camera>/<view>.png  one image per camera and moment; the same file name in two
                              camera folders means the same moment (shared view)
+  <dir>/<camera>.mp4         or a synchronised video per camera instead: every
+                             `video_step`-th frame becomes a view
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from estimator.camera import Camera, CameraSet
 log = logging.getLogger(__name__)
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+VIDEO_SUFFIXES = (".mkv", ".mp4", ".avi", ".mov", ".webm")
 
 
 class BoardSession(BaseModel):
@@ -41,6 +44,7 @@ class BoardSession(BaseModel):
     floor_origin: tuple[float, float, float] = Field((0.0, 0.0, 0.0), description="metres, world, of that view")
     more_floor_views: list[str] = Field(default_factory=list, description="the board on the floor elsewhere")
     fps: float = Field(100.0, gt=0, description="the cameras' frame rate, written into the camera set")
+    video_step: int = Field(10, ge=1, description="from a video per camera, take every n-th frame as a view")
 
 
 def synth_board_footage(
@@ -118,6 +122,8 @@ def load_session(folder: Path) -> tuple[BoardSession, dict[str, dict[str, Path]]
         raise CalibrationError(f"{folder}/board.json is missing: it names the board (see `vfs synth-board`)") from None
     except ValidationError as exc:
         raise CalibrationError(f"{folder}/board.json: {exc.errors()[0]['loc']}: {exc.errors()[0]['msg']}") from None
+    for video in sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in VIDEO_SUFFIXES):
+        _extract_views(video, folder / video.stem, session.video_step)
     files = {
         d.name: {p.stem: p for p in sorted(d.iterdir()) if p.suffix.lower() in IMAGE_SUFFIXES}
         for d in sorted(folder.iterdir())
@@ -125,11 +131,41 @@ def load_session(folder: Path) -> tuple[BoardSession, dict[str, dict[str, Path]]
     }
     files = {c: f for c, f in files.items() if f}
     if not files:
-        raise CalibrationError(f"{folder} has no camera folders with images ({', '.join(IMAGE_SUFFIXES)})")
+        raise CalibrationError(
+            f"{folder} has no camera folders with images ({', '.join(IMAGE_SUFFIXES)}) and no video per camera "
+            f"(<camera>{'|'.join(VIDEO_SUFFIXES)})"
+        )
     return session, files
 
 
-def calibrate_folder(folder: Path, progress: Callable[[int, int], None] | None = None) -> CalibrationReport:
+def _extract_views(video: Path, out: Path, step: int) -> None:
+    """Every `step`-th frame of a camera's video as out/frameNNNNNN.png (once): synchronised
+    cameras' videos give the same names for the same moments."""
+    if out.is_dir() and any(out.iterdir()):
+        return
+    cap = cv2.VideoCapture(str(video))
+    if not cap.isOpened():
+        raise CalibrationError(f"{video} cannot be opened as a video; replace it or give images")
+    out.mkdir(parents=True, exist_ok=True)
+    i = 0
+    while True:
+        ok, img = cap.read()
+        if not ok:
+            break
+        if i % step == 0:
+            grey = img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+            cv2.imwrite(str(out / f"frame{i:06d}.png"), grey)
+        i += 1
+    cap.release()
+    if i == 0:
+        raise CalibrationError(f"{video} holds no frames")
+
+
+def calibrate_folder(
+    folder: Path,
+    progress: Callable[[int, int], None] | None = None,
+    on_detection: Callable[[str, str, BoardDetection], None] | None = None,
+) -> CalibrationReport:
     """Detect, calibrate intrinsics per camera, then the extrinsics of them all."""
     session, files = load_session(folder)
     names = sorted({stem for f in files.values() for stem in f})
@@ -148,6 +184,8 @@ def calibrate_folder(folder: Path, progress: Callable[[int, int], None] | None =
             if sizes.setdefault(cam, size) != size:
                 raise CalibrationError(f"{path} is {size[0]}x{size[1]}, other images of {cam} are {sizes[cam]}")
             dets[cam][index[stem]] = detector.detect(img)
+            if on_detection is not None:
+                on_detection(cam, stem, dets[cam][index[stem]])
             done += 1
             if progress is not None:
                 progress(done, total)

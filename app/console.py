@@ -308,14 +308,18 @@ class Console:
             load_session(root)
         except CalibrationError as exc:
             raise ConsoleError(422, str(exc)) from None
+        job.result = {"folder": str(root)}
         self.jobs[job.id] = job
 
         def progress(i: int, n: int) -> None:
             job.progress = 0.8 * i / max(n, 1)  # detection; the solve takes the rest
 
+        def seen(camera: str, view: str, det: Any) -> None:  # the page shows the newest detection live
+            job.result = job.result | {"latest": {"camera": camera, "view": view, "corners": len(det.ids)}}
+
         def run() -> None:
             try:
-                report = calibrate_folder(root, progress)
+                report = calibrate_folder(root, progress, seen)
                 data = report.cameras.to_dict()
                 old = self.store.camera_set(camera_set)
                 if old is not None and {c["name"] for c in old["cameras"]} == {c["name"] for c in data["cameras"]}:

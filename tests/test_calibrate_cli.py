@@ -96,3 +96,26 @@ def test_unreadable_image(session: Path, tmp_path: Path) -> None:
     code, out = _calibrate(folder, tmp_path / "c.json")
     assert code == 2 and bad.name in out and "cannot be read as an image" in out
     assert not (tmp_path / "c.json").exists()
+
+
+def test_a_video_per_camera(session: Path, tmp_path: Path) -> None:
+    """Synchronised videos instead of image folders: every video_step-th frame is a view."""
+    from app.synth import open_writer
+
+    folder = tmp_path / "videos"
+    folder.mkdir()
+    spec = json.loads((session / "board.json").read_text())
+    for cam in ("cam0", "cam1"):
+        images = sorted((session / cam).glob("*.png"))
+        first = cv2.imread(str(images[0]), cv2.IMREAD_GRAYSCALE)
+        w = open_writer(folder / f"{cam}.mkv", 100.0, (first.shape[1], first.shape[0]))
+        for p in images:
+            w.write(cv2.imread(str(p), cv2.IMREAD_GRAYSCALE))
+        w.release()
+    floor = int(spec["floor_view"].removeprefix("view"))
+    spec |= {"video_step": 1, "floor_view": f"frame{floor:06d}"}
+    (folder / "board.json").write_text(json.dumps(spec))
+    code, out = _calibrate(folder, tmp_path / "c.json")
+    assert code == 0, out
+    assert sorted(json.loads(out)["cameras"]) == ["cam0", "cam1"]
+    assert (folder / "cam0" / "frame000000.png").is_file()

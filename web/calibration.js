@@ -66,6 +66,17 @@ function firstUsedView(report, rejected) {
 async function poll(id) {
   const job = await (await api(`/api/jobs/${id}`)).json();
   $("cal-progress").value = job.progress;
+  const latest = job.result && job.result.latest;
+  if (job.state === "running" && latest && !poll.busy) {  // the newest detection, as it happens
+    poll.busy = true;
+    api(`/api/calibrations/${id}/detections/${encodeURIComponent(latest.camera)}/${encodeURIComponent(latest.view)}.jpg`)
+      .then((r) => r.blob()).then((blob) => {
+        const img = $("cal-live");
+        img.src = URL.createObjectURL(blob);
+        img.hidden = false;
+        $("cal-live-caption").textContent = `${latest.camera} ${latest.view}: ${latest.corners} corners`;
+      }).catch(() => {}).finally(() => { poll.busy = false; });
+  }
   if (job.state === "running") { setTimeout(() => poll(id), 500); return; }
   $("cal-start").disabled = false;
   $("cal-progress").hidden = true;

@@ -42,7 +42,7 @@ def detection_image(job_id: str, camera: str, view: str, console: ConsoleDep) ->
 
     job = console.jobs.get(job_id)
     if job is None or job.kind != "calibration" or "folder" not in job.result:
-        raise ConsoleError(404, f"no finished calibration {job_id!r}")
+        raise ConsoleError(404, f"no calibration {job_id!r}")
     session, files = load_session(Path(job.result["folder"]))
     path = files.get(camera, {}).get(view)
     if path is None:
