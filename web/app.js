@@ -1,36 +1,11 @@
 // The operator dashboard: show controls and status, camera overlays, the pose stream.
-// Plain JavaScript against the REST API (/docs) and /ws/pose; no build step.
+// Plain JavaScript against the REST API (/docs) and /ws/pose; no build step. Needs common.js.
 "use strict";
 
-const $ = (id) => document.getElementById(id);
-let token = localStorage.getItem("vfs-token") || "";
 let shows = [];
 let currentId = null;
 let cameraNames = [];
 const cameraBusy = {};
-
-function authHeaders() {
-  return token ? { Authorization: `Bearer ${token}` } : {};
-}
-
-async function api(path, options = {}) {
-  const res = await fetch(path, { ...options, headers: { ...authHeaders(), ...(options.headers || {}) } });
-  if (res.status === 401) {
-    $("token-box").hidden = false;
-    throw new Error("this console needs its token");
-  }
-  if (!res.ok) {
-    let detail = res.statusText;
-    try { const body = await res.json(); detail = typeof body.detail === "string" ? body.detail : JSON.stringify(body.detail); } catch (e) { /* not JSON */ }
-    throw new Error(`${res.status}: ${detail}`);
-  }
-  return res;
-}
-
-function say(text, isError = false) {
-  $("message").textContent = text;
-  $("message").className = isError ? "error" : "";
-}
 
 function fmt(v, digits = 1) {
   return v === null || v === undefined ? "–" : Number(v).toFixed(digits);
@@ -220,12 +195,7 @@ $("stop").onclick = () => control("stop");
 $("show-select").onchange = (e) => { currentId = Number(e.target.value); refreshStatus(); };
 $("ns-create").onclick = createShow;
 $("new-show").ontoggle = () => loadLists().catch((e) => say(e.message, true));
-$("token-save").onclick = () => {
-  token = $("token").value.trim();
-  localStorage.setItem("vfs-token", token);
-  $("token-box").hidden = true;
-  refreshStatus();
-};
+bindToken(refreshStatus);
 
 refreshStatus();
 connectStream();
