@@ -12,6 +12,7 @@ import math
 import threading
 import time
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -61,8 +62,7 @@ class Console:
         self.runner: ShowRunner | None = None
         self.jobs: dict[str, Job] = {}
         self._lock = threading.RLock()
-        self._bodies: dict[str, Body] = {}
-        self._dictionaries: dict[str, PostureDictionary] = {}
+        self._loaded: dict[tuple[str, str, str], Any] = {}
         self.viewer: Any = None
         if viewer_port is not None:
             from app.viewer import StageView
@@ -78,29 +78,27 @@ class Console:
 
     # ----------------------------------------------------------------- assets
 
-    def body(self, name: str) -> Body:
-        rec = self.store.asset("body", name)
+    def _asset(self, kind: str, name: str, load: Callable[[str], Any]) -> Any:
+        """A registered file, read once and kept (the loaded objects are immutable)."""
+        rec = self.store.asset(kind, name)
         if rec is None:
-            known = [a["name"] for a in self.store.assets("body")]
-            raise ConsoleError(404, f"no body named {name!r}; known bodies: {known}")
-        if name not in self._bodies:
+            known = [a["name"] for a in self.store.assets(kind)]
+            raise ConsoleError(404, f"no {kind} named {name!r}; known: {known}")
+        key = (kind, name, rec["path"])
+        if key not in self._loaded:
             try:
-                self._bodies[name] = Body.load(rec["path"])
+                self._loaded[key] = load(rec["path"])
             except (ValueError, OSError) as exc:
-                raise ConsoleError(422, f"body {name!r} ({rec['path']}) cannot be read: {exc}") from None
-        return self._bodies[name]
+                raise ConsoleError(422, f"{kind} {name!r} ({rec['path']}) cannot be read: {exc}") from None
+        return self._loaded[key]
+
+    def body(self, name: str) -> Body:
+        body: Body = self._asset("body", name, Body.load)
+        return body
 
     def dictionary(self, name: str) -> PostureDictionary:
-        rec = self.store.asset("dictionary", name)
-        if rec is None:
-            known = [a["name"] for a in self.store.assets("dictionary")]
-            raise ConsoleError(404, f"no dictionary named {name!r}; known dictionaries: {known}")
-        if name not in self._dictionaries:
-            try:
-                self._dictionaries[name] = PostureDictionary.load(rec["path"])
-            except (ValueError, OSError) as exc:
-                raise ConsoleError(422, f"dictionary {name!r} ({rec['path']}) cannot be read: {exc}") from None
-        return self._dictionaries[name]
+        d: PostureDictionary = self._asset("dictionary", name, PostureDictionary.load)
+        return d
 
     def camera_set(self, name: str) -> CameraSet:
         data = self.store.camera_set(name)

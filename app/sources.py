@@ -86,12 +86,43 @@ class VideoSource:
         self._cap.release()
 
 
-class ImageFolderSource:
-    """A folder of numbered images (sorted by name), played at `fps`."""
+class _IndexedSource:
+    """Frames by index over a list (files or decoded images); subclasses say how to get one."""
 
     live = False
+    fps: float
+
+    def __init__(self) -> None:
+        self._i = 0
+
+    def _count(self) -> int:
+        raise NotImplementedError
+
+    def _frame(self, i: int) -> np.ndarray:
+        raise NotImplementedError
+
+    def read(self) -> np.ndarray | None:
+        if self._i >= self._count():
+            return None
+        self._i += 1
+        return self._frame(self._i - 1)
+
+    def skip(self) -> bool:
+        self._i += 1
+        return self._i <= self._count()
+
+    def rewind(self) -> None:
+        self._i = 0
+
+    def close(self) -> None:
+        pass
+
+
+class ImageFolderSource(_IndexedSource):
+    """A folder of numbered images (sorted by name), played at `fps`."""
 
     def __init__(self, folder: Path, fps: float) -> None:
+        super().__init__()
         self.folder = Path(folder)
         if not self.folder.is_dir():
             raise SourceError(f"image folder {self.folder} does not exist")
@@ -101,27 +132,15 @@ class ImageFolderSource:
         if fps <= 0:
             raise SourceError(f"image folder {self.folder}: fps must be positive, got {fps}")
         self.fps = float(fps)
-        self._i = 0
 
-    def read(self) -> np.ndarray | None:
-        if self._i >= len(self._files):
-            return None
-        path = self._files[self._i]
-        self._i += 1
-        img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    def _count(self) -> int:
+        return len(self._files)
+
+    def _frame(self, i: int) -> np.ndarray:
+        img = cv2.imread(str(self._files[i]), cv2.IMREAD_GRAYSCALE)
         if img is None:
-            raise SourceError(f"cannot read image {path}")
+            raise SourceError(f"cannot read image {self._files[i]}")
         return img
-
-    def skip(self) -> bool:
-        self._i += 1
-        return self._i <= len(self._files)
-
-    def rewind(self) -> None:
-        self._i = 0
-
-    def close(self) -> None:
-        pass
 
 
 class LiveSource:
@@ -153,20 +172,19 @@ class LiveSource:
         self._cap.release()
 
 
-class PreloadedSource:
+class PreloadedSource(_IndexedSource):
     """Another recorded source decoded into memory once (`load`), then played from there:
     looping footage costs no decoding (FFV1 at 640x480 takes about 5 ms a frame here, more
     than a 2-core machine can spare at 100 fps beside the estimator)."""
 
-    live = False
     MAX_BYTES = 4 * 2**30
 
     def __init__(self, inner: FrameSource, what: str) -> None:
+        super().__init__()
         self.inner = inner
         self.what = what
         self.fps = inner.fps
         self._frames: list[np.ndarray] = []
-        self._i = 0
 
     def load(self) -> None:
         size = 0
@@ -181,21 +199,11 @@ class PreloadedSource:
         if not self._frames:
             raise SourceError(f"{self.what} holds no frames")
 
-    def read(self) -> np.ndarray | None:
-        if self._i >= len(self._frames):
-            return None
-        self._i += 1
-        return self._frames[self._i - 1]
+    def _count(self) -> int:
+        return len(self._frames)
 
-    def skip(self) -> bool:
-        self._i += 1
-        return self._i <= len(self._frames)
-
-    def rewind(self) -> None:
-        self._i = 0
-
-    def close(self) -> None:
-        pass
+    def _frame(self, i: int) -> np.ndarray:
+        return self._frames[i]
 
 
 def open_recorded(path: Path, fps: float) -> FrameSource:
