@@ -298,7 +298,7 @@ class Console:
                 zf.extractall(folder)
         except zipfile.BadZipFile:
             raise ConsoleError(422, "the upload is not a zip archive (zip the folder of board images)") from None
-        roots = [p for p in folder.rglob("board.json")]
+        roots = list(folder.rglob("board.json"))
         if not roots:
             raise ConsoleError(422, "the archive has no board.json (it names the board and the floor views)")
         root = roots[0].parent

@@ -54,7 +54,28 @@ class FrameSource(Protocol):
     def close(self) -> None: ...
 
 
-class VideoSource:
+class _CaptureSource:
+    """Frames from an OpenCV VideoCapture (`self._cap`, opened by the subclass)."""
+
+    live: bool
+    fps: float
+    _cap: cv2.VideoCapture
+
+    def read(self) -> np.ndarray | None:
+        ok, img = self._cap.read()
+        return _grey(img) if ok else None
+
+    def skip(self) -> bool:
+        return bool(self._cap.grab())
+
+    def rewind(self) -> None:
+        pass
+
+    def close(self) -> None:
+        self._cap.release()
+
+
+class VideoSource(_CaptureSource):
     """A video file (any format OpenCV's FFmpeg backend reads), at `fps` or its own rate."""
 
     live = False
@@ -71,19 +92,9 @@ class VideoSource:
         if self.fps <= 0:
             raise SourceError(f"video {self.path} gives no frame rate; set the camera's fps in the camera set")
 
-    def read(self) -> np.ndarray | None:
-        ok, img = self._cap.read()
-        return _grey(img) if ok else None
-
-    def skip(self) -> bool:
-        return bool(self._cap.grab())
-
     def rewind(self) -> None:
         self._cap.release()
         self._cap = cv2.VideoCapture(str(self.path))
-
-    def close(self) -> None:
-        self._cap.release()
 
 
 class _IndexedSource:
@@ -143,7 +154,7 @@ class ImageFolderSource(_IndexedSource):
         return img
 
 
-class LiveSource:
+class LiveSource(_CaptureSource):
     """A live camera: an OpenCV device index ("0") or a stream URL (rtsp://, http://, a file)."""
 
     live = True
@@ -157,19 +168,6 @@ class LiveSource:
                 f"cannot open live camera {spec!r}: check the device index or URL and that it is reachable"
             )
         self.fps = float(self._cap.get(cv2.CAP_PROP_FPS) or fps)
-
-    def read(self) -> np.ndarray | None:
-        ok, img = self._cap.read()
-        return _grey(img) if ok else None
-
-    def skip(self) -> bool:
-        return bool(self._cap.grab())
-
-    def rewind(self) -> None:
-        pass
-
-    def close(self) -> None:
-        self._cap.release()
 
 
 class PreloadedSource(_IndexedSource):

@@ -70,9 +70,11 @@ def frame_body(e: Estimate, show_id: int | None, capture_ts: float, estimate_ts:
     }
 
 
-def with_send_ts(prefix: str) -> str:
-    """Close a message prefix (its JSON without the final brace) with the send time."""
-    return f'{prefix}, "send_ts": {time.time():.6f}}}'
+def with_send_ts(prefix: str) -> tuple[str, float]:
+    """Close a message prefix (its JSON without the final brace) with the send time; returns
+    the message and that time (seconds, time.time())."""
+    now = round(time.time(), 6)
+    return f'{prefix}, "send_ts": {now:.6f}}}', now
 
 
 def message_prefix(body: dict[str, Any]) -> str:

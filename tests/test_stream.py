@@ -34,7 +34,9 @@ def test_hello_describes_the_skeleton() -> None:
 
 def test_frame_message_carries_rotations_positions_and_timestamps() -> None:
     body = frame_body(_estimate(12), 4, capture_ts=100.0, estimate_ts=100.02)
-    msg = json.loads(with_send_ts(message_prefix(body)))
+    text, sent = with_send_ts(message_prefix(body))
+    msg = json.loads(text)
+    assert msg["send_ts"] == sent
     assert msg["frame"] == 12 and msg["show"] == 4
     assert msg["capture_ts"] == 100.0 and msg["estimate_ts"] == 100.02 and msg["send_ts"] > 1e9
     assert np.array(msg["rotations"]).shape == (3, 4) and np.array(msg["raw_rotations"]).shape == (3, 4)

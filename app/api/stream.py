@@ -27,10 +27,9 @@ async def _write(ws: WebSocket, console: Console, slot: ClientSlot, hello_sent: 
         if hello is not None and hello is not hello_sent:  # a new show: describe its skeleton first
             await ws.send_text(hello)
             hello_sent = hello
-        text = with_send_ts(prefix)
+        text, sent_ts = with_send_ts(prefix)
         await ws.send_text(text)
         slot.sent += 1
-        sent_ts = float(text[text.rindex(":") + 1 : -1])
         console.hub.capture_to_send.append(sent_ts - capture_ts)
 
 
