@@ -2,7 +2,8 @@
 distortion, 48 hand-held ChArUco views and the board laid on the floor at 6 places (the first
 sets the world origin). Prints per camera the focal-length error of the intrinsics alone and
 after the joint refinement, and the pose error (centre, rotation) against the ground truth.
-`tests/test_calibration.py` asserts the same session against the issue's targets."""
+`tests/test_calibration.py` asserts the same session against the issue's targets.
+Usage: bench/calibration.py [FLOORS]  (default 6)."""
 
 from __future__ import annotations
 
@@ -26,7 +27,8 @@ from estimator.synth.stage import StageSpec, build_rig
 
 def main() -> None:
     board = BoardSpec(squares_x=8, squares_y=6, square_m=0.2, marker_m=0.15, dictionary="DICT_4X4_50")
-    views, floors = 48, 6
+    views = 48
+    floors = int(sys.argv[1]) if len(sys.argv) > 1 else 6  # floor placements of the board (first: origin)
     rig = build_rig(StageSpec(pairs=(0, 1)))
     rig = CameraSet(tuple(replace(c, dist=np.array([-0.12, 0.05, 0.0, 0.0, 0.0])) for c in rig.cameras), rig.areas)
     t0 = time.perf_counter()
