@@ -41,6 +41,11 @@ class TrackingConfig(_Frozen):
     window_px: int = Field(15, ge=5, description="KLT window")
     pyramid_levels: int = Field(2, ge=0)
     ransac_px: float = Field(1.5, gt=0, description="affine RANSAC inlier threshold")
+    crop_margin_px: int = Field(
+        48,
+        ge=8,
+        description="KLT runs in the points' box grown by this much (the motion per frame it can follow is less)",
+    )
     lost_after: int = Field(5, ge=1, description="frames without enough points or foreground before a camera is lost")
     min_silhouette_px: int = Field(1500, ge=1, description="foreground area that starts tracking (paper 4.3)")
     offset_gain: float = Field(0.5, ge=0, le=1, description="how fast the silhouette fit corrects the KLT mean")

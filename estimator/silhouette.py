@@ -61,15 +61,21 @@ class BackgroundModel:
 
     def update(self, frame: np.ndarray) -> np.ndarray:
         """Foreground mask (H, W) bool of `frame`, then adapt the background."""
-        mask, gain, frame_f = foreground_mask(frame, self.background, self.config, self._open, self._close)
+        mask, gain, window = foreground_mask(frame, self.background, self.config, self._open, self._close)
         self.gain = gain
         self._frames += 1
         n = self.config.adapt_every
         if self.config.adapt_rate > 0 and self._frames % n == 0:
             # Where nobody stands (the mask grown by 6 px), at n times the per-frame rate.
-            still = cv2.dilate(mask.view(np.uint8), self._grow) == 0
+            # The mask is empty outside `window`, so only that part is dilated.
+            H, W = mask.shape
+            still = np.ones((H, W), np.uint8)
+            if window is not None:
+                x0, y0, x1, y1 = window
+                x0, y0, x1, y1 = max(x0 - 6, 0), max(y0 - 6, 0), min(x1 + 6, W), min(y1 + 6, H)
+                still[y0:y1, x0:x1] = cv2.dilate(mask[y0:y1, x0:x1].view(np.uint8), self._grow) == 0
             rate = min(1.0, self.config.adapt_rate * n)
-            cv2.accumulateWeighted(frame_f * (1.0 / gain), self.background, rate, still.view(np.uint8))
+            cv2.accumulateWeighted(frame.astype(np.float32) * (1.0 / gain), self.background, rate, still)
         return mask
 
 
@@ -89,7 +95,7 @@ def foreground_mask(
     config: SilhouetteConfig,
     open_kernel: np.ndarray | None = None,
     close_kernel: np.ndarray | None = None,
-) -> tuple[np.ndarray, float, np.ndarray]:
+) -> tuple[np.ndarray, float, tuple[int, int, int, int] | None]:
     """Foreground of one grey frame against a background.
 
     Args:
@@ -97,30 +103,29 @@ def foreground_mask(
         background: (H, W) float32 grey.
 
     Returns:
-        mask (H, W) bool, the gain divided out, and the frame as float32.
+        mask (H, W) bool, the gain divided out, and the window (x0, y0, x1, y1) pixels,
+        exclusive ends, outside which the mask is empty (None: empty everywhere).
     """
     if frame.shape != background.shape:
         raise ValueError(f"frame shape {frame.shape} differs from background shape {background.shape}")
-    f = frame.astype(np.float32)
-    gain = estimate_gain(f, background)
+    gain = estimate_gain(frame, background)
     # |f / gain - b| > threshold, in OpenCV calls (whole-frame numpy temporaries cost ms).
-    diff = cv2.absdiff(f, background * gain)
-    _, fg8 = cv2.threshold(diff, config.threshold * gain, 1, cv2.THRESH_BINARY)
-    fg8 = fg8.astype(np.uint8)
+    diff = cv2.absdiff(frame.astype(np.float32), background * gain)
+    fg8 = cv2.compare(diff, config.threshold * gain, cv2.CMP_GT)
     box = cv2.boundingRect(fg8)
+    H, W = fg8.shape
+    out = np.zeros((H, W), bool)
     if box[2] == 0:
-        return fg8.astype(bool), gain, f
+        return out, gain, None
     # The shadow test and morphology only where something changed (a few % of the frame).
     m_px = 8 + max(config.open_px, config.close_px)
-    H, W = fg8.shape
     y0, y1 = max(box[1] - m_px, 0), min(box[1] + box[3] + m_px, H)
     x0, x1 = max(box[0] - m_px, 0), min(box[0] + box[2] + m_px, W)
-    out = np.zeros((H, W), bool)
-    g = f[y0:y1, x0:x1] * (1.0 / gain)
+    g = frame[y0:y1, x0:x1].astype(np.float32) * (1.0 / gain)
     out[y0:y1, x0:x1] = _refine(
-        g, background[y0:y1, x0:x1], fg8[y0:y1, x0:x1].astype(bool), config, open_kernel, close_kernel
+        g, background[y0:y1, x0:x1], fg8[y0:y1, x0:x1] > 0, config, open_kernel, close_kernel
     )
-    return out, gain, f
+    return out, gain, (x0, y0, x1, y1)
 
 
 def _refine(

@@ -53,6 +53,23 @@ def largest_component(mask: np.ndarray) -> tuple[np.ndarray, int]:
     return labels == k, int(stats[k, cv2.CC_STAT_AREA])
 
 
+def near_foreground(foreground: np.ndarray, points_px: np.ndarray, radius: int) -> np.ndarray:
+    """(N,) bool: whether a foreground pixel lies within `radius` (a square) of each point's
+    pixel (x, y) = (int(u), int(v)); the same as sampling the mask dilated by a
+    (2 radius + 1)^2 square, without dilating the whole frame."""
+    if len(points_px) == 0:
+        return np.zeros(0, bool)
+    H, W = foreground.shape
+    d = np.arange(-radius, radius + 1)
+    xs = points_px[:, 0].astype(int)[:, None, None] + d[None, None, :]
+    ys = points_px[:, 1].astype(int)[:, None, None] + d[None, :, None]
+    xs, ys = np.broadcast_arrays(xs, ys)
+    valid = (xs >= 0) & (xs < W) & (ys >= 0) & (ys < H)
+    hit = np.zeros(xs.shape, bool)
+    hit[valid] = foreground[ys[valid], xs[valid]]
+    return hit.reshape(len(points_px), -1).any(axis=1)
+
+
 class TargetTracker:
     """KLT + affine-RANSAC tracker of one camera: `update(grey, foreground) -> TrackState`."""
 
@@ -109,11 +126,26 @@ class TargetTracker:
             self._prev = grey
             return TrackState(False)
         prev_pts = self._pts
-        nxt, status, _ = cv2.calcOpticalFlowPyrLK(self._prev, grey, prev_pts, None, **self._lk)  # type: ignore[call-overload]
+        H, W = grey.shape
+        # KLT inside the points' box plus a margin that holds the motion the pyramid can
+        # follow and its filters' reach: the pyramids of two small crops instead of two
+        # whole frames (the crop's borders are beyond anything the windows read).
+        m = cfg.crop_margin_px
+        lo = np.floor(prev_pts.reshape(-1, 2).min(axis=0)).astype(int) - m
+        hi = np.ceil(prev_pts.reshape(-1, 2).max(axis=0)).astype(int) + m + 1
+        # The corner on the coarsest level's grid, so that the crops' pyramids sample
+        # the same pixels as the whole frame's.
+        step = 1 << cfg.pyramid_levels
+        x0, y0 = max(int(lo[0]) // step * step, 0), max(int(lo[1]) // step * step, 0)
+        x1, y1 = min(int(hi[0]), W), min(int(hi[1]), H)
+        corner = np.array([x0, y0], np.float32)
+        nxt, status, _ = cv2.calcOpticalFlowPyrLK(  # type: ignore[call-overload]
+            self._prev[y0:y1, x0:x1], grey[y0:y1, x0:x1], prev_pts - corner, None, **self._lk
+        )
         self._prev = grey
         ok = status.reshape(-1).astype(bool) if nxt is not None else np.zeros(len(prev_pts), bool)
-        p0, p1 = prev_pts[ok].reshape(-1, 2), nxt[ok].reshape(-1, 2) if nxt is not None else np.zeros((0, 2))
-        H, W = grey.shape
+        p0 = prev_pts[ok].reshape(-1, 2)
+        p1 = nxt[ok].reshape(-1, 2) + corner if nxt is not None else np.zeros((0, 2), np.float32)
         if len(p1) >= 3:
             _, inl = cv2.estimateAffine2D(p0, p1, method=cv2.RANSAC, ransacReprojThreshold=cfg.ransac_px)
             keep = inl.reshape(-1).astype(bool) if inl is not None else np.ones(len(p1), bool)
@@ -121,8 +153,7 @@ class TargetTracker:
         inside = (p1[:, 0] >= 0) & (p1[:, 0] < W) & (p1[:, 1] >= 0) & (p1[:, 1] < H)
         p0, p1 = p0[inside], p1[inside]
         # Points that slid off the performer onto the background are dropped.
-        fg_near = cv2.dilate(foreground.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
-        on_fg = fg_near[p1[:, 1].astype(int), p1[:, 0].astype(int)] if len(p1) else np.zeros(0, bool)
+        on_fg = near_foreground(foreground, p1, 2)
         p0, p1 = p0[on_fg], p1[on_fg]
         motion = (p1 - p0).mean(axis=0) if len(p1) else np.zeros(2)
 

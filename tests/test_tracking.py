@@ -4,7 +4,7 @@ import cv2
 import numpy as np
 
 from estimator.config import TrackingConfig
-from estimator.tracking import TargetTracker
+from estimator.tracking import TargetTracker, near_foreground
 
 
 def _scene(
@@ -49,3 +49,35 @@ def test_lost_when_the_target_leaves() -> None:
     empty = np.full((240, 320), 90, np.uint8)
     states = [tracker.update(empty, np.zeros((240, 320), bool)) for _ in range(4)]
     assert not states[-1].active and not tracker.active
+
+
+def test_near_foreground_equals_sampling_the_dilated_mask() -> None:
+    rng = np.random.default_rng(3)
+    fg = rng.random((60, 80)) > 0.97
+    pts = np.concatenate([rng.uniform([-0.5, -0.5], [80.0, 60.0], (400, 2)), [[0, 0], [79.9, 59.9], [0.2, 59.0]]])
+    dilated = cv2.dilate(fg.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    inside = (pts[:, 0] >= 0) & (pts[:, 1] >= 0)
+    want = dilated[pts[inside, 1].astype(int), pts[inside, 0].astype(int)]
+    assert np.array_equal(near_foreground(fg, pts[inside], 2), want)
+    assert near_foreground(fg, np.zeros((0, 2)), 2).shape == (0,)
+
+
+def test_klt_in_a_crop_follows_a_fast_target() -> None:
+    """The crop about the points keeps a target moving 12 px a frame (the paper's walk at
+    1.2 m/s seen from 4 m at 100 fps moves ~1.5 px; a run close to a camera ~10 px)."""
+    rng = np.random.default_rng(1)
+    texture = cv2.GaussianBlur(rng.uniform(0, 255, (120, 60)).astype(np.float32), (0, 0), 1.5)
+    texture = cv2.normalize(texture, None, 20, 235, cv2.NORM_MINMAX)
+    bg = np.full((480, 640), 90.0, np.float32)
+    top_left = np.array([60.0, 150.0])
+    velocity = np.array([12.0, 1.5])
+    tracker = TargetTracker(TrackingConfig())
+    img, mask = _scene(np.zeros(2), texture, bg, top_left)
+    assert tracker.start(img, mask)
+    start = tracker.update(img, mask).position_px
+    assert start is not None
+    for k in range(1, 30):
+        img, mask = _scene(velocity * k, texture, bg, top_left)
+        state = tracker.update(img, mask)
+        assert state.active and state.position_px is not None
+        assert np.abs(state.position_px - start - velocity * k).max() < 0.5
