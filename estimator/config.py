@@ -95,6 +95,11 @@ class SearchConfig(_Frozen):
     )
     global_clusters: int = Field(32, ge=1, description="clusters of the whole-dictionary search")
     global_top: int = Field(3, ge=1, description="best-scoring clusters whose members are searched")
+    global_split: bool = Field(
+        True,
+        description="score the cluster representatives on one posture frame and search the best clusters' members "
+        "(and the heading sweep) on the next, so that no frame pays for the whole pass (p99 latency)",
+    )
     heading_sweep_deg: float = Field(
         60.0,
         ge=0,

@@ -35,7 +35,7 @@ from estimator.frames import Estimate, FrameSet
 from estimator.heading import root_heading, turn_root, yaw_matrices
 from estimator.position import AreaSelector, position_from_pixels
 from estimator.render import make_renderer
-from estimator.render.fused import FusedScorer
+from estimator.render.fused import FusedScorer, pack_camera, project_points
 from estimator.render.fused import supports as fused_supports
 from estimator.render.projection import project_scaled
 from estimator.search import (
@@ -150,6 +150,8 @@ class Pipeline:
             dictionary.sequence_rotations, posture_vectors(seq_R, idx), dictionary.frame_time, config.smoothing
         )
         self.areas = AreaSelector(cameras)
+        s = config.search.matching_scale
+        self._camera_packs = {c.name: pack_camera(c, s) if fused_supports(c) else None for c in cameras.cameras}
         self.backgrounds = {n: BackgroundModel(backgrounds[n], config.silhouette) for n in cameras.names}
         self.trackers = {n: TargetTracker(config.tracking) for n in cameras.names}
         self._posture_joint_idx = idx
@@ -182,6 +184,7 @@ class Pipeline:
         self.yaw = 0.0  # radians the current prototype is turned by (heading-free matching)
         self._since_init = 0
         self._last_global_t: float | None = None
+        self._pending_reps: np.ndarray | None = None  # a split whole-dictionary pass's first half
         self._small_masks: tuple[object, dict[str, np.ndarray]] = (None, {})
         self._last_t: float | None = None
         self._last_score: tuple[float | None, dict[str, float]] = (None, {})
@@ -265,7 +268,8 @@ class Pipeline:
         views = []
         for n in area.cameras:
             cam = self.cameras.camera(n)
-            px = project_scaled(box, cam, s)
+            pack = self._camera_packs[n]
+            px = project_scaled(box, cam, s) if pack is None else project_points(box, pack)
             W, H = round(cam.size_wh[0] * s), round(cam.size_wh[1] * s)
             ok = np.isfinite(px).all(axis=-1)
             if not ok.any():
@@ -400,13 +404,25 @@ class Pipeline:
             everything = first and self.config.initial_posture == "search"
             fsr = self.prepare_search(g, area, masks, everything)
             fit = self._winner(fsr, self._search(fsr, cfg.exhaustive or first))
-        if cfg.global_every_s > 0 and (
+        searched_all = False
+        if self._pending_reps is not None:
+            # Second half of a split whole-dictionary pass (representatives scored on the
+            # last posture frame).
+            fit = self._search_clusters(g, area, masks, fit, self._pending_reps)
+            self._pending_reps = None
+            searched_all = True
+        elif cfg.global_every_s > 0 and (
             self._last_global_t is None or self._now - self._last_global_t >= cfg.global_every_s - 1e-9
         ):
             self._last_global_t = self._now
-            fit = self._global_search(g, area, masks, fit)
+            reps = self._best_representatives(g, area, masks, fit)
+            if cfg.global_split:
+                self._pending_reps = reps
+            else:
+                fit = self._search_clusters(g, area, masks, fit, reps)
+                searched_all = True
         if self._heading_free and cfg.heading_step_deg > 0:
-            if self._last_global_t == self._now and cfg.heading_sweep_deg > 0:
+            if searched_all and cfg.heading_sweep_deg > 0:
                 # With the whole-dictionary pass: wider turns of the winner, so that a
                 # heading that drifted while the posture compensated is put right.
                 wide = math.radians(cfg.heading_sweep_deg) * np.array([-1.0, -0.5, 0.5, 1.0])
@@ -417,28 +433,36 @@ class Pipeline:
             fit = self._fit_among(g, area, masks, np.full(yaws.size, fit.prototype), yaws)
         return fit
 
-    def _global_search(self, g: np.ndarray, area: Area, masks: dict[str, np.ndarray], local: PostureFit) -> PostureFit:
-        """One representative per cluster of the whole dictionary, turned to the local
-        winner's heading; the two-level search over the members nearest to the
-        `global_top` best representatives; its winner replaces the local one only when
-        it scores higher by `global_margin` when the two are scored together."""
-        cfg = self.config.search
+    def _cluster_yaws(self, local: PostureFit, protos: np.ndarray) -> np.ndarray:
+        """Yaws that turn `protos` to the heading of the local winner (free heading)."""
         heading = self._proto_heading[local.prototype] + local.yaw
+        return wrap_angle(heading - self._proto_heading[protos]) if self._heading_free else np.zeros(protos.size)
 
-        def yaw_of(p: np.ndarray) -> np.ndarray:
-            return wrap_angle(heading - self._proto_heading[p]) if self._heading_free else np.zeros(p.size)
-
+    def _best_representatives(
+        self, g: np.ndarray, area: Area, masks: dict[str, np.ndarray], local: PostureFit
+    ) -> np.ndarray:
+        """Whole-dictionary pass, first half: one representative per cluster, turned to the
+        local winner's heading, scored; the `global_top` best."""
         reps = self._cluster_reps
-        rep_score, _ = self._scorer(g, area, masks, reps, yaw_of(reps))
-        best_reps = reps[np.argsort(-rep_score(np.arange(reps.size)), kind="stable")[: cfg.global_top]]
+        rep_score, _ = self._scorer(g, area, masks, reps, self._cluster_yaws(local, reps))
+        return reps[np.argsort(-rep_score(np.arange(reps.size)), kind="stable")[: self.config.search.global_top]]
+
+    def _search_clusters(
+        self, g: np.ndarray, area: Area, masks: dict[str, np.ndarray], local: PostureFit, best_reps: np.ndarray
+    ) -> PostureFit:
+        """Whole-dictionary pass, second half: the two-level search over the members nearest
+        to the best representatives; its winner replaces the local one only when it scores
+        higher by `global_margin` when the two are scored together."""
+        cfg = self.config.search
         per_cluster = max(1, cfg.n_candidates // len(best_reps))
         chosen = []
         for rep in best_reps:
             members = np.flatnonzero(self._cluster_labels == self._cluster_labels[rep])
             at = int(np.flatnonzero(members == rep)[0])
-            chosen.append(members[nearest_by_d2(self._ortho(g, area, members, yaw_of(members)), at, per_cluster)])
+            ortho = self._ortho(g, area, members, self._cluster_yaws(local, members))
+            chosen.append(members[nearest_by_d2(ortho, at, per_cluster)])
         cands = np.concatenate(chosen)
-        yaws = yaw_of(cands)
+        yaws = self._cluster_yaws(local, cands)
         ortho = self._ortho(g, area, cands, yaws)
         score, per_cam = self._scorer(g, area, masks, cands, yaws)
         fsr = FrameSearch(cands, yaws, d2(ortho, ortho), score, per_cam, cfg.matching_scale)

@@ -16,7 +16,6 @@ import numpy as np
 from numba import njit
 
 from estimator.camera import Camera
-from estimator.skeleton import d1
 
 
 def orthographic_joints(
@@ -76,9 +75,28 @@ def d2(ortho_a: np.ndarray, ortho_b: np.ndarray) -> np.ndarray:
     return _d2(a, b)
 
 
+@njit(cache=True)
+def _within_d1(vectors: np.ndarray, ref: np.ndarray, limit: float) -> np.ndarray:
+    """(P,) bool: d1(vectors[p], ref) < limit, each row left at its first angle over."""
+    P, D = vectors.shape
+    out = np.zeros(P, np.bool_)
+    two_pi = 2.0 * np.pi
+    for p in range(P):
+        inside = True
+        for i in range(D):
+            if abs((vectors[p, i] - ref[i] + np.pi) % two_pi - np.pi) >= limit:
+                inside = False
+                break
+        out[p] = inside
+    return out
+
+
 def near_postures(vectors: np.ndarray, previous: int, d1_max_rad: float) -> np.ndarray:
-    """Indices of the prototypes within d1 < threshold of `previous` (always including it)."""
-    near = np.flatnonzero(d1(vectors, vectors[previous]) < d1_max_rad)
+    """Indices of the prototypes within d1 < threshold of `previous` (always including it).
+    Compiled with an early exit per prototype: over a dictionary of thousands this runs
+    every frame, and the whole (P, D) wrapped difference cost ~2 ms."""
+    v = np.ascontiguousarray(vectors, dtype=np.float64)
+    near = np.flatnonzero(_within_d1(v, v[previous].copy(), float(d1_max_rad)))
     return near if previous in near else np.append(near, previous)
 
 

@@ -111,7 +111,7 @@ def foreground_mask(
     gain = estimate_gain(frame, background)
     # |f / gain - b| > threshold, in OpenCV calls (whole-frame numpy temporaries cost ms).
     diff = cv2.absdiff(frame.astype(np.float32), background * gain)
-    fg8 = cv2.compare(diff, config.threshold * gain, cv2.CMP_GT)
+    fg8 = cv2.compare(diff, config.threshold * gain, cv2.CMP_GT)  # type: ignore[call-overload]
     box = cv2.boundingRect(fg8)
     H, W = fg8.shape
     out = np.zeros((H, W), bool)
@@ -122,9 +122,7 @@ def foreground_mask(
     y0, y1 = max(box[1] - m_px, 0), min(box[1] + box[3] + m_px, H)
     x0, x1 = max(box[0] - m_px, 0), min(box[0] + box[2] + m_px, W)
     g = frame[y0:y1, x0:x1].astype(np.float32) * (1.0 / gain)
-    out[y0:y1, x0:x1] = _refine(
-        g, background[y0:y1, x0:x1], fg8[y0:y1, x0:x1] > 0, config, open_kernel, close_kernel
-    )
+    out[y0:y1, x0:x1] = _refine(g, background[y0:y1, x0:x1], fg8[y0:y1, x0:x1] > 0, config, open_kernel, close_kernel)
     return out, gain, (x0, y0, x1, y1)
 
 

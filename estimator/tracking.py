@@ -67,7 +67,8 @@ def near_foreground(foreground: np.ndarray, points_px: np.ndarray, radius: int) 
     valid = (xs >= 0) & (xs < W) & (ys >= 0) & (ys < H)
     hit = np.zeros(xs.shape, bool)
     hit[valid] = foreground[ys[valid], xs[valid]]
-    return hit.reshape(len(points_px), -1).any(axis=1)
+    out: np.ndarray = np.any(hit.reshape(len(points_px), -1), axis=1)
+    return out
 
 
 class TargetTracker:

@@ -1,8 +1,10 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from estimator.body import skin
+from estimator.render.fused import pack_observed
 from estimator.render.raster import RasterRenderer
 from estimator.synth.choreography import default_runway, generate
 from estimator.synth.stage import StageSpec, build_rig
@@ -109,3 +111,20 @@ def test_fused_scorer_turns_and_places_prototypes(body) -> None:
     moved, _ = FusedScorer(body.match.faces, world).score(views, np.arange(12), np.zeros(12), np.zeros((12, 3)))
     np.testing.assert_allclose(turned, moved, atol=2e-3)  # float32 vs float64 world coordinates
     assert turned[0, 0] > 0.95  # the observed one
+
+
+@pytest.mark.parametrize("shape,s", [((37, 50), 4), ((20, 64), 3), ((9, 130), 8), ((5, 1), 0)])
+def test_pack_observed_equals_shifting_the_pixels(shape: tuple[int, int], s: int) -> None:
+    """Bit x of shift dx, row y + s holds observed pixel (y, x + dx - s), empty outside."""
+    obs = np.random.default_rng(shape[1]).random(shape) > 0.6
+    H, W = shape
+    words = (W + 63) // 64 + 1
+    packed, total = pack_observed(obs, s, H + 3, words)
+    assert total == obs.sum()
+    bits = np.unpackbits(packed.view(np.uint8), axis=-1, bitorder="little").astype(bool)
+    for dx in range(2 * s + 1):
+        want = np.zeros((H + 3 + 2 * s, words * 64), bool)
+        for x in range(W):
+            if 0 <= x + dx - s < W:
+                want[s : s + H, x] = obs[:, x + dx - s]
+        assert np.array_equal(bits[dx], want), dx

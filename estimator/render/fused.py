@@ -91,6 +91,15 @@ def project_batch(verts: np.ndarray, cam: np.ndarray, roi_xy: np.ndarray) -> np.
 
 
 @njit(cache=True, nogil=True)
+def project_points(points: np.ndarray, cam: np.ndarray) -> np.ndarray:
+    """(N, 2) float32 pixels at the packed camera's matching scale of world points (N, 3)
+    (few points: one compiled call instead of a dozen numpy ones)."""
+    out = np.empty((points.shape[0], 2), np.float32)
+    project_into(points, 0.0, np.zeros(3), cam, np.zeros(2, np.int64), out)
+    return out
+
+
+@njit(cache=True, nogil=True)
 def fill_bits(px: np.ndarray, faces: np.ndarray, bits: np.ndarray, width: int) -> None:
     """Fill triangles into a (H, words) uint64 bit mask (same rule as raster._fill)."""
     H = bits.shape[0]
@@ -201,16 +210,49 @@ def pack_observed(observed: np.ndarray, s: int, max_height: int, words: int) -> 
     """(2s+1, max_height + 2s, words) uint64: the observed window, padded by s with empty
     pixels, bit-packed once per horizontal shift (bit x of shift dx holds pixel x + dx - s);
     and the number of observed pixels in the window."""
-    H, W = observed.shape
-    padded = np.zeros((H + 2 * s, W + 2 * s), bool)
-    padded[s : s + H, s : s + W] = observed.astype(bool)
+    obs = np.ascontiguousarray(observed, dtype=np.bool_)
+    H, W = obs.shape
+    if max_height < H or words < (W + 63) // 64:
+        raise ValueError(f"observed window {W}x{H} does not fit {words} words x {max_height} rows")
     out = np.zeros((2 * s + 1, max_height + 2 * s, words), np.uint64)
-    for dx in range(2 * s + 1):
-        rows = np.zeros((H + 2 * s, words * 64), bool)
-        rows[:, :W] = padded[:, dx : dx + W]
-        packed = np.packbits(rows, axis=1, bitorder="little").view(np.uint64)
-        out[dx, : H + 2 * s] = packed
-    return out, float(observed.astype(bool).sum())
+    return out, float(_pack_shifts(obs, s, out))
+
+
+@njit(cache=True, nogil=True)
+def _pack_shifts(obs: np.ndarray, s: int, out: np.ndarray) -> int:
+    """Fill `out` as `pack_observed` describes; returns the number of set pixels. Each row
+    is packed once with s empty pixels on its left, and every shift is read out of that
+    bit string a word at a time (compiled: per-shift numpy packing cost more than the
+    scoring of small candidate sets)."""
+    H, W = obs.shape
+    words = out.shape[2]
+    padded_words = (W + 2 * s + 63) // 64 + 1
+    row = np.zeros(padded_words, np.uint64)
+    total = 0
+    one = np.uint64(1)
+    last = ~np.uint64(0) if W % 64 == 0 else (one << np.uint64(W % 64)) - one
+    full_words = (W + 63) // 64
+    for y in range(H):
+        row[:] = 0
+        for x in range(W):
+            if obs[y, x]:
+                j = x + s
+                row[j >> 6] |= one << np.uint64(j & 63)
+                total += 1
+        for dx in range(2 * s + 1):
+            sh = np.uint64(dx & 63)
+            base = dx >> 6
+            for w in range(full_words):
+                v = row[base + w] >> sh
+                if sh != 0:
+                    v |= row[base + w + 1] << (np.uint64(64) - sh)
+                if w == full_words - 1:
+                    v &= last
+                out[dx, y + s, w] = v
+        for w in range(full_words, words):
+            for dx in range(2 * s + 1):
+                out[dx, y + s, w] = 0
+    return total
 
 
 @dataclass(frozen=True)
