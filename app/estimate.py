@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -108,6 +108,41 @@ def estimate_record(e: Estimate, names: tuple[str, ...]) -> dict[str, Any]:
     }
 
 
+def pipelined(pipe: Pipeline, frame_sets: Iterable[FrameSet], observer: ThreadPoolExecutor) -> Iterator[Estimate]:
+    """The estimates of `frame_sets`, in order, the same as `pipe.update` of each: frame
+    t+1 is observed (foreground, tracking; OpenCV, which releases the GIL) on `observer`
+    while frame t is estimated (position, posture search), so the two halves of
+    consecutive frames share the cores instead of taking turns."""
+    it = iter(frame_sets)
+    first = next(it, None)
+    if first is None:
+        return
+    pending = observer.submit(pipe.observe, first)
+    for fs in it:
+        obs = pending.result()
+        pending = observer.submit(pipe.observe, fs)
+        yield pipe.estimate(obs)
+    yield pipe.estimate(pending.result())
+
+
+class _Timed:
+    """An iterator that adds the seconds spent in it to `seconds` (frame decoding)."""
+
+    def __init__(self, it: Iterator[FrameSet]) -> None:
+        self.it = it
+        self.seconds = 0.0
+
+    def __iter__(self) -> _Timed:
+        return self
+
+    def __next__(self) -> FrameSet:
+        a = time.perf_counter()
+        try:
+            return next(self.it)
+        finally:
+            self.seconds += time.perf_counter() - a
+
+
 def run_estimation(
     body: Body,
     dictionary: PostureDictionary,
@@ -118,24 +153,32 @@ def run_estimation(
     on_estimate: Callable[[Estimate], None],
     progress: Callable[[int], None] | None = None,
 ) -> dict[str, float]:
-    """Run the pipeline over the videos; returns frames, seconds and fps achieved."""
+    """Run the pipeline over the videos; returns frames, seconds (wall, decoding included)
+    and the fps the pipeline achieved (wall time less decoding and `on_estimate`)."""
     fps_in = cameras.cameras[0].fps
     n = 0
-    busy = 0.0
+    outside = 0.0
     t0 = time.perf_counter()
-    # One thread per camera for foreground and tracking (OpenCV releases the GIL).
-    with ThreadPoolExecutor(max_workers=len(cameras.cameras), thread_name_prefix="camera") as pool:
+    decoded = _Timed(frame_sets(videos, fps_in))
+    # One thread per camera for foreground and tracking (OpenCV releases the GIL), and
+    # one that observes the next frame set while the current one is estimated.
+    cams = len(cameras.cameras)
+    with (
+        ThreadPoolExecutor(max_workers=cams, thread_name_prefix="camera") as pool,
+        ThreadPoolExecutor(max_workers=1, thread_name_prefix="observe") as observer,
+    ):
         pipe = Pipeline(body, dictionary, cameras, config, backgrounds, pool.map)
-        for fs in frame_sets(videos, fps_in):
+        start = time.perf_counter()
+        for est in pipelined(pipe, decoded, observer):
             a = time.perf_counter()
-            est = pipe.update(fs)
-            busy += time.perf_counter() - a
             on_estimate(est)
             n += 1
             if progress is not None:
                 progress(n)
+            outside += time.perf_counter() - a
+        busy = time.perf_counter() - start - outside - decoded.seconds
     wall = time.perf_counter() - t0
-    return {"frames": n, "seconds": wall, "pipeline_seconds": busy, "fps": n / busy if busy else 0.0}
+    return {"frames": n, "seconds": wall, "pipeline_seconds": busy, "fps": n / busy if busy > 0 else 0.0}
 
 
 def write_smoothed_bvh(body: Body, estimates: list[Estimate], frame_time: float, path: Path) -> int:

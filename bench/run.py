@@ -162,6 +162,19 @@ def run_clip(pipe: Pipeline, videos: dict[str, list[np.ndarray]], fps: float) ->
     return timings, n / (time.perf_counter() - t0)
 
 
+def run_clip_pipelined(pipe: Pipeline, videos: dict[str, list[np.ndarray]], fps: float, observer: Any) -> float:
+    """Frames per second of `app.estimate.pipelined` over the preloaded clip."""
+    from app.estimate import pipelined
+
+    pipe.reset()
+    n = len(next(iter(videos.values())))
+    sets = (FrameSet(f, f / fps, {k: v[f] for k, v in videos.items()}) for f in range(n))
+    t0 = time.perf_counter()
+    for _ in pipelined(pipe, sets, observer):
+        pass
+    return n / (time.perf_counter() - t0)
+
+
 def pct(values: list[float]) -> str:
     p = np.percentile(values, [50, 95, 99])
     return f"p50 {p[0]:.1f} / p95 {p[1]:.1f} / p99 {p[2]:.1f} ms"
@@ -262,12 +275,15 @@ def _bench_pipeline(
     row("c", "foreground per frame (2 cameras)", pct([x["foreground"] for x in t]))
     for every in (4, 1):
         pipe = Pipeline(body, dictionary, cams, EstimatorConfig(posture_every=every), bgs, map_cameras)
-        _, rate = run_clip(pipe, videos, fps)
+        _, seq = run_clip(pipe, videos, fps)
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="observe") as observer:
+            rate = run_clip_pipelined(pipe, videos, fps, observer)
         row(
             "d",
-            f"end to end, posture every {every}",
+            f"end to end, posture every {every} (as vfs estimate: next frame observed while this one is estimated)",
             f"{rate / fps:.2f} x real time",
-            f"{rate:.0f} frames/s of 100 fps",
+            f"{rate:.0f} frames/s of 100 fps; baseline one update() after the other {seq:.0f} frames/s "
+            f"({seq / fps:.2f} x)",
         )
     log("bench c/d done")
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -27,6 +28,26 @@ class FrameSet:
         for name, img in self.images.items():
             if img.dtype != np.uint8 or img.ndim != 2:
                 raise ValueError(f"FrameSet: camera {name}: expected (H, W) uint8 grey, got {img.dtype} {img.shape}")
+
+
+@dataclass(frozen=True)
+class Observation:
+    """A frame set's per-camera results, before position and posture (`Pipeline.observe`).
+
+    Attributes:
+        frame_set: the frame set observed.
+        masks: camera name -> (H, W) bool foreground.
+        states: camera name -> the tracker's result (estimator.tracking.TrackState).
+        started: camera name -> (2,) pixels, the offset from the tracked points' mean to the
+            silhouette's centre for cameras whose tracking started on this frame.
+        timings_ms: "foreground", "tracking" -> milliseconds.
+    """
+
+    frame_set: FrameSet
+    masks: dict[str, np.ndarray]
+    states: dict[str, Any]
+    started: dict[str, np.ndarray]
+    timings_ms: dict[str, float]
 
 
 @dataclass(frozen=True)

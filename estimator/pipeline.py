@@ -31,7 +31,7 @@ from estimator.body import Body, skin
 from estimator.camera import Area, Camera, CameraSet
 from estimator.config import EstimatorConfig
 from estimator.dictionary import PostureDictionary
-from estimator.frames import Estimate, FrameSet
+from estimator.frames import Estimate, FrameSet, Observation
 from estimator.heading import root_heading, turn_root, yaw_matrices
 from estimator.position import AreaSelector, position_from_pixels
 from estimator.render import make_renderer
@@ -190,21 +190,24 @@ class Pipeline:
         self._last_score: tuple[float | None, dict[str, float]] = (None, {})
 
     # ------------------------------------------------------------------ stages
-    def _track(self, fs: FrameSet, masks: dict[str, np.ndarray]) -> dict[str, TrackState]:
+    def _track(self, fs: FrameSet, masks: dict[str, np.ndarray]) -> dict[str, tuple[TrackState, np.ndarray | None]]:
         names = list(self.trackers)
         return dict(zip(names, self._map(lambda n: self._track_one(n, fs.images[n], masks[n]), names), strict=True))
 
-    def _track_one(self, name: str, img: np.ndarray, fg: np.ndarray) -> TrackState:
+    def _track_one(self, name: str, img: np.ndarray, fg: np.ndarray) -> tuple[TrackState, np.ndarray | None]:
+        """The camera's tracking result, and the offset from the points' mean to the
+        silhouette's centre when tracking started on this frame (else None)."""
         tracker = self.trackers[name]
         state = tracker.update(img, fg)
+        started = None
         if not state.active:
             comp, area = largest_component(fg)
             if area >= self.config.tracking.min_silhouette_px and tracker.start(img, comp):
                 state = tracker.update(img, fg)  # zero motion: reports the seeded points
                 if state.active and state.position_px is not None:
                     ys, xs = np.nonzero(comp)
-                    self.offsets[name] = np.array([xs.mean(), ys.mean()]) - state.position_px
-        return state
+                    started = np.array([xs.mean(), ys.mean()]) - state.position_px
+        return state, started
 
     def _target_px(self, name: str, state: TrackState) -> np.ndarray:
         assert state.position_px is not None
@@ -507,21 +510,42 @@ class Pipeline:
 
     # ------------------------------------------------------------------ frame
     def update(self, fs: FrameSet) -> Estimate:
-        timings: dict[str, float] = {}
+        """One frame set in, its estimate out: `estimate(observe(fs))`."""
+        return self.estimate(self.observe(fs))
+
+    def observe(self, fs: FrameSet) -> Observation:
+        """Foreground and tracking of every camera (the per-camera half of a frame).
+
+        Touches only the background models and trackers, so the application may observe
+        frame t+1 on another thread while `estimate` works on frame t (app/estimate.py);
+        observations must be estimated in the order they were made."""
         t0 = time.perf_counter()
-        dt = 0.0 if self._last_t is None else max(0.0, fs.t - self._last_t)
-        self._last_t = fs.t
-        self._now = fs.t
         for n in self.cameras.names:
             if n not in fs.images:
                 raise ValueError(f"frame {fs.frame}: no image from camera {n}")
         names = list(self.cameras.names)
         masks = dict(zip(names, self._map(lambda n: self.backgrounds[n].update(fs.images[n]), names), strict=True))
         t1 = time.perf_counter()
-        timings["foreground"] = (t1 - t0) * 1e3
-        states = self._track(fs, masks)
+        tracked = self._track(fs, masks)
         t2 = time.perf_counter()
-        timings["tracking"] = (t2 - t1) * 1e3
+        return Observation(
+            frame_set=fs,
+            masks=masks,
+            states={n: st for n, (st, _) in tracked.items()},
+            started={n: off for n, (_, off) in tracked.items() if off is not None},
+            timings_ms={"foreground": (t1 - t0) * 1e3, "tracking": (t2 - t1) * 1e3},
+        )
+
+    def estimate(self, obs: Observation) -> Estimate:
+        """Position, posture and smooth motion of an observed frame set."""
+        fs, masks, states = obs.frame_set, obs.masks, obs.states
+        timings = dict(obs.timings_ms)
+        t2 = time.perf_counter()
+        dt = 0.0 if self._last_t is None else max(0.0, fs.t - self._last_t)
+        self._last_t = fs.t
+        self._now = fs.t
+        for n, offset in obs.started.items():
+            self.offsets[n] = offset
         g, area = self._locate(states, dt)
         t3 = time.perf_counter()
         timings["position"] = (t3 - t2) * 1e3
@@ -558,7 +582,7 @@ class Pipeline:
             smoothed_q = turn_root(smoothed_q, self.yaw)
             _, sj = forward_kinematics(self.body.skeleton, matrix_from_quat_wxyz(smoothed_q)[None], sroot)
             smoothed_joints = sj[0]
-        timings["total"] = (time.perf_counter() - t0) * 1e3
+        timings["total"] = timings["foreground"] + timings["tracking"] + (time.perf_counter() - t2) * 1e3
         return Estimate(
             frame=fs.frame,
             t=fs.t,

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import math
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from app.estimate import read_frames
+from app.estimate import pipelined, read_frames
 from app.groundtruth import read_jsonl
 from app.synth import read_grey_video, render_scenario
 from estimator.body import skin
@@ -122,3 +123,23 @@ def test_walk_in_initialisation_search_and_accuracy(body, clip) -> None:
     # Smooth playback started and every frame carries both postures.
     late = ests[-1]
     assert late.smoothed_rotations is not None and late.rotations is not None and late.playhead is not None
+
+
+@needs_gl
+def test_pipelined_estimates_equal_one_update_after_the_other(body, clip) -> None:
+    """Observing frame t+1 on another thread while frame t is estimated (how `vfs
+    estimate` runs) changes no estimate."""
+    folder, d = clip
+    ests, pipe = _run(body, d, folder, every=1)
+    videos = {c.name: read_grey_video(folder / f"{c.name}.mkv") for c in pipe.cameras.cameras}
+    pipe.reset()
+    sets = (FrameSet(f, f / 100.0, {n: v[f] for n, v in videos.items()}) for f in range(len(videos["cam0"])))
+    with ThreadPoolExecutor(max_workers=1) as observer:
+        again = list(pipelined(pipe, sets, observer))
+    assert len(again) == len(ests)
+    assert sum(e.posture_estimated for e in ests) > 200
+    for a, b in zip(ests, again, strict=True):
+        assert (a.frame, a.posture_index, a.score, a.area) == (b.frame, b.posture_index, b.score, b.area)
+        assert (a.position is None) == (b.position is None)
+        if a.position is not None and b.position is not None:
+            assert np.array_equal(a.position, b.position)
