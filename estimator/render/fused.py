@@ -21,22 +21,28 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit, prange
+from llvmlite import ir
+from numba import njit, prange, types
+from numba.extending import intrinsic
 
 from estimator.camera import Camera
 
-_M1 = np.uint64(0x5555555555555555)
-_M2 = np.uint64(0x3333333333333333)
-_M4 = np.uint64(0x0F0F0F0F0F0F0F0F)
-_H01 = np.uint64(0x0101010101010101)
+
+@intrinsic
+def _ctpop(typingctx, x):  # type: ignore[no-untyped-def]
+    """The CPU's population count (LLVM ctpop; one instruction where the CPU has popcnt)."""
+    sig = types.int64(types.uint64)
+
+    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+        fn = builder.module.declare_intrinsic("llvm.ctpop", [ir.IntType(64)])
+        return builder.call(fn, args)
+
+    return sig, codegen
 
 
 @njit(cache=True, inline="always")
-def _popcount(x: np.uint64) -> np.uint64:
-    x = x - ((x >> np.uint64(1)) & _M1)
-    x = (x & _M2) + ((x >> np.uint64(2)) & _M2)
-    x = (x + (x >> np.uint64(4))) & _M4
-    return (x * _H01) >> np.uint64(56)
+def _popcount(x: np.uint64) -> int:
+    return _ctpop(x)
 
 
 #: Layout of a packed camera: R (9), t (3), fx fy cx cy skew, k1 k2 p1 p2 k3, scale.
@@ -101,7 +107,13 @@ def project_points(points: np.ndarray, cam: np.ndarray) -> np.ndarray:
 
 @njit(cache=True, nogil=True)
 def fill_bits(px: np.ndarray, faces: np.ndarray, bits: np.ndarray, width: int) -> None:
-    """Fill triangles into a (H, words) uint64 bit mask (same rule as raster._fill)."""
+    """Fill triangles into a (H, words) uint64 bit mask: every pixel centre on the inner
+    side of (or on) all three edges of a triangle wound counter-clockwise on screen.
+
+    The matching mesh's triangles cover ~3x3 pixels at the matching resolution, so the
+    cost is per triangle, not per pixel: the inside test is written without branches
+    (a mispredicted branch per pixel cost ~40% of the fill), and the row parts of the
+    edge functions are computed once per row."""
     H = bits.shape[0]
     W = width
     for f in range(faces.shape[0]):
@@ -109,12 +121,14 @@ def fill_bits(px: np.ndarray, faces: np.ndarray, bits: np.ndarray, width: int) -
         ax, ay = px[a, 0], px[a, 1]
         bx, by = px[b, 0], px[b, 1]
         cx, cy = px[c, 0], px[c, 1]
-        if not (np.isfinite(ax) and np.isfinite(bx) and np.isfinite(cx)):
-            continue
-        area = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+        e0x, e0y = bx - ax, by - ay
+        e1x, e1y = cx - bx, cy - by
+        e2x, e2y = ax - cx, ay - cy
+        area = e0x * (cy - ay) - e0y * (cx - ax)
         if not area > 0.0:
-            # Only triangles wound one way on screen: on the body's surface every line of
-            # sight through the silhouette crosses one of each, so the union is the same
+            # Also skips triangles with a vertex behind the camera (NaN). Only triangles
+            # wound one way on screen: on the body's surface every line of sight through
+            # the silhouette crosses one of each, so the union is the same
             # (tests/test_render.py) at half the work.
             continue
         x0 = max(int(np.ceil(min(ax, bx, cx))), 0)
@@ -124,35 +138,45 @@ def fill_bits(px: np.ndarray, faces: np.ndarray, bits: np.ndarray, width: int) -
         if x0 > x1 or y0 > y1:
             continue
         for y in range(y0, y1 + 1):
+            r0 = e0x * (y - ay)
+            r1 = e1x * (y - by)
+            r2 = e2x * (y - cy)
             for x in range(x0, x1 + 1):
-                w0 = (bx - ax) * (y - ay) - (by - ay) * (x - ax)
-                w1 = (cx - bx) * (y - by) - (cy - by) * (x - bx)
-                w2 = (ax - cx) * (y - cy) - (ay - cy) * (x - cx)
-                if w0 >= 0 and w1 >= 0 and w2 >= 0:
-                    bits[y, x >> 6] |= np.uint64(1) << np.uint64(x & 63)
+                inside = (r0 - e0y * (x - ax) >= 0) & (r1 - e1y * (x - bx) >= 0) & (r2 - e2y * (x - cx) >= 0)
+                bits[y, x >> 6] |= np.uint64(inside) << np.uint64(x & 63)
 
 
 @njit(cache=True, nogil=True)
 def _match(bits: np.ndarray, obs_shifted: np.ndarray, obs_total: float, area_r: float, s: int) -> tuple:
+    """Best (score, dx, dy) of one candidate's bits over the (2s+1)^2 shifts."""
     H, nw = bits.shape
     n_shift = 2 * s + 1
-    area_p = 0.0
+    # The candidate's non-empty words, listed once: every shift then runs a tight loop
+    # over ~2 words per row instead of testing every word of the window 81 times.
+    rows = np.empty(H * nw, np.int64)
+    cols = np.empty(H * nw, np.int64)
+    vals = np.empty(H * nw, np.uint64)
+    k = 0
+    area_p = 0
     for y in range(H):
         for w in range(nw):
-            area_p += float(_popcount(bits[y, w]))
-    if area_p == 0.0 or area_p >= area_r:
+            m = bits[y, w]
+            if m:
+                rows[k], cols[k], vals[k] = y, w, m
+                area_p += _popcount(m)
+                k += 1
+    if area_p == 0 or area_p >= area_r:
         return -2.0, 0, 0
+    ap = float(area_p)
     best, bdx, bdy = -2.0, 0, 0
     for dy in range(n_shift):
         for dx in range(n_shift):
-            ov = np.uint64(0)
-            for y in range(H):
-                for w in range(nw):
-                    m = bits[y, w]
-                    if m:
-                        ov += _popcount(m & obs_shifted[dx, y + dy, w])
+            obs = obs_shifted[dx]
+            ov = 0
+            for i in range(k):
+                ov += _popcount(vals[i] & obs[rows[i] + dy, cols[i]])
             o = float(ov)
-            v = o / area_p - (obs_total - o) / (area_r - area_p)
+            v = o / ap - (obs_total - o) / (area_r - ap)
             if v > best:
                 best, bdx, bdy = v, dx - s, dy - s
     return best, bdx, bdy
