@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from scipy.spatial.transform import Rotation
 
 log = logging.getLogger(__name__)
@@ -145,14 +146,31 @@ def forward_kinematics(
     if local_offsets is not None:
         check_shape("local_offsets", local_offsets, (B, J, 3))
         offsets = np.asarray(local_offsets, dtype=np.float64)
+    return _chain(np.asarray(skeleton.parents, dtype=np.int64), R, np.ascontiguousarray(offsets), root)
+
+
+@njit(cache=True)
+def _chain(parents: np.ndarray, R: np.ndarray, offsets: np.ndarray, root: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The joint chain of `forward_kinematics`, compiled: the pose stream needs it every
+    frame for one posture, where 2 numpy calls per joint cost ~0.6 ms."""
+    B, J = R.shape[0], R.shape[1]
     G = np.empty_like(R)
     P = np.empty((B, J, 3))
-    G[:, 0] = R[:, 0]
-    P[:, 0] = root
-    for j in range(1, J):
-        p = skeleton.parents[j]
-        G[:, j] = G[:, p] @ R[:, j]
-        P[:, j] = P[:, p] + np.einsum("bij,bj->bi", G[:, p], offsets[:, j])
+    for b in range(B):
+        G[b, 0] = R[b, 0]
+        P[b, 0] = root[b]
+        for j in range(1, J):
+            p = parents[j]
+            for r in range(3):
+                for c in range(3):
+                    G[b, j, r, c] = (
+                        G[b, p, r, 0] * R[b, j, 0, c] + G[b, p, r, 1] * R[b, j, 1, c] + G[b, p, r, 2] * R[b, j, 2, c]
+                    )
+                P[b, j, r] = P[b, p, r] + (
+                    G[b, p, r, 0] * offsets[b, j, 0]
+                    + G[b, p, r, 1] * offsets[b, j, 1]
+                    + G[b, p, r, 2] * offsets[b, j, 2]
+                )
     return G, P
 
 

@@ -29,11 +29,11 @@ from estimator.camera import Camera
 
 
 @intrinsic
-def _ctpop(typingctx, x):  # type: ignore[no-untyped-def]
+def _ctpop(typingctx, x):
     """The CPU's population count (LLVM ctpop; one instruction where the CPU has popcnt)."""
     sig = types.int64(types.uint64)
 
-    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+    def codegen(context, builder, signature, args):
         fn = builder.module.declare_intrinsic("llvm.ctpop", [ir.IntType(64)])
         return builder.call(fn, args)
 
@@ -42,7 +42,7 @@ def _ctpop(typingctx, x):  # type: ignore[no-untyped-def]
 
 @njit(cache=True, inline="always")
 def _popcount(x: np.uint64) -> int:
-    return _ctpop(x)
+    return _ctpop(x)  # type: ignore[call-arg]  # numba supplies the typing context
 
 
 #: Layout of a packed camera: R (9), t (3), fx fy cx cy skew, k1 k2 p1 p2 k3, scale.
