@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from estimator.body import skin
-from estimator.render.fused import pack_observed
+from estimator.render.fused import fill_bits, pack_observed
 from estimator.render.raster import RasterRenderer
 from estimator.synth.choreography import default_runway, generate
 from estimator.synth.stage import StageSpec, build_rig
@@ -128,3 +128,33 @@ def test_pack_observed_equals_shifting_the_pixels(shape: tuple[int, int], s: int
             if 0 <= x + dx - s < W:
                 want[s : s + H, x] = obs[:, x + dx - s]
         assert np.array_equal(bits[dx], want), dx
+
+
+def test_fill_bits_equals_testing_every_pixel() -> None:
+    """The fill rule, pixel by pixel in numpy: a pixel centre (x, y) is set when it lies on
+    the inner side of (or on) the three edges of a triangle wound counter-clockwise on
+    screen; triangles wound the other way, or with a vertex behind the camera (NaN), draw
+    nothing. Vertices on the pixel grid put pixel centres exactly on edges."""
+    rng = np.random.default_rng(5)
+    H, W = 40, 150
+    px = np.concatenate(
+        [rng.uniform(-5, [W + 5, H + 5], (300, 2)), rng.integers(0, [W, H], (60, 2)), [[np.nan, np.nan]]]
+    ).astype(np.float32)
+    faces = np.concatenate([rng.integers(0, 300, (200, 3)), rng.integers(300, 360, (100, 3)), [[0, 1, 360]]])
+    faces = np.ascontiguousarray(faces, dtype=np.int32)
+    bits = np.zeros((H, (W + 63) // 64), np.uint64)
+    fill_bits(px, faces, bits, W)
+    got = np.unpackbits(bits.view(np.uint8), axis=1, bitorder="little")[:, :W].astype(bool)
+
+    want = np.zeros((H, W), bool)
+    y, x = np.mgrid[0:H, 0:W].astype(np.float64)
+    for a, b, c in faces:
+        (ax, ay), (bx, by), (cx, cy) = (px[i] for i in (a, b, c))
+        if not (bx - ax) * (cy - ay) - (by - ay) * (cx - ax) > 0:
+            continue
+        w0 = (bx - ax) * (y - ay) - (by - ay) * (x - ax)
+        w1 = (cx - bx) * (y - by) - (cy - by) * (x - bx)
+        w2 = (ax - cx) * (y - cy) - (ay - cy) * (x - cx)
+        want |= (w0 >= 0) & (w1 >= 0) & (w2 >= 0)
+    assert want.sum() > 500
+    assert np.array_equal(got, want)
