@@ -79,6 +79,12 @@ class BackgroundModel:
         return mask
 
 
+def _compare(a: np.ndarray, value: float, op: int) -> np.ndarray:
+    """uint8 255 where `a op value` (OpenCV; the stubs lack the scalar form)."""
+    out: np.ndarray = cv2.compare(a, float(value), op)  # type: ignore[call-overload]
+    return out
+
+
 def estimate_gain(frame: np.ndarray, background: np.ndarray, step: int = 8) -> float:
     """Global brightness ratio frame/background (median over a sparse grid)."""
     f = frame[::step, ::step].astype(np.float32)
@@ -111,7 +117,7 @@ def foreground_mask(
     gain = estimate_gain(frame, background)
     # |f / gain - b| > threshold, in OpenCV calls (whole-frame numpy temporaries cost ms).
     diff = cv2.absdiff(frame.astype(np.float32), background * gain)
-    fg8 = cv2.compare(diff, config.threshold * gain, cv2.CMP_GT)  # type: ignore[call-overload]
+    fg8 = _compare(diff, config.threshold * gain, cv2.CMP_GT)
     box = cv2.boundingRect(fg8)
     H, W = fg8.shape
     out = np.zeros((H, W), bool)
@@ -138,17 +144,28 @@ def _refine(
     # Cast shadow: locally the frame is the background darkened by a ratio in range, and
     # it keeps the floor's texture (zero-mean correlation of 7x7 patches); a dark object
     # in front of the floor has its own texture instead.
+    # All in OpenCV calls: they release the GIL, so the cameras' threads run side by side
+    # (numpy's element-wise operations hold it). Same float32 operations as written in
+    # numpy, same results.
     k = (7, 7)
-    mg, mb = cv2.blur(g, k), cv2.blur(background, k)
-    var_g = cv2.blur(g * g, k) - mg * mg
-    var_b = cv2.blur(background * background, k) - mb * mb
-    cov = cv2.blur(g * background, k) - mg * mb
-    ratio = mg / (mb + 1e-3)
-    in_range = (ratio >= config.shadow_ratio_min) & (ratio <= config.shadow_ratio_max)
-    textured = var_b > config.shadow_texture_min**2
-    ncc = cov / np.sqrt(np.maximum(var_g * var_b, 1e-6))
-    fg &= ~(in_range & textured & (ncc > config.shadow_correlation_min))
-    m: np.ndarray = fg.astype(np.uint8)
+    b = background
+    mg, mb = cv2.blur(g, k), cv2.blur(b, k)
+    var_g = cv2.subtract(cv2.blur(cv2.multiply(g, g), k), cv2.multiply(mg, mg))
+    var_b = cv2.subtract(cv2.blur(cv2.multiply(b, b), k), cv2.multiply(mb, mb))
+    cov = cv2.subtract(cv2.blur(cv2.multiply(g, b), k), cv2.multiply(mg, mb))
+    ratio = cv2.divide(mg, mb + np.float32(1e-3))
+    ncc = cv2.divide(cov, cv2.sqrt(cv2.max(cv2.multiply(var_g, var_b), 1e-6)))
+    shadow = cv2.bitwise_and(
+        cv2.bitwise_and(
+            _compare(ratio, config.shadow_ratio_min, cv2.CMP_GE),
+            _compare(ratio, config.shadow_ratio_max, cv2.CMP_LE),
+        ),
+        cv2.bitwise_and(
+            _compare(var_b, config.shadow_texture_min**2, cv2.CMP_GT),
+            _compare(ncc, config.shadow_correlation_min, cv2.CMP_GT),
+        ),
+    )
+    m: np.ndarray = cv2.bitwise_and(fg.view(np.uint8), cv2.bitwise_not(shadow))
     if open_kernel is not None:
         m = cv2.morphologyEx(m, cv2.MORPH_OPEN, open_kernel)
     if close_kernel is not None:
