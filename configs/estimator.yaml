@@ -25,6 +25,7 @@ tracking:
   window_px: 15
   pyramid_levels: 2
   ransac_px: 1.5
+  crop_margin_px: 48
   lost_after: 5
   min_silhouette_px: 1500
   offset_gain: 0.5
@@ -46,6 +47,7 @@ search:
   global_every_s: 0.1
   global_clusters: 32
   global_top: 3
+  global_split: true
   heading_sweep_deg: 60.0
   global_margin: 0.03
 smoothing:
