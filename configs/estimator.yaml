@@ -25,7 +25,7 @@ tracking:
   window_px: 15
   pyramid_levels: 2
   ransac_px: 1.5
-  crop_margin_px: 48
+  crop_margin_px: 0
   lost_after: 5
   min_silhouette_px: 1500
   offset_gain: 0.5

@@ -42,9 +42,11 @@ class TrackingConfig(_Frozen):
     pyramid_levels: int = Field(2, ge=0)
     ransac_px: float = Field(1.5, gt=0, description="affine RANSAC inlier threshold")
     crop_margin_px: int = Field(
-        48,
-        ge=8,
-        description="KLT runs in the points' box grown by this much (the motion per frame it can follow is less)",
+        0,
+        ge=0,
+        description="KLT on the points' box grown by this many pixels instead of the whole frame (0: whole frame; "
+        "the crop saved 0.5 ms a camera-frame, but the every-frame suite came out 2.5-3.7 points worse in two runs, "
+        "docs/performance.md)",
     )
     lost_after: int = Field(5, ge=1, description="frames without enough points or foreground before a camera is lost")
     min_silhouette_px: int = Field(1500, ge=1, description="foreground area that starts tracking (paper 4.3)")

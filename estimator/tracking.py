@@ -128,17 +128,19 @@ class TargetTracker:
             return TrackState(False)
         prev_pts = self._pts
         H, W = grey.shape
-        # KLT inside the points' box plus a margin that holds the motion the pyramid can
-        # follow and its filters' reach: the pyramids of two small crops instead of two
-        # whole frames (the crop's borders are beyond anything the windows read).
-        m = cfg.crop_margin_px
-        lo = np.floor(prev_pts.reshape(-1, 2).min(axis=0)).astype(int) - m
-        hi = np.ceil(prev_pts.reshape(-1, 2).max(axis=0)).astype(int) + m + 1
-        # The corner on the coarsest level's grid, so that the crops' pyramids sample
-        # the same pixels as the whole frame's.
-        step = 1 << cfg.pyramid_levels
-        x0, y0 = max(int(lo[0]) // step * step, 0), max(int(lo[1]) // step * step, 0)
-        x1, y1 = min(int(hi[0]), W), min(int(hi[1]), H)
+        # Optionally KLT inside the points' box plus a margin that holds the motion the
+        # pyramid can follow and its filters' reach: the pyramids of two small crops
+        # instead of two whole frames.
+        x0, y0, x1, y1 = 0, 0, W, H
+        if cfg.crop_margin_px > 0:
+            m = cfg.crop_margin_px
+            lo = np.floor(prev_pts.reshape(-1, 2).min(axis=0)).astype(int) - m
+            hi = np.ceil(prev_pts.reshape(-1, 2).max(axis=0)).astype(int) + m + 1
+            # The corner on the coarsest level's grid, so that the crops' pyramids sample
+            # the same pixels as the whole frame's.
+            step = 1 << cfg.pyramid_levels
+            x0, y0 = max(int(lo[0]) // step * step, 0), max(int(lo[1]) // step * step, 0)
+            x1, y1 = min(int(hi[0]), W), min(int(hi[1]), H)
         corner = np.array([x0, y0], np.float32)
         nxt, status, _ = cv2.calcOpticalFlowPyrLK(  # type: ignore[call-overload]
             self._prev[y0:y1, x0:x1], grey[y0:y1, x0:x1], prev_pts - corner, None, **self._lk

@@ -2,6 +2,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+import pytest
 
 from estimator.config import TrackingConfig
 from estimator.tracking import TargetTracker, near_foreground
@@ -62,16 +63,18 @@ def test_near_foreground_equals_sampling_the_dilated_mask() -> None:
     assert near_foreground(fg, np.zeros((0, 2)), 2).shape == (0,)
 
 
-def test_klt_in_a_crop_follows_a_fast_target() -> None:
-    """The crop about the points keeps a target moving 12 px a frame (the paper's walk at
-    1.2 m/s seen from 4 m at 100 fps moves ~1.5 px; a run close to a camera ~10 px)."""
+@pytest.mark.parametrize("crop_margin_px", [0, 48])
+def test_klt_follows_a_fast_target(crop_margin_px: int) -> None:
+    """Whole frame or a crop about the points, a target moving 12 px a frame is kept (the
+    paper's walk at 1.2 m/s seen from 4 m at 100 fps moves ~1.5 px; a run close to a
+    camera ~10 px)."""
     rng = np.random.default_rng(1)
     texture = cv2.GaussianBlur(rng.uniform(0, 255, (120, 60)).astype(np.float32), (0, 0), 1.5)
     texture = cv2.normalize(texture, None, 20, 235, cv2.NORM_MINMAX)
     bg = np.full((480, 640), 90.0, np.float32)
     top_left = np.array([60.0, 150.0])
     velocity = np.array([12.0, 1.5])
-    tracker = TargetTracker(TrackingConfig())
+    tracker = TargetTracker(TrackingConfig(crop_margin_px=crop_margin_px))
     img, mask = _scene(np.zeros(2), texture, bg, top_left)
     assert tracker.start(img, mask)
     start = tracker.update(img, mask).position_px
