@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 
 from estimator.skeleton import check_shape
+from estimator.tracking import TrackState
 
 
 @dataclass(frozen=True)
@@ -37,7 +37,7 @@ class Observation:
     Attributes:
         frame_set: the frame set observed.
         masks: camera name -> (H, W) bool foreground.
-        states: camera name -> the tracker's result (estimator.tracking.TrackState).
+        states: camera name -> the tracker's result.
         started: camera name -> (2,) pixels, the offset from the tracked points' mean to the
             silhouette's centre for cameras whose tracking started on this frame.
         timings_ms: "foreground", "tracking" -> milliseconds.
@@ -45,7 +45,7 @@ class Observation:
 
     frame_set: FrameSet
     masks: dict[str, np.ndarray]
-    states: dict[str, Any]
+    states: dict[str, TrackState]
     started: dict[str, np.ndarray]
     timings_ms: dict[str, float]
 

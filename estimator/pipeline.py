@@ -1,6 +1,8 @@
 """One frame set in, one estimate out: the whole method of the paper in one object.
 
-Per frame (`Pipeline.update`):
+Per frame (`Pipeline.update` = `estimate(observe(frame_set))`; `observe` is steps 1-2,
+which touch only per-camera state, so an application may observe the next frame set while
+the current one is estimated, as `app.estimate.pipelined` does):
   1. foreground silhouette per camera (silhouette.py)
   2. KLT tracking per camera; tracking starts on a large enough silhouette (tracking.py,
      paper 4.3)
