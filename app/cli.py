@@ -393,15 +393,24 @@ def evaluate_suite(
     procedural: Annotated[
         bool, typer.Option(help="use the procedural performances even when the shared motion capture exists")
     ] = False,
+    config: Annotated[
+        Path | None,
+        typer.Option(
+            help="estimator config YAML for every sequence (default: configs/estimator.yaml's values); "
+            "posture_every and initial_heading_deg are set by the suite"
+        ),
+    ] = None,
 ) -> None:
     """Render (cached), estimate and tabulate the benchmark suite (paper Table 1). With the
     shared motion capture present, the performances are real recordings (configs/suite.yaml,
     `recorded`); otherwise, or with --procedural, the built-in choreography."""
     from app.suite import load_suite, run_suite
+    from estimator.config import ConfigError, load_config
 
     try:
         cfg = load_suite(suite)
-    except (ValueError, FileNotFoundError) as exc:
+        estimator_cfg = load_config(config)
+    except (ValueError, FileNotFoundError, ConfigError) as exc:
         raise _fail(str(exc)) from None
     settings = get_settings()
     kind = "recorded" if cfg.recorded_available() and not procedural else "procedural"
@@ -414,6 +423,7 @@ def evaluate_suite(
             workers,
             typer.echo,
             procedural,
+            estimator_cfg,
         )
     except FileNotFoundError as exc:
         raise _fail(str(exc)) from None

@@ -26,6 +26,7 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from estimator.config import EstimatorConfig
 from estimator.fileformat import describe_validation_error
 from estimator.retarget import Motion
 from estimator.skeleton import Skeleton
@@ -232,13 +233,12 @@ def _write(f: Any, record: dict[str, Any]) -> None:
     f.write(json.dumps(record, separators=(",", ":")) + "\n")
 
 
-def _estimate_one(args: tuple[str, str, str, str, int, float]) -> dict[str, Any]:
-    foot, body_path, dict_path, out_path, every, start_heading_deg = args
+def _estimate_one(args: tuple[str, str, str, str, int, float, dict[str, Any]]) -> dict[str, Any]:
+    foot, body_path, dict_path, out_path, every, start_heading_deg, estimator = args
     os.environ["NUMBA_NUM_THREADS"] = "1"
     from app.estimate import estimate_record, read_frames, run_estimation
     from estimator.body import Body
     from estimator.camera import CameraSet
-    from estimator.config import EstimatorConfig
     from estimator.dictionary import PostureDictionary
 
     folder = Path(foot)
@@ -252,7 +252,9 @@ def _estimate_one(args: tuple[str, str, str, str, int, float]) -> dict[str, Any]
             body,
             d,
             cams,
-            EstimatorConfig(posture_every=every, initial_heading_deg=start_heading_deg),
+            EstimatorConfig.model_validate(
+                estimator | {"posture_every": every, "initial_heading_deg": start_heading_deg}
+            ),
             {c.name: folder / f"{c.name}.mkv" for c in cams.cameras},
             bgs,
             lambda e: _write(f, estimate_record(e, names)),
@@ -315,9 +317,12 @@ def run_suite(
     workers: int = 2,
     echo: Callable[[str], None] = print,
     procedural: bool = False,
+    estimator: EstimatorConfig | None = None,
 ) -> dict[int, list[Any]]:
     """Render, build dictionaries, estimate; returns per interval the table rows. Recorded
-    performances when the suite has them and their folder exists (unless `procedural`)."""
+    performances when the suite has them and their folder exists (unless `procedural`).
+    `estimator`: the parameters of every run (default: the defaults); its posture_every
+    and initial_heading_deg are replaced by the interval and each sequence's start heading."""
     from app.assets import cached_body
     from app.evaluate import evaluate_files
     from estimator.body import Body
@@ -411,6 +416,7 @@ def run_suite(
                     str(out),
                     every,
                     start_heading[t.name],
+                    (estimator or EstimatorConfig()).model_dump(mode="json"),
                 )
             )
         echo(f"estimating {len(est_jobs)} sequences, posture every {every} frame(s) ...")

@@ -68,3 +68,14 @@ def test_the_shipped_config_shows_the_defaults() -> None:
     from tests.conftest import REPO
 
     assert load_config(REPO / "configs" / "estimator.yaml") == EstimatorConfig()
+
+
+def test_evaluate_suite_checks_its_estimator_config_before_any_work(tmp_path: Path) -> None:
+    work = tmp_path / "work"
+    r = runner.invoke(app, ["evaluate-suite", "--work", str(work), "--config", str(tmp_path / "nope.yaml")])
+    assert r.exit_code == 2 and "does not exist" in r.output
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("search:\n  global_split: perhaps\n")
+    r = runner.invoke(app, ["evaluate-suite", "--work", str(work), "--config", str(bad)])
+    assert r.exit_code == 2 and "global_split" in r.output
+    assert not work.exists()
