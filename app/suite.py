@@ -403,6 +403,7 @@ def run_suite(
         start_heading[t.name] = heading_deg(motion_for(t, body.skeleton, body.hb, Path(".")).local_rotations[0, 0])
 
     tables: dict[int, list[Any]] = {}
+    estimator_json = (estimator or EstimatorConfig()).model_dump(mode="json")
     for every in intervals:
         est_jobs = []
         for t in tests:
@@ -416,7 +417,7 @@ def run_suite(
                     str(out),
                     every,
                     start_heading[t.name],
-                    (estimator or EstimatorConfig()).model_dump(mode="json"),
+                    estimator_json,
                 )
             )
         echo(f"estimating {len(est_jobs)} sequences, posture every {every} frame(s) ...")

@@ -71,8 +71,9 @@ class BackgroundModel:
             H, W = mask.shape
             still = np.ones((H, W), np.uint8)
             if window is not None:
+                g = self._grow.shape[0] // 2
                 x0, y0, x1, y1 = window
-                x0, y0, x1, y1 = max(x0 - 6, 0), max(y0 - 6, 0), min(x1 + 6, W), min(y1 + 6, H)
+                x0, y0, x1, y1 = max(x0 - g, 0), max(y0 - g, 0), min(x1 + g, W), min(y1 + g, H)
                 still[y0:y1, x0:x1] = cv2.dilate(mask[y0:y1, x0:x1].view(np.uint8), self._grow) == 0
             rate = min(1.0, self.config.adapt_rate * n)
             cv2.accumulateWeighted(frame.astype(np.float32) * (1.0 / gain), self.background, rate, still)
