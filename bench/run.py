@@ -11,7 +11,8 @@ Prints the machine (CPU, cores, load before and after) and one table:
   d. end to end: real-time factor (frames processed per second / 100) with posture every
      4th frame and every frame;
   e. scaling of the posture stage with cameras (2, 4, 6), dictionary size and n;
-  f. dictionary build time for about 3600 input postures.
+  f. dictionary build time for about 3600 input postures;
+  g. candidate selection by d1 against numpy eq. 1, and forward kinematics of one posture.
 Footage, body and dictionaries are built once into $VFS_CACHE_DIR/bench (a few minutes).
 """
 
@@ -273,6 +274,8 @@ def _bench_pipeline(
     C = len(cams.cameras)
     row("c", "tracking per camera-frame", pct([x["tracking"] / C for x in t]))
     row("c", "foreground per frame (2 cameras)", pct([x["foreground"] for x in t]))
+    row("c", "position per frame", pct([x["position"] for x in t]))
+    row("c", "smoothing per frame", pct([x["smoothing"] for x in t]))
     for every in (4, 1):
         pipe = Pipeline(body, dictionary, cams, EstimatorConfig(posture_every=every), bgs, map_cameras)
         _, seq = run_clip(pipe, videos, fps)
@@ -397,6 +400,27 @@ def bench_dictionary(body: Body) -> None:
     )
 
 
+def bench_selection(body: Body) -> None:
+    """Candidate selection by d1 (compiled, early exit) against eq. 1 in numpy, and the
+    forward kinematics of one posture (the pose stream's smoothed joints, every frame)."""
+    import timeit
+
+    from estimator.search import near_postures
+    from estimator.skeleton import d1, forward_kinematics, matrix_from_quat_wxyz
+
+    v = np.random.default_rng(0).uniform(-np.pi, np.pi, (3000, 63)) * 0.3
+    limit = math.radians(60.0)
+    near_postures(v, 5, limit)
+    new = min(timeit.repeat(lambda: near_postures(v, 5, limit), number=100, repeat=5)) * 10
+    old = min(timeit.repeat(lambda: np.flatnonzero(d1(v, v[5]) < limit), number=100, repeat=5)) * 10
+    row("g", "d1 candidate selection, 3000 prototypes", f"{new:.2f} ms", f"numpy eq. 1 (baseline) {old:.2f} ms")
+    R = matrix_from_quat_wxyz(np.tile([1.0, 0, 0, 0], (1, body.skeleton.num_joints, 1)))
+    root = np.zeros((1, 3))
+    forward_kinematics(body.skeleton, R, root)
+    fk = min(timeit.repeat(lambda: forward_kinematics(body.skeleton, R, root), number=1000, repeat=5))
+    row("g", "forward kinematics of one posture", f"{fk:.3f} ms")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="fewer repetitions (a smoke run)")
@@ -411,6 +435,7 @@ def main() -> None:
     bench_pipeline(body, clip, dictionary)
     bench_scaling(body, args.quick)
     bench_dictionary(body)
+    bench_selection(body)
     print(f"machine: {before}")
     print(f"after:   load {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     w = [max(len(r[i]) for r in ROWS) for i in range(4)]
