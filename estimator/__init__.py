@@ -10,7 +10,7 @@ import os as _os
 
 # Numba's parallel loops run on OpenMP threads (the "omp" threading layer). By default
 # libgomp keeps them spinning after each loop, which on a 2-core machine steals the CPU
-# from the per-camera OpenCV threads that run between the posture searches: measured
-# 50 -> 59 frames/s of the whole pipeline (docs/performance.md). Set before numba loads
+# from the per-camera OpenCV threads that run between the posture searches (row d of
+# `OMP_WAIT_POLICY=ACTIVE make bench` against `make bench`, docs/performance.md). Set before numba loads
 # OpenMP; an explicit setting in the environment wins.
 _os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")

@@ -45,7 +45,7 @@ class TrackingConfig(_Frozen):
         0,
         ge=0,
         description="KLT on the points' box grown by this many pixels instead of the whole frame (0: whole frame; "
-        "the crop saved 0.5 ms a camera-frame, but the every-frame suite came out 2.5-3.7 points worse in two runs, "
+        "the crop builds smaller pyramids, but the every-frame suite came out 2.5-3.7 points worse in two runs, "
         "docs/performance.md)",
     )
     lost_after: int = Field(5, ge=1, description="frames without enough points or foreground before a camera is lost")

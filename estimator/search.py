@@ -94,7 +94,8 @@ def _within_d1(vectors: np.ndarray, ref: np.ndarray, limit: float) -> np.ndarray
 def near_postures(vectors: np.ndarray, previous: int, d1_max_rad: float) -> np.ndarray:
     """Indices of the prototypes within d1 < threshold of `previous` (always including it).
     Compiled with an early exit per prototype: over a dictionary of thousands this runs
-    every frame, and the whole (P, D) wrapped difference cost ~2 ms."""
+    every frame, and the whole (P, D) wrapped difference costs ten times more (`make bench`,
+    row g)."""
     v = np.ascontiguousarray(vectors, dtype=np.float64)
     near = np.flatnonzero(_within_d1(v, v[previous].copy(), float(d1_max_rad)))
     return near if previous in near else np.append(near, previous)

@@ -152,7 +152,8 @@ def forward_kinematics(
 @njit(cache=True)
 def _chain(parents: np.ndarray, R: np.ndarray, offsets: np.ndarray, root: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The joint chain of `forward_kinematics`, compiled: the pose stream needs it every
-    frame for one posture, where 2 numpy calls per joint cost ~0.6 ms."""
+    frame for one posture, where 2 numpy calls per joint cost more than the rest of the
+    frame's smoothing (`make bench`, row g)."""
     B, J = R.shape[0], R.shape[1]
     G = np.empty_like(R)
     P = np.empty((B, J, 3))

@@ -112,8 +112,8 @@ def fill_bits(px: np.ndarray, faces: np.ndarray, bits: np.ndarray, width: int) -
 
     The matching mesh's triangles cover ~3x3 pixels at the matching resolution, so the
     cost is per triangle, not per pixel: the inside test is written without branches
-    (a mispredicted branch per pixel cost ~40% of the fill), and the row parts of the
-    edge functions are computed once per row."""
+    (the branch per pixel was mispredicted often), and the row parts of the edge
+    functions are computed once per row."""
     H = bits.shape[0]
     W = width
     for f in range(faces.shape[0]):
