@@ -17,6 +17,8 @@ silhouette:
   adapt_rate: 0.01
   adapt_every: 4
   background_frames: 30
+  roi_margin_px: 48
+  full_frame_every: 10
 tracking:
   max_corners: 120
   min_corners: 25

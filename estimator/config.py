@@ -31,6 +31,15 @@ class SilhouetteConfig(_Frozen):
         4, ge=1, description="adapt on every n-th frame only, at n times the rate (the same drift, less cost)"
     )
     background_frames: int = Field(30, ge=1, description="frames averaged into the initial background")
+    roi_margin_px: int = Field(
+        48,
+        ge=0,
+        description="difference only within the last silhouette's box grown by this many pixels (0: the whole "
+        "frame every frame); the whole frame again when the silhouette reaches the box's edge",
+    )
+    full_frame_every: int = Field(
+        10, ge=1, description="frames between whole-frame differences while the box is used (someone else entering)"
+    )
 
 
 class TrackingConfig(_Frozen):

@@ -37,6 +37,7 @@ class Observation:
     Attributes:
         frame_set: the frame set observed.
         masks: camera name -> (H, W) bool foreground.
+        matching_masks: camera name -> the foreground at the matching resolution, (h, w) bool.
         states: camera name -> the tracker's result.
         started: camera name -> (2,) pixels, the offset from the tracked points' mean to the
             silhouette's centre for cameras whose tracking started on this frame.
@@ -45,6 +46,7 @@ class Observation:
 
     frame_set: FrameSet
     masks: dict[str, np.ndarray]
+    matching_masks: dict[str, np.ndarray]
     states: dict[str, TrackState]
     started: dict[str, np.ndarray]
     timings_ms: dict[str, float]

@@ -26,7 +26,6 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-import cv2
 import numpy as np
 
 from estimator.body import Body, skin
@@ -51,7 +50,7 @@ from estimator.search import (
     successor_table,
     two_level_search,
 )
-from estimator.silhouette import BackgroundModel
+from estimator.silhouette import BackgroundModel, downscale_mask
 from estimator.similarity import best_shift_scores
 from estimator.skeleton import forward_kinematics, matrix_from_quat_wxyz, posture_vectors, wrap_angle
 from estimator.smoothing import RetimedPlayback
@@ -245,16 +244,19 @@ class Pipeline:
     def _initial_posture(self) -> int:
         return int(self.dictionary.sequence_labels[0])
 
+    def _foreground_one(self, name: str, img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The camera's foreground mask and the same at the matching resolution (in the
+        camera's thread, so that `estimate` finds it ready)."""
+        bg = self.backgrounds[name]
+        mask = bg.update(img)
+        W, H = self.cameras.camera(name).size_wh
+        s = self.config.search.matching_scale
+        return mask, downscale_mask(mask, (round(W * s), round(H * s)), bg.box)
+
     def _matching_masks(self, masks: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """The frame's foreground masks at the matching resolution (computed once per frame)."""
+        """The frame's foreground masks at the matching resolution (made by `observe`)."""
         if self._small_masks[0] is not masks:
-            s = self.config.search.matching_scale
-            small = {}
-            for n, fg in masks.items():
-                W, H = self.cameras.camera(n).size_wh
-                size = (round(W * s), round(H * s))
-                small[n] = cv2.resize(fg.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0.5
-            self._small_masks = (masks, small)
+            raise RuntimeError("matching masks requested for masks that were not observed by this pipeline")
         return self._small_masks[1]
 
     def _views(self, g: np.ndarray, area: Area, masks: dict[str, np.ndarray], protos: np.ndarray) -> list[View]:
@@ -315,7 +317,12 @@ class Pipeline:
         fused = self._fused if all(fused_supports(cam) for cam, _, _ in views) else None
         if fused is not None and views:
             packed = FusedScorer.views(
-                [v[0] for v in views], s, [v[1] for v in views], [v[2] for v in views], cfg.shift_px
+                [v[0] for v in views],
+                s,
+                [v[1] for v in views],
+                [v[2] for v in views],
+                cfg.shift_px,
+                [self._camera_packs[v[0].name] for v in views],
             )
             offsets = self._root_offsets(g, protos)
 
@@ -363,11 +370,20 @@ class Pipeline:
             near = near_postures(self.dictionary.vectors, prev, math.radians(cfg.d1_max_deg))
             # What followed the last posture in her recordings: fast changes (an arm coming
             # down, a bow) that the d2-nearest n would reach only over many frames.
-            pool = np.concatenate([near, np.setdiff1d(self._successors[prev], near)])
+            # Set operations as boolean look-ups (numpy's setdiff1d and isin sort, and cost
+            # more than the rest of the selection on these small arrays).
+            succ = self._successors[prev]
+            in_near = np.zeros(P, bool)
+            in_near[near] = True
+            pool = np.concatenate([near, np.unique(succ[~in_near[succ]])])
             ortho = self._ortho(g, area, pool, yaw_all[pool])
             rows = nearest_by_d2(ortho[:, : near.size], int(np.flatnonzero(near == prev)[0]), cfg.n_candidates)
-            extra_rows = np.setdiff1d(np.flatnonzero(np.isin(pool, self._successors[prev])), rows, assume_unique=True)
-            rows = np.concatenate([rows, extra_rows])
+            is_succ = np.zeros(P, bool)
+            is_succ[succ] = True
+            succ_rows = np.flatnonzero(is_succ[pool])
+            in_rows = np.zeros(pool.size, bool)
+            in_rows[rows] = True
+            rows = np.concatenate([rows, succ_rows[~in_rows[succ_rows]]])
             cands = pool[rows]
             yaws = yaw_all[cands]
             pd2 = d2(ortho[:, rows], ortho[:, rows])
@@ -526,13 +542,15 @@ class Pipeline:
             if n not in fs.images:
                 raise ValueError(f"frame {fs.frame}: no image from camera {n}")
         names = list(self.cameras.names)
-        masks = dict(zip(names, self._map(lambda n: self.backgrounds[n].update(fs.images[n]), names), strict=True))
+        fg = dict(zip(names, self._map(lambda n: self._foreground_one(n, fs.images[n]), names), strict=True))
+        masks = {n: m for n, (m, _) in fg.items()}
         t1 = time.perf_counter()
         tracked = self._track(fs, masks)
         t2 = time.perf_counter()
         return Observation(
             frame_set=fs,
             masks=masks,
+            matching_masks={n: small for n, (_, small) in fg.items()},
             states={n: st for n, (st, _) in tracked.items()},
             started={n: off for n, (_, off) in tracked.items() if off is not None},
             timings_ms={"foreground": (t1 - t0) * 1e3, "tracking": (t2 - t1) * 1e3},
@@ -541,6 +559,7 @@ class Pipeline:
     def estimate(self, obs: Observation) -> Estimate:
         """Position, posture and smooth motion of an observed frame set."""
         fs, masks, states = obs.frame_set, obs.masks, obs.states
+        self._small_masks = (masks, obs.matching_masks)
         timings = dict(obs.timings_ms)
         t2 = time.perf_counter()
         dt = 0.0 if self._last_t is None else max(0.0, fs.t - self._last_t)

@@ -9,6 +9,7 @@ when numerical error makes them miss).
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,23 +40,26 @@ def intersect_on_plane(origins: np.ndarray, directions: np.ndarray, hb: float) -
     check_shape("directions", direction, (origin.shape[0], 3))
     if origin.shape[0] < 2:
         raise ValueError(f"need at least two rays to intersect, got {origin.shape[0]}")
-    o2 = origin[:, [0, 2]]
-    d2 = direction[:, [0, 2]]
-    norms = np.linalg.norm(d2, axis=1)
-    if (norms < 1e-9).any():
-        raise ValueError("a ray is vertical: its projection onto H is a point, not a line")
-    u = d2 / norms[:, None]
-    # Minimise sum_c |(I - u u^T)(p - o_c)|^2.
-    A = np.zeros((2, 2))
-    b = np.zeros(2)
-    for oc, uc in zip(o2, u, strict=True):
-        P = np.eye(2) - np.outer(uc, uc)
-        A += P
-        b += P @ oc
-    if np.linalg.cond(A) > 1e8:
+    # Minimise sum_c |(I - u u^T)(p - o_c)|^2 over p in XZ: a 2x2 system, solved in
+    # closed form (numpy's small-array calls cost ~150 us; this runs twice a frame).
+    a00 = a01 = a11 = b0 = b1 = 0.0
+    for (ox, _, oz), (dx, _, dz) in zip(origin.tolist(), direction.tolist(), strict=True):
+        norm = math.hypot(dx, dz)
+        if not (math.isfinite(norm) and math.isfinite(ox) and math.isfinite(oz)):
+            raise ValueError("a ray is not finite (a target pixel outside what the camera model can undistort)")
+        if norm < 1e-9:
+            raise ValueError("a ray is vertical: its projection onto H is a point, not a line")
+        ux, uz = dx / norm, dz / norm
+        p00, p01, p11 = 1.0 - ux * ux, -ux * uz, 1.0 - uz * uz
+        a00, a01, a11 = a00 + p00, a01 + p01, a11 + p11
+        b0 += p00 * ox + p01 * oz
+        b1 += p01 * ox + p11 * oz
+    half_trace = 0.5 * (a00 + a11)
+    spread = math.hypot(0.5 * (a00 - a11), a01)
+    if half_trace - spread <= (half_trace + spread) * 1e-8:  # condition number over 1e8
         raise ValueError("the projected lines are parallel: the cameras see the target along one line")
-    p = np.linalg.solve(A, b)
-    return np.array([p[0], hb, p[1]])
+    det = a00 * a11 - a01 * a01
+    return np.array([(a11 * b0 - a01 * b1) / det, hb, (a00 * b1 - a01 * b0) / det])
 
 
 def position_from_pixels(cameras: CameraSet, names: list[str], pixels: np.ndarray, hb: float) -> np.ndarray:

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from numba import njit
 
 from estimator.config import TrackingConfig
 
@@ -59,15 +60,25 @@ def near_foreground(foreground: np.ndarray, points_px: np.ndarray, radius: int) 
     (2 radius + 1)^2 square, without dilating the whole frame."""
     if len(points_px) == 0:
         return np.zeros(0, bool)
+    out: np.ndarray = _near(foreground, np.ascontiguousarray(points_px, dtype=np.float64), int(radius))
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _near(foreground: np.ndarray, points_px: np.ndarray, radius: int) -> np.ndarray:
+    # Compiled: the numpy form (index grids, masks, gathers) cost 0.25 ms per camera-frame
+    # for ~120 points, a tenth of the tracker.
     H, W = foreground.shape
-    d = np.arange(-radius, radius + 1)
-    xs = points_px[:, 0].astype(int)[:, None, None] + d[None, None, :]
-    ys = points_px[:, 1].astype(int)[:, None, None] + d[None, :, None]
-    xs, ys = np.broadcast_arrays(xs, ys)
-    valid = (xs >= 0) & (xs < W) & (ys >= 0) & (ys < H)
-    hit = np.zeros(xs.shape, bool)
-    hit[valid] = foreground[ys[valid], xs[valid]]
-    out: np.ndarray = np.any(hit.reshape(len(points_px), -1), axis=1)
+    out = np.zeros(points_px.shape[0], np.bool_)
+    for i in range(points_px.shape[0]):
+        px, py = int(points_px[i, 0]), int(points_px[i, 1])
+        for y in range(max(py - radius, 0), min(py + radius, H - 1) + 1):
+            for x in range(max(px - radius, 0), min(px + radius, W - 1) + 1):
+                if foreground[y, x]:
+                    out[i] = True
+                    break
+            if out[i]:
+                break
     return out
 
 

@@ -34,6 +34,11 @@ def test_parallel_and_degenerate_rays_are_refused() -> None:
         intersect_on_plane(np.array([[0, 2, 0], [1, 2, 0]]), np.array([[0, -1, 1], [0, -1, 1.0]]), 0.9)
     with pytest.raises(ValueError, match="at least two"):
         intersect_on_plane(np.zeros((1, 3)), np.ones((1, 3)), 0.9)
+    with pytest.raises(ValueError, match="vertical"):
+        intersect_on_plane(np.array([[0, 2, 0], [1, 2, 0]]), np.array([[0, -1, 0], [0, -1, 1.0]]), 0.9)
+    # A target pixel the camera model cannot undistort gives a NaN ray: no position, not NaN.
+    with pytest.raises(ValueError, match="not finite"):
+        intersect_on_plane(np.array([[0, 2, 0], [1, 2, 0]]), np.array([[np.nan, -1, 1], [0, -1, 1.0]]), 0.9)
 
 
 def test_from_pixels_of_the_default_rig() -> None:

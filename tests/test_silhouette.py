@@ -4,7 +4,7 @@ import cv2
 import numpy as np
 
 from estimator.config import SilhouetteConfig
-from estimator.silhouette import BackgroundModel
+from estimator.silhouette import BackgroundModel, downscale_mask
 
 
 def test_shadow_suppressed_dark_object_kept_and_gain_divided_out() -> None:
@@ -20,3 +20,73 @@ def test_shadow_suppressed_dark_object_kept_and_gain_divided_out() -> None:
     outside = np.ones_like(mask)
     outside[40:160, 30:230] = False
     assert mask[outside].mean() < 0.001
+
+
+def _walker_frames(n: int, rng: np.random.Generator) -> tuple[np.ndarray, list[np.ndarray]]:
+    """A textured floor and frames of a dark textured block walking across it (4 px a
+    frame), with sensor noise."""
+    floor = cv2.GaussianBlur(rng.normal(150, 14, (240, 320)).astype(np.float32), (0, 0), 1.0)
+    frames = []
+    for i in range(n):
+        f = floor + rng.normal(0, 2.0, floor.shape)
+        x = 20 + 4 * i
+        f[60:200, x : x + 40] = 60 + rng.normal(0, 6, (140, 40))
+        frames.append(np.clip(f, 0, 255).astype(np.uint8))
+    return np.clip(floor, 0, 255).astype(np.uint8), frames
+
+
+def test_box_about_the_last_silhouette_gives_the_whole_frame_masks() -> None:
+    """Differencing only about the last silhouette (the default) gives the masks of
+    differencing the whole frame, as the silhouette moves and through the whole-frame
+    passes."""
+    rng = np.random.default_rng(1)
+    floor, frames = _walker_frames(40, rng)
+    whole = BackgroundModel(floor, SilhouetteConfig(roi_margin_px=0))
+    boxed = BackgroundModel(floor, SilhouetteConfig(roi_margin_px=24, full_frame_every=10))
+    for f in frames:
+        a, b = whole.update(f), boxed.update(f)
+        assert a[60:200].any()
+        assert np.array_equal(a, b)
+        assert boxed.box is not None and whole.box == boxed.box
+    assert np.array_equal(whole.background, boxed.background)
+
+
+def test_someone_entering_outside_the_box_is_found_by_the_next_whole_frame_pass() -> None:
+    rng = np.random.default_rng(2)
+    floor, frames = _walker_frames(30, rng)
+    model = BackgroundModel(floor, SilhouetteConfig(roi_margin_px=16, full_frame_every=5, adapt_rate=0.0))
+    found = None
+    for i, f in enumerate(frames):
+        g = f.copy()
+        if i >= 12:
+            g[150:230, 270:300] = 40  # a second person, far from the first
+        if model.update(g)[150:230, 270:300].mean() > 0.9:
+            found = i
+            break
+    assert found is not None and 12 <= found <= 12 + 5
+
+
+def test_a_silhouette_reaching_the_box_edge_is_differenced_whole() -> None:
+    """A jump larger than the margin: the mask is the whole-frame one on that frame."""
+    rng = np.random.default_rng(3)
+    floor, frames = _walker_frames(3, rng)
+    model = BackgroundModel(floor, SilhouetteConfig(roi_margin_px=8, full_frame_every=100, adapt_rate=0.0))
+    ref = BackgroundModel(floor, SilhouetteConfig(roi_margin_px=0, adapt_rate=0.0))
+    model.update(frames[0])
+    ref.update(frames[0])
+    jumped = frames[0].copy()
+    jumped[60:200, 20:60] = floor[60:200, 20:60]
+    jumped[60:200, 150:190] = np.clip(60 + rng.normal(0, 6, (140, 40)), 0, 255)  # 130 px to the right at once
+    assert np.array_equal(model.update(jumped), ref.update(jumped))
+    assert model.update(jumped)[60:200, 150:190].mean() > 0.95
+
+
+def test_downscale_mask_equals_resizing_the_whole_frame() -> None:
+    rng = np.random.default_rng(4)
+    for size in ((160, 120), (80, 60), (213, 160)):  # 2x, 4x and a fraction (whole-frame path)
+        mask = np.zeros((240, 320), bool)
+        mask[37:181, 101:143] = rng.random((144, 42)) > 0.3
+        box = (101, 37, 143, 181)
+        want = cv2.resize(mask.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0.5
+        assert np.array_equal(downscale_mask(mask, size, box), want), size
+    assert not downscale_mask(np.zeros((240, 320), bool), (160, 120), None).any()

@@ -306,15 +306,18 @@ class FusedScorer:
         rois: list[tuple[int, int, int, int]],
         observed: list[np.ndarray],
         shift_px: int,
+        packs: list[np.ndarray | None] | None = None,
     ) -> FusedViews:
-        """Pack one frame's observations (each (h, w) bool in its window R)."""
+        """Pack one frame's observations (each (h, w) bool in its window R); `packs`: the
+        cameras already packed at `scale` (`pack_camera`), to save doing it per call."""
         s = int(shift_px)
+        given = packs if packs is not None else [None] * len(cameras)
         hmax = max(r[3] for r in rois)
         words = max((r[2] + 63) // 64 for r in rois)
         packed = [pack_observed(o, s, hmax, words) for o in observed]
         return FusedViews(
             tuple(c.name for c in cameras),
-            np.stack([pack_camera(c, scale) for c in cameras]),
+            np.stack([pack_camera(c, scale) if p is None else p for c, p in zip(cameras, given, strict=True)]),
             np.array(rois, dtype=np.int64).reshape(-1, 4),
             np.stack([p[0] for p in packed]),
             np.array([p[1] for p in packed]),
