@@ -26,6 +26,7 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import cv2
 import numpy as np
 
 from estimator.body import Body, skin
@@ -254,9 +255,18 @@ class Pipeline:
         return mask, downscale_mask(mask, (round(W * s), round(H * s)), bg.box)
 
     def _matching_masks(self, masks: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """The frame's foreground masks at the matching resolution (made by `observe`)."""
+        """The frame's foreground masks at the matching resolution: made by `observe`, or
+        here for masks that did not come from it (benchmarks and tests that call the
+        search directly)."""
         if self._small_masks[0] is not masks:
-            raise RuntimeError("matching masks requested for masks that were not observed by this pipeline")
+            s = self.config.search.matching_scale
+            small = {}
+            for n, fg in masks.items():
+                W, H = self.cameras.camera(n).size_wh
+                x, y, w, h = cv2.boundingRect(np.ascontiguousarray(fg, dtype=bool).view(np.uint8))
+                box = (x, y, x + w, y + h) if w else None
+                small[n] = downscale_mask(fg, (round(W * s), round(H * s)), box)
+            self._small_masks = (masks, small)
         return self._small_masks[1]
 
     def _views(self, g: np.ndarray, area: Area, masks: dict[str, np.ndarray], protos: np.ndarray) -> list[View]:
