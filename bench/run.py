@@ -5,6 +5,7 @@
 Prints the machine (CPU, cores, load before and after) and one table:
   a. silhouettes rendered and scored per second: fused raster vs raster masks + matcher vs
      pyrender (OSMesa) masks + matcher, same 2000-face body and 60 candidates, 3 resolutions;
+     and at 320x240 what one view costs on one thread: projection, fill, matching;
   b. posture estimation per frame (p50/p95/p99 ms), 2 cameras, n = 60, t = 3, k = 3,
      +-4 px, posture on every frame; baseline: the same with the unfused renderer path;
   c. tracking per camera-frame and foreground per frame (ms);
@@ -32,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from app.assets import cached_body
 from app.settings import get_settings
@@ -41,7 +43,7 @@ from estimator.config import EstimatorConfig
 from estimator.dictionary import PostureDictionary, build_dictionary
 from estimator.frames import FrameSet
 from estimator.pipeline import Pipeline
-from estimator.render.fused import FusedScorer
+from estimator.render.fused import FusedScorer, FusedViews, _match, fill_bits, project_into
 from estimator.render.gl import PyrenderRenderer
 from estimator.render.raster import RasterRenderer
 from estimator.retarget import Motion
@@ -205,6 +207,54 @@ def masks_then_match(
     return best_shift_scores(renderer.render(world, cam, scale, roi), obs, s)
 
 
+@njit(cache=True)
+def _view_stages(
+    proto_verts: np.ndarray,
+    protos: np.ndarray,
+    offsets: np.ndarray,
+    faces: np.ndarray,
+    cam: np.ndarray,
+    roi: np.ndarray,
+    obs_shifted: np.ndarray,
+    obs_total: float,
+    s: int,
+    stages: int,
+) -> float:
+    """The fused scorer's per-view work on one thread, up to `stages` (1: projection,
+    2: and the fill, 3: and the matching), over every candidate; a checksum so that
+    nothing is optimised away."""
+    W, H = roi[2], roi[3]
+    px = np.empty((proto_verts.shape[1], 2), np.float32)
+    total = 0.0
+    for b in range(protos.shape[0]):
+        project_into(proto_verts[protos[b]], 0.0, offsets[b], cam, roi[:2], px)
+        total += px[0, 0]
+        if stages >= 2:
+            bits = np.zeros((H, (W + 63) // 64), np.uint64)
+            fill_bits(px, faces, bits, W)
+            total += float(bits[H // 2, 0] & np.uint64(1))
+            if stages >= 3:
+                total += _match(bits, obs_shifted, obs_total, float(W * H), s)[0]
+    return total
+
+
+def view_stage_us(
+    fused: FusedScorer, views: FusedViews, protos: np.ndarray, offsets: np.ndarray, reps: int
+) -> list[float]:
+    """Microseconds per view on one thread: projection, fill, matching (each from the
+    difference of running one more stage)."""
+    args = (fused.proto_vertices, protos.astype(np.int64), offsets, fused.faces, views.cams[0], views.rois[0])
+    rest = (views.obs_shifted[0], float(views.obs_totals[0]), views.shift_px)
+    cum = []
+    for stages in (1, 2, 3):
+        _view_stages(*args, *rest, stages)
+        t = time.perf_counter()
+        for _ in range(reps):
+            _view_stages(*args, *rest, stages)
+        cum.append((time.perf_counter() - t) / (reps * protos.size) * 1e6)
+    return [cum[0], cum[1] - cum[0], cum[2] - cum[1]]
+
+
 def bench_throughput(body: Body, dictionary: PostureDictionary, quick: bool) -> None:
     from estimator.pipeline import prototype_vertices
     from estimator.synth.stage import StageSpec, build_rig
@@ -234,6 +284,14 @@ def bench_throughput(body: Body, dictionary: PostureDictionary, quick: bool) -> 
         row("a", f"fused raster, {label}", f"{f_rate:,.0f} views/s", f"{f_rate / g_rate:.0f}x pyrender")
         row("a", f"raster masks + matcher, {label}", f"{r_rate:,.0f} views/s", f"{r_rate / g_rate:.0f}x pyrender")
         row("a", f"pyrender (OSMesa) masks + matcher, {label}", f"{g_rate:,.0f} views/s", "baseline")
+        if scale == 0.5:
+            proj, fill, match = view_stage_us(fused, views, protos, offsets, reps)
+            row(
+                "a",
+                f"fused raster per view on one thread, {label}",
+                f"{proj + fill + match:.0f} us",
+                f"projection {proj:.0f}, fill {fill:.0f}, matching {match:.0f} us",
+            )
         log(f"bench a: {label} done")
 
 

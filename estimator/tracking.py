@@ -161,7 +161,9 @@ class TargetTracker:
         p0 = prev_pts[ok].reshape(-1, 2)
         p1 = nxt[ok].reshape(-1, 2) + corner if nxt is not None else np.zeros((0, 2), np.float32)
         if len(p1) >= 3:
-            _, inl = cv2.estimateAffine2D(p0, p1, method=cv2.RANSAC, ransacReprojThreshold=cfg.ransac_px)
+            # Only RANSAC's inlier mask is used; OpenCV's refinement afterwards moves the
+            # affine model, never the mask, so it is skipped (refineIters=0).
+            _, inl = cv2.estimateAffine2D(p0, p1, method=cv2.RANSAC, ransacReprojThreshold=cfg.ransac_px, refineIters=0)
             keep = inl.reshape(-1).astype(bool) if inl is not None else np.ones(len(p1), bool)
             p0, p1 = p0[keep], p1[keep]
         inside = (p1[:, 0] >= 0) & (p1[:, 0] < W) & (p1[:, 1] >= 0) & (p1[:, 1] < H)

@@ -84,3 +84,19 @@ def test_klt_follows_a_fast_target(crop_margin_px: int) -> None:
         state = tracker.update(img, mask)
         assert state.active and state.position_px is not None
         assert np.abs(state.position_px - start - velocity * k).max() < 0.5
+
+
+def test_affine_refinement_leaves_ransacs_inliers_alone() -> None:
+    """The tracker skips OpenCV's refinement of the affine model (refineIters=0) because
+    it uses only the inlier mask, which the refinement does not change."""
+    rng = np.random.default_rng(5)
+    for trial in range(20):
+        p0 = rng.uniform(0, 300, (80, 2)).astype(np.float32)
+        A = np.array([[1.0 + rng.normal(0, 0.02), rng.normal(0, 0.02)], [rng.normal(0, 0.02), 1.0]])
+        p1 = (p0 @ A.T + rng.normal(0, 2.0, 2) + rng.normal(0, 0.4, p0.shape)).astype(np.float32)
+        p1[: 10 + trial] += rng.uniform(-30, 30, (10 + trial, 2)).astype(np.float32)  # outliers
+        kw = {"method": cv2.RANSAC, "ransacReprojThreshold": 1.5}
+        _, refined = cv2.estimateAffine2D(p0, p1, **kw)
+        _, plain = cv2.estimateAffine2D(p0, p1, refineIters=0, **kw)
+        assert refined is not None and np.array_equal(refined, plain)
+        assert 40 < int(plain.sum()) < 80 - 8

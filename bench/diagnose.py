@@ -1,0 +1,183 @@
+"""Why posture estimates fail: on every posture frame of rendered sequences (the suite's
+work folder), the winner and the oracle -- the dictionary prototype nearest to the ground
+truth by the largest root-relative joint error, turned to her heading -- are scored
+together at the estimated G, and every failure frame gets one cause.
+
+    .venv/bin/python bench/diagnose.py --work /tmp/suite_rec [--every 4] [--sequences S-M1-seq0 ...]
+
+Causes of a failure frame (largest world joint error over the posture joints > 0.15 m):
+  position    the root-relative error is within 0.15 m: G is what is off;
+  dictionary  even the oracle is over 0.15 m off (root-relative): no search can do it;
+  similarity  the winner scores at least as high as the oracle: eq. 4-5 on these
+              silhouettes prefers the wrong posture;
+  selection   the oracle scores higher but was not scored on this frame (not among the
+              candidates: d1/d2 selection, successors, whole-dictionary pass);
+  search      the oracle scores higher and was scored, at some heading: the tree or the
+              heading variants let it go.
+The sequences run one after the other with the default estimator (their start headings
+from the ground truth's first frame, as the suite gives them), so a run takes a few
+minutes for the whole recorded suite.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from app.assets import cached_body
+from app.estimate import read_frames
+from app.groundtruth import read_jsonl
+from app.settings import get_settings
+from app.synth import read_grey_video
+from estimator.camera import Area, CameraSet
+from estimator.config import EstimatorConfig
+from estimator.dictionary import PostureDictionary
+from estimator.frames import FrameSet
+from estimator.heading import root_heading, yaw_matrices
+from estimator.pipeline import Pipeline, PostureFit
+from estimator.skeleton import DEFAULT_POSTURE_JOINTS, matrix_from_quat_wxyz, wrap_angle
+from estimator.synth.scenario import load_scenario
+
+CAUSES = ("position", "dictionary", "similarity", "selection", "search")
+
+
+class DiagnosingPipeline(Pipeline):
+    """The default pipeline, which also scores the oracle prototype with each winner.
+    Set `truth` (the frame's ground-truth record) before each `update`."""
+
+    truth: dict[str, Any]
+    records: list[dict[str, Any]]
+
+    def setup(self) -> None:
+        names = list(self.dictionary.joint_names)
+        self._pj = [names.index(n) for n in DEFAULT_POSTURE_JOINTS]
+        self._names = names
+        self._rel = self.dictionary.joints_body[:, self._pj] - self.dictionary.joints_body[:, :1]
+        self._heading = root_heading(matrix_from_quat_wxyz(self.dictionary.rotations[:, 0]))
+        self._scored: set[int] = set()
+        self.records = []
+
+    def _scorer(self, g, area, masks, protos, yaws):
+        self._scored.update(int(p) for p in protos)
+        return super()._scorer(g, area, masks, protos, yaws)
+
+    def _estimate_posture(self, g: np.ndarray, area: Area, masks: dict[str, np.ndarray]) -> PostureFit:
+        self._scored = set()
+        fit = super()._estimate_posture(g, area, masks)
+        scored = self._scored
+        joints = np.array([self.truth["joints"][self._names[j]] for j in self._pj])
+        joints -= np.array(self.truth["joints"][self._names[0]])
+        h = float(root_heading(matrix_from_quat_wxyz(np.array(self.truth["rotations"][self._names[0]]))))
+        turned = np.einsum("pab,pjb->pja", yaw_matrices(h - self._heading), self._rel)
+        err = np.linalg.norm(turned - joints, axis=-1).max(axis=1)
+        oracle = int(np.argmin(err))
+        yaw = float(wrap_angle(h - self._heading[oracle]))
+        score, _ = super()._scorer(g, area, masks, np.array([fit.prototype, oracle]), np.array([fit.yaw, yaw]))
+        both = score(np.arange(2))
+        self.records.append(
+            {
+                "frame": int(self.truth["frame"]),
+                "winner": fit.prototype,
+                "oracle": oracle,
+                "oracle_error_m": float(err[oracle]),
+                "winner_score": float(both[0]),
+                "oracle_score": float(both[1]),
+                "oracle_scored": oracle in scored,
+            }
+        )
+        return fit
+
+
+def diagnose(folder: Path, every: int, cache_dir: Path) -> tuple[Counter[str], Counter[str], int]:
+    """Cause counts of one sequence's failure frames, how often each joint was the one
+    furthest off on them, and its number of posture frames."""
+    sc, _ = load_scenario(folder / "scenario.yaml")
+    body, _ = cached_body(cache_dir, sc.body.phenotype(), sc.body.match_faces)
+    d = PostureDictionary.load(folder.parent / f"dictionary_{folder.name}.npz")
+    cams = CameraSet.load(folder / "cameras.json")
+    truth = read_jsonl(folder / "ground_truth.jsonl")
+    root = matrix_from_quat_wxyz(np.array(truth[0]["rotations"][body.skeleton.names[0]]))
+    start = float(np.degrees(root_heading(root)))
+    bgs = {c.name: read_frames(folder / f"background_{c.name}.mkv", 30) for c in cams.cameras}
+    videos = {c.name: read_grey_video(folder / f"{c.name}.mkv") for c in cams.cameras}
+    config = EstimatorConfig(posture_every=every, initial_heading_deg=start)
+    pipe = DiagnosingPipeline(body, d, cams, config, bgs)
+    pipe.setup()
+    names = list(body.skeleton.names)
+    pj = [names.index(n) for n in DEFAULT_POSTURE_JOINTS]
+    causes: Counter[str] = Counter()
+    worst: Counter[str] = Counter()
+    frames = 0
+    fps = cams.cameras[0].fps
+    for f in range(min(len(v) for v in videos.values())):
+        pipe.truth = truth[f]
+        before = len(pipe.records)
+        e = pipe.update(FrameSet(f, f / fps, {n: v[f] for n, v in videos.items()}))
+        if not e.posture_estimated or e.joints is None or len(pipe.records) == before:
+            continue
+        frames += 1
+        rec = pipe.records[-1]
+        gt = np.array([truth[f]["joints"][n] for n in DEFAULT_POSTURE_JOINTS])
+        est = e.joints[pj]
+        error = np.linalg.norm(est - gt, axis=1)
+        if error.max() <= 0.15:
+            continue
+        worst[DEFAULT_POSTURE_JOINTS[int(np.argmax(error))]] += 1
+        relative = np.linalg.norm((est - est[:1]) - (gt - gt[:1]), axis=1).max()
+        if relative <= 0.15:
+            causes["position"] += 1
+        elif rec["oracle_error_m"] > 0.15:
+            causes["dictionary"] += 1
+        elif rec["winner_score"] >= rec["oracle_score"]:
+            causes["similarity"] += 1
+        elif not rec["oracle_scored"]:
+            causes["selection"] += 1
+        else:
+            causes["search"] += 1
+    return causes, worst, frames
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--work", type=Path, required=True, help="the suite's work folder (vfs evaluate-suite --work)")
+    ap.add_argument("--every", type=int, default=4, help="posture interval (frames)")
+    ap.add_argument("--sequences", nargs="*", help="sequence folder names (default: all in --work)")
+    ap.add_argument("--json", type=Path, help="also write the counts as JSON")
+    args = ap.parse_args()
+    names = args.sequences or sorted(p.name for p in args.work.iterdir() if (p / "ground_truth.jsonl").is_file())
+    if not names:
+        raise SystemExit(f"no rendered sequences in {args.work}: run vfs evaluate-suite --work {args.work} first")
+    cache_dir = get_settings().cache_dir
+    total: Counter[str] = Counter()
+    worst_total: Counter[str] = Counter()
+    frames = 0
+    rows = {}
+    for name in names:
+        folder = args.work / name
+        if not (folder.parent / f"dictionary_{name}.npz").is_file():
+            raise SystemExit(f"{folder}: no dictionary_{name}.npz beside it (a recorded-suite work folder is needed)")
+        causes, worst, n = diagnose(folder, args.every, cache_dir)
+        rows[name] = {"posture_frames": n, **causes, "worst_joints": dict(worst)}
+        total += causes
+        worst_total += worst
+        frames += n
+        print(f"{name:12s} {n:5d} posture frames, failures: " + ", ".join(f"{c} {causes[c]}" for c in CAUSES))
+    fails = sum(total.values())
+    print(f"all: {frames} posture frames, {fails} failure frames ({100 * fails / max(frames, 1):.1f}%)")
+    for c in CAUSES:
+        print(f"  {c:10s} {total[c]:5d}  {100 * total[c] / max(fails, 1):5.1f}% of failure frames")
+    print(
+        "  the joint furthest off: "
+        + ", ".join(f"{j} {100 * k / max(fails, 1):.0f}%" for j, k in worst_total.most_common(6))
+    )
+    if args.json:
+        args.json.write_text(json.dumps({"every": args.every, "sequences": rows}, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
