@@ -35,7 +35,7 @@ class SilhouetteConfig(_Frozen):
         48,
         ge=0,
         description="difference only within the last silhouette's box grown by this many pixels (0: the whole "
-        "frame every frame); the whole frame again when the silhouette reaches the box's edge",
+        "frame every frame); the whole frame again when the silhouette reaches the box's edge or is gone from it",
     )
     full_frame_every: int = Field(
         10, ge=1, description="frames between whole-frame differences while the box is used (someone else entering)"
