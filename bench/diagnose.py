@@ -37,8 +37,9 @@ from app.synth import read_grey_video
 from estimator.camera import Area, CameraSet
 from estimator.config import EstimatorConfig
 from estimator.dictionary import PostureDictionary
+from estimator.evaluation import errors_at_heading
 from estimator.frames import FrameSet
-from estimator.heading import root_heading, yaw_matrices
+from estimator.heading import root_heading
 from estimator.pipeline import Pipeline, PostureFit
 from estimator.skeleton import DEFAULT_POSTURE_JOINTS, matrix_from_quat_wxyz, wrap_angle
 from estimator.synth.scenario import load_scenario
@@ -73,8 +74,7 @@ class DiagnosingPipeline(Pipeline):
         joints = np.array([self.truth["joints"][self._names[j]] for j in self._pj])
         joints -= np.array(self.truth["joints"][self._names[0]])
         h = float(root_heading(matrix_from_quat_wxyz(np.array(self.truth["rotations"][self._names[0]]))))
-        turned = np.einsum("pab,pjb->pja", yaw_matrices(h - self._heading), self._rel)
-        err = np.linalg.norm(turned - joints, axis=-1).max(axis=1)
+        err = errors_at_heading(self._rel, self._heading, joints, h)
         oracle = int(np.argmin(err))
         yaw = float(wrap_angle(h - self._heading[oracle]))
         score, _ = super()._scorer(g, area, masks, np.array([fit.prototype, oracle]), np.array([fit.yaw, yaw]))

@@ -16,7 +16,8 @@ import numpy as np
 
 from app.groundtruth import read_jsonl
 from estimator.dictionary import PostureDictionary
-from estimator.heading import root_heading, yaw_matrices
+from estimator.evaluation import errors_at_heading
+from estimator.heading import root_heading
 from estimator.skeleton import DEFAULT_POSTURE_JOINTS, matrix_from_quat_wxyz
 
 
@@ -36,9 +37,8 @@ def main() -> None:
     for f, rec in enumerate(gt):
         joints = np.array([rec["joints"][names[j]] for j in pj])
         joints -= np.array(rec["joints"][names[0]])
-        h = root_heading(matrix_from_quat_wxyz(np.array(rec["rotations"][names[0]])))
-        turned = np.einsum("pab,pjb->pja", yaw_matrices(h - heading), protos)
-        free = float(np.linalg.norm(turned - joints, axis=-1).max(axis=1).min())
+        h = float(root_heading(matrix_from_quat_wxyz(np.array(rec["rotations"][names[0]]))))
+        free = float(errors_at_heading(protos, heading, joints, h).min())
         recorded = float(np.linalg.norm(protos - joints, axis=-1).max(axis=1).min())
         free_all.append(free)
         recorded_all.append(recorded)

@@ -18,6 +18,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from estimator.heading import yaw_matrices
+from estimator.skeleton import check_shape
+
 
 @dataclass(frozen=True)
 class SequenceResult:
@@ -123,3 +126,22 @@ def format_table(rows: list[TableRow]) -> str:
             f"{r.error_percent:>11.1f} {r.mpjpe_cm:>9.1f}"
         )
     return "\n".join(lines)
+
+
+def errors_at_heading(
+    protos_rel: np.ndarray, proto_heading: np.ndarray, joints_rel: np.ndarray, heading: float
+) -> np.ndarray:
+    """(P,) metres: each prototype's largest joint error against a posture, once turned
+    from its recorded heading to hers (how close the dictionary can come at all).
+
+    Args:
+        protos_rel: (P, J, 3) metres, prototype joints relative to the root, body frame.
+        proto_heading: (P,) radians, each prototype's recorded heading about +Y.
+        joints_rel: (J, 3) metres, her joints relative to the root, world axes.
+        heading: radians, her heading about +Y.
+    """
+    check_shape("protos_rel", protos_rel, (None, None, 3))
+    check_shape("joints_rel", joints_rel, (protos_rel.shape[1], 3))
+    turned = np.einsum("pab,pjb->pja", yaw_matrices(heading - np.asarray(proto_heading)), protos_rel)
+    out: np.ndarray = np.linalg.norm(turned - joints_rel, axis=-1).max(axis=1)
+    return out

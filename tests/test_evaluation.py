@@ -2,7 +2,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from estimator.evaluation import evaluate_sequence, format_table, table_rows
+from estimator.evaluation import errors_at_heading, evaluate_sequence, format_table, table_rows
+from estimator.heading import yaw_matrices
 
 
 def test_failures_are_runs_of_failure_frames() -> None:
@@ -20,3 +21,14 @@ def test_failures_are_runs_of_failure_frames() -> None:
     rows = table_rows({"A": [r], "B": [r]})
     assert rows[-1].scenario == "Total" and rows[-1].frames == 2 * r.frames
     assert "Failure frames" in format_table(rows)
+
+
+def test_errors_at_heading_turn_each_prototype_to_her_heading() -> None:
+    """A prototype recorded facing elsewhere matches her exactly once turned to her heading;
+    the error is the largest joint distance."""
+    rng = np.random.default_rng(0)
+    body = rng.normal(0, 0.3, (5, 3))
+    protos = np.stack([yaw_matrices(np.array([h]))[0].T @ body.T for h in (0.4, -1.0)]).transpose(0, 2, 1)
+    protos[1, 2] += [0.0, 0.2, 0.0]  # the second one's third joint 0.2 m off
+    err = errors_at_heading(protos, np.array([-0.4, 1.0]), body, 0.0)
+    np.testing.assert_allclose(err, [0.0, 0.2], atol=1e-12)
