@@ -54,7 +54,8 @@ class DiagnosingPipeline(Pipeline):
     truth: dict[str, Any]
     records: list[dict[str, Any]]
 
-    def setup(self) -> None:
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
         names = list(self.dictionary.joint_names)
         self._pj = [names.index(n) for n in DEFAULT_POSTURE_JOINTS]
         self._names = names
@@ -107,7 +108,6 @@ def diagnose(folder: Path, every: int, cache_dir: Path) -> tuple[Counter[str], C
     videos = {c.name: read_grey_video(folder / f"{c.name}.mkv") for c in cams.cameras}
     config = EstimatorConfig(posture_every=every, initial_heading_deg=start)
     pipe = DiagnosingPipeline(body, d, cams, config, bgs)
-    pipe.setup()
     names = list(body.skeleton.names)
     pj = [names.index(n) for n in DEFAULT_POSTURE_JOINTS]
     causes: Counter[str] = Counter()

@@ -41,7 +41,8 @@ def intersect_on_plane(origins: np.ndarray, directions: np.ndarray, hb: float) -
     if origin.shape[0] < 2:
         raise ValueError(f"need at least two rays to intersect, got {origin.shape[0]}")
     # Minimise sum_c |(I - u u^T)(p - o_c)|^2 over p in XZ: a 2x2 system, solved in
-    # closed form (numpy's small-array calls cost ~150 us; this runs twice a frame).
+    # closed form (numpy's calls on 2x2 arrays cost more than the arithmetic; this runs
+    # twice a frame).
     a00 = a01 = a11 = b0 = b1 = 0.0
     for (ox, _, oz), (dx, _, dz) in zip(origin.tolist(), direction.tolist(), strict=True):
         norm = math.hypot(dx, dz)

@@ -81,7 +81,7 @@ class BackgroundModel:
         """Foreground mask (H, W) bool of `frame`, then adapt the background.
 
         While someone is in view, only the box about the last silhouette is differenced
-        (the whole-frame difference was half of the foreground's cost); every
+        (the whole-frame difference was a large part of the foreground's cost); every
         `full_frame_every` frames, and whenever the silhouette reaches the box's edge or
         is gone from it, the whole frame is."""
         roi = self._roi(frame.shape)

@@ -66,8 +66,8 @@ def near_foreground(foreground: np.ndarray, points_px: np.ndarray, radius: int) 
 
 @njit(cache=True, nogil=True)
 def _near(foreground: np.ndarray, points_px: np.ndarray, radius: int) -> np.ndarray:
-    # Compiled: the numpy form (index grids, masks, gathers) cost 0.25 ms per camera-frame
-    # for ~120 points, a tenth of the tracker.
+    # Compiled: the numpy form (index grids, masks and gathers for ~120 points) was a
+    # visible part of the tracker's time per camera-frame.
     H, W = foreground.shape
     out = np.zeros(points_px.shape[0], np.bool_)
     for i in range(points_px.shape[0]):
