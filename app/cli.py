@@ -400,6 +400,13 @@ def evaluate_suite(
             "posture_every and initial_heading_deg are set by the suite"
         ),
     ] = None,
+    two_cameras: Annotated[
+        bool,
+        typer.Option(
+            help="watch the area with its camera pair only (the show's rig), not also the facing pair "
+            "(the paper's four-camera experiments; the suite file's stage.facing_pairs)"
+        ),
+    ] = False,
 ) -> None:
     """Render (cached), estimate and tabulate the benchmark suite (paper Table 1). With the
     shared motion capture present, the performances are real recordings (configs/suite.yaml,
@@ -412,12 +419,15 @@ def evaluate_suite(
         estimator_cfg = load_config(config)
     except (ValueError, FileNotFoundError, ConfigError) as exc:
         raise _fail(str(exc)) from None
+    if two_cameras:
+        cfg = cfg.model_copy(update={"stage": cfg.stage.model_copy(update={"facing_pairs": False})})
     settings = get_settings()
     kind = "recorded" if cfg.recorded_available() and not procedural else "procedural"
+    cams = 4 if cfg.stage.facing_pairs else 2
     try:
         run_suite(
             cfg,
-            work or settings.cache_dir / "suite" / f"{cfg.name}-{kind}",
+            work or settings.cache_dir / "suite" / f"{cfg.name}-{kind}-{cams}cams",
             settings.cache_dir,
             every or [4, 1],
             workers,

@@ -1,12 +1,15 @@
 # The benchmark suite (issue 3): 3 subjects x 4 scenarios x 2 sequences, each a 6-second
-# 2-camera clip in camera area 0 at 100 fps with the default realism (texture, clutter,
-# shading, shadows, noise, flicker). A subject's dictionary is built from procedural
+# 4-camera clip in camera area 0 at 100 fps with the default realism (texture, clutter,
+# shading, shadows, noise, flicker). Four cameras as in the paper's experiments (section 5,
+# Fig. 4: two pairs, one behind the area and one ahead of it looking back; position from
+# the tracking ones, posture from all four); `vfs evaluate-suite --two-cameras` runs the
+# pair alone. A subject's dictionary is built from procedural
 # variations of all four choreographies (other gaits, other pose amplitudes, jittered
 # angles, other seeds): never the frames it is tested on.
 name: runway
 sequence_s: 6.0
 sequences: 2
-stage: {pairs: [0]}
+stage: {pairs: [0], facing_pairs: true}
 realism: {}
 subjects:
   S: {gender: 0.0, age: 0.5, muscle: 0.5, weight: 0.5, height: 0.5, proportions: 0.5}

@@ -35,7 +35,7 @@ from estimator.config import EstimatorConfig
 from estimator.dictionary import PostureDictionary
 from estimator.frames import Estimate, FrameSet, Observation
 from estimator.heading import root_heading, turn_root, yaw_matrices
-from estimator.position import AreaSelector, position_from_pixels
+from estimator.position import AreaSelector, position_from_pixels, tracking_cameras
 from estimator.render import make_renderer
 from estimator.render.fused import FusedScorer, pack_camera, project_points
 from estimator.render.fused import supports as fused_supports
@@ -222,21 +222,18 @@ class Pipeline:
         if area is None:
             return None, None
         hb = self.body.hb
+        names = tracking_cameras(area, usable)
         try:
-            g = position_from_pixels(
-                self.cameras, list(area.cameras), np.array([self._target_px(n, states[n]) for n in area.cameras]), hb
-            )
+            g = position_from_pixels(self.cameras, names, np.array([self._target_px(n, states[n]) for n in names]), hb)
         except ValueError as exc:
             log.debug("no position: %s", exc)
             return None, None
         g_old = None
-        if previous_area is not None and previous_area is not area and set(previous_area.cameras) <= usable:
+        old_names = [] if previous_area is None else tracking_cameras(previous_area, usable)
+        if previous_area is not None and previous_area is not area and len(old_names) >= 2:
             try:
                 g_old = position_from_pixels(
-                    self.cameras,
-                    list(previous_area.cameras),
-                    np.array([self._target_px(n, states[n]) for n in previous_area.cameras]),
-                    hb,
+                    self.cameras, old_names, np.array([self._target_px(n, states[n]) for n in old_names]), hb
                 )
             except ValueError:
                 g_old = None

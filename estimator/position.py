@@ -73,6 +73,11 @@ def position_from_pixels(cameras: CameraSet, names: list[str], pixels: np.ndarra
     return intersect_on_plane(np.array(origins), np.array(dirs), hb)
 
 
+def tracking_cameras(area: Area, usable: set[str]) -> list[str]:
+    """The area's cameras that are tracking, in the area's order."""
+    return [n for n in area.cameras if n in usable]
+
+
 @dataclass
 class AreaSelector:
     """Chooses the camera pair for the current position, with hysteresis, and hands over
@@ -101,8 +106,9 @@ class AreaSelector:
 
     def choose(self, position: np.ndarray | None, usable: set[str]) -> Area | None:
         """The area to use next, given the last position (None before the first) and the
-        cameras that are tracking."""
-        candidates = [a for a in self.cameras.areas if set(a.cameras) <= usable]
+        cameras that are tracking: an area is usable while at least two of its cameras
+        track (all of a pair; two or more of a four-camera area)."""
+        candidates = [a for a in self.cameras.areas if len(tracking_cameras(a, usable)) >= 2]
         if not candidates:
             return None
         if position is None:

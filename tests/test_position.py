@@ -68,3 +68,22 @@ def test_area_hand_over_without_a_jump() -> None:
     np.testing.assert_allclose(out, [1.5, 0.9, 3.74], atol=1e-9)
     # A pair whose cameras are not tracking is never chosen.
     assert sel.choose(np.array([1.5, 0.9, 5.0]), {"cam0", "cam1"}).name == "area0"
+
+
+def test_four_camera_area_sees_all_of_it_and_needs_two_tracking() -> None:
+    """The facing-pairs rig (the paper's four-camera experiments): area 0's four cameras
+    all see the whole area at the body-centre height; the area is usable while any two of
+    them track, and G from any two or more of them is the same point."""
+    from estimator.areas import area_problems
+
+    rig = build_rig(StageSpec(pairs=(0,), facing_pairs=True))
+    (area,) = rig.areas
+    assert area.cameras == ("cam0", "cam1", "cam6", "cam7")
+    assert area_problems(rig) == []
+    sel = AreaSelector(rig)
+    assert sel.choose(None, {"cam0", "cam7"}) is area
+    assert sel.choose(None, {"cam6"}) is None
+    g_true = np.array([1.1, 0.9, 2.1])
+    for names in (["cam0", "cam1"], ["cam6", "cam7"], ["cam1", "cam6", "cam7"], list(area.cameras)):
+        px = np.array([rig.camera(n).project(g_true[None])[0] for n in names])
+        np.testing.assert_allclose(position_from_pixels(rig, names, px, 0.9), g_true, atol=1e-6)

@@ -127,6 +127,7 @@ class StageConfig(_Frozen):
     hfov_deg: float = Field(64.0, gt=10, lt=150)
     image_size: Annotated[list[int], Field(min_length=2, max_length=2)] = [640, 480]
     fps: float = Field(100.0, gt=0)
+    facing_pairs: bool = False
 
     def spec(self) -> StageSpec:
         d = self.model_dump()

@@ -3,7 +3,10 @@
 Default rig (paper 6.2): the runway is x in [0, width], z in [0, length]; three camera
 pairs, one camera on each side of the stage per pair, both standing behind their area and
 looking diagonally into it so that their rays to the performer cross at a wide angle.
-Pair k covers area k, the k-th third of the runway.
+Pair k covers area k, the k-th third of the runway. With `facing_pairs`, each area is also
+watched by a second pair standing ahead of it and looking back, so that four cameras see
+the performer from the front and the back diagonals (the arrangement of the paper's
+four-camera experiments, section 5 and Fig. 4; the show's own rig is the pairs alone).
 """
 
 from __future__ import annotations
@@ -30,6 +33,9 @@ class StageSpec:
         hfov_deg: horizontal field of view.
         image_size: (width, height) pixels.
         fps: frames per second.
+        facing_pairs: also a pair ahead of each area looking back at it; the area's
+            cameras are then the four (named cam{2 num_pairs + 2k} and cam{2 num_pairs
+            + 2k + 1} for area k).
     """
 
     width_m: float = 3.0
@@ -42,6 +48,7 @@ class StageSpec:
     hfov_deg: float = 64.0
     image_size: tuple[int, int] = (640, 480)
     fps: float = 100.0
+    facing_pairs: bool = False
 
     def __post_init__(self) -> None:
         if self.width_m <= 0 or self.length_m <= 0:
@@ -53,26 +60,32 @@ class StageSpec:
 
 
 def build_rig(spec: StageSpec) -> CameraSet:
-    """Cameras cam{2k} (left, x < 0) and cam{2k+1} (right, x > width) for each pair k, and
-    the areas assigned to them. Zero lens distortion (the renderer is a pinhole)."""
+    """Cameras cam{2k} (left, x < 0) and cam{2k+1} (right, x > width) for each pair k (and
+    the facing pairs), and the areas assigned to them. Zero lens distortion (the renderer
+    is a pinhole)."""
     w, h = spec.image_size
     fx = (w / 2) / np.tan(np.radians(spec.hfov_deg) / 2)
     K = np.array([[fx, 0, w / 2], [0, fx, h / 2], [0, 0, 1.0]])
     area_len = spec.length_m / spec.num_pairs
     cams: list[Camera] = []
+    facing: list[Camera] = []
     areas: list[Area] = []
     for k in spec.pairs:
         zc = (k + 0.5) * area_len
-        target = np.array([spec.width_m / 2, 0.9, zc + 0.2])
+        # (first camera number, where the pair stands along z, where it looks along z)
+        rows = [(2 * k, zc - spec.back_offset_m, zc + 0.2)]
+        if spec.facing_pairs:
+            rows.append((2 * spec.num_pairs + 2 * k, zc + spec.back_offset_m, zc - 0.2))
         names = []
-        for side, x in (("left", -spec.side_offset_m), ("right", spec.width_m + spec.side_offset_m)):
-            name = f"cam{2 * k + (side == 'right')}"
-            center = np.array([x, spec.camera_height_m, zc - spec.back_offset_m])
-            R, t = look_at(center, target)
-            cams.append(Camera(name, (w, h), spec.fps, K.copy(), np.zeros(5), R, t))
-            names.append(name)
-        areas.append(Area(f"area{k}", (names[0], names[1]), (0.0, spec.width_m), (k * area_len, (k + 1) * area_len)))
-    return CameraSet(tuple(cams), tuple(areas))
+        for j, (first, z_cam, z_look) in enumerate(rows):
+            target = np.array([spec.width_m / 2, 0.9, z_look])
+            for side, x in (("left", -spec.side_offset_m), ("right", spec.width_m + spec.side_offset_m)):
+                name = f"cam{first + (side == 'right')}"
+                R, t = look_at(np.array([x, spec.camera_height_m, z_cam]), target)
+                (cams if j == 0 else facing).append(Camera(name, (w, h), spec.fps, K.copy(), np.zeros(5), R, t))
+                names.append(name)
+        areas.append(Area(f"area{k}", tuple(names), (0.0, spec.width_m), (k * area_len, (k + 1) * area_len)))
+    return CameraSet(tuple(cams + facing), tuple(areas))
 
 
 def room_boxes(spec: StageSpec, rng: np.random.Generator) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
