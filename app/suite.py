@@ -367,7 +367,8 @@ def run_suite(
         for t in [t for t in tests if t.name.split("-")[0] == subj] if recorded else [None]:
             name = f"dictionary_{t.name}" if t is not None else f"dictionary_{subj}"
             path = work / f"{name}.npz"
-            key_src = [suite.model_dump(mode="json"), subj, name, DICTIONARY_VERSION]
+            # The camera rig and the realism make no difference to a dictionary.
+            key_src = [suite.model_dump(mode="json", exclude={"stage", "realism"}), subj, name, DICTIONARY_VERSION]
             key = hashlib.sha256(json.dumps(key_src, sort_keys=True).encode()).hexdigest()
             stamp = path.with_suffix(".key")
             if not (path.is_file() and stamp.is_file() and stamp.read_text() == key):

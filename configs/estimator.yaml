@@ -49,6 +49,7 @@ search:
   global_every_s: 0.1
   global_clusters: 32
   global_top: 3
+  global_members: 62
   global_split: true
   heading_sweep_deg: 60.0
   global_margin: 0.03

@@ -106,6 +106,12 @@ class SearchConfig(_Frozen):
     )
     global_clusters: int = Field(32, ge=1, description="clusters of the whole-dictionary search")
     global_top: int = Field(3, ge=1, description="best-scoring clusters whose members are searched")
+    global_members: int = Field(
+        62,
+        ge=1,
+        description="members searched per best cluster: the ones nearest to its representative by d2 (all when "
+        "the cluster is smaller); 62 is about a whole cluster of a 2,000-prototype dictionary in 32",
+    )
     global_split: bool = Field(
         True,
         description="score the cluster representatives on one posture frame and search the best clusters' members "

@@ -482,7 +482,7 @@ class Pipeline:
         to the best representatives; its winner replaces the local one only when it scores
         higher by `global_margin` when the two are scored together."""
         cfg = self.config.search
-        per_cluster = max(1, cfg.n_candidates // len(best_reps))
+        per_cluster = cfg.global_members
         chosen = []
         for rep in best_reps:
             members = np.flatnonzero(self._cluster_labels == self._cluster_labels[rep])
