@@ -4,6 +4,7 @@ truth by the largest root-relative joint error, turned to her heading -- are sco
 together at the estimated G, and every failure frame gets one cause.
 
     .venv/bin/python bench/diagnose.py --work /tmp/suite_rec [--every 4] [--sequences S-M1-seq0 ...]
+        [--config F.yaml]
 
 Causes of a failure frame (largest world joint error over the posture joints > 0.15 m):
   position    the root-relative error is within 0.15 m: G is what is off;
@@ -14,7 +15,8 @@ Causes of a failure frame (largest world joint error over the posture joints > 0
               candidates: d1/d2 selection, successors, whole-dictionary pass);
   search      the oracle scores higher and was scored, at some heading: the tree or the
               heading variants let it go.
-The sequences run one after the other with the default estimator (their start headings
+The sequences run one after the other with the default estimator, or the one of
+--config (as `vfs evaluate-suite --config`; their start headings
 from the ground truth's first frame, as the suite gives them), so a run takes a few
 minutes for the whole recorded suite.
 """
@@ -35,7 +37,7 @@ from app.groundtruth import read_jsonl
 from app.settings import get_settings
 from app.synth import read_grey_video
 from estimator.camera import Area, CameraSet
-from estimator.config import EstimatorConfig
+from estimator.config import ConfigError, EstimatorConfig, load_config
 from estimator.dictionary import PostureDictionary
 from estimator.evaluation import errors_at_heading
 from estimator.frames import FrameSet
@@ -94,7 +96,9 @@ class DiagnosingPipeline(Pipeline):
         return fit
 
 
-def diagnose(folder: Path, every: int, cache_dir: Path) -> tuple[Counter[str], Counter[str], int]:
+def diagnose(
+    folder: Path, every: int, cache_dir: Path, base: EstimatorConfig
+) -> tuple[Counter[str], Counter[str], int]:
     """Cause counts of one sequence's failure frames, how often each joint was the one
     furthest off on them, and its number of posture frames."""
     sc, _ = load_scenario(folder / "scenario.yaml")
@@ -106,7 +110,7 @@ def diagnose(folder: Path, every: int, cache_dir: Path) -> tuple[Counter[str], C
     start = float(np.degrees(root_heading(root)))
     bgs = {c.name: read_frames(folder / f"background_{c.name}.mkv", 30) for c in cams.cameras}
     videos = {c.name: read_grey_video(folder / f"{c.name}.mkv") for c in cams.cameras}
-    config = EstimatorConfig(posture_every=every, initial_heading_deg=start)
+    config = base.model_copy(update={"posture_every": every, "initial_heading_deg": start})
     pipe = DiagnosingPipeline(body, d, cams, config, bgs)
     names = list(body.skeleton.names)
     pj = [names.index(n) for n in DEFAULT_POSTURE_JOINTS]
@@ -148,7 +152,12 @@ def main() -> None:
     ap.add_argument("--every", type=int, default=4, help="posture interval (frames)")
     ap.add_argument("--sequences", nargs="*", help="sequence folder names (default: all in --work)")
     ap.add_argument("--json", type=Path, help="also write the counts as JSON")
+    ap.add_argument("--config", type=Path, help="estimator config YAML (default: the defaults)")
     args = ap.parse_args()
+    try:
+        base = load_config(args.config)
+    except (ValueError, FileNotFoundError, ConfigError) as exc:
+        raise SystemExit(str(exc)) from None
     names = args.sequences or sorted(p.name for p in args.work.iterdir() if (p / "ground_truth.jsonl").is_file())
     if not names:
         raise SystemExit(f"no rendered sequences in {args.work}: run vfs evaluate-suite --work {args.work} first")
@@ -161,7 +170,7 @@ def main() -> None:
         folder = args.work / name
         if not (folder.parent / f"dictionary_{name}.npz").is_file():
             raise SystemExit(f"{folder}: no dictionary_{name}.npz beside it (a recorded-suite work folder is needed)")
-        causes, worst, n = diagnose(folder, args.every, cache_dir)
+        causes, worst, n = diagnose(folder, args.every, cache_dir, base)
         rows[name] = {"posture_frames": n, **causes, "worst_joints": dict(worst)}
         total += causes
         worst_total += worst
