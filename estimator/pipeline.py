@@ -230,7 +230,7 @@ class Pipeline:
             return None, None
         g_old = None
         old_names = [] if previous_area is None else tracking_cameras(previous_area, usable)
-        if previous_area is not None and previous_area is not area and len(old_names) >= 2:
+        if previous_area is not area and len(old_names) >= 2:
             try:
                 g_old = position_from_pixels(
                     self.cameras, old_names, np.array([self._target_px(n, states[n]) for n in old_names]), hb
