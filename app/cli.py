@@ -423,7 +423,9 @@ def evaluate_suite(
         cfg = cfg.model_copy(update={"stage": cfg.stage.model_copy(update={"facing_pairs": False})})
     settings = get_settings()
     kind = "recorded" if cfg.recorded_available() and not procedural else "procedural"
-    cams = 4 if cfg.stage.facing_pairs else 2
+    from estimator.synth.stage import build_rig
+
+    cams = len(build_rig(cfg.stage.spec()).cameras)  # in the default work folder's name
     try:
         run_suite(
             cfg,
