@@ -47,9 +47,11 @@ search:
   initial_headings: 9
   initial_heading_range_deg: 60.0
   global_every_s: 0.1
-  global_clusters: 32
+  global_clusters: 96
   global_top: 3
-  global_members: 62
+  global_members: 31
+  global_rep_faces: 500
+  global_initial: true
   global_split: true
   heading_sweep_deg: 60.0
   global_margin: 0.03

@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from estimator.fileformat import describe_validation_error
 
@@ -104,13 +104,31 @@ class SearchConfig(_Frozen):
         description="beyond the paper: this often, also search the whole dictionary coarsely (one representative "
         "per cluster, then the members of the best clusters), so that a lost track recovers (0: never)",
     )
-    global_clusters: int = Field(32, ge=1, description="clusters of the whole-dictionary search")
+    global_clusters: int = Field(
+        96,
+        ge=1,
+        description="clusters of the whole-dictionary search (at most one per prototype); 96 of a 2,000-prototype "
+        "dictionary keep a pose that covers a small part of the silhouette (an arm held out) in a cluster of "
+        "its own, whose representative then scores near the top (32 mixed it with standing)",
+    )
     global_top: int = Field(3, ge=1, description="best-scoring clusters whose members are searched")
     global_members: int = Field(
-        62,
+        31,
         ge=1,
         description="members searched per best cluster: the ones nearest to its representative by d2 (all when "
-        "the cluster is smaller); 62 is about a whole cluster of a 2,000-prototype dictionary in 32",
+        "the cluster is smaller); 31 is about one and a half clusters of a 2,000-prototype dictionary in 96",
+    )
+    global_rep_faces: int = Field(
+        500,
+        ge=0,
+        description="the cluster representatives are scored with the matching mesh decimated to about this many "
+        "faces (they are only ranked among themselves, and a quarter of the faces costs about a quarter of the "
+        "time); 0: with the matching mesh itself",
+    )
+    global_initial: bool = Field(
+        True,
+        description="on the first posture frame, run the whole-dictionary pass at once (unsplit), so that a "
+        "performer who is not in the standing posture when tracking starts is found without waiting a pass",
     )
     global_split: bool = Field(
         True,
@@ -130,6 +148,13 @@ class SearchConfig(_Frozen):
         description="the whole-dictionary winner replaces the local one only when its summed score is higher by "
         "this much (silhouettes are ambiguous; the local search carries her continuity)",
     )
+
+    @field_validator("global_rep_faces")
+    @classmethod
+    def _rep_faces_keep_a_body(cls, v: int) -> int:
+        if 0 < v < 100:
+            raise ValueError("must be 0 (the matching mesh) or >= 100 faces (fewer do not keep a body shape)")
+        return v
 
 
 class SmoothingConfig(_Frozen):

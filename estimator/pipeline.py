@@ -29,14 +29,14 @@ from typing import Any
 import cv2
 import numpy as np
 
-from estimator.body import Body, skin
+from estimator.body import Body, SkinnedMesh, decimate, skin
 from estimator.camera import Area, Camera, CameraSet
 from estimator.config import EstimatorConfig
 from estimator.dictionary import PostureDictionary
 from estimator.frames import Estimate, FrameSet, Observation
 from estimator.heading import root_heading, turn_root, yaw_matrices
 from estimator.position import AreaSelector, position_from_pixels, tracking_cameras
-from estimator.render import make_renderer
+from estimator.render import SilhouetteRenderer, make_renderer
 from estimator.render.fused import FusedScorer, pack_camera, project_points
 from estimator.render.fused import supports as fused_supports
 from estimator.render.projection import project_scaled
@@ -60,15 +60,38 @@ from estimator.tracking import TargetTracker, TrackState, largest_component
 log = logging.getLogger(__name__)
 
 
-def prototype_vertices(body: Body, dictionary: PostureDictionary, batch: int = 64) -> np.ndarray:
-    """(P, V, 3) float32 metres: the matching mesh posed in every prototype, root at the
-    origin (body frame). Precomputed once so that no skinning happens per frame."""
+def prototype_vertices(
+    body: Body, dictionary: PostureDictionary, batch: int = 64, mesh: SkinnedMesh | None = None
+) -> np.ndarray:
+    """(P, V, 3) float32 metres: the matching mesh (or `mesh`, skinned to the body's
+    skeleton) posed in every prototype, root at the origin (body frame). Precomputed once
+    so that no skinning happens per frame."""
+    mesh = body.match if mesh is None else mesh
     P = dictionary.num_prototypes
-    out = np.empty((P, body.match.num_vertices, 3), np.float32)
+    out = np.empty((P, mesh.num_vertices, 3), np.float32)
     for a in range(0, P, batch):
         R = matrix_from_quat_wxyz(dictionary.rotations[a : a + batch])
-        out[a : a + batch] = skin(body.match, body.skeleton, R, np.zeros((R.shape[0], 3)))
+        out[a : a + batch] = skin(mesh, body.skeleton, R, np.zeros((R.shape[0], 3)))
     return out
+
+
+@dataclass(frozen=True)
+class MatchingMesh:
+    """A mesh candidate silhouettes are drawn with: its prototype vertices (P, V, 3) float32
+    (body frame), the fused scorer (raster renderer with `search.fused`, else None) and
+    the renderer of the unfused path."""
+
+    proto_vertices: np.ndarray
+    fused: FusedScorer | None
+    renderer: SilhouetteRenderer
+
+    @staticmethod
+    def build(body: Body, dictionary: PostureDictionary, config: EstimatorConfig, mesh: SkinnedMesh) -> MatchingMesh:
+        verts = prototype_vertices(body, dictionary, mesh=mesh)
+        fused = config.renderer == "raster" and config.search.fused
+        return MatchingMesh(
+            verts, FusedScorer(mesh.faces, verts) if fused else None, make_renderer(config.renderer, mesh.faces)
+        )
 
 
 #: (camera, region R (x, y, w, h) at the matching resolution, observed silhouette in R)
@@ -134,11 +157,17 @@ class Pipeline:
         self.dictionary = dictionary
         self.cameras = cameras
         self.config = config
-        self.proto_vertices = prototype_vertices(body, dictionary)
-        self.renderer = make_renderer(config.renderer, body.match.faces)
         # The raster renderer's silhouettes are scored without leaving compiled code.
-        fused = config.renderer == "raster" and config.search.fused
-        self._fused = FusedScorer(body.match.faces, self.proto_vertices) if fused else None
+        self.mesh = MatchingMesh.build(body, dictionary, config, body.match)
+        self.proto_vertices = self.mesh.proto_vertices
+        rep_faces = config.search.global_rep_faces
+        # The whole-dictionary pass ranks its representatives among themselves only, so a
+        # coarser mesh does (decimated from the matching mesh, same skin weights).
+        self._rep_mesh = (
+            MatchingMesh.build(body, dictionary, config, decimate(body.match, rep_faces))
+            if 0 < rep_faces < body.match.num_faces
+            else self.mesh
+        )
         horizontal = np.linalg.norm(self.proto_vertices[..., [0, 2]], axis=-1)
         self._proto_radius = horizontal.max(axis=1).astype(np.float64)  # (P,) metres about the root
         self._proto_y_range = np.stack(
@@ -297,9 +326,11 @@ class Pipeline:
             views.append((cam, (x0, y0, x1 - x0 + 1, y1 - y0 + 1), small[n][y0 : y1 + 1, x0 : x1 + 1]))
         return views
 
-    def _posed_vertices(self, g: np.ndarray, protos: np.ndarray, yaws: np.ndarray) -> np.ndarray:
+    def _posed_vertices(
+        self, g: np.ndarray, protos: np.ndarray, yaws: np.ndarray, proto_vertices: np.ndarray
+    ) -> np.ndarray:
         """(B, V, 3) float32 metres, world: prototypes turned by `yaws` and placed at G."""
-        verts = self.proto_vertices[protos]
+        verts = proto_vertices[protos]
         if np.any(yaws != 0.0):
             verts = np.einsum("nab,nvb->nva", yaw_matrices(yaws).astype(np.float32), verts)
         return verts + self._root_offsets(g, protos)[:, None].astype(np.float32)
@@ -313,15 +344,23 @@ class Pipeline:
         return out
 
     def _scorer(
-        self, g: np.ndarray, area: Area, masks: dict[str, np.ndarray], protos: np.ndarray, yaws: np.ndarray
+        self,
+        g: np.ndarray,
+        area: Area,
+        masks: dict[str, np.ndarray],
+        protos: np.ndarray,
+        yaws: np.ndarray,
+        mesh: MatchingMesh | None = None,
     ) -> tuple[Callable[[np.ndarray], np.ndarray], dict[int, dict[str, tuple[float, np.ndarray]]]]:
         """`score(positions) -> summed similarities` over the set (protos, yaws) posed at G,
-        and the dict it fills with per-camera scores and best shifts."""
+        drawn with `mesh` (default: the matching mesh), and the dict it fills with
+        per-camera scores and best shifts."""
         cfg = self.config.search
         s = cfg.matching_scale
+        mesh = self.mesh if mesh is None else mesh
         views = self._views(g, area, masks, protos)
         per_cam: dict[int, dict[str, tuple[float, np.ndarray]]] = {}
-        fused = self._fused if all(fused_supports(cam) for cam, _, _ in views) else None
+        fused = mesh.fused if all(fused_supports(cam) for cam, _, _ in views) else None
         if fused is not None and views:
             packed = FusedScorer.views(
                 [v[0] for v in views],
@@ -341,12 +380,12 @@ class Pipeline:
 
             return score_fused, per_cam
 
-        verts = self._posed_vertices(g, protos, yaws)
+        verts = self._posed_vertices(g, protos, yaws, mesh.proto_vertices)
 
         def score(idx: np.ndarray) -> np.ndarray:
             total = np.zeros(len(idx))
             for cam, roi, obs in views:
-                masks_c = self.renderer.render(verts[idx], cam, s, roi)
+                masks_c = mesh.renderer.render(verts[idx], cam, s, roi)
                 sc, sh = best_shift_scores(masks_c, obs, cfg.shift_px)
                 total += sc
                 for i, v, d in zip(idx, sc, sh, strict=True):
@@ -444,7 +483,7 @@ class Pipeline:
         ):
             self._last_global_t = self._now
             reps = self._best_representatives(g, area, masks, fit)
-            if cfg.global_split:
+            if cfg.global_split and not (first and cfg.global_initial):
                 self._pending_reps = reps
             else:
                 fit = self._search_clusters(g, area, masks, fit, reps)
@@ -472,7 +511,7 @@ class Pipeline:
         """Whole-dictionary pass, first half: one representative per cluster, turned to the
         local winner's heading, scored; the `global_top` best."""
         reps = self._cluster_reps
-        rep_score, _ = self._scorer(g, area, masks, reps, self._cluster_yaws(local, reps))
+        rep_score, _ = self._scorer(g, area, masks, reps, self._cluster_yaws(local, reps), self._rep_mesh)
         return reps[np.argsort(-rep_score(np.arange(reps.size)), kind="stable")[: self.config.search.global_top]]
 
     def _search_clusters(
@@ -483,15 +522,21 @@ class Pipeline:
         higher by `global_margin` when the two are scored together."""
         cfg = self.config.search
         per_cluster = cfg.global_members
-        chosen = []
-        for rep in best_reps:
-            members = np.flatnonzero(self._cluster_labels == self._cluster_labels[rep])
-            at = int(np.flatnonzero(members == rep)[0])
-            ortho = self._ortho(g, area, members, self._cluster_yaws(local, members))
-            chosen.append(members[nearest_by_d2(ortho, at, per_cluster)])
-        cands = np.concatenate(chosen)
+        # The best clusters' members, their orthographic joints in one go (one row each).
+        groups = [np.flatnonzero(self._cluster_labels == self._cluster_labels[rep]) for rep in best_reps]
+        members = np.concatenate(groups)
+        ortho_all = self._ortho(g, area, members, self._cluster_yaws(local, members))
+        rows = []
+        start = 0
+        for rep, group in zip(best_reps, groups, strict=True):
+            at = int(np.flatnonzero(group == rep)[0])
+            part = ortho_all[:, start : start + group.size]
+            rows.append(start + nearest_by_d2(part, at, per_cluster))
+            start += group.size
+        chosen = np.concatenate(rows)
+        cands = members[chosen]
         yaws = self._cluster_yaws(local, cands)
-        ortho = self._ortho(g, area, cands, yaws)
+        ortho = ortho_all[:, chosen]
         score, per_cam = self._scorer(g, area, masks, cands, yaws)
         fsr = FrameSearch(cands, yaws, d2(ortho, ortho), score, per_cam, cfg.matching_scale)
         found = self._winner(fsr, self._search(fsr, cfg.exhaustive, "cluster"))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
 from typer.testing import CliRunner
 
 from app.cli import app
@@ -61,6 +62,11 @@ def test_config_errors_name_the_field(tmp_path: Path) -> None:
         raise AssertionError("invalid config accepted")
     assert "search.n_candidates" in msg and "search.shift_px" in msg and "renderer" in msg
     assert load_config(None, posture_every=1).posture_every == 1
+    p.write_text("search: {global_rep_faces: 50}\n")
+    with pytest.raises(ConfigError, match=r"search.global_rep_faces.*>= 100 faces"):
+        load_config(p)
+    p.write_text("search: {global_rep_faces: 0}\n")
+    assert load_config(p).search.global_rep_faces == 0
 
 
 def test_the_shipped_config_shows_the_defaults() -> None:

@@ -158,3 +158,27 @@ def test_fill_bits_equals_testing_every_pixel() -> None:
         want |= (w0 >= 0) & (w1 >= 0) & (w2 >= 0)
     assert want.sum() > 500
     assert np.array_equal(got, want)
+
+
+def test_representative_mesh_draws_nearly_the_matching_silhouettes(body) -> None:
+    """The whole-dictionary pass ranks its representatives with the matching mesh decimated
+    to 500 faces (`search.global_rep_faces`): at the matching resolution (320x240) its
+    silhouettes cover nearly the same pixels as the 2000-face mesh's (mean IoU >= 0.93;
+    250 faces fall to about 0.91)."""
+    from estimator.body import decimate
+
+    coarse = decimate(body.match, 500)
+    assert coarse.num_faces <= 600 < body.match.num_faces
+    rotations, hips, rng = _walk_postures(body, 60, 3)
+    rig = build_rig(StageSpec(pairs=(0,)))
+    root = np.stack([rng.uniform(1.0, 2.0, 60), hips, rng.uniform(0.5, 2.5, 60)], axis=1)
+    fine_r, coarse_r = RasterRenderer(body.match.faces), RasterRenderer(coarse.faces)
+    fine_v = skin(body.match, body.skeleton, rotations, root)
+    coarse_v = skin(coarse, body.skeleton, rotations, root)
+    ious = []
+    for name in ("cam0", "cam1"):
+        cam = rig.camera(name)
+        a = fine_r.render(fine_v, cam, 0.5, (0, 0, 320, 240)).astype(bool)
+        b = coarse_r.render(coarse_v, cam, 0.5, (0, 0, 320, 240)).astype(bool)
+        ious += [(x & y).sum() / (x | y).sum() for x, y in zip(a, b, strict=True)]
+    assert np.mean(ious) >= 0.93, np.mean(ious)
