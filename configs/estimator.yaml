@@ -48,6 +48,7 @@ search:
   initial_heading_range_deg: 60.0
   global_every_s: 0.1
   global_clusters: 96
+  global_cluster_min: 4
   global_top: 3
   global_members: 31
   global_rep_faces: 500

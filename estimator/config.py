@@ -111,6 +111,12 @@ class SearchConfig(_Frozen):
         "dictionary keep a pose that covers a small part of the silhouette (an arm held out) in a cluster of "
         "its own, whose representative then scores near the top (32 mixed it with standing)",
     )
+    global_cluster_min: int = Field(
+        4,
+        ge=1,
+        description="a smaller dictionary gets fewer clusters, at least this many prototypes each on average "
+        "(130 prototypes: 32 clusters), so that scoring the representatives stays a fraction of the dictionary",
+    )
     global_top: int = Field(3, ge=1, description="best-scoring clusters whose members are searched")
     global_members: int = Field(
         31,

@@ -198,7 +198,8 @@ class Pipeline:
         joints = dictionary.joints_body[:, idx] - dictionary.joints_body[:, :1]
         facing = np.einsum("pab,pjb->pja", yaw_matrices(-self._proto_heading), joints)
         self._cluster_reps, self._cluster_labels = coarse_clusters(
-            facing.reshape(len(facing), -1), config.search.global_clusters
+            facing.reshape(len(facing), -1),
+            min(config.search.global_clusters, max(1, dictionary.num_prototypes // config.search.global_cluster_min)),
         )
         self.reset()
 
