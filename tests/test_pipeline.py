@@ -143,3 +143,31 @@ def test_pipelined_estimates_equal_one_update_after_the_other(body, clip) -> Non
         assert (a.position is None) == (b.position is None)
         if a.position is not None and b.position is not None:
             assert np.array_equal(a.position, b.position)
+
+
+@needs_gl
+@pytest.mark.parametrize("initial", [True, False])
+def test_first_posture_frame_runs_the_whole_dictionary_pass_at_once(body, clip, initial: bool) -> None:
+    """With `search.global_initial` the first posture frame scores the representatives and
+    searches the best clusters' members; without it the members wait for the next one."""
+    folder, d = clip
+    cams = CameraSet.load(folder / "cameras.json")
+    bgs = {c.name: read_frames(folder / f"background_{c.name}.mkv", 30) for c in cams.cameras}
+    config = EstimatorConfig.model_validate({"posture_every": 4, "search": {"global_initial": initial}})
+    calls: list[str] = []
+
+    class Watched(Pipeline):
+        def _best_representatives(self, *args):  # type: ignore[no-untyped-def]
+            calls.append("representatives")
+            return super()._best_representatives(*args)
+
+        def _search_clusters(self, *args):  # type: ignore[no-untyped-def]
+            calls.append("members")
+            return super()._search_clusters(*args)
+
+    pipe = Watched(body, d, cams, config, bgs)
+    videos = {c.name: read_grey_video(folder / f"{c.name}.mkv") for c in cams.cameras}
+    for f in range(len(videos["cam0"])):
+        if pipe.update(FrameSet(f, f / 100.0, {n: v[f] for n, v in videos.items()})).posture_estimated:
+            break
+    assert calls == (["representatives", "members"] if initial else ["representatives"])
