@@ -4,6 +4,7 @@ optionally the smoothed motion as BVH."""
 from __future__ import annotations
 
 import logging
+import os
 import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -11,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import cv2
+import numba
 import numpy as np
 
 from estimator.body import Body
@@ -125,6 +127,20 @@ def pipelined(pipe: Pipeline, frame_sets: Iterable[FrameSet], observer: ThreadPo
     yield pipe.estimate(pending.result())
 
 
+def thread_plan(cpus: int, cameras: int) -> tuple[int, int]:
+    """(threads for the cameras' foreground and tracking, numba threads of the estimating
+    thread) for `run_estimation` on a machine with `cpus` cores.
+
+    With two cores, one observes the next frame set (all cameras, one after the other) and
+    one estimates with numba on a single thread: a camera pool and numba's second thread
+    only contended with the other half (`make bench` row d measures this plan against one
+    `update` after the other). With more cores, the cameras get threads of their own and
+    numba the cores left over."""
+    if cpus <= 2:
+        return 1, 1
+    return min(cameras, cpus - 1), max(1, cpus - 1)
+
+
 class _Timed:
     """An iterator that adds the seconds spent in it to `seconds` (frame decoding)."""
 
@@ -160,23 +176,28 @@ def run_estimation(
     outside = 0.0
     t0 = time.perf_counter()
     decoded = _Timed(frame_sets(videos, fps_in))
-    # One thread per camera for foreground and tracking (OpenCV releases the GIL), and
-    # one that observes the next frame set while the current one is estimated.
-    cams = len(cameras.cameras)
-    with (
-        ThreadPoolExecutor(max_workers=cams, thread_name_prefix="camera") as pool,
-        ThreadPoolExecutor(max_workers=1, thread_name_prefix="observe") as observer,
-    ):
-        pipe = Pipeline(body, dictionary, cameras, config, backgrounds, pool.map)
-        start = time.perf_counter()
-        for est in pipelined(pipe, decoded, observer):
-            a = time.perf_counter()
-            on_estimate(est)
-            n += 1
-            if progress is not None:
-                progress(n)
-            outside += time.perf_counter() - a
-        busy = time.perf_counter() - start - outside - decoded.seconds
+    # A thread that observes the next frame set while the current one is estimated
+    # (OpenCV and the compiled kernels release the GIL), camera threads as `thread_plan`.
+    cam_threads, numba_threads = thread_plan(os.cpu_count() or 1, len(cameras.cameras))
+    numba_before = numba.get_num_threads()
+    numba.set_num_threads(min(numba_threads, numba_before))  # this thread's own setting, at most the maximum
+    try:
+        with (
+            ThreadPoolExecutor(max_workers=cam_threads, thread_name_prefix="camera") as pool,
+            ThreadPoolExecutor(max_workers=1, thread_name_prefix="observe") as observer,
+        ):
+            pipe = Pipeline(body, dictionary, cameras, config, backgrounds, pool.map if cam_threads > 1 else map)
+            start = time.perf_counter()
+            for est in pipelined(pipe, decoded, observer):
+                a = time.perf_counter()
+                on_estimate(est)
+                n += 1
+                if progress is not None:
+                    progress(n)
+                outside += time.perf_counter() - a
+            busy = time.perf_counter() - start - outside - decoded.seconds
+    finally:
+        numba.set_num_threads(numba_before)
     wall = time.perf_counter() - t0
     return {"frames": n, "seconds": wall, "pipeline_seconds": busy, "fps": n / busy if busy > 0 else 0.0}
 

@@ -32,12 +32,13 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
+import numba
 import numpy as np
 from numba import njit
 
 from app.assets import cached_body
 from app.settings import get_settings
-from estimator.body import Body, Phenotype, skin
+from estimator.body import Body, Phenotype, decimate, skin
 from estimator.camera import Area, Camera, CameraSet, look_at
 from estimator.config import EstimatorConfig
 from estimator.dictionary import PostureDictionary, build_dictionary
@@ -292,6 +293,16 @@ def bench_throughput(body: Body, dictionary: PostureDictionary, quick: bool) -> 
                 f"{proj + fill + match:.0f} us",
                 f"projection {proj:.0f}, fill {fill:.0f}, matching {match:.0f} us",
             )
+            # The option of drawing candidates with the matching mesh decimated further.
+            coarse = decimate(body.match, 1000)
+            fused_c = FusedScorer(coarse.faces, prototype_vertices(body, dictionary, mesh=coarse))
+            proj, fill, match = view_stage_us(fused_c, views, protos, offsets, reps)
+            row(
+                "a",
+                f"the same with a {coarse.num_faces}-face mesh (search.matching_faces: 1000; not the default)",
+                f"{proj + fill + match:.0f} us",
+                f"projection {proj:.0f}, fill {fill:.0f}, matching {match:.0f} us",
+            )
         log(f"bench a: {label} done")
 
 
@@ -334,17 +345,28 @@ def _bench_pipeline(
     row("c", "foreground per frame (2 cameras)", pct([x["foreground"] for x in t]))
     row("c", "position per frame", pct([x["position"] for x in t]))
     row("c", "smoothing per frame", pct([x["smoothing"] for x in t]))
+    from app.estimate import thread_plan
+
+    cam_threads, numba_threads = thread_plan(os.cpu_count() or 1, C)
     for every in (4, 1):
-        pipe = Pipeline(body, dictionary, cams, EstimatorConfig(posture_every=every), bgs, map_cameras)
+        cfg = EstimatorConfig(posture_every=every)
+        pipe = Pipeline(body, dictionary, cams, cfg, bgs, map_cameras)
         _, seq = run_clip(pipe, videos, fps)
-        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="observe") as observer:
-            rate = run_clip_pipelined(pipe, videos, fps, observer)
+        planned = Pipeline(body, dictionary, cams, cfg, bgs, map_cameras if cam_threads > 1 else map)
+        before = numba.get_num_threads()
+        numba.set_num_threads(min(numba_threads, before))
+        try:
+            with ThreadPoolExecutor(max_workers=1, thread_name_prefix="observe") as observer:
+                rate = run_clip_pipelined(planned, videos, fps, observer)
+        finally:
+            numba.set_num_threads(before)
         row(
             "d",
-            f"end to end, posture every {every} (as vfs estimate: next frame observed while this one is estimated)",
+            f"end to end, posture every {every} (as vfs estimate: next frame observed while this one is "
+            f"estimated; {cam_threads} camera thread(s), {numba_threads} numba thread(s))",
             f"{rate / fps:.2f} x real time",
-            f"{rate:.0f} frames/s of 100 fps; baseline one update() after the other {seq:.0f} frames/s "
-            f"({seq / fps:.2f} x)",
+            f"{rate:.0f} frames/s of 100 fps; baseline one update() after the other (camera threads, all numba "
+            f"threads) {seq:.0f} frames/s ({seq / fps:.2f} x)",
         )
     log("bench c/d done")
 

@@ -42,6 +42,7 @@ search:
   matching_scale: 0.5
   exhaustive: false
   fused: true
+  matching_faces: 0
   heading: free
   heading_step_deg: 5.0
   initial_headings: 9

@@ -124,6 +124,13 @@ class SearchConfig(_Frozen):
         description="members searched per best cluster: the ones nearest to its representative by d2 (all when "
         "the cluster is smaller); 31 is about one and a half clusters of a 2,000-prototype dictionary in 96",
     )
+    matching_faces: int = Field(
+        0,
+        ge=0,
+        description="candidate silhouettes are drawn with the body's matching mesh decimated further to about "
+        "this many faces (0: the matching mesh as built, about 2000 faces as in the paper); 1000 cost a third less "
+        "a view, but the every-frame suite came out 1.5 points worse in one run (docs/performance.md)",
+    )
     global_rep_faces: int = Field(
         500,
         ge=0,
@@ -155,9 +162,9 @@ class SearchConfig(_Frozen):
         "this much (silhouettes are ambiguous; the local search carries her continuity)",
     )
 
-    @field_validator("global_rep_faces")
+    @field_validator("global_rep_faces", "matching_faces")
     @classmethod
-    def _rep_faces_keep_a_body(cls, v: int) -> int:
+    def _faces_keep_a_body(cls, v: int) -> int:
         if 0 < v < 100:
             raise ValueError("must be 0 (the matching mesh) or >= 100 faces (fewer do not keep a body shape)")
         return v

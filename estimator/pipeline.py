@@ -158,7 +158,9 @@ class Pipeline:
         self.cameras = cameras
         self.config = config
         # The raster renderer's silhouettes are scored without leaving compiled code.
-        self.mesh = MatchingMesh.build(body, dictionary, config, body.match)
+        match_faces = config.search.matching_faces
+        match = decimate(body.match, match_faces) if 0 < match_faces < body.match.num_faces else body.match
+        self.mesh = MatchingMesh.build(body, dictionary, config, match)
         self.proto_vertices = self.mesh.proto_vertices
         rep_faces = config.search.global_rep_faces
         # The whole-dictionary pass ranks its representatives among themselves only, so a

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from numba import njit
 
 from estimator.config import SilhouetteConfig
 
@@ -142,20 +143,107 @@ def _reaches_edge(box: tuple[int, int, int, int], roi: tuple[int, int, int, int]
     )
 
 
-def _compare(a: np.ndarray, value: float, op: int) -> np.ndarray:
-    """uint8 255 where `a op value` (OpenCV; the stubs lack the scalar form)."""
-    out: np.ndarray = cv2.compare(a, float(value), op)  # type: ignore[call-overload]
-    return out
-
-
 def estimate_gain(frame: np.ndarray, background: np.ndarray, step: int = 8) -> float:
     """Global brightness ratio frame/background (median over a sparse grid)."""
-    f = frame[::step, ::step].astype(np.float32)
-    b = background[::step, ::step]
-    ok = b > 20
-    if not ok.any():
-        return 1.0
-    return float(np.median(f[ok] / b[ok]))
+    ratios = _gain_samples(frame, background, step)
+    return float(np.median(ratios)) if ratios.size else 1.0
+
+
+@njit(cache=True, nogil=True)
+def _gain_samples(frame: np.ndarray, background: np.ndarray, step: int) -> np.ndarray:
+    """float32 frame/background on every `step`-th row and column where the background is
+    brighter than 20 (compiled: the strided numpy version cost 0.2 ms a camera-frame)."""
+    H, W = frame.shape
+    out = np.empty(((H + step - 1) // step) * ((W + step - 1) // step), np.float32)
+    k = 0
+    for y in range(0, H, step):
+        for x in range(0, W, step):
+            b = background[y, x]
+            if b > 20:
+                out[k] = np.float32(frame[y, x]) / b
+                k += 1
+    return out[:k]
+
+
+@njit(cache=True, nogil=True)
+def _difference(
+    frame: np.ndarray, background: np.ndarray, gain: float, threshold: float, roi: tuple, out: np.ndarray
+) -> tuple:
+    """out[y - y0, x - x0] = 255 where |frame - gain * background| > threshold * gain, over
+    `roi` (x0, y0, x1, y1); returns the set pixels' box (x0, y0, x1, y1) in frame pixels,
+    exclusive ends, or x1 = -1 when none is set. One pass instead of five OpenCV calls."""
+    rx0, ry0, rx1, ry1 = roi
+    g = np.float32(gain)
+    t = np.float32(threshold * gain)
+    bx0, by0, bx1, by1 = rx1, ry1, -1, -1
+    for y in range(ry0, ry1):
+        for x in range(rx0, rx1):
+            d = abs(np.float32(frame[y, x]) - background[y, x] * g)
+            if d > t:
+                out[y - ry0, x - rx0] = 255
+                bx0, bx1 = min(bx0, x), max(bx1, x + 1)
+                by0, by1 = min(by0, y), max(by1, y + 1)
+            else:
+                out[y - ry0, x - rx0] = 0
+    return bx0, by0, bx1, by1
+
+
+@njit(cache=True, nogil=True)
+def _not_shadow(
+    frame: np.ndarray,
+    background: np.ndarray,
+    changed: np.ndarray,
+    inv_gain: float,
+    ratio_min: float,
+    ratio_max: float,
+    texture_min2: float,
+    correlation_min: float,
+    out: np.ndarray,
+) -> None:
+    """out = 255 where `changed` (window, uint8) is set and the pixel does not look like a
+    cast shadow: over its 7x7 patch, the frame (divided by the gain) is the background
+    darkened by a ratio in range, the background has texture (variance above
+    `texture_min2`) and the two correlate (zero-mean NCC above `correlation_min`).
+
+    Box sums from summed-area tables of the window, evaluated only where something
+    changed (a third of the window); written by hand because the OpenCV version was
+    about twenty whole-window passes with temporaries. Patches are clipped at the
+    window's edge, which the changed pixels stay 8 px or more away from unless the
+    window touches the frame's edge."""
+    H, W = changed.shape
+    S = np.zeros((H + 1, W + 1, 5))  # summed-area tables of g, b, g*g, b*b, g*b
+    row = np.zeros(5)
+    for y in range(H):
+        row[:] = 0.0
+        for x in range(W):
+            gv = np.float64(np.float32(frame[y, x]) * np.float32(inv_gain))
+            bv = np.float64(background[y, x])
+            row[0] += gv
+            row[1] += bv
+            row[2] += gv * gv
+            row[3] += bv * bv
+            row[4] += gv * bv
+            for c in range(5):
+                S[y + 1, x + 1, c] = S[y, x + 1, c] + row[c]
+    r = 3
+    for y in range(H):
+        ya, yb = max(y - r, 0), min(y + r + 1, H)
+        for x in range(W):
+            if not changed[y, x]:
+                out[y, x] = 0
+                continue
+            xa, xb = max(x - r, 0), min(x + r + 1, W)
+            inv_n = 1.0 / ((yb - ya) * (xb - xa))
+            a, b, c_, d = S[yb, xb], S[ya, xb], S[yb, xa], S[ya, xa]
+            mg = (a[0] - b[0] - c_[0] + d[0]) * inv_n
+            mb = (a[1] - b[1] - c_[1] + d[1]) * inv_n
+            var_g = (a[2] - b[2] - c_[2] + d[2]) * inv_n - mg * mg
+            var_b = (a[3] - b[3] - c_[3] + d[3]) * inv_n - mb * mb
+            cov = (a[4] - b[4] - c_[4] + d[4]) * inv_n - mg * mb
+            ratio = mg / (mb + 1e-3)
+            ncc = cov / np.sqrt(max(var_g * var_b, 1e-6))
+            shadow = ratio_min <= ratio <= ratio_max and var_b > texture_min2 and ncc > correlation_min
+            out[y, x] = 0 if shadow else 255
 
 
 def foreground_mask(
@@ -179,20 +267,17 @@ def foreground_mask(
     H, W = frame.shape
     rx0, ry0, rx1, ry1 = (0, 0, W, H) if roi is None else roi
     gain = estimate_gain(frame, background)
-    # |f / gain - b| > threshold, in OpenCV calls (whole-frame numpy temporaries cost ms).
-    diff = cv2.absdiff(frame[ry0:ry1, rx0:rx1].astype(np.float32), background[ry0:ry1, rx0:rx1] * gain)
-    fg8 = _compare(diff, config.threshold * gain, cv2.CMP_GT)
-    bx, by, bw, bh = cv2.boundingRect(fg8)
+    fg8 = np.empty((ry1 - ry0, rx1 - rx0), np.uint8)
+    bx0, by0, bx1, by1 = _difference(frame, background, gain, config.threshold, (rx0, ry0, rx1, ry1), fg8)
     out = np.zeros((H, W), bool)
-    if bw == 0:
+    if bx1 < 0:
         return Foreground(out, gain, None, None)
     # The shadow test and morphology only where something changed (a few % of the frame).
     m_px = 8 + max(config.open_px, config.close_px)
-    y0, y1 = max(ry0 + by - m_px, ry0), min(ry0 + by + bh + m_px, ry1)
-    x0, x1 = max(rx0 + bx - m_px, rx0), min(rx0 + bx + bw + m_px, rx1)
-    g = frame[y0:y1, x0:x1].astype(np.float32) * (1.0 / gain)
-    changed = fg8[y0 - ry0 : y1 - ry0, x0 - rx0 : x1 - rx0] > 0
-    refined = _refine(g, background[y0:y1, x0:x1], changed, config, open_kernel, close_kernel)
+    y0, y1 = max(by0 - m_px, ry0), min(by1 + m_px, ry1)
+    x0, x1 = max(bx0 - m_px, rx0), min(bx1 + m_px, rx1)
+    changed = fg8[y0 - ry0 : y1 - ry0, x0 - rx0 : x1 - rx0]
+    refined = _refine(frame[y0:y1, x0:x1], background[y0:y1, x0:x1], changed, gain, config, open_kernel, close_kernel)
     out[y0:y1, x0:x1] = refined
     sx, sy, sw, sh = cv2.boundingRect(refined.view(np.uint8))
     box = None if sw == 0 else (x0 + sx, y0 + sy, x0 + sx + sw, y0 + sy + sh)
@@ -200,39 +285,32 @@ def foreground_mask(
 
 
 def _refine(
-    g: np.ndarray,
+    frame: np.ndarray,
     background: np.ndarray,
-    fg: np.ndarray,
+    changed: np.ndarray,
+    gain: float,
     config: SilhouetteConfig,
     open_kernel: np.ndarray | None,
     close_kernel: np.ndarray | None,
 ) -> np.ndarray:
-    """Shadow suppression and morphology of a thresholded difference (one window)."""
+    """Shadow suppression and morphology of a thresholded difference (one window of the
+    uint8 frame, the float32 background and the uint8 difference mask)."""
     # Cast shadow: locally the frame is the background darkened by a ratio in range, and
     # it keeps the floor's texture (zero-mean correlation of 7x7 patches); a dark object
-    # in front of the floor has its own texture instead.
-    # All in OpenCV calls: they release the GIL, so the cameras' threads run side by side
-    # (numpy's element-wise operations hold it). Same float32 operations as written in
-    # numpy, same results.
-    k = (7, 7)
-    b = background
-    mg, mb = cv2.blur(g, k), cv2.blur(b, k)
-    var_g = cv2.subtract(cv2.blur(cv2.multiply(g, g), k), cv2.multiply(mg, mg))
-    var_b = cv2.subtract(cv2.blur(cv2.multiply(b, b), k), cv2.multiply(mb, mb))
-    cov = cv2.subtract(cv2.blur(cv2.multiply(g, b), k), cv2.multiply(mg, mb))
-    ratio = cv2.divide(mg, mb + np.float32(1e-3))
-    ncc = cv2.divide(cov, cv2.sqrt(cv2.max(cv2.multiply(var_g, var_b), 1e-6)))
-    shadow = cv2.bitwise_and(
-        cv2.bitwise_and(
-            _compare(ratio, config.shadow_ratio_min, cv2.CMP_GE),
-            _compare(ratio, config.shadow_ratio_max, cv2.CMP_LE),
-        ),
-        cv2.bitwise_and(
-            _compare(var_b, config.shadow_texture_min**2, cv2.CMP_GT),
-            _compare(ncc, config.shadow_correlation_min, cv2.CMP_GT),
-        ),
+    # in front of the floor has its own texture instead. Compiled without the GIL, so the
+    # cameras' threads run side by side.
+    m: np.ndarray = np.empty(changed.shape, np.uint8)
+    _not_shadow(
+        frame,
+        background,
+        changed,
+        1.0 / gain,
+        config.shadow_ratio_min,
+        config.shadow_ratio_max,
+        config.shadow_texture_min**2,
+        config.shadow_correlation_min,
+        m,
     )
-    m: np.ndarray = cv2.bitwise_and(fg.view(np.uint8), cv2.bitwise_not(shadow))
     if open_kernel is not None:
         m = cv2.morphologyEx(m, cv2.MORPH_OPEN, open_kernel)
     if close_kernel is not None:

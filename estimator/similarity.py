@@ -13,7 +13,7 @@ import numpy as np
 from numba import njit, prange
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, nogil=True)
 def _best_shifts(cands: np.ndarray, obs: np.ndarray, s: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     B, H, W = cands.shape
     n_shift = 2 * s + 1

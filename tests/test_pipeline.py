@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.estimate import pipelined, read_frames
+from app.estimate import pipelined, read_frames, thread_plan
 from app.groundtruth import read_jsonl
 from app.synth import read_grey_video, render_scenario
 from estimator.body import skin
@@ -143,6 +143,15 @@ def test_pipelined_estimates_equal_one_update_after_the_other(body, clip) -> Non
         assert (a.position is None) == (b.position is None)
         if a.position is not None and b.position is not None:
             assert np.array_equal(a.position, b.position)
+
+
+def test_thread_plan_gives_each_half_of_a_frame_a_core_on_two_cores() -> None:
+    """On two cores the observing and the estimating thread get one core each (no camera
+    pool, numba on one thread); more cores go to the cameras and to numba."""
+    assert thread_plan(2, 2) == (1, 1)
+    assert thread_plan(1, 4) == (1, 1)
+    assert thread_plan(8, 2) == (2, 7)
+    assert thread_plan(16, 4) == (4, 15)
 
 
 @needs_gl

@@ -182,3 +182,29 @@ def test_representative_mesh_draws_nearly_the_matching_silhouettes(body) -> None
         b = coarse_r.render(coarse_v, cam, 0.5, (0, 0, 320, 240)).astype(bool)
         ious += [(x & y).sum() / (x | y).sum() for x, y in zip(a, b, strict=True)]
     assert np.mean(ious) >= 0.93, np.mean(ious)
+
+
+def test_coarser_matching_mesh_loses_little_against_the_full_body(body) -> None:
+    """`search.matching_faces: 1000` (half the paper's ~2000 faces, a third less time a
+    view): against the full body's silhouettes at the matching resolution (320x240), its
+    mean IoU is within 0.01 of the 2000-face mesh's (measured 0.966 against 0.972)."""
+    from estimator.body import decimate
+    from estimator.config import EstimatorConfig
+
+    cfg = EstimatorConfig.model_validate({"search": {"matching_faces": 1000}})
+    coarse = decimate(body.match, cfg.search.matching_faces)
+    assert coarse.num_faces <= 1100 < body.match.num_faces
+    rotations, hips, rng = _walk_postures(body, 60, 3)
+    rig = build_rig(StageSpec(pairs=(0,)))
+    root = np.stack([rng.uniform(1.0, 2.0, 60), hips, rng.uniform(0.5, 2.5, 60)], axis=1)
+    meshes = {"full": body.full, "match": body.match, "coarse": coarse}
+    masks: dict[str, list[np.ndarray]] = {k: [] for k in meshes}
+    for k, mesh in meshes.items():
+        r, v = RasterRenderer(mesh.faces), skin(mesh, body.skeleton, rotations, root)
+        for name in ("cam0", "cam1"):
+            masks[k] += list(r.render(v, rig.camera(name), 0.5, (0, 0, 320, 240)).astype(bool))
+
+    def iou(a: list[np.ndarray]) -> float:
+        return float(np.mean([(x & y).sum() / (x | y).sum() for x, y in zip(a, masks["full"], strict=True)]))
+
+    assert iou(masks["coarse"]) >= iou(masks["match"]) - 0.01, (iou(masks["coarse"]), iou(masks["match"]))

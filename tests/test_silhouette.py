@@ -4,7 +4,7 @@ import cv2
 import numpy as np
 
 from estimator.config import SilhouetteConfig
-from estimator.silhouette import BackgroundModel, downscale_mask
+from estimator.silhouette import BackgroundModel, _not_shadow, downscale_mask
 
 
 def test_shadow_suppressed_dark_object_kept_and_gain_divided_out() -> None:
@@ -90,3 +90,56 @@ def test_downscale_mask_equals_resizing_the_whole_frame() -> None:
         want = cv2.resize(mask.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0.5
         assert np.array_equal(downscale_mask(mask, size, box), want), size
     assert not downscale_mask(np.zeros((240, 320), bool), (160, 120), None).any()
+
+
+def _not_shadow_reference(
+    frame: np.ndarray, background: np.ndarray, changed: np.ndarray, gain: float, cfg: SilhouetteConfig
+) -> np.ndarray:
+    """The shadow test written with OpenCV's 7x7 box filter over the window (float64)."""
+    g = frame.astype(np.float64) / gain
+    b = background.astype(np.float64)
+
+    def mean(a: np.ndarray) -> np.ndarray:
+        out: np.ndarray = cv2.blur(a, (7, 7))
+        return out
+
+    mg, mb = mean(g), mean(b)
+    var_g, var_b = mean(g * g) - mg * mg, mean(b * b) - mb * mb
+    cov = mean(g * b) - mg * mb
+    ratio = mg / (mb + 1e-3)
+    ncc = cov / np.sqrt(np.maximum(var_g * var_b, 1e-6))
+    shadow = (ratio >= cfg.shadow_ratio_min) & (ratio <= cfg.shadow_ratio_max)
+    shadow &= (var_b > cfg.shadow_texture_min**2) & (ncc > cfg.shadow_correlation_min)
+    return (changed > 0) & ~shadow
+
+
+def test_compiled_shadow_test_equals_a_box_filter_reference() -> None:
+    """Away from the window's edge (where the compiled test clips its patches and the box
+    filter reflects), every changed pixel is classified as the box-filter formulation
+    does, over a shadow, a dark textured object and plain floor."""
+    rng = np.random.default_rng(5)
+    cfg = SilhouetteConfig()
+    floor = cv2.GaussianBlur(rng.normal(150, 14, (120, 160)).astype(np.float32), (0, 0), 1.0)
+    frame = floor * 1.02 + rng.normal(0, 2.0, floor.shape)
+    frame[20:70, 20:80] *= 0.6  # shadow
+    frame[40:110, 90:130] = 60 + rng.normal(0, 6, (70, 40))  # object
+    frame8 = np.clip(frame, 0, 255).astype(np.uint8)
+    gain = 1.02
+    changed = (np.abs(frame8 / gain - floor) > cfg.threshold).astype(np.uint8) * 255
+    got = np.empty(changed.shape, np.uint8)
+    _not_shadow(
+        frame8,
+        floor,
+        changed,
+        1.0 / gain,
+        cfg.shadow_ratio_min,
+        cfg.shadow_ratio_max,
+        cfg.shadow_texture_min**2,
+        cfg.shadow_correlation_min,
+        got,
+    )
+    want = _not_shadow_reference(frame8, floor, changed, gain, cfg)
+    inner = (slice(3, -3), slice(3, -3))
+    assert changed[inner].mean() > 0.2
+    assert np.array_equal(got[inner] > 0, want[inner])
+    assert (got[40:110, 90:130] > 0).mean() > 0.95 and (got[25:65, 25:75] > 0).mean() < 0.05

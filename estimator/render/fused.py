@@ -85,7 +85,7 @@ def project_into(
         out[i, 1] = np.float32((v + 0.5) * sc - 0.5) - y0
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, nogil=True)
 def project_batch(verts: np.ndarray, cam: np.ndarray, roi_xy: np.ndarray) -> np.ndarray:
     """(B, V, 2) float32 window pixels of world vertices (B, V, 3)."""
     B, V = verts.shape[0], verts.shape[1]
@@ -182,7 +182,7 @@ def _match(bits: np.ndarray, obs_shifted: np.ndarray, obs_total: float, area_r: 
     return best, bdx, bdy
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, nogil=True)
 def _score_all(
     proto_verts: np.ndarray,
     protos: np.ndarray,

@@ -15,7 +15,7 @@ from estimator.render.fused import fill_bits, pack_camera, project_batch, suppor
 from estimator.render.projection import project_scaled
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, nogil=True)
 def rasterize_batch(px: np.ndarray, faces: np.ndarray, height: int, width: int) -> np.ndarray:
     """Fill triangles of B meshes.
 
