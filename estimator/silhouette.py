@@ -209,7 +209,8 @@ def _not_shadow(
     changed (a third of the window); written by hand because the OpenCV version was
     about twenty whole-window passes with temporaries. Patches are clipped at the
     window's edge, which the changed pixels stay 8 px or more away from unless the
-    window touches the frame's edge."""
+    window is cut by the frame's edge or the differenced box's (the latter makes
+    `BackgroundModel.update` difference the whole frame again)."""
     H, W = changed.shape
     S = np.zeros((H + 1, W + 1, 5))  # summed-area tables of g, b, g*g, b*b, g*b
     row = np.zeros(5)
