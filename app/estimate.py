@@ -8,6 +8,7 @@ import os
 import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -141,6 +142,18 @@ def thread_plan(cpus: int, cameras: int) -> tuple[int, int]:
     return min(cameras, cpus - 1), max(1, cpus - 1)
 
 
+@contextmanager
+def numba_threads(n: int) -> Iterator[None]:
+    """numba's parallel loops called from this thread use at most `n` threads inside the
+    block (numba's setting is the calling thread's own)."""
+    before = numba.get_num_threads()
+    numba.set_num_threads(max(1, min(n, before)))
+    try:
+        yield
+    finally:
+        numba.set_num_threads(before)
+
+
 class _Timed:
     """An iterator that adds the seconds spent in it to `seconds` (frame decoding)."""
 
@@ -178,26 +191,22 @@ def run_estimation(
     decoded = _Timed(frame_sets(videos, fps_in))
     # A thread that observes the next frame set while the current one is estimated
     # (OpenCV and the compiled kernels release the GIL), camera threads as `thread_plan`.
-    cam_threads, numba_threads = thread_plan(os.cpu_count() or 1, len(cameras.cameras))
-    numba_before = numba.get_num_threads()
-    numba.set_num_threads(min(numba_threads, numba_before))  # this thread's own setting, at most the maximum
-    try:
-        with (
-            ThreadPoolExecutor(max_workers=cam_threads, thread_name_prefix="camera") as pool,
-            ThreadPoolExecutor(max_workers=1, thread_name_prefix="observe") as observer,
-        ):
-            pipe = Pipeline(body, dictionary, cameras, config, backgrounds, pool.map if cam_threads > 1 else map)
-            start = time.perf_counter()
-            for est in pipelined(pipe, decoded, observer):
-                a = time.perf_counter()
-                on_estimate(est)
-                n += 1
-                if progress is not None:
-                    progress(n)
-                outside += time.perf_counter() - a
-            busy = time.perf_counter() - start - outside - decoded.seconds
-    finally:
-        numba.set_num_threads(numba_before)
+    cam_threads, estimate_threads = thread_plan(os.cpu_count() or 1, len(cameras.cameras))
+    with (
+        numba_threads(estimate_threads),
+        ThreadPoolExecutor(max_workers=cam_threads, thread_name_prefix="camera") as pool,
+        ThreadPoolExecutor(max_workers=1, thread_name_prefix="observe") as observer,
+    ):
+        pipe = Pipeline(body, dictionary, cameras, config, backgrounds, pool.map if cam_threads > 1 else map)
+        start = time.perf_counter()
+        for est in pipelined(pipe, decoded, observer):
+            a = time.perf_counter()
+            on_estimate(est)
+            n += 1
+            if progress is not None:
+                progress(n)
+            outside += time.perf_counter() - a
+        busy = time.perf_counter() - start - outside - decoded.seconds
     wall = time.perf_counter() - t0
     return {"frames": n, "seconds": wall, "pipeline_seconds": busy, "fps": n / busy if busy > 0 else 0.0}
 

@@ -32,7 +32,6 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
-import numba
 import numpy as np
 from numba import njit
 
@@ -345,25 +344,20 @@ def _bench_pipeline(
     row("c", "foreground per frame (2 cameras)", pct([x["foreground"] for x in t]))
     row("c", "position per frame", pct([x["position"] for x in t]))
     row("c", "smoothing per frame", pct([x["smoothing"] for x in t]))
-    from app.estimate import thread_plan
+    from app.estimate import numba_threads, thread_plan
 
-    cam_threads, numba_threads = thread_plan(os.cpu_count() or 1, C)
+    cam_threads, estimate_threads = thread_plan(os.cpu_count() or 1, C)
     for every in (4, 1):
         cfg = EstimatorConfig(posture_every=every)
         pipe = Pipeline(body, dictionary, cams, cfg, bgs, map_cameras)
         _, seq = run_clip(pipe, videos, fps)
         planned = Pipeline(body, dictionary, cams, cfg, bgs, map_cameras if cam_threads > 1 else map)
-        before = numba.get_num_threads()
-        numba.set_num_threads(min(numba_threads, before))
-        try:
-            with ThreadPoolExecutor(max_workers=1, thread_name_prefix="observe") as observer:
-                rate = run_clip_pipelined(planned, videos, fps, observer)
-        finally:
-            numba.set_num_threads(before)
+        with numba_threads(estimate_threads), ThreadPoolExecutor(max_workers=1) as observer:
+            rate = run_clip_pipelined(planned, videos, fps, observer)
         row(
             "d",
             f"end to end, posture every {every} (as vfs estimate: next frame observed while this one is "
-            f"estimated; {cam_threads} camera thread(s), {numba_threads} numba thread(s))",
+            f"estimated; {cam_threads} camera thread(s), {estimate_threads} numba thread(s))",
             f"{rate / fps:.2f} x real time",
             f"{rate:.0f} frames/s of 100 fps; baseline one update() after the other (camera threads, all numba "
             f"threads) {seq:.0f} frames/s ({seq / fps:.2f} x)",

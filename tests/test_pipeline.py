@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.estimate import pipelined, read_frames, thread_plan
+from app.estimate import pipelined, read_frames, run_estimation, thread_plan
 from app.groundtruth import read_jsonl
 from app.synth import read_grey_video, render_scenario
 from estimator.body import skin
@@ -143,6 +143,28 @@ def test_pipelined_estimates_equal_one_update_after_the_other(body, clip) -> Non
         assert (a.position is None) == (b.position is None)
         if a.position is not None and b.position is not None:
             assert np.array_equal(a.position, b.position)
+
+
+@needs_gl
+def test_run_estimation_gives_the_estimates_of_one_update_after_the_other(body, clip) -> None:
+    """`vfs estimate`'s loop (videos decoded, the next frame set observed on another
+    thread, numba's threads as `thread_plan` says) changes no estimate, and gives numba's
+    thread count back."""
+    import numba
+
+    folder, d = clip
+    ests, pipe = _run(body, d, folder, every=4)
+    cams = pipe.cameras
+    bgs = {c.name: read_frames(folder / f"background_{c.name}.mkv", 30) for c in cams.cameras}
+    videos = {c.name: folder / f"{c.name}.mkv" for c in cams.cameras}
+    threads = numba.get_num_threads()
+    got: list = []
+    result = run_estimation(body, d, cams, EstimatorConfig(posture_every=4), videos, bgs, got.append)
+    assert numba.get_num_threads() == threads
+    assert result["frames"] == len(got) == len(ests)
+    assert sum(e.posture_estimated for e in got) > 50
+    for a, b in zip(ests, got, strict=True):
+        assert (a.frame, a.posture_index, a.score, a.area) == (b.frame, b.posture_index, b.score, b.area)
 
 
 def test_thread_plan_gives_each_half_of_a_frame_a_core_on_two_cores() -> None:

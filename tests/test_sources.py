@@ -71,20 +71,30 @@ def test_bad_recorded_sources_say_what_is_wrong(tmp_path: Path, make, message: s
 
 
 def test_capture_is_paced_loops_and_stamps_shared_times(tmp_path: Path) -> None:
-    video = _numbered_video(tmp_path / "a.mkv", 5)
+    """Twelve frames of a 5-frame 25 fps clip: never sooner than their times (paced), frame
+    i stamped start + i / 25, the clip looping. Waits for the frames instead of sleeping a
+    fixed window, so a busy machine only makes it slower (25 fps: a reader would have to
+    stall 40 ms to skip a frame)."""
+    fps, want = 25.0, 12
+    video = _numbered_video(tmp_path / "a.mkv", 5, fps)
     start = time.time() + 0.05
     th = CaptureThread("cam0", VideoSource(video), loop=True, start_ts=start, queue_size=100)
     th.start()
-    time.sleep(0.05 + 0.125)  # about 12 frames at 100 fps
+    deadline = time.time() + 10.0
+    while th.stats.captured < want and time.time() < deadline:
+        time.sleep(0.005)
+    reached = time.time()
     th.stop()
     th.join(2)
     frames = []
     while (f := th.pop()) is not None:
         frames.append(f)
-    assert 6 <= len(frames) <= 20, len(frames)
+    assert len(frames) >= want, len(frames)
+    assert reached >= start + (want - 1) / fps  # not faster than real time
+    assert reached <= start + (want - 1) / fps + 2.0, reached - start  # nor far slower
     for i, f in enumerate(frames):
         assert f.index == i
-        assert f.capture_ts == pytest.approx(start + i / 100.0)
+        assert f.capture_ts == pytest.approx(start + i / fps)
         assert f.take == i // 5 and _level(f.image) == i % 5
 
 
