@@ -269,8 +269,10 @@ class CaptureThread(threading.Thread):
                 ended = False
                 if not self.source.live:
                     behind = int((time.time() - self.start_ts) / period) - index
-                    while behind > 1 and not ended:
-                        ended = not self.source.skip()
+                    while behind > 1:
+                        if not self.source.skip():
+                            ended = True  # no frame there to skip: the recording ended
+                            break
                         index += 1
                         behind -= 1
                         self.stats.late += 1

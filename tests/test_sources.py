@@ -98,6 +98,18 @@ def test_capture_is_paced_loops_and_stamps_shared_times(tmp_path: Path) -> None:
         assert f.take == i // 5 and _level(f.image) == i % 5
 
 
+def test_a_reader_past_the_end_counts_only_real_frames_as_late(tmp_path: Path) -> None:
+    """Started a second after its start time, a 30-frame 100 fps clip is all behind: every
+    frame is skipped as late, and reaching the end is not one more late frame."""
+    video = _numbered_video(tmp_path / "a.mkv", 30)
+    th = CaptureThread("cam0", VideoSource(video), loop=False, start_ts=time.time() - 1.0, queue_size=4)
+    th.start()
+    th.join(5)
+    s = th.stats
+    assert s.ended and s.error is None
+    assert s.captured + s.late == 30 and s.late >= 29, s
+
+
 def test_a_full_queue_drops_the_oldest_and_counts(tmp_path: Path) -> None:
     video = _numbered_video(tmp_path / "a.mkv", 30)
     th = CaptureThread("cam0", VideoSource(video), loop=False, start_ts=time.time(), queue_size=4)
