@@ -122,17 +122,20 @@ def test_a_full_queue_drops_the_oldest_and_counts(tmp_path: Path) -> None:
 
 
 def test_assembler_pairs_by_time_and_skips_unmatched(tmp_path: Path) -> None:
-    a = _numbered_video(tmp_path / "a.mkv", 10)
-    b = _numbered_video(tmp_path / "b.mkv", 10)
-    start = time.time()
+    # 25 fps and a start 0.1 s ahead: a reader would have to stall 80 ms to skip a frame
+    # (at 100 fps from "now" a busy machine made the threads skip, and the sets fewer).
+    fps = 25.0
+    a = _numbered_video(tmp_path / "a.mkv", 10, fps)
+    b = _numbered_video(tmp_path / "b.mkv", 10, fps)
+    start = time.time() + 0.1
     threads = {
         "a": CaptureThread("a", VideoSource(a), loop=False, start_ts=start, queue_size=100),
         # camera b starts 2 frames late: its frame i is captured with a's frame i + 2
-        "b": CaptureThread("b", VideoSource(b), loop=False, start_ts=start + 0.02, queue_size=100),
+        "b": CaptureThread("b", VideoSource(b), loop=False, start_ts=start + 2 / fps, queue_size=100),
     }
     for th in threads.values():
         th.start()
-    asm = FrameSetAssembler(threads, tolerance_s=0.005)
+    asm = FrameSetAssembler(threads, tolerance_s=0.01)
     sets = []
     while (s := asm.next(timeout_s=1.0)) is not None:
         sets.append(s)
@@ -141,7 +144,7 @@ def test_assembler_pairs_by_time_and_skips_unmatched(tmp_path: Path) -> None:
         assert s.frame_set.frame == k
         assert _level(s.frame_set.images["a"]) == k + 2 and _level(s.frame_set.images["b"]) == k
     assert asm.unmatched == {"a": 2, "b": 0}
-    assert sets[1].frame_set.t == pytest.approx(0.01)
+    assert sets[1].frame_set.t == pytest.approx(1 / fps)
 
 
 def test_live_source_opens_a_url_and_stamps_arrival_times(tmp_path: Path) -> None:
