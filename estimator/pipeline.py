@@ -75,6 +75,11 @@ def prototype_vertices(
     return out
 
 
+def _decimated(mesh: SkinnedMesh, faces: int) -> SkinnedMesh:
+    """`mesh` decimated to about `faces` faces; `mesh` itself for 0 or no fewer faces."""
+    return mesh if faces == 0 else decimate(mesh, faces)
+
+
 @dataclass(frozen=True)
 class MatchingMesh:
     """A mesh candidate silhouettes are drawn with: its prototype vertices (P, V, 3) float32
@@ -158,18 +163,13 @@ class Pipeline:
         self.cameras = cameras
         self.config = config
         # The raster renderer's silhouettes are scored without leaving compiled code.
-        match_faces = config.search.matching_faces
-        match = decimate(body.match, match_faces) if 0 < match_faces < body.match.num_faces else body.match
+        match = _decimated(body.match, config.search.matching_faces)
         self.mesh = MatchingMesh.build(body, dictionary, config, match)
         self.proto_vertices = self.mesh.proto_vertices
-        rep_faces = config.search.global_rep_faces
         # The whole-dictionary pass ranks its representatives among themselves only, so a
         # coarser mesh does (decimated from the matching mesh, same skin weights).
-        self._rep_mesh = (
-            MatchingMesh.build(body, dictionary, config, decimate(body.match, rep_faces))
-            if 0 < rep_faces < body.match.num_faces
-            else self.mesh
-        )
+        rep = _decimated(match, config.search.global_rep_faces)
+        self._rep_mesh = self.mesh if rep is match else MatchingMesh.build(body, dictionary, config, rep)
         horizontal = np.linalg.norm(self.proto_vertices[..., [0, 2]], axis=-1)
         self._proto_radius = horizontal.max(axis=1).astype(np.float64)  # (P,) metres about the root
         self._proto_y_range = np.stack(

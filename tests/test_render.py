@@ -187,7 +187,7 @@ def test_representative_mesh_draws_nearly_the_matching_silhouettes(body) -> None
 def test_coarser_matching_mesh_loses_little_against_the_full_body(body) -> None:
     """`search.matching_faces: 1000` (half the paper's ~2000 faces, a third less time a
     view): against the full body's silhouettes at the matching resolution (320x240), its
-    mean IoU is within 0.01 of the 2000-face mesh's (measured 0.966 against 0.972)."""
+    mean IoU is within 0.01 of the 2000-face mesh's."""
     from estimator.body import decimate
     from estimator.config import EstimatorConfig
 
