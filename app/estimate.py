@@ -7,7 +7,7 @@ import logging
 import os
 import time
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -112,20 +112,31 @@ def estimate_record(e: Estimate, names: tuple[str, ...]) -> dict[str, Any]:
 
 
 def pipelined(pipe: Pipeline, frame_sets: Iterable[FrameSet], observer: ThreadPoolExecutor) -> Iterator[Estimate]:
-    """The estimates of `frame_sets`, in order, the same as `pipe.update` of each: frame
-    t+1 is observed (foreground, tracking; OpenCV, which releases the GIL) on `observer`
-    while frame t is estimated (position, posture search), so the two halves of
-    consecutive frames share the cores instead of taking turns."""
+    """The estimates of `frame_sets`, in order, the same as `pipe.update` of each.
+
+    The calling thread fits (position, posture search) frame t while `observer` (one
+    worker) finishes frame t-1 (smooth motion, joints) and observes frame t+1 (foreground,
+    tracking); OpenCV and the compiled kernels release the GIL, so the two halves share
+    the cores instead of taking turns. An estimate is yielded once the next frame is
+    fitted (one frame of latency)."""
     it = iter(frame_sets)
     first = next(it, None)
     if first is None:
         return
-    pending = observer.submit(pipe.observe, first)
+    observed = observer.submit(pipe.observe, first)
+    finished: Future[Estimate] | None = None
     for fs in it:
-        obs = pending.result()
-        pending = observer.submit(pipe.observe, fs)
-        yield pipe.estimate(obs)
-    yield pipe.estimate(pending.result())
+        obs = observed.result()
+        observed = observer.submit(pipe.observe, fs)
+        fit = pipe.fit(obs)
+        if finished is not None:
+            yield finished.result()
+        # Queued behind the observation of fs: the worker runs them in order.
+        finished = observer.submit(pipe.finish, fit)
+    fit = pipe.fit(observed.result())
+    if finished is not None:
+        yield finished.result()
+    yield pipe.finish(fit)
 
 
 def thread_plan(cpus: int, cameras: int) -> tuple[int, int]:

@@ -165,17 +165,42 @@ def run_clip(pipe: Pipeline, videos: dict[str, list[np.ndarray]], fps: float) ->
     return timings, n / (time.perf_counter() - t0)
 
 
-def run_clip_pipelined(pipe: Pipeline, videos: dict[str, list[np.ndarray]], fps: float, observer: Any) -> float:
-    """Frames per second of `app.estimate.pipelined` over the preloaded clip."""
+def run_clip_pipelined(
+    pipe: Pipeline, videos: dict[str, list[np.ndarray]], fps: float, observer: Any
+) -> tuple[float, dict[str, float]]:
+    """Frames per second of `app.estimate.pipelined` over the preloaded clip, and the
+    milliseconds per frame spent in each half: `fit` on the calling thread, `observe` and
+    `finish` on the observer's."""
     from app.estimate import pipelined
 
     pipe.reset()
     n = len(next(iter(videos.values())))
     sets = (FrameSet(f, f / fps, {k: v[f] for k, v in videos.items()}) for f in range(n))
-    t0 = time.perf_counter()
-    for _ in pipelined(pipe, sets, observer):
-        pass
-    return n / (time.perf_counter() - t0)
+    busy = dict.fromkeys(("fit", "observe", "finish"), 0.0)
+
+    def timed(name: str) -> Callable[[Any], Any]:
+        method = getattr(pipe, name)
+
+        def run(arg: Any) -> Any:
+            a = time.perf_counter()
+            try:
+                return method(arg)
+            finally:
+                busy[name] += time.perf_counter() - a
+
+        return run
+
+    for name in busy:  # instance attributes shadow the methods for this run only
+        setattr(pipe, name, timed(name))
+    try:
+        t0 = time.perf_counter()
+        for _ in pipelined(pipe, sets, observer):
+            pass
+        rate = n / (time.perf_counter() - t0)
+    finally:
+        for name in busy:
+            delattr(pipe, name)
+    return rate, {k: v / n * 1e3 for k, v in busy.items()}
 
 
 def pct(values: list[float]) -> str:
@@ -353,14 +378,15 @@ def _bench_pipeline(
         _, seq = run_clip(pipe, videos, fps)
         planned = Pipeline(body, dictionary, cams, cfg, bgs, map_cameras if cam_threads > 1 else map)
         with numba_threads(estimate_threads), ThreadPoolExecutor(max_workers=1) as observer:
-            rate = run_clip_pipelined(planned, videos, fps, observer)
+            rate, busy = run_clip_pipelined(planned, videos, fps, observer)
         row(
             "d",
-            f"end to end, posture every {every} (as vfs estimate: next frame observed while this one is "
-            f"estimated; {cam_threads} camera thread(s), {estimate_threads} numba thread(s))",
+            f"end to end, posture every {every} (as vfs estimate: this frame fitted while the next is observed "
+            f"and the last finished; {cam_threads} camera thread(s), {estimate_threads} numba thread(s))",
             f"{rate / fps:.2f} x real time",
-            f"{rate:.0f} frames/s of 100 fps; baseline one update() after the other (camera threads, all numba "
-            f"threads) {seq:.0f} frames/s ({seq / fps:.2f} x)",
+            f"{rate:.0f} frames/s of 100 fps; per frame fit {busy['fit']:.1f} ms on one thread, observe "
+            f"{busy['observe']:.1f} + finish {busy['finish']:.1f} ms on the other; baseline one update() after "
+            f"the other (camera threads, all numba threads) {seq:.0f} frames/s ({seq / fps:.2f} x)",
         )
     log("bench c/d done")
 

@@ -53,6 +53,41 @@ class Observation:
 
 
 @dataclass(frozen=True)
+class FrameFit:
+    """A frame set's position and posture, before smooth motion (`Pipeline.fit`); all that
+    `Pipeline.finish` needs, copied, so the next frame can be fitted while this one is
+    finished.
+
+    Attributes:
+        frame, t: as in the frame set (seconds).
+        position: (3,) metres, world, G on the plane H, or None before initialisation.
+        posture_index: the dictionary prototype (None before the first estimate).
+        yaw: radians about +Y applied to the prototype's root.
+        posture_estimated: whether the posture was searched on this frame.
+        score, camera_scores: the last search's similarities (total, per camera).
+        area: name of the camera area used.
+        tracking: camera name -> tracked target pixel (2,) or None.
+        timings_ms: stage name -> milliseconds so far.
+    """
+
+    frame: int
+    t: float
+    position: np.ndarray | None
+    posture_index: int | None
+    yaw: float
+    posture_estimated: bool
+    score: float | None
+    camera_scores: dict[str, float]
+    area: str | None
+    tracking: dict[str, np.ndarray | None]
+    timings_ms: dict[str, float]
+
+    def __post_init__(self) -> None:
+        if self.position is not None:
+            check_shape("FrameFit.position", self.position, (3,))
+
+
+@dataclass(frozen=True)
 class Estimate:
     """The pipeline's output for one frame set.
 

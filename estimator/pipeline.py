@@ -1,8 +1,9 @@
 """One frame set in, one estimate out: the whole method of the paper in one object.
 
-Per frame (`Pipeline.update` = `estimate(observe(frame_set))`; `observe` is steps 1-2,
-which touch only per-camera state, so an application may observe the next frame set while
-the current one is estimated, as `app.estimate.pipelined` does):
+Per frame (`Pipeline.update` = `finish(fit(observe(frame_set)))`; `observe` is steps 1-2,
+which touch only per-camera state, `fit` steps 3-4 and `finish` step 5, which touches only
+the playback, so an application may observe the next frame set and finish the last one
+while the current one is fitted, as `app.estimate.pipelined` does):
   1. foreground silhouette per camera (silhouette.py)
   2. KLT tracking per camera; tracking starts on a large enough silhouette (tracking.py,
      paper 4.3)
@@ -33,7 +34,7 @@ from estimator.body import Body, SkinnedMesh, decimate, skin
 from estimator.camera import Area, Camera, CameraSet
 from estimator.config import EstimatorConfig
 from estimator.dictionary import PostureDictionary
-from estimator.frames import Estimate, FrameSet, Observation
+from estimator.frames import Estimate, FrameFit, FrameSet, Observation
 from estimator.heading import root_heading, turn_root, yaw_matrices
 from estimator.position import AreaSelector, position_from_pixels, tracking_cameras
 from estimator.render import SilhouetteRenderer, make_renderer
@@ -583,15 +584,15 @@ class Pipeline:
 
     # ------------------------------------------------------------------ frame
     def update(self, fs: FrameSet) -> Estimate:
-        """One frame set in, its estimate out: `estimate(observe(fs))`."""
-        return self.estimate(self.observe(fs))
+        """One frame set in, its estimate out: `finish(fit(observe(fs)))`."""
+        return self.finish(self.fit(self.observe(fs)))
 
     def observe(self, fs: FrameSet) -> Observation:
         """Foreground and tracking of every camera (the per-camera half of a frame).
 
         Touches only the background models and trackers, so the application may observe
-        frame t+1 on another thread while `estimate` works on frame t (app/estimate.py);
-        observations must be estimated in the order they were made."""
+        frame t+1 on another thread while `fit` works on frame t (app/estimate.py);
+        observations must be fitted in the order they were made."""
         t0 = time.perf_counter()
         for n in self.cameras.names:
             if n not in fs.images:
@@ -612,7 +613,11 @@ class Pipeline:
         )
 
     def estimate(self, obs: Observation) -> Estimate:
-        """Position, posture and smooth motion of an observed frame set."""
+        """Position, posture and smooth motion of an observed frame set: `finish(fit(obs))`."""
+        return self.finish(self.fit(obs))
+
+    def fit(self, obs: Observation) -> FrameFit:
+        """Position and posture of an observed frame set (the estimating half of a frame)."""
         fs, masks, states = obs.frame_set, obs.masks, obs.states
         self._small_masks = (masks, obs.matching_masks)
         timings = dict(obs.timings_ms)
@@ -628,7 +633,6 @@ class Pipeline:
         tracking = {n: (self._target_px(n, s) if s.active else None) for n, s in states.items()}
 
         estimated = False
-        new_vector = None
         if g is not None and area is not None:
             if self.posture is None or self._since_init % self.config.posture_every == 0:
                 fit = self._estimate_posture(g, area, masks)
@@ -637,43 +641,67 @@ class Pipeline:
                 self.yaw = fit.yaw
                 self._last_score = (fit.score, fit.camera_scores)
                 estimated = True
-                new_vector = self.dictionary.vectors[fit.prototype]
             self._since_init += 1
             self.position = g
         t4 = time.perf_counter()
         timings["posture"] = (t4 - t3) * 1e3
-
-        smoothed_q, play = self.playback.update(fs.t, new_vector)
-        t5 = time.perf_counter()
-        timings["smoothing"] = (t5 - t4) * 1e3
-
-        rotations = joints = smoothed_joints = None
-        if self.posture is not None and self.position is not None:
-            m = self.posture
-            rotations = turn_root(self.dictionary.rotations[m], self.yaw)
-            root = np.array([self.position[0], self.dictionary.root_height[m], self.position[2]])
-            joints = self.dictionary.joints_body[m] @ yaw_matrices(self.yaw).T + root
-            seq_root = self.dictionary.sequence_root[min(int(play.playhead), len(self.dictionary.sequence_root) - 1)]
-            sroot = np.array([[self.position[0], seq_root[1], self.position[2]]])
-            smoothed_q = turn_root(smoothed_q, self.yaw)
-            _, sj = forward_kinematics(self.body.skeleton, matrix_from_quat_wxyz(smoothed_q)[None], sroot)
-            smoothed_joints = sj[0]
-        timings["total"] = timings["foreground"] + timings["tracking"] + (time.perf_counter() - t2) * 1e3
-        return Estimate(
+        timings["fit"] = (t4 - t2) * 1e3
+        return FrameFit(
             frame=fs.frame,
             t=fs.t,
             position=None if self.position is None else self.position.copy(),
             posture_index=self.posture,
+            yaw=self.yaw,
             posture_estimated=estimated,
             score=self._last_score[0],
             camera_scores=dict(self._last_score[1]),
-            rotations=rotations,
-            joints=joints,
-            smoothed_rotations=smoothed_q if self.posture is not None else None,
-            smoothed_joints=smoothed_joints,
-            playhead=play.playhead if play.playing else None,
             area=None if area is None else area.name,
             tracking=tracking,
+            timings_ms=timings,
+        )
+
+    def finish(self, fit: FrameFit) -> Estimate:
+        """Smooth motion and the joints of a fitted frame set.
+
+        Touches only the playback, so the application may finish frame t on another
+        thread while frame t+1 is fitted (app/estimate.py); fits must be finished in the
+        order they were made."""
+        timings = dict(fit.timings_ms)
+        t4 = time.perf_counter()
+        m = fit.posture_index
+        new_vector = self.dictionary.vectors[m] if fit.posture_estimated and m is not None else None
+        smoothed_q, play = self.playback.update(fit.t, new_vector)
+        t5 = time.perf_counter()
+        timings["smoothing"] = (t5 - t4) * 1e3
+
+        rotations = joints = smoothed_joints = None
+        if m is not None and fit.position is not None:
+            g = fit.position
+            rotations = turn_root(self.dictionary.rotations[m], fit.yaw)
+            root = np.array([g[0], self.dictionary.root_height[m], g[2]])
+            joints = self.dictionary.joints_body[m] @ yaw_matrices(fit.yaw).T + root
+            seq_root = self.dictionary.sequence_root[min(int(play.playhead), len(self.dictionary.sequence_root) - 1)]
+            sroot = np.array([[g[0], seq_root[1], g[2]]])
+            smoothed_q = turn_root(smoothed_q, fit.yaw)
+            _, sj = forward_kinematics(self.body.skeleton, matrix_from_quat_wxyz(smoothed_q)[None], sroot)
+            smoothed_joints = sj[0]
+        fitted = timings.pop("fit")
+        timings["total"] = timings["foreground"] + timings["tracking"] + fitted + (time.perf_counter() - t4) * 1e3
+        return Estimate(
+            frame=fit.frame,
+            t=fit.t,
+            position=fit.position,
+            posture_index=m,
+            posture_estimated=fit.posture_estimated,
+            score=fit.score,
+            camera_scores=fit.camera_scores,
+            rotations=rotations,
+            joints=joints,
+            smoothed_rotations=smoothed_q if m is not None else None,
+            smoothed_joints=smoothed_joints,
+            playhead=play.playhead if play.playing else None,
+            area=fit.area,
+            tracking=fit.tracking,
             timings_ms=timings,
         )
 

@@ -39,7 +39,7 @@ def orthographic_joints(
     return np.stack(out)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _d2(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     C, A, J = a.shape[0], a.shape[1], a.shape[2]
     B = b.shape[1]
@@ -75,7 +75,7 @@ def d2(ortho_a: np.ndarray, ortho_b: np.ndarray) -> np.ndarray:
     return _d2(a, b)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _within_d1(vectors: np.ndarray, ref: np.ndarray, limit: float) -> np.ndarray:
     """(P,) bool: d1(vectors[p], ref) < limit, each row left at its first angle over."""
     P, D = vectors.shape

@@ -149,7 +149,7 @@ def forward_kinematics(
     return _chain(np.asarray(skeleton.parents, dtype=np.int64), R, np.ascontiguousarray(offsets), root)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _chain(parents: np.ndarray, R: np.ndarray, offsets: np.ndarray, root: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The joint chain of `forward_kinematics`, compiled: the pose stream needs it every
     frame for one posture, where 2 numpy calls per joint cost more than the rest of the

@@ -127,8 +127,8 @@ def test_walk_in_initialisation_search_and_accuracy(body, clip) -> None:
 
 @needs_gl
 def test_pipelined_estimates_equal_one_update_after_the_other(body, clip) -> None:
-    """Observing frame t+1 on another thread while frame t is estimated (how `vfs
-    estimate` runs) changes no estimate."""
+    """Observing frame t+1 and finishing frame t-1 (smooth motion, joints) on another
+    thread while frame t is fitted (how `vfs estimate` runs) changes no estimate."""
     folder, d = clip
     ests, pipe = _run(body, d, folder, every=1)
     videos = {c.name: read_grey_video(folder / f"{c.name}.mkv") for c in pipe.cameras.cameras}
@@ -143,6 +143,11 @@ def test_pipelined_estimates_equal_one_update_after_the_other(body, clip) -> Non
         assert (a.position is None) == (b.position is None)
         if a.position is not None and b.position is not None:
             assert np.array_equal(a.position, b.position)
+        assert a.playhead == b.playhead
+        for x, y in ((a.joints, b.joints), (a.smoothed_joints, b.smoothed_joints)):
+            assert (x is None) == (y is None)
+            if x is not None and y is not None:
+                assert np.array_equal(x, y)
 
 
 @needs_gl

@@ -112,8 +112,10 @@ def fill_bits(px: np.ndarray, faces: np.ndarray, bits: np.ndarray, width: int) -
 
     The matching mesh's triangles cover ~3x3 pixels at the matching resolution, so the
     cost is per triangle, not per pixel: the inside test is written without branches
-    (the branch per pixel was mispredicted often), and the row parts of the edge
-    functions are computed once per row."""
+    (the branch per pixel was mispredicted often), the row parts of the edge functions
+    are computed once per row, and a row that lies in one word (nearly all) is gathered
+    in a register and OR-ed into the mask once (a read-modify-write per pixel made each
+    pixel wait for the last one's store)."""
     H = bits.shape[0]
     W = width
     for f in range(faces.shape[0]):
@@ -137,10 +139,19 @@ def fill_bits(px: np.ndarray, faces: np.ndarray, bits: np.ndarray, width: int) -
         y1 = min(int(np.floor(max(ay, by, cy))), H - 1)
         if x0 > x1 or y0 > y1:
             continue
+        word = x0 >> 6
+        one_word = word == x1 >> 6
         for y in range(y0, y1 + 1):
             r0 = e0x * (y - ay)
             r1 = e1x * (y - by)
             r2 = e2x * (y - cy)
+            if one_word:
+                row = np.uint64(0)
+                for x in range(x0, x1 + 1):
+                    inside = (r0 - e0y * (x - ax) >= 0) & (r1 - e1y * (x - bx) >= 0) & (r2 - e2y * (x - cx) >= 0)
+                    row |= np.uint64(inside) << np.uint64(x & 63)
+                bits[y, word] |= row
+                continue
             for x in range(x0, x1 + 1):
                 inside = (r0 - e0y * (x - ax) >= 0) & (r1 - e1y * (x - bx) >= 0) & (r2 - e2y * (x - cx) >= 0)
                 bits[y, x >> 6] |= np.uint64(inside) << np.uint64(x & 63)
