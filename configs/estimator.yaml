@@ -45,6 +45,7 @@ search:
   matching_faces: 0
   heading: free
   heading_step_deg: 5.0
+  heading_steps: 2
   initial_headings: 9
   initial_heading_range_deg: 60.0
   global_every_s: 0.1

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import logging
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Annotated
 
@@ -138,10 +139,18 @@ class Camera:
             object.__setattr__(self, attr, arr)
         object.__setattr__(self, "dist", np.asarray(self.dist, dtype=np.float64).ravel())
 
-    @property
+    @cached_property
     def center_world(self) -> np.ndarray:
-        """(3,) metres: the optical centre O_c in the world frame."""
-        return -self.R.T @ self.t
+        """(3,) metres: the optical centre O_c in the world frame (read-only)."""
+        c = -self.R.T @ self.t
+        c.flags.writeable = False
+        return c
+
+    @cached_property
+    def _rvec(self) -> np.ndarray:
+        """R as an OpenCV rotation vector (once: `project` runs several times a frame)."""
+        rvec, _ = cv2.Rodrigues(self.R)
+        return rvec
 
     @property
     def T_cam_world(self) -> np.ndarray:
@@ -166,8 +175,7 @@ class Camera:
         P = np.asarray(points_world, dtype=np.float64).reshape(-1, 3)
         if P.shape[0] == 0:
             return np.zeros((0, 2))
-        rvec, _ = cv2.Rodrigues(self.R)
-        px, _ = cv2.projectPoints(P, rvec, self.t, self.K, self.dist)
+        px, _ = cv2.projectPoints(P, self._rvec, self.t, self.K, self.dist)
         px = px.reshape(-1, 2)
         px[self.to_camera(P)[:, 2] <= 0] = np.nan
         return px

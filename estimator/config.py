@@ -88,7 +88,14 @@ class SearchConfig(_Frozen):
         "turned to face where she faced); recorded = only at the headings of the recordings (the paper)",
     )
     heading_step_deg: float = Field(
-        5.0, ge=0, le=45, description="free heading: the winner is also tried at +-1 and +-2 steps (0: off)"
+        5.0, ge=0, le=45, description="free heading: the winner is also tried this many degrees apart (0: off)"
+    )
+    heading_steps: int = Field(
+        2,
+        ge=1,
+        le=6,
+        description="free heading: the winner is tried at +-1 .. +-heading_steps steps (2: up to 10 degrees a "
+        "posture frame, turns of 250 deg/s at every 4th frame of 100 fps)",
     )
     initial_headings: int = Field(9, ge=1, le=361, description="free heading: headings tried at the start")
     initial_heading_range_deg: float = Field(

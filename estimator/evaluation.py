@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from estimator.heading import yaw_matrices
+from estimator.heading import turn_about_vertical
 from estimator.skeleton import check_shape
 
 
@@ -142,6 +142,6 @@ def errors_at_heading(
     """
     check_shape("protos_rel", protos_rel, (None, None, 3))
     check_shape("joints_rel", joints_rel, (protos_rel.shape[1], 3))
-    turned = np.einsum("pab,pjb->pja", yaw_matrices(heading - np.asarray(proto_heading)), protos_rel)
+    turned = turn_about_vertical(protos_rel, heading - np.asarray(proto_heading, dtype=np.float64))
     out: np.ndarray = np.linalg.norm(turned - joints_rel, axis=-1).max(axis=1)
     return out

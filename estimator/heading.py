@@ -31,6 +31,20 @@ def yaw_matrices(yaw: np.ndarray | float) -> np.ndarray:
     return R
 
 
+def turn_about_vertical(points: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """(P, N, 3) points (P, N, 3) turned about +Y by `yaw` (P,) radians, each row its own:
+    the same numbers as `yaw_matrices(yaw) @ p` for every point (the zero terms add
+    nothing), written out because numpy's einsum for it cost ten times as much."""
+    c = np.cos(yaw)[:, None]
+    s = np.sin(yaw)[:, None]
+    x, z = points[..., 0], points[..., 2]
+    out = np.empty(np.broadcast_shapes(points.shape, (len(c), 1, 3)), dtype=np.result_type(points, c))
+    out[..., 0] = c * x + s * z
+    out[..., 1] = points[..., 1]
+    out[..., 2] = -s * x + c * z
+    return out
+
+
 def yaw_quaternions(yaw: np.ndarray | float) -> np.ndarray:
     """(..., 4) wxyz quaternions of rotations about +Y by `yaw` radians."""
     h = 0.5 * np.asarray(yaw, dtype=np.float64)

@@ -35,7 +35,7 @@ from estimator.camera import Area, Camera, CameraSet
 from estimator.config import EstimatorConfig
 from estimator.dictionary import PostureDictionary
 from estimator.frames import Estimate, FrameFit, FrameSet, Observation
-from estimator.heading import root_heading, turn_root, yaw_matrices
+from estimator.heading import root_heading, turn_about_vertical, turn_root, yaw_matrices
 from estimator.position import AreaSelector, position_from_pixels, tracking_cameras
 from estimator.render import SilhouetteRenderer, make_renderer
 from estimator.render.fused import FusedScorer, pack_camera, project_points
@@ -59,6 +59,9 @@ from estimator.smoothing import RetimedPlayback
 from estimator.tracking import TargetTracker, TrackState, largest_component
 
 log = logging.getLogger(__name__)
+
+#: Corners of a box about G: x and z signs, the four low corners first, then the high ones.
+_BOX_SIGNS = np.array([[sx, 0.0, sz] for _ in range(2) for sx in (-1.0, 1.0) for sz in (-1.0, 1.0)])
 
 
 def prototype_vertices(
@@ -199,7 +202,7 @@ class Pipeline:
         )
         # Whole-dictionary search: clusters of root-relative joints turned to face +Z.
         joints = dictionary.joints_body[:, idx] - dictionary.joints_body[:, :1]
-        facing = np.einsum("pab,pjb->pja", yaw_matrices(-self._proto_heading), joints)
+        facing = turn_about_vertical(joints, -self._proto_heading)
         self._cluster_reps, self._cluster_labels = coarse_clusters(
             facing.reshape(len(facing), -1),
             min(config.search.global_clusters, max(1, dictionary.num_prototypes // config.search.global_cluster_min)),
@@ -308,23 +311,28 @@ class Pipeline:
         cfg = self.config.search
         s = cfg.matching_scale
         small = self._matching_masks(masks)
-        r = float(self._proto_radius[protos].max())
-        lo_y = float((self.dictionary.root_height[protos] + self._proto_y_range[protos, 0]).min())
-        hi_y = float((self.dictionary.root_height[protos] + self._proto_y_range[protos, 1]).max())
-        box = np.array([[g[0] + dx, y, g[2] + dz] for dx in (-r, r) for dz in (-r, r) for y in (lo_y, hi_y)])
+        r = self._proto_radius[protos].max()
+        heights = self.dictionary.root_height[protos]
+        box = np.empty((8, 3))  # the cylinder's bounding box: corners (+-r, lo/hi, +-r) about G
+        box[:, 0] = g[0] + r * _BOX_SIGNS[:, 0]
+        box[:4, 1] = (heights + self._proto_y_range[protos, 0]).min()
+        box[4:, 1] = (heights + self._proto_y_range[protos, 1]).max()
+        box[:, 2] = g[2] + r * _BOX_SIGNS[:, 2]
+        margin = cfg.shift_px + 1
         views = []
         for n in area.cameras:
             cam = self.cameras.camera(n)
             pack = self._camera_packs[n]
             px = project_scaled(box, cam, s) if pack is None else project_points(box, pack)
+            ok = np.isfinite(px).all(axis=1)
+            if not ok.all():
+                if not ok.any():
+                    continue
+                px = px[ok]
+            lo, hi = px.min(axis=0), px.max(axis=0)
             W, H = round(cam.size_wh[0] * s), round(cam.size_wh[1] * s)
-            ok = np.isfinite(px).all(axis=-1)
-            if not ok.any():
-                continue
-            lo = np.floor(px[ok].min(axis=0)) - cfg.shift_px - 1
-            hi = np.ceil(px[ok].max(axis=0)) + cfg.shift_px + 1
-            x0, y0 = int(max(lo[0], 0)), int(max(lo[1], 0))
-            x1, y1 = int(min(hi[0], W - 1)), int(min(hi[1], H - 1))
+            x0, y0 = max(math.floor(lo[0]) - margin, 0), max(math.floor(lo[1]) - margin, 0)
+            x1, y1 = min(math.ceil(hi[0]) + margin, W - 1), min(math.ceil(hi[1]) + margin, H - 1)
             if x1 <= x0 or y1 <= y0:
                 continue  # the body is outside this view
             views.append((cam, (x0, y0, x1 - x0 + 1, y1 - y0 + 1), small[n][y0 : y1 + 1, x0 : x1 + 1]))
@@ -378,8 +386,8 @@ class Pipeline:
 
             def score_fused(idx: np.ndarray) -> np.ndarray:
                 sc, sh = fused.score(packed, protos[idx], yaws[idx], offsets[idx])
-                for k, i in enumerate(idx):
-                    per_cam[int(i)] = {n: (float(sc[k, c]), sh[k, c]) for c, n in enumerate(packed.names)}
+                for k, (i, row) in enumerate(zip(idx.tolist(), sc.tolist(), strict=True)):
+                    per_cam[i] = {n: (row[c], sh[k, c]) for c, n in enumerate(packed.names)}
                 return sc.sum(axis=1)
 
             return score_fused, per_cam
@@ -445,7 +453,7 @@ class Pipeline:
         orthographically into the area's cameras at G's distance (for d2)."""
         joints = self.dictionary.joints_body[protos][:, self._posture_joint_idx]
         if np.any(yaws != 0.0):
-            joints = np.einsum("pab,pjb->pja", yaw_matrices(yaws), joints)
+            joints = turn_about_vertical(joints, yaws)
         cams = [self.cameras.camera(n) for n in area.cameras]
         depth = [float(np.linalg.norm(g - c.center_world)) for c in cams]
         return orthographic_joints(joints, cams, depth, self.config.search.matching_scale)
@@ -499,8 +507,9 @@ class Pipeline:
                 wide = math.radians(cfg.heading_sweep_deg) * np.array([-1.0, -0.5, 0.5, 1.0])
                 turned = self._fit_among(g, area, masks, np.full(5, fit.prototype), np.append(fit.yaw, fit.yaw + wide))
                 fit = self._with_margin(g, area, masks, turned, fit)
-            step = math.radians(cfg.heading_step_deg)
-            yaws = fit.yaw + step * np.array([0.0, -2.0, -1.0, 1.0, 2.0])
+            steps = np.arange(1, cfg.heading_steps + 1, dtype=np.float64)
+            offsets = np.concatenate([[0.0], -steps[::-1], steps])  # 0, -k .. -1, 1 .. k
+            yaws = fit.yaw + math.radians(cfg.heading_step_deg) * offsets
             fit = self._fit_among(g, area, masks, np.full(yaws.size, fit.prototype), yaws)
         return fit
 

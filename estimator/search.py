@@ -185,20 +185,24 @@ def two_level_search(
     if num_candidates == 0:
         raise ValueError("no candidates to search")
     first = np.arange(0, num_candidates, t)
-    rest = np.setdiff1d(np.arange(num_candidates), first)
-    parent = first[np.argmin(pairwise_d2[np.ix_(rest, first)], axis=1)] if rest.size else np.zeros(0, int)
+    # Set operations as boolean look-ups (numpy's setdiff1d and isin sort).
+    is_first = np.zeros(num_candidates, bool)
+    is_first[first] = True
+    rest = np.flatnonzero(~is_first)
+    parent = first[np.argmin(pairwise_d2[rest][:, first], axis=1)] if rest.size else np.zeros(0, int)
     s1 = score(first)
-    scores = {int(i): float(v) for i, v in zip(first, s1, strict=True)}
+    scores = dict(zip(first.tolist(), s1.tolist(), strict=True))
     top = first[np.argsort(-s1, kind="stable")[:k]]
-    second = rest[np.isin(parent, top)]
+    in_top = np.zeros(num_candidates, bool)
+    in_top[top] = True
+    second = rest[in_top[parent]]
     if second.size:
         s2 = score(second)
-        scores.update({int(i): float(v) for i, v in zip(second, s2, strict=True)})
-    best = max(scores, key=lambda i: scores[i])
+        scores.update(zip(second.tolist(), s2.tolist(), strict=True))
+    best = max(scores, key=scores.__getitem__)
     return SearchResult(best, scores)
 
 
 def exhaustive_search(num_candidates: int, score: Callable[[np.ndarray], np.ndarray]) -> SearchResult:
-    idx = np.arange(num_candidates)
-    s = score(idx)
-    return SearchResult(int(np.argmax(s)), {int(i): float(v) for i, v in zip(idx, s, strict=True)})
+    s = score(np.arange(num_candidates))
+    return SearchResult(int(np.argmax(s)), dict(enumerate(s.tolist())))

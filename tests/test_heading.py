@@ -5,7 +5,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from estimator.heading import quat_multiply, root_heading, turn_root, yaw_matrices, yaw_quaternions
+from estimator.heading import (
+    quat_multiply,
+    root_heading,
+    turn_about_vertical,
+    turn_root,
+    yaw_matrices,
+    yaw_quaternions,
+)
 from estimator.skeleton import matrix_from_quat_wxyz, quat_wxyz_from_matrix
 from estimator.skeleton import wrap_angle as wrap
 
@@ -32,3 +39,14 @@ def test_quaternion_and_matrix_forms_agree() -> None:
     )
     ident = quat_multiply(yaw_quaternions(0.3), yaw_quaternions(-0.3))
     np.testing.assert_allclose(ident, [1, 0, 0, 0], atol=1e-12)
+
+
+def test_turn_about_vertical_gives_the_numbers_of_the_yaw_matrices() -> None:
+    """The written-out turn equals the matrix product (einsum) it replaced, to the bit, so
+    the candidates' orthographic joints (d2) did not change."""
+    rng = np.random.default_rng(4)
+    points = rng.normal(size=(40, 15, 3)) * 0.8
+    yaw = rng.uniform(-7.0, 7.0, 40)
+    yaw[:10] = 0.0
+    expected = np.einsum("pab,pjb->pja", yaw_matrices(yaw), points)
+    np.testing.assert_array_equal(turn_about_vertical(points, yaw), expected)
