@@ -10,7 +10,8 @@ Prints the machine (CPU, cores, load before and after) and one table:
      +-4 px, posture on every frame; baseline: the same with the unfused renderer path;
   c. tracking per camera-frame and foreground per frame (ms);
   d. end to end: real-time factor (frames processed per second / 100) with posture every
-     4th frame and every frame;
+     4th frame and every frame, and the mean time per frame of each half (fit on one
+     thread; observe and finish on the other), beside each other and one after the other;
   e. scaling of the posture stage with cameras (2, 4, 6), dictionary size and n;
   f. dictionary build time for about 3600 input postures;
   g. candidate selection by d1 against numpy eq. 1, and forward kinematics of one posture.
@@ -26,8 +27,9 @@ import os
 import platform
 import sys
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -165,18 +167,12 @@ def run_clip(pipe: Pipeline, videos: dict[str, list[np.ndarray]], fps: float) ->
     return timings, n / (time.perf_counter() - t0)
 
 
-def run_clip_pipelined(
-    pipe: Pipeline, videos: dict[str, list[np.ndarray]], fps: float, observer: Any
-) -> tuple[float, dict[str, float]]:
-    """Frames per second of `app.estimate.pipelined` over the preloaded clip, and the
-    milliseconds per frame spent in each half: `fit` on the calling thread, `observe` and
-    `finish` on the observer's."""
-    from app.estimate import pipelined
-
-    pipe.reset()
-    n = len(next(iter(videos.values())))
-    sets = (FrameSet(f, f / fps, {k: v[f] for k, v in videos.items()}) for f in range(n))
-    busy = dict.fromkeys(("fit", "observe", "finish"), 0.0)
+@contextmanager
+def timed_halves(pipe: Pipeline) -> Iterator[dict[str, float]]:
+    """Inside the block, the seconds `pipe` spends in `observe`, `fit` and `finish` are
+    summed into the dict yielded (instance attributes shadow the methods, so `update` and
+    `app.estimate.pipelined` are timed alike)."""
+    busy = dict.fromkeys(("observe", "fit", "finish"), 0.0)
 
     def timed(name: str) -> Callable[[Any], Any]:
         method = getattr(pipe, name)
@@ -190,17 +186,26 @@ def run_clip_pipelined(
 
         return run
 
-    for name in busy:  # instance attributes shadow the methods for this run only
+    for name in busy:
         setattr(pipe, name, timed(name))
     try:
-        t0 = time.perf_counter()
-        for _ in pipelined(pipe, sets, observer):
-            pass
-        rate = n / (time.perf_counter() - t0)
+        yield busy
     finally:
         for name in busy:
             delattr(pipe, name)
-    return rate, {k: v / n * 1e3 for k, v in busy.items()}
+
+
+def run_clip_pipelined(pipe: Pipeline, videos: dict[str, list[np.ndarray]], fps: float, observer: Any) -> float:
+    """Frames per second of `app.estimate.pipelined` over the preloaded clip."""
+    from app.estimate import pipelined
+
+    pipe.reset()
+    n = len(next(iter(videos.values())))
+    sets = (FrameSet(f, f / fps, {k: v[f] for k, v in videos.items()}) for f in range(n))
+    t0 = time.perf_counter()
+    for _ in pipelined(pipe, sets, observer):
+        pass
+    return n / (time.perf_counter() - t0)
 
 
 def pct(values: list[float]) -> str:
@@ -377,16 +382,23 @@ def _bench_pipeline(
         pipe = Pipeline(body, dictionary, cams, cfg, bgs, map_cameras)
         _, seq = run_clip(pipe, videos, fps)
         planned = Pipeline(body, dictionary, cams, cfg, bgs, map_cameras if cam_threads > 1 else map)
+        n = len(videos[cams.cameras[0].name])
         with numba_threads(estimate_threads), ThreadPoolExecutor(max_workers=1) as observer:
-            rate, busy = run_clip_pipelined(planned, videos, fps, observer)
+            with timed_halves(planned) as busy:
+                rate = run_clip_pipelined(planned, videos, fps, observer)
+            with timed_halves(planned) as alone:  # the same halves, one after the other
+                run_clip(planned, videos, fps)
+        ms = {k: v / n * 1e3 for k, v in busy.items()}
+        ms_alone = {k: v / n * 1e3 for k, v in alone.items()}
         row(
             "d",
             f"end to end, posture every {every} (as vfs estimate: this frame fitted while the next is observed "
             f"and the last finished; {cam_threads} camera thread(s), {estimate_threads} numba thread(s))",
             f"{rate / fps:.2f} x real time",
-            f"{rate:.0f} frames/s of 100 fps; per frame fit {busy['fit']:.1f} ms on one thread, observe "
-            f"{busy['observe']:.1f} + finish {busy['finish']:.1f} ms on the other; baseline one update() after "
-            f"the other (camera threads, all numba threads) {seq:.0f} frames/s ({seq / fps:.2f} x)",
+            f"{rate:.0f} frames/s of 100 fps; mean ms per frame: fit {ms['fit']:.1f} on one thread, observe "
+            f"{ms['observe']:.1f} + finish {ms['finish']:.1f} on the other (one after the other on one thread: "
+            f"{ms_alone['fit']:.1f}, {ms_alone['observe']:.1f} + {ms_alone['finish']:.1f}); baseline one update() "
+            f"after the other (camera threads, all numba threads) {seq:.0f} frames/s ({seq / fps:.2f} x)",
         )
     log("bench c/d done")
 
