@@ -57,7 +57,7 @@ search:
   global_initial: true
   global_split: true
   heading_sweep_deg: 60.0
-  global_margin: 0.015
+  global_margin: 0.03
 smoothing:
   start_d1_deg: 25.0
   window_s: 1.0

@@ -163,7 +163,7 @@ class SearchConfig(_Frozen):
         "times this; kept only when better by the margin (0: off)",
     )
     global_margin: float = Field(
-        0.015,
+        0.03,
         ge=0,
         description="the whole-dictionary winner replaces the local one only when its summed score is higher by "
         "this much (silhouettes are ambiguous; the local search carries her continuity)",
