@@ -9,6 +9,7 @@ import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -139,18 +140,33 @@ def pipelined(pipe: Pipeline, frame_sets: Iterable[FrameSet], observer: ThreadPo
     yield pipe.finish(fit)
 
 
-def thread_plan(cpus: int, cameras: int) -> tuple[int, int]:
-    """(threads for the cameras' foreground and tracking, numba threads of the estimating
-    thread) for `run_estimation` on a machine with `cpus` cores.
+@dataclass(frozen=True)
+class ThreadPlan:
+    """How `run_estimation` uses the cores: threads for the cameras' foreground and
+    tracking, numba threads of the fitting thread, and whether the next frame is observed
+    (and the last finished) on another thread while this one is fitted (`pipelined`)."""
 
-    With two cores, one observes the next frame set (all cameras, one after the other) and
-    one estimates with numba on a single thread: a camera pool and numba's second thread
-    only contended with the other half (`make bench` row d measures this plan against one
-    `update` after the other). With more cores, the cameras get threads of their own and
-    numba the cores left over."""
+    camera_threads: int
+    numba_threads: int
+    pipelined: bool
+
+
+def thread_plan(cpus: int, cameras: int, posture_every: int) -> ThreadPlan:
+    """The plan for a machine with `cpus` cores (`make bench` row d measures both plans of
+    two cores against each other).
+
+    With two cores and posture on every frame, fitting is the longer half: one core
+    observes the next frame set (the cameras one after the other) and finishes the last
+    one while the other fits with numba on one thread (a camera pool and numba's second
+    thread only contended with the other half). With posture on every 4th frame the
+    observing half is the longer one on average, and one frame after the other with the
+    cameras on a thread each and numba on both cores is faster. With more cores, the
+    cameras get threads of their own and numba the cores left over."""
     if cpus <= 2:
-        return 1, 1
-    return min(cameras, cpus - 1), max(1, cpus - 1)
+        if posture_every == 1:
+            return ThreadPlan(1, 1, pipelined=True)
+        return ThreadPlan(min(cameras, max(cpus, 1)), max(cpus, 1), pipelined=False)
+    return ThreadPlan(min(cameras, cpus - 1), cpus - 1, pipelined=True)
 
 
 @contextmanager
@@ -200,17 +216,19 @@ def run_estimation(
     outside = 0.0
     t0 = time.perf_counter()
     decoded = _Timed(frame_sets(videos, fps_in))
-    # A thread that observes the next frame set while the current one is estimated
-    # (OpenCV and the compiled kernels release the GIL), camera threads as `thread_plan`.
-    cam_threads, estimate_threads = thread_plan(os.cpu_count() or 1, len(cameras.cameras))
+    # Threads as `thread_plan` says: a thread that observes the next frame set while the
+    # current one is fitted (OpenCV and the compiled kernels release the GIL), or one
+    # frame after the other with the cameras on threads of their own.
+    plan = thread_plan(os.cpu_count() or 1, len(cameras.cameras), config.posture_every)
     with (
-        numba_threads(estimate_threads),
-        ThreadPoolExecutor(max_workers=cam_threads, thread_name_prefix="camera") as pool,
+        numba_threads(plan.numba_threads),
+        ThreadPoolExecutor(max_workers=plan.camera_threads, thread_name_prefix="camera") as pool,
         ThreadPoolExecutor(max_workers=1, thread_name_prefix="observe") as observer,
     ):
-        pipe = Pipeline(body, dictionary, cameras, config, backgrounds, pool.map if cam_threads > 1 else map)
+        pipe = Pipeline(body, dictionary, cameras, config, backgrounds, pool.map if plan.camera_threads > 1 else map)
+        estimates = pipelined(pipe, decoded, observer) if plan.pipelined else map(pipe.update, decoded)
         start = time.perf_counter()
-        for est in pipelined(pipe, decoded, observer):
+        for est in estimates:
             a = time.perf_counter()
             on_estimate(est)
             n += 1

@@ -10,8 +10,10 @@ Prints the machine (CPU, cores, load before and after) and one table:
      +-4 px, posture on every frame; baseline: the same with the unfused renderer path;
   c. tracking per camera-frame and foreground per frame (ms);
   d. end to end: real-time factor (frames processed per second / 100) with posture every
-     4th frame and every frame, and the mean time per frame of each half (fit on one
-     thread; observe and finish on the other), beside each other and one after the other;
+     4th frame and every frame, as `vfs estimate` runs it (`app.estimate.thread_plan`),
+     with both plans: pipelined (and the mean time per frame of each half, fit on one
+     thread, observe and finish on the other, beside each other and one after the other)
+     and one update() after the other;
   e. scaling of the posture stage with cameras (2, 4, 6), dictionary size and n;
   f. dictionary build time for about 3600 input postures;
   g. candidate selection by d1 against numpy eq. 1, and forward kinematics of one posture.
@@ -376,29 +378,35 @@ def _bench_pipeline(
     row("c", "smoothing per frame", pct([x["smoothing"] for x in t]))
     from app.estimate import numba_threads, thread_plan
 
-    cam_threads, estimate_threads = thread_plan(os.cpu_count() or 1, C)
+    cpus = os.cpu_count() or 1
     for every in (4, 1):
         cfg = EstimatorConfig(posture_every=every)
+        n = len(videos[cams.cameras[0].name])
+        # One update() after the other, the cameras on a thread each, numba on every core.
         pipe = Pipeline(body, dictionary, cams, cfg, bgs, map_cameras)
         _, seq = run_clip(pipe, videos, fps)
-        planned = Pipeline(body, dictionary, cams, cfg, bgs, map_cameras if cam_threads > 1 else map)
-        n = len(videos[cams.cameras[0].name])
-        with numba_threads(estimate_threads), ThreadPoolExecutor(max_workers=1) as observer:
+        # Pipelined: this frame fitted while the next is observed and the last finished on
+        # another thread (on two cores: numba on one thread, the cameras one after the other).
+        plan = thread_plan(cpus, C, every)
+        split = plan if plan.pipelined else thread_plan(cpus, C, 1)
+        planned = Pipeline(body, dictionary, cams, cfg, bgs, map_cameras if split.camera_threads > 1 else map)
+        with numba_threads(split.numba_threads), ThreadPoolExecutor(max_workers=1) as observer:
             with timed_halves(planned) as busy:
                 rate = run_clip_pipelined(planned, videos, fps, observer)
             with timed_halves(planned) as alone:  # the same halves, one after the other
                 run_clip(planned, videos, fps)
         ms = {k: v / n * 1e3 for k, v in busy.items()}
         ms_alone = {k: v / n * 1e3 for k, v in alone.items()}
+        used = "pipelined" if plan.pipelined else "one update() after the other"
+        chosen = rate if plan.pipelined else seq
         row(
             "d",
-            f"end to end, posture every {every} (as vfs estimate: this frame fitted while the next is observed "
-            f"and the last finished; {cam_threads} camera thread(s), {estimate_threads} numba thread(s))",
-            f"{rate / fps:.2f} x real time",
-            f"{rate:.0f} frames/s of 100 fps; mean ms per frame: fit {ms['fit']:.1f} on one thread, observe "
-            f"{ms['observe']:.1f} + finish {ms['finish']:.1f} on the other (one after the other on one thread: "
-            f"{ms_alone['fit']:.1f}, {ms_alone['observe']:.1f} + {ms_alone['finish']:.1f}); baseline one update() "
-            f"after the other (camera threads, all numba threads) {seq:.0f} frames/s ({seq / fps:.2f} x)",
+            f"end to end, posture every {every}, as vfs estimate runs it on {cpus} cores: {used}",
+            f"{chosen / fps:.2f} x real time",
+            f"pipelined {rate / fps:.2f} x (mean ms per frame: fit {ms['fit']:.1f} on one thread, observe "
+            f"{ms['observe']:.1f} + finish {ms['finish']:.1f} on the other; one after the other on one thread: "
+            f"{ms_alone['fit']:.1f}, {ms_alone['observe']:.1f} + {ms_alone['finish']:.1f}); one update() after the "
+            f"other (camera threads, all numba threads) {seq / fps:.2f} x",
         )
     log("bench c/d done")
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.estimate import pipelined, read_frames, run_estimation, thread_plan
+from app.estimate import ThreadPlan, pipelined, read_frames, run_estimation, thread_plan
 from app.groundtruth import read_jsonl
 from app.synth import read_grey_video, render_scenario
 from estimator.body import skin
@@ -151,34 +151,36 @@ def test_pipelined_estimates_equal_one_update_after_the_other(body, clip) -> Non
 
 
 @needs_gl
-def test_run_estimation_gives_the_estimates_of_one_update_after_the_other(body, clip) -> None:
-    """`vfs estimate`'s loop (videos decoded, the next frame set observed on another
-    thread, numba's threads as `thread_plan` says) changes no estimate, and gives numba's
-    thread count back."""
+@pytest.mark.parametrize("every", [1, 4])
+def test_run_estimation_gives_the_estimates_of_one_update_after_the_other(body, clip, every: int) -> None:
+    """`vfs estimate`'s loop (videos decoded, threads as `thread_plan` says for this
+    machine and interval) changes no estimate, and gives numba's thread count back."""
     import numba
 
     folder, d = clip
-    ests, pipe = _run(body, d, folder, every=4)
+    ests, pipe = _run(body, d, folder, every=every)
     cams = pipe.cameras
     bgs = {c.name: read_frames(folder / f"background_{c.name}.mkv", 30) for c in cams.cameras}
     videos = {c.name: folder / f"{c.name}.mkv" for c in cams.cameras}
     threads = numba.get_num_threads()
     got: list = []
-    result = run_estimation(body, d, cams, EstimatorConfig(posture_every=4), videos, bgs, got.append)
+    result = run_estimation(body, d, cams, EstimatorConfig(posture_every=every), videos, bgs, got.append)
     assert numba.get_num_threads() == threads
     assert result["frames"] == len(got) == len(ests)
-    assert sum(e.posture_estimated for e in got) > 50
+    assert sum(e.posture_estimated for e in got) > 200 // every
     for a, b in zip(ests, got, strict=True):
         assert (a.frame, a.posture_index, a.score, a.area) == (b.frame, b.posture_index, b.score, b.area)
 
 
 def test_thread_plan_gives_each_half_of_a_frame_a_core_on_two_cores() -> None:
-    """On two cores the observing and the estimating thread get one core each (no camera
-    pool, numba on one thread); more cores go to the cameras and to numba."""
-    assert thread_plan(2, 2) == (1, 1)
-    assert thread_plan(1, 4) == (1, 1)
-    assert thread_plan(8, 2) == (2, 7)
-    assert thread_plan(16, 4) == (4, 15)
+    """On two cores with posture on every frame the observing and the fitting thread get
+    one core each (no camera pool, numba on one thread); at every 4th frame one frame after
+    the other, cameras and numba on both cores; more cores go to the cameras and to numba."""
+    assert thread_plan(2, 2, 1) == ThreadPlan(1, 1, pipelined=True)
+    assert thread_plan(2, 2, 4) == ThreadPlan(2, 2, pipelined=False)
+    assert thread_plan(1, 4, 4) == ThreadPlan(1, 1, pipelined=False)
+    assert thread_plan(8, 2, 4) == ThreadPlan(2, 7, pipelined=True)
+    assert thread_plan(16, 4, 1) == ThreadPlan(4, 15, pipelined=True)
 
 
 @needs_gl
