@@ -32,13 +32,17 @@ def yaw_matrices(yaw: np.ndarray | float) -> np.ndarray:
 
 
 def turn_about_vertical(points: np.ndarray, yaw: np.ndarray) -> np.ndarray:
-    """(P, N, 3) points (P, N, 3) turned about +Y by `yaw` (P,) radians, each row its own:
-    the same numbers as `yaw_matrices(yaw) @ p` for every point (the zero terms add
+    """Points (P, N, 3) turned about +Y, row p by `yaw[p]` (P,) radians; (P, N, 3).
+
+    The same numbers as `yaw_matrices(yaw) @ point` for every point (the zero terms add
     nothing), written out because numpy's einsum for it cost ten times as much."""
+    yaw = np.asarray(yaw, dtype=np.float64)
+    if points.ndim != 3 or points.shape[2] != 3 or yaw.shape != points.shape[:1]:
+        raise ValueError(f"turn_about_vertical needs points (P, N, 3) and yaw (P,); got {points.shape}, {yaw.shape}")
     c = np.cos(yaw)[:, None]
     s = np.sin(yaw)[:, None]
     x, z = points[..., 0], points[..., 2]
-    out = np.empty(np.broadcast_shapes(points.shape, (len(c), 1, 3)), dtype=np.result_type(points, c))
+    out = np.empty(points.shape, dtype=np.result_type(points, c))
     out[..., 0] = c * x + s * z
     out[..., 1] = points[..., 1]
     out[..., 2] = -s * x + c * z

@@ -60,8 +60,8 @@ from estimator.tracking import TargetTracker, TrackState, largest_component
 
 log = logging.getLogger(__name__)
 
-#: Corners of a box about G: x and z signs, the four low corners first, then the high ones.
-_BOX_SIGNS = np.array([[sx, 0.0, sz] for _ in range(2) for sx in (-1.0, 1.0) for sz in (-1.0, 1.0)])
+#: x and z signs of the corners of a box about G: the four low corners, then the high ones.
+_BOX_XZ_SIGNS = np.array([[sx, sz] for _ in range(2) for sx in (-1.0, 1.0) for sz in (-1.0, 1.0)])
 
 
 def prototype_vertices(
@@ -314,10 +314,10 @@ class Pipeline:
         r = self._proto_radius[protos].max()
         heights = self.dictionary.root_height[protos]
         box = np.empty((8, 3))  # the cylinder's bounding box: corners (+-r, lo/hi, +-r) about G
-        box[:, 0] = g[0] + r * _BOX_SIGNS[:, 0]
+        box[:, 0] = g[0] + r * _BOX_XZ_SIGNS[:, 0]
         box[:4, 1] = (heights + self._proto_y_range[protos, 0]).min()
         box[4:, 1] = (heights + self._proto_y_range[protos, 1]).max()
-        box[:, 2] = g[2] + r * _BOX_SIGNS[:, 2]
+        box[:, 2] = g[2] + r * _BOX_XZ_SIGNS[:, 1]
         margin = cfg.shift_px + 1
         views = []
         for n in area.cameras:
@@ -620,10 +620,6 @@ class Pipeline:
             started={n: off for n, (_, off) in tracked.items() if off is not None},
             timings_ms={"foreground": (t1 - t0) * 1e3, "tracking": (t2 - t1) * 1e3},
         )
-
-    def estimate(self, obs: Observation) -> Estimate:
-        """Position, posture and smooth motion of an observed frame set: `finish(fit(obs))`."""
-        return self.finish(self.fit(obs))
 
     def fit(self, obs: Observation) -> FrameFit:
         """Position and posture of an observed frame set (the estimating half of a frame)."""
