@@ -650,7 +650,6 @@ class Pipeline:
             self.position = g
         t4 = time.perf_counter()
         timings["posture"] = (t4 - t3) * 1e3
-        timings["fit"] = (t4 - t2) * 1e3
         return FrameFit(
             frame=fs.frame,
             t=fs.t,
@@ -690,8 +689,8 @@ class Pipeline:
             smoothed_q = turn_root(smoothed_q, fit.yaw)
             _, sj = forward_kinematics(self.body.skeleton, matrix_from_quat_wxyz(smoothed_q)[None], sroot)
             smoothed_joints = sj[0]
-        fitted = timings.pop("fit")
-        timings["total"] = timings["foreground"] + timings["tracking"] + fitted + (time.perf_counter() - t4) * 1e3
+        observed_and_fitted = sum(timings[k] for k in ("foreground", "tracking", "position", "posture"))
+        timings["total"] = observed_and_fitted + (time.perf_counter() - t4) * 1e3
         return Estimate(
             frame=fit.frame,
             t=fit.t,
