@@ -1,6 +1,6 @@
 """`make bench`: the speed table of issue 4, every figure next to its baseline from the same run.
 
-    .venv/bin/python bench/run.py [--quick] [--json OUT.json]
+    .venv/bin/python bench/run.py [--quick] [--json OUT.json] [--rows ad]
 
 Prints the machine (CPU, cores, load before and after) and one table:
   a. silhouettes rendered and scored per second: fused raster vs raster masks + matcher vs
@@ -47,7 +47,8 @@ from estimator.config import EstimatorConfig
 from estimator.dictionary import PostureDictionary, build_dictionary
 from estimator.frames import FrameSet
 from estimator.pipeline import Pipeline
-from estimator.render.fused import FusedScorer, FusedViews, _match, fill_bits, project_into
+from estimator.render.fill import fill_bits
+from estimator.render.fused import FusedScorer, FusedViews, _match, project_into
 from estimator.render.gl import PyrenderRenderer
 from estimator.render.raster import RasterRenderer
 from estimator.retarget import Motion
@@ -239,12 +240,60 @@ def masks_then_match(
     return best_shift_scores(renderer.render(world, cam, scale, roi), obs, s)
 
 
+@njit(cache=True, nogil=True)
+def fill_triangles(px: np.ndarray, faces: np.ndarray, bits: np.ndarray, width: int) -> None:
+    """The fill `estimator/render/fill.py` replaced (commit d47c708's `fill_bits`), kept as
+    row a's baseline for it: every front-facing triangle on its own, each pixel centre of
+    its box tested against its three edges without a branch, a row within one word
+    gathered in a register."""
+    H = bits.shape[0]
+    W = width
+    for f in range(faces.shape[0]):
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        ax, ay = px[a, 0], px[a, 1]
+        bx, by = px[b, 0], px[b, 1]
+        cx, cy = px[c, 0], px[c, 1]
+        e0x, e0y = bx - ax, by - ay
+        e1x, e1y = cx - bx, cy - by
+        e2x, e2y = ax - cx, ay - cy
+        area = e0x * (cy - ay) - e0y * (cx - ax)
+        if not area > 0.0:
+            # Also skips triangles with a vertex behind the camera (NaN). Only triangles
+            # wound one way on screen: on the body's surface every line of sight through
+            # the silhouette crosses one of each, so the union is the same
+            # (tests/test_render.py) at half the work.
+            continue
+        x0 = max(int(np.ceil(min(ax, bx, cx))), 0)
+        x1 = min(int(np.floor(max(ax, bx, cx))), W - 1)
+        y0 = max(int(np.ceil(min(ay, by, cy))), 0)
+        y1 = min(int(np.floor(max(ay, by, cy))), H - 1)
+        if x0 > x1 or y0 > y1:
+            continue
+        word = x0 >> 6
+        one_word = word == x1 >> 6
+        for y in range(y0, y1 + 1):
+            r0 = e0x * (y - ay)
+            r1 = e1x * (y - by)
+            r2 = e2x * (y - cy)
+            if one_word:
+                row = np.uint64(0)
+                for x in range(x0, x1 + 1):
+                    inside = (r0 - e0y * (x - ax) >= 0) & (r1 - e1y * (x - bx) >= 0) & (r2 - e2y * (x - cx) >= 0)
+                    row |= np.uint64(inside) << np.uint64(x & 63)
+                bits[y, word] |= row
+                continue
+            for x in range(x0, x1 + 1):
+                inside = (r0 - e0y * (x - ax) >= 0) & (r1 - e1y * (x - bx) >= 0) & (r2 - e2y * (x - cx) >= 0)
+                bits[y, x >> 6] |= np.uint64(inside) << np.uint64(x & 63)
+
+
 @njit(cache=True)
 def _view_stages(
     proto_verts: np.ndarray,
     protos: np.ndarray,
     offsets: np.ndarray,
     faces: np.ndarray,
+    edges: tuple[np.ndarray, np.ndarray, np.ndarray],
     cam: np.ndarray,
     roi: np.ndarray,
     obs_shifted: np.ndarray,
@@ -253,8 +302,8 @@ def _view_stages(
     stages: int,
 ) -> float:
     """The fused scorer's per-view work on one thread, up to `stages` (1: projection,
-    2: and the fill, 3: and the matching), over every candidate; a checksum so that
-    nothing is optimised away."""
+    2: and the fill, 3: and the matching; 4: projection and the per-triangle fill), over
+    every candidate; a checksum so that nothing is optimised away."""
     W, H = roi[2], roi[3]
     px = np.empty((proto_verts.shape[1], 2), np.float32)
     total = 0.0
@@ -263,9 +312,12 @@ def _view_stages(
         total += px[0, 0]
         if stages >= 2:
             bits = np.zeros((H, (W + 63) // 64), np.uint64)
-            fill_bits(px, faces, bits, W)
+            if stages == 4:
+                fill_triangles(px, faces, bits, W)
+            else:
+                fill_bits(px, faces, edges[0], edges[1], edges[2], bits, W)
             total += float(bits[H // 2, 0] & np.uint64(1))
-            if stages >= 3:
+            if stages == 3:
                 total += _match(bits, obs_shifted, obs_total, float(W * H), s)[0]
     return total
 
@@ -274,17 +326,18 @@ def view_stage_us(
     fused: FusedScorer, views: FusedViews, protos: np.ndarray, offsets: np.ndarray, reps: int
 ) -> list[float]:
     """Microseconds per view on one thread: projection, fill, matching (each from the
-    difference of running one more stage)."""
-    args = (fused.proto_vertices, protos.astype(np.int64), offsets, fused.faces, views.cams[0], views.rois[0])
-    rest = (views.obs_shifted[0], float(views.obs_totals[0]), views.shift_px)
+    difference of running one more stage), and the per-triangle fill (the baseline)."""
+    e = fused.edges
+    args = (fused.proto_vertices, protos.astype(np.int64), offsets, fused.faces, (e.ends, e.faces, e.signs))
+    rest = (views.cams[0], views.rois[0], views.obs_shifted[0], float(views.obs_totals[0]), views.shift_px)
     cum = []
-    for stages in (1, 2, 3):
+    for stages in (1, 2, 3, 4):
         _view_stages(*args, *rest, stages)
         t = time.perf_counter()
         for _ in range(reps):
             _view_stages(*args, *rest, stages)
         cum.append((time.perf_counter() - t) / (reps * protos.size) * 1e6)
-    return [cum[0], cum[1] - cum[0], cum[2] - cum[1]]
+    return [cum[0], cum[1] - cum[0], cum[2] - cum[1], cum[3] - cum[0]]
 
 
 def bench_throughput(body: Body, dictionary: PostureDictionary, quick: bool) -> None:
@@ -317,17 +370,23 @@ def bench_throughput(body: Body, dictionary: PostureDictionary, quick: bool) -> 
         row("a", f"raster masks + matcher, {label}", f"{r_rate:,.0f} views/s", f"{r_rate / g_rate:.0f}x pyrender")
         row("a", f"pyrender (OSMesa) masks + matcher, {label}", f"{g_rate:,.0f} views/s", "baseline")
         if scale == 0.5:
-            proj, fill, match = view_stage_us(fused, views, protos, offsets, reps)
+            proj, fill, match, triangles = view_stage_us(fused, views, protos, offsets, reps)
             row(
                 "a",
                 f"fused raster per view on one thread, {label}",
                 f"{proj + fill + match:.0f} us",
                 f"projection {proj:.0f}, fill {fill:.0f}, matching {match:.0f} us",
             )
+            row(
+                "a",
+                "  its fill from the outline against one triangle at a time (the fill before)",
+                f"{fill:.1f} us",
+                f"{triangles:.1f} us per triangle ({triangles / fill:.2f}x)",
+            )
             # The option of drawing candidates with the matching mesh decimated further.
             coarse = decimate(body.match, 1000)
             fused_c = FusedScorer(coarse.faces, prototype_vertices(body, dictionary, mesh=coarse))
-            proj, fill, match = view_stage_us(fused_c, views, protos, offsets, reps)
+            proj, fill, match, _ = view_stage_us(fused_c, views, protos, offsets, reps)
             row(
                 "a",
                 f"the same with a {coarse.num_faces}-face mesh (search.matching_faces: 1000; not the default)",
@@ -545,17 +604,28 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="fewer repetitions (a smoke run)")
     ap.add_argument("--json", type=Path, help="also write the rows as JSON")
+    ap.add_argument(
+        "--rows", default="abcdefg", help="rows to run, e.g. 'ad' (default: all of abcdefg; b, c and d run together)"
+    )
     args = ap.parse_args()
+    unknown = set(args.rows) - set("abcdefg")
+    if unknown:
+        ap.error(f"--rows: no row {', '.join(sorted(unknown))}; the rows are a to g")
     os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
     before = machine()
     cache = get_settings().cache_dir / "bench"
     cache.mkdir(parents=True, exist_ok=True)
     body, clip, dictionary = assets(cache)
-    bench_throughput(body, dictionary, args.quick)
-    bench_pipeline(body, clip, dictionary)
-    bench_scaling(body, args.quick)
-    bench_dictionary(body)
-    bench_selection(body)
+    if "a" in args.rows:
+        bench_throughput(body, dictionary, args.quick)
+    if set("bcd") & set(args.rows):
+        bench_pipeline(body, clip, dictionary)
+    if "e" in args.rows:
+        bench_scaling(body, args.quick)
+    if "f" in args.rows:
+        bench_dictionary(body)
+    if "g" in args.rows:
+        bench_selection(body)
     print(f"machine: {before}")
     print(f"after:   load {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     w = [max(len(r[i]) for r in ROWS) for i in range(4)]

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from estimator.body import skin
-from estimator.render.fused import fill_bits, pack_observed
+from estimator.render.fill import MeshEdges, fill_bits
+from estimator.render.fused import pack_observed
 from estimator.render.raster import RasterRenderer
 from estimator.synth.choreography import default_runway, generate
 from estimator.synth.stage import StageSpec, build_rig
@@ -130,34 +131,76 @@ def test_pack_observed_equals_shifting_the_pixels(shape: tuple[int, int], s: int
         assert np.array_equal(bits[dx], want), dx
 
 
-def test_fill_bits_equals_testing_every_pixel() -> None:
+def _triangle_union(px: np.ndarray, faces: np.ndarray, H: int, W: int) -> tuple[np.ndarray, np.ndarray]:
     """The fill rule, pixel by pixel in numpy: a pixel centre (x, y) is set when it lies on
     the inner side of (or on) the three edges of a triangle wound counter-clockwise on
     screen; triangles wound the other way, or with a vertex behind the camera (NaN), draw
-    nothing. Vertices on the pixel grid put pixel centres exactly on edges."""
-    rng = np.random.default_rng(5)
-    H, W = 40, 150
-    px = np.concatenate(
-        [rng.uniform(-5, [W + 5, H + 5], (300, 2)), rng.integers(0, [W, H], (60, 2)), [[np.nan, np.nan]]]
-    ).astype(np.float32)
-    faces = np.concatenate([rng.integers(0, 300, (200, 3)), rng.integers(300, 360, (100, 3)), [[0, 1, 360]]])
-    faces = np.ascontiguousarray(faces, dtype=np.int32)
-    bits = np.zeros((H, (W + 63) // 64), np.uint64)
-    fill_bits(px, faces, bits, W)
-    got = np.unpackbits(bits.view(np.uint8), axis=1, bitorder="little")[:, :W].astype(bool)
-
+    nothing. Also the pixel centres lying exactly on such a triangle's boundary (ties)."""
     want = np.zeros((H, W), bool)
+    ties = np.zeros((H, W), bool)
     y, x = np.mgrid[0:H, 0:W].astype(np.float64)
     for a, b, c in faces:
-        (ax, ay), (bx, by), (cx, cy) = (px[i] for i in (a, b, c))
+        (ax, ay), (bx, by), (cx, cy) = (px[i].astype(np.float64) for i in (a, b, c))
         if not (bx - ax) * (cy - ay) - (by - ay) * (cx - ax) > 0:
             continue
         w0 = (bx - ax) * (y - ay) - (by - ay) * (x - ax)
         w1 = (cx - bx) * (y - by) - (cy - by) * (x - bx)
         w2 = (ax - cx) * (y - cy) - (ay - cy) * (x - cx)
-        want |= (w0 >= 0) & (w1 >= 0) & (w2 >= 0)
-    assert want.sum() > 500
-    assert np.array_equal(got, want)
+        inside = (w0 >= 0) & (w1 >= 0) & (w2 >= 0)
+        want |= inside
+        ties |= inside & ((w0 == 0) | (w1 == 0) | (w2 == 0))
+    return want, ties
+
+
+def _fill(px: np.ndarray, faces: np.ndarray, H: int, W: int) -> np.ndarray:
+    e = MeshEdges.of(faces)
+    bits = np.zeros((H, (W + 63) // 64), np.uint64)
+    fill_bits(px, faces, e.ends, e.faces, e.signs, bits, W)
+    return np.unpackbits(bits.view(np.uint8), axis=1, bitorder="little")[:, :W].astype(bool)
+
+
+def test_outline_fill_equals_testing_every_pixel_of_every_triangle() -> None:
+    """The outline fill (estimator/render/fill.py) against the per-triangle rule on a
+    triangle soup: overlapping, wound both ways, non-manifold (edges with many faces),
+    degenerate, one vertex behind the camera. Off the pixel grid it is the same pixel for
+    pixel; with vertices on the grid, pixel centres lie exactly on edges, and only those
+    ties may differ."""
+    rng = np.random.default_rng(5)
+    H, W = 40, 150
+    px = np.concatenate([rng.uniform(-5, [W + 5, H + 5], (300, 2)), [[np.nan, np.nan]]]).astype(np.float32)
+    faces = np.ascontiguousarray(np.concatenate([rng.integers(0, 300, (300, 3)), [[0, 1, 300]]]), dtype=np.int32)
+    want, _ = _triangle_union(px, faces, H, W)
+    assert want.sum() > 2000
+    assert np.array_equal(_fill(px, faces, H, W), want)
+
+    grid = rng.integers(0, [W, H], (60, 2)).astype(np.float32)
+    grid_faces = np.ascontiguousarray(rng.integers(0, 60, (100, 3)), dtype=np.int32)
+    want, ties = _triangle_union(grid, grid_faces, H, W)
+    got = _fill(grid, grid_faces, H, W)
+    assert want.sum() > 500 and ties.sum() > 20
+    assert np.array_equal(got[~ties], want[~ties])
+
+
+def test_outline_fill_equals_the_triangle_rule_on_the_body(body) -> None:
+    """On 40 dictionary postures of the body at 320x240 the outline fill sets exactly the
+    pixels the per-triangle rule sets (no pixel centre lies exactly on an edge there), and
+    the body's edges cancel: every edge is used once each way (a closed surface)."""
+    from estimator.render.fused import pack_camera, project_batch
+
+    edges = MeshEdges.of(body.match.faces)
+    assert np.all(edges.signs.sum(axis=1) == 0) and np.count_nonzero(edges.signs) == 3 * body.match.num_faces
+    cam = build_rig(StageSpec(pairs=(0,))).camera("cam0")
+    rng = np.random.default_rng(2)
+    motion = generate(default_runway(), body.skeleton, body.hb, 30.0)
+    frames = rng.choice(motion.num_frames, 40, replace=False)
+    root = np.stack([rng.uniform(1.0, 2.0, 40), motion.root_positions[frames, 1], rng.uniform(0.9, 1.9, 40)], axis=1)
+    world = skin(body.match, body.skeleton, motion.local_rotations[frames], root)
+    px = project_batch(np.ascontiguousarray(world, dtype=np.float32), pack_camera(cam, 0.5), np.zeros(2, np.int64))
+    faces = np.ascontiguousarray(body.match.faces, dtype=np.int32)
+    for view in px:
+        want, _ = _triangle_union(view, faces, 240, 320)
+        assert want.sum() > 500
+        assert np.array_equal(_fill(view, faces, 240, 320), want)
 
 
 def test_representative_mesh_draws_nearly_the_matching_silhouettes(body) -> None:

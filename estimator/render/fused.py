@@ -7,7 +7,8 @@ inner loop over 81 shifts; here every pair is one parallel iteration that
 1. turns the prototype's pre-skinned vertices about the vertical, moves them to G and
    projects them (pinhole + OpenCV k1 k2 p1 p2 k3 distortion, the pixel-centre convention
    of `project_scaled`),
-2. fills the triangles into a bit-packed mask (one bit per pixel, 64 pixels per word),
+2. fills its silhouette into a bit-packed mask (one bit per pixel, 64 pixels per word)
+   from the outline of its front-facing triangles (`estimator/render/fill.py`),
 3. counts |S_p and S_o| for every shift with AND + popcount against the observed mask,
    pre-shifted once per frame for each horizontal shift.
 
@@ -26,6 +27,7 @@ from numba import njit, prange, types
 from numba.extending import intrinsic
 
 from estimator.camera import Camera
+from estimator.render.fill import MeshEdges, fill_bits
 
 
 @intrinsic
@@ -106,58 +108,6 @@ def project_points(points: np.ndarray, cam: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True, nogil=True)
-def fill_bits(px: np.ndarray, faces: np.ndarray, bits: np.ndarray, width: int) -> None:
-    """Fill triangles into a (H, words) uint64 bit mask: every pixel centre on the inner
-    side of (or on) all three edges of a triangle wound counter-clockwise on screen.
-
-    The matching mesh's triangles cover ~3x3 pixels at the matching resolution, so the
-    cost is per triangle, not per pixel: the inside test is written without branches
-    (the branch per pixel was mispredicted often), the row parts of the edge functions
-    are computed once per row, and a row that lies in one word (nearly all) is gathered
-    in a register and OR-ed into the mask once (a read-modify-write per pixel made each
-    pixel wait for the last one's store)."""
-    H = bits.shape[0]
-    W = width
-    for f in range(faces.shape[0]):
-        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
-        ax, ay = px[a, 0], px[a, 1]
-        bx, by = px[b, 0], px[b, 1]
-        cx, cy = px[c, 0], px[c, 1]
-        e0x, e0y = bx - ax, by - ay
-        e1x, e1y = cx - bx, cy - by
-        e2x, e2y = ax - cx, ay - cy
-        area = e0x * (cy - ay) - e0y * (cx - ax)
-        if not area > 0.0:
-            # Also skips triangles with a vertex behind the camera (NaN). Only triangles
-            # wound one way on screen: on the body's surface every line of sight through
-            # the silhouette crosses one of each, so the union is the same
-            # (tests/test_render.py) at half the work.
-            continue
-        x0 = max(int(np.ceil(min(ax, bx, cx))), 0)
-        x1 = min(int(np.floor(max(ax, bx, cx))), W - 1)
-        y0 = max(int(np.ceil(min(ay, by, cy))), 0)
-        y1 = min(int(np.floor(max(ay, by, cy))), H - 1)
-        if x0 > x1 or y0 > y1:
-            continue
-        word = x0 >> 6
-        one_word = word == x1 >> 6
-        for y in range(y0, y1 + 1):
-            r0 = e0x * (y - ay)
-            r1 = e1x * (y - by)
-            r2 = e2x * (y - cy)
-            if one_word:
-                row = np.uint64(0)
-                for x in range(x0, x1 + 1):
-                    inside = (r0 - e0y * (x - ax) >= 0) & (r1 - e1y * (x - bx) >= 0) & (r2 - e2y * (x - cx) >= 0)
-                    row |= np.uint64(inside) << np.uint64(x & 63)
-                bits[y, word] |= row
-                continue
-            for x in range(x0, x1 + 1):
-                inside = (r0 - e0y * (x - ax) >= 0) & (r1 - e1y * (x - bx) >= 0) & (r2 - e2y * (x - cx) >= 0)
-                bits[y, x >> 6] |= np.uint64(inside) << np.uint64(x & 63)
-
-
-@njit(cache=True, nogil=True)
 def _match(bits: np.ndarray, obs_shifted: np.ndarray, obs_total: float, area_r: float, s: int) -> tuple:
     """Best (score, dx, dy) of one candidate's bits over the (2s+1)^2 shifts."""
     H, nw = bits.shape
@@ -200,6 +150,9 @@ def _score_all(
     yaws: np.ndarray,
     offsets: np.ndarray,
     faces: np.ndarray,
+    edge_ends: np.ndarray,
+    edge_faces: np.ndarray,
+    edge_signs: np.ndarray,
     cams: np.ndarray,
     rois: np.ndarray,
     obs_shifted: np.ndarray,
@@ -217,7 +170,7 @@ def _score_all(
         px = np.empty((V, 2), np.float32)
         project_into(proto_verts[protos[b]], yaws[b], offsets[b], cams[c], rois[c, :2], px)
         bits = np.zeros((H, (W + 63) // 64), np.uint64)
-        fill_bits(px, faces, bits, W)
+        fill_bits(px, faces, edge_ends, edge_faces, edge_signs, bits, W)
         v, dx, dy = _match(bits, obs_shifted[c], obs_totals[c], float(W * H), s)
         best[b, c] = v
         sdx[b, c] = dx
@@ -308,6 +261,7 @@ class FusedScorer:
 
     def __init__(self, faces: np.ndarray, proto_vertices: np.ndarray) -> None:
         self.faces = np.ascontiguousarray(faces, dtype=np.int32)
+        self.edges = MeshEdges.of(self.faces)
         self.proto_vertices = np.ascontiguousarray(proto_vertices, dtype=np.float32)
 
     @staticmethod
@@ -352,6 +306,9 @@ class FusedScorer:
             np.ascontiguousarray(yaws, dtype=np.float64).reshape(protos.size),
             np.ascontiguousarray(offsets, dtype=np.float64).reshape(protos.size, 3),
             self.faces,
+            self.edges.ends,
+            self.edges.faces,
+            self.edges.signs,
             views.cams,
             views.rois,
             views.obs_shifted,

@@ -1,8 +1,8 @@
 """Numba triangle rasteriser of candidate silhouettes (the CPU default).
 
 Written by hand because the paper's search needs thousands of silhouettes per second and
-OpenGL through OSMesa costs 3-5 ms each (DESIGN.md); a compiled edge-function fill of the
-2000-face body inside a small window costs a fraction of a millisecond.
+OpenGL through OSMesa costs 3-5 ms each (DESIGN.md); the compiled outline fill of the
+2000-face body (`estimator/render/fill.py`) inside a small window costs tens of microseconds.
 """
 
 from __future__ import annotations
@@ -11,18 +11,27 @@ import numpy as np
 from numba import njit, prange
 
 from estimator.camera import Camera
-from estimator.render.fused import fill_bits, pack_camera, project_batch, supports
+from estimator.render.fill import MeshEdges, fill_bits
+from estimator.render.fused import pack_camera, project_batch, supports
 from estimator.render.projection import project_scaled
 
 
 @njit(cache=True, parallel=True, nogil=True)
-def rasterize_batch(px: np.ndarray, faces: np.ndarray, height: int, width: int) -> np.ndarray:
-    """Fill triangles of B meshes.
+def rasterize_batch(
+    px: np.ndarray,
+    faces: np.ndarray,
+    edge_ends: np.ndarray,
+    edge_faces: np.ndarray,
+    edge_signs: np.ndarray,
+    height: int,
+    width: int,
+) -> np.ndarray:
+    """Fill the silhouettes of B meshes (their front-facing triangles).
 
     Args:
         px: (B, V, 2) float32 vertex pixel coordinates in the window (pixel centres at
             integers).
-        faces: (F, 3) int32.
+        faces: (F, 3) int32; edge_*: their `MeshEdges`.
 
     Returns:
         (B, height, width) uint8 masks.
@@ -30,9 +39,9 @@ def rasterize_batch(px: np.ndarray, faces: np.ndarray, height: int, width: int) 
     B = px.shape[0]
     out = np.zeros((B, height, width), np.uint8)
     for b in prange(B):
-        # The fused scorer's fill (one triangle rule for both), unpacked to bytes.
+        # The fused scorer's fill (one rule for both), unpacked to bytes.
         bits = np.zeros((height, (width + 63) // 64), np.uint64)
-        fill_bits(px[b], faces, bits, width)
+        fill_bits(px[b], faces, edge_ends, edge_faces, edge_signs, bits, width)
         for y in range(height):
             for x in range(width):
                 out[b, y, x] = (bits[y, x >> 6] >> np.uint64(x & 63)) & np.uint64(1)
@@ -44,6 +53,7 @@ class RasterRenderer:
 
     def __init__(self, faces: np.ndarray) -> None:
         self.faces = np.ascontiguousarray(faces, dtype=np.int32)
+        self.edges = MeshEdges.of(self.faces)
 
     def render(
         self, vertices_world: np.ndarray, camera: Camera, scale: float, roi: tuple[int, int, int, int]
@@ -57,4 +67,5 @@ class RasterRenderer:
             px = project_scaled(vertices_world, camera, scale)
             px[..., 0] -= x0
             px[..., 1] -= y0
-        return rasterize_batch(np.ascontiguousarray(px), self.faces, int(h), int(w))
+        e = self.edges
+        return rasterize_batch(np.ascontiguousarray(px), self.faces, e.ends, e.faces, e.signs, int(h), int(w))
