@@ -241,18 +241,53 @@ def masks_then_match(
 
 
 @njit(cache=True, nogil=True)
+def project_per_vertex(
+    verts: np.ndarray, yaw: float, offset: np.ndarray, cam: np.ndarray, roi_xy: np.ndarray, out: np.ndarray
+) -> None:
+    """The projection `fused.project_into` replaced (commit d47c708's), kept as row a's
+    baseline for it: vertices (V, 3) one at a time, Python's error model (a zero check per
+    division), pixels into `out` (V, 2)."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    fx, fy, cx, cy, skew = cam[12], cam[13], cam[14], cam[15], cam[16]
+    k1, k2, p1, p2, k3 = cam[17], cam[18], cam[19], cam[20], cam[21]
+    sc = cam[22]
+    x0, y0 = np.float32(roi_xy[0]), np.float32(roi_xy[1])
+    for i in range(verts.shape[0]):
+        bx, by, bz = np.float64(verts[i, 0]), np.float64(verts[i, 1]), np.float64(verts[i, 2])
+        wx = c * bx + s * bz + offset[0]
+        wy = by + offset[1]
+        wz = -s * bx + c * bz + offset[2]
+        X = cam[0] * wx + cam[1] * wy + cam[2] * wz + cam[9]
+        Y = cam[3] * wx + cam[4] * wy + cam[5] * wz + cam[10]
+        Z = cam[6] * wx + cam[7] * wy + cam[8] * wz + cam[11]
+        if Z <= 1e-6:
+            out[i, 0] = np.nan
+            out[i, 1] = np.nan
+            continue
+        x, y = X / Z, Y / Z
+        r2 = x * x + y * y
+        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        u = fx * xd + skew * yd + cx
+        v = fy * yd + cy
+        out[i, 0] = np.float32((u + 0.5) * sc - 0.5) - x0
+        out[i, 1] = np.float32((v + 0.5) * sc - 0.5) - y0
+
+
+@njit(cache=True, nogil=True)
 def fill_triangles(px: np.ndarray, faces: np.ndarray, bits: np.ndarray, width: int) -> None:
     """The fill `estimator/render/fill.py` replaced (commit d47c708's `fill_bits`), kept as
     row a's baseline for it: every front-facing triangle on its own, each pixel centre of
     its box tested against its three edges without a branch, a row within one word
-    gathered in a register."""
+    gathered in a register. `px` (2, V) as `fill_bits` reads it."""
     H = bits.shape[0]
     W = width
     for f in range(faces.shape[0]):
         a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
-        ax, ay = px[a, 0], px[a, 1]
-        bx, by = px[b, 0], px[b, 1]
-        cx, cy = px[c, 0], px[c, 1]
+        ax, ay = px[0, a], px[1, a]
+        bx, by = px[0, b], px[1, b]
+        cx, cy = px[0, c], px[1, c]
         e0x, e0y = bx - ax, by - ay
         e1x, e1y = cx - bx, cy - by
         e2x, e2y = ax - cx, ay - cy
@@ -300,13 +335,21 @@ def _view_stages(
     obs_total: float,
     s: int,
     stages: int,
+    proto_rows: np.ndarray,
 ) -> float:
     """The fused scorer's per-view work on one thread, up to `stages` (1: projection,
-    2: and the fill, 3: and the matching; 4: projection and the per-triangle fill), over
-    every candidate; a checksum so that nothing is optimised away."""
+    2: and the fill, 3: and the matching; 4: projection and the per-triangle fill; 5: the
+    projection a vertex at a time, from `proto_rows` (P, V, 3)), over every candidate; a
+    checksum so that nothing is optimised away."""
     W, H = roi[2], roi[3]
-    px = np.empty((proto_verts.shape[1], 2), np.float32)
+    px = np.empty((2, proto_verts.shape[2]), np.float32)
     total = 0.0
+    if stages == 5:
+        rows = np.empty((proto_verts.shape[2], 2), np.float32)
+        for b in range(protos.shape[0]):
+            project_per_vertex(proto_rows[protos[b]], 0.0, offsets[b], cam, roi[:2], rows)
+            total += rows[0, 0]
+        return total
     for b in range(protos.shape[0]):
         project_into(proto_verts[protos[b]], 0.0, offsets[b], cam, roi[:2], px)
         total += px[0, 0]
@@ -326,18 +369,20 @@ def view_stage_us(
     fused: FusedScorer, views: FusedViews, protos: np.ndarray, offsets: np.ndarray, reps: int
 ) -> list[float]:
     """Microseconds per view on one thread: projection, fill, matching (each from the
-    difference of running one more stage), and the per-triangle fill (the baseline)."""
+    difference of running one more stage), the per-triangle fill and the projection a
+    vertex at a time (the baselines)."""
     e = fused.edges
-    args = (fused.proto_vertices, protos.astype(np.int64), offsets, fused.faces, (e.ends, e.faces, e.signs))
+    args = (fused.proto_xyz, protos.astype(np.int64), offsets, fused.faces, (e.ends, e.faces, e.signs))
     rest = (views.cams[0], views.rois[0], views.obs_shifted[0], float(views.obs_totals[0]), views.shift_px)
+    proto_rows = np.ascontiguousarray(fused.proto_xyz.transpose(0, 2, 1))  # (P, V, 3), as before
     cum = []
-    for stages in (1, 2, 3, 4):
-        _view_stages(*args, *rest, stages)
+    for stages in (1, 2, 3, 4, 5):
+        _view_stages(*args, *rest, stages, proto_rows)
         t = time.perf_counter()
         for _ in range(reps):
-            _view_stages(*args, *rest, stages)
+            _view_stages(*args, *rest, stages, proto_rows)
         cum.append((time.perf_counter() - t) / (reps * protos.size) * 1e6)
-    return [cum[0], cum[1] - cum[0], cum[2] - cum[1], cum[3] - cum[0]]
+    return [cum[0], cum[1] - cum[0], cum[2] - cum[1], cum[3] - cum[0], cum[4]]
 
 
 def bench_throughput(body: Body, dictionary: PostureDictionary, quick: bool) -> None:
@@ -370,7 +415,7 @@ def bench_throughput(body: Body, dictionary: PostureDictionary, quick: bool) -> 
         row("a", f"raster masks + matcher, {label}", f"{r_rate:,.0f} views/s", f"{r_rate / g_rate:.0f}x pyrender")
         row("a", f"pyrender (OSMesa) masks + matcher, {label}", f"{g_rate:,.0f} views/s", "baseline")
         if scale == 0.5:
-            proj, fill, match, triangles = view_stage_us(fused, views, protos, offsets, reps)
+            proj, fill, match, triangles, per_vertex = view_stage_us(fused, views, protos, offsets, reps)
             row(
                 "a",
                 f"fused raster per view on one thread, {label}",
@@ -383,10 +428,16 @@ def bench_throughput(body: Body, dictionary: PostureDictionary, quick: bool) -> 
                 f"{fill:.1f} us",
                 f"{triangles:.1f} us per triangle ({triangles / fill:.2f}x)",
             )
+            row(
+                "a",
+                "  its projection in SIMD lanes against a vertex at a time (the projection before)",
+                f"{proj:.1f} us",
+                f"{per_vertex:.1f} us a vertex at a time ({per_vertex / proj:.2f}x)",
+            )
             # The option of drawing candidates with the matching mesh decimated further.
             coarse = decimate(body.match, 1000)
             fused_c = FusedScorer(coarse.faces, prototype_vertices(body, dictionary, mesh=coarse))
-            proj, fill, match, _ = view_stage_us(fused_c, views, protos, offsets, reps)
+            proj, fill, match, _, _ = view_stage_us(fused_c, views, protos, offsets, reps)
             row(
                 "a",
                 f"the same with a {coarse.num_faces}-face mesh (search.matching_faces: 1000; not the default)",

@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -58,6 +60,24 @@ def _walk_postures(body, n: int, seed: int):  # type: ignore[no-untyped-def]
     rng = np.random.default_rng(seed)
     frames = rng.choice(motion.num_frames, n, replace=False)
     return motion.local_rotations[frames], motion.root_positions[frames, 1], rng
+
+
+def test_compiled_projection_equals_opencv() -> None:
+    """The fused scorer's projection (SIMD loop over coordinate rows) gives OpenCV's pixels
+    (`project_scaled`: projectPoints, distortion, the matching scale's pixel centres) to
+    float32 precision, and NaN behind the camera."""
+    from estimator.render.fused import pack_camera, project_points
+    from estimator.render.projection import project_scaled
+
+    cam = build_rig(StageSpec(pairs=(0,))).camera("cam0")
+    cam = dataclasses.replace(cam, dist=np.array([-0.12, 0.03, 0.001, -0.002, 0.004]))
+    rng = np.random.default_rng(9)
+    points = np.stack([rng.uniform(0, 3, 500), rng.uniform(0, 2, 500), rng.uniform(0, 7, 500)], axis=1)
+    ahead = cam.to_camera(points)[:, 2] > 0.5
+    got = project_points(points, pack_camera(cam, 0.5))
+    np.testing.assert_allclose(got[ahead], project_scaled(points[ahead], cam, 0.5), atol=2e-3)
+    behind = cam.center_world - 0.5 * cam.R[2]  # half a metre behind the camera, on its axis
+    assert np.isnan(project_points(behind[None], pack_camera(cam, 0.5))).all()
 
 
 def test_fused_scorer_equals_render_then_match(body) -> None:
@@ -155,7 +175,7 @@ def _triangle_union(px: np.ndarray, faces: np.ndarray, H: int, W: int) -> tuple[
 def _fill(px: np.ndarray, faces: np.ndarray, H: int, W: int) -> np.ndarray:
     e = MeshEdges.of(faces)
     bits = np.zeros((H, (W + 63) // 64), np.uint64)
-    fill_bits(px, faces, e.ends, e.faces, e.signs, bits, W)
+    fill_bits(np.ascontiguousarray(px.T), faces, e.ends, e.faces, e.signs, bits, W)
     return np.unpackbits(bits.view(np.uint8), axis=1, bitorder="little")[:, :W].astype(bool)
 
 
@@ -195,7 +215,8 @@ def test_outline_fill_equals_the_triangle_rule_on_the_body(body) -> None:
     frames = rng.choice(motion.num_frames, 40, replace=False)
     root = np.stack([rng.uniform(1.0, 2.0, 40), motion.root_positions[frames, 1], rng.uniform(0.9, 1.9, 40)], axis=1)
     world = skin(body.match, body.skeleton, motion.local_rotations[frames], root)
-    px = project_batch(np.ascontiguousarray(world, dtype=np.float32), pack_camera(cam, 0.5), np.zeros(2, np.int64))
+    xyz = np.ascontiguousarray(world.transpose(0, 2, 1), dtype=np.float32)
+    px = project_batch(xyz, pack_camera(cam, 0.5), np.zeros(2, np.int64)).transpose(0, 2, 1)
     faces = np.ascontiguousarray(body.match.faces, dtype=np.int32)
     for view in px:
         want, _ = _triangle_union(view, faces, 240, 320)

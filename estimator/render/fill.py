@@ -75,7 +75,7 @@ class MeshEdges:
         return MeshEdges(ends, used_by, signs)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def fill_bits(
     px: np.ndarray,
     faces: np.ndarray,
@@ -87,15 +87,17 @@ def fill_bits(
 ) -> None:
     """OR into `bits` (H, words) uint64 (bit x & 63 of word x >> 6 is pixel x) every pixel
     centre covered by a triangle of `faces` (F, 3) wound counter-clockwise on screen (area
-    > 0, so not one with a vertex behind the camera, NaN), edges included; `px` (V, 2)
-    float32 window pixels (pixel centres at integers), `edge_*` a `MeshEdges` of `faces`."""
+    > 0, so not one with a vertex behind the camera, NaN), edges included; `px` (2, V)
+    float32 window pixels, x row and y row (pixel centres at integers), `edge_*` a
+    `MeshEdges` of `faces`. (numpy's error model: the one division, by a crossed edge's
+    height, is never by zero, and Python's check of it cost a branch.)"""
     H = bits.shape[0]
     F = faces.shape[0]
     front = np.empty(F + 1, np.int32)
     for f in range(F):  # no branch: vectorised
         a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
-        ax, ay = px[a, 0], px[a, 1]
-        front[f] = (px[b, 0] - ax) * (px[c, 1] - ay) - (px[b, 1] - ay) * (px[c, 0] - ax) > 0.0
+        ax, ay = px[0, a], px[1, a]
+        front[f] = (px[0, b] - ax) * (px[1, c] - ay) - (px[1, b] - ay) * (px[0, c] - ax) > 0.0
     front[F] = 0
     # The outline: edges whose front-facing uses do not cancel (no branch: a fifth of the
     # edges, in no order the CPU could predict).
@@ -119,8 +121,8 @@ def fill_bits(
         for i in range(n):
             e = outline[i]
             u, v = edge_ends[e, 0], edge_ends[e, 1]
-            ux, uy = np.float64(px[u, 0]), np.float64(px[u, 1])
-            vx, vy = np.float64(px[v, 0]), np.float64(px[v, 1])
+            ux, uy = np.float64(px[0, u]), np.float64(px[1, u])
+            vx, vy = np.float64(px[0, v]), np.float64(px[1, v])
             r0 = int(max(np.ceil(min(uy, vy)), 0.0))
             r1 = int(min(np.ceil(max(uy, vy)), np.float64(H)))
             if r0 >= r1:

@@ -29,8 +29,8 @@ def rasterize_batch(
     """Fill the silhouettes of B meshes (their front-facing triangles).
 
     Args:
-        px: (B, V, 2) float32 vertex pixel coordinates in the window (pixel centres at
-            integers).
+        px: (B, 2, V) float32 vertex pixel coordinates in the window, x row and y row
+            (pixel centres at integers).
         faces: (F, 3) int32; edge_*: their `MeshEdges`.
 
     Returns:
@@ -61,11 +61,10 @@ class RasterRenderer:
         x0, y0, w, h = roi
         if supports(camera):
             # The fused scorer's projection, so that both see the very same pixels.
-            verts = np.ascontiguousarray(vertices_world, dtype=np.float32)
-            px = project_batch(verts, pack_camera(camera, scale), np.array([x0, y0], np.int64))
+            xyz = np.ascontiguousarray(np.asarray(vertices_world, dtype=np.float32).transpose(0, 2, 1))
+            px = project_batch(xyz, pack_camera(camera, scale), np.array([x0, y0], np.int64))
         else:
-            px = project_scaled(vertices_world, camera, scale)
-            px[..., 0] -= x0
-            px[..., 1] -= y0
+            px = (project_scaled(vertices_world, camera, scale) - np.array([x0, y0])).transpose(0, 2, 1)
         e = self.edges
-        return rasterize_batch(np.ascontiguousarray(px), self.faces, e.ends, e.faces, e.signs, int(h), int(w))
+        px = np.ascontiguousarray(px, dtype=np.float32)
+        return rasterize_batch(px, self.faces, e.ends, e.faces, e.signs, int(h), int(w))
