@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import logging
 import os
+import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -112,31 +113,73 @@ def estimate_record(e: Estimate, names: tuple[str, ...]) -> dict[str, Any]:
     }
 
 
+class _FirstFree:
+    """A call that runs once, on whichever thread asks for it first (`run`); `result`
+    runs it if nobody has, else waits for it."""
+
+    def __init__(self, fn: Callable[[Any], Estimate], arg: Any) -> None:
+        self._fn, self._arg = fn, arg
+        self._lock = threading.Lock()
+        self._claimed = False
+        self._done = threading.Event()
+        self._value: Estimate | None = None
+        self._error: BaseException | None = None
+
+    def run(self) -> None:
+        with self._lock:
+            if self._claimed:
+                return
+            self._claimed = True
+        try:
+            self._value = self._fn(self._arg)
+        except BaseException as e:  # handed to the thread that asks for the result
+            self._error = e
+        finally:
+            self._done.set()
+
+    def result(self) -> Estimate:
+        self.run()
+        self._done.wait()
+        if self._error is not None:
+            raise self._error
+        assert self._value is not None
+        return self._value
+
+
 def pipelined(pipe: Pipeline, frame_sets: Iterable[FrameSet], observer: ThreadPoolExecutor) -> Iterator[Estimate]:
     """The estimates of `frame_sets`, in order, the same as `pipe.update` of each.
 
     The calling thread fits (position, posture search) frame t while `observer` (one
-    worker) finishes frame t-1 (smooth motion, joints) and observes frame t+1 (foreground,
-    tracking); OpenCV and the compiled kernels release the GIL, so the two halves share
-    the cores instead of taking turns. An estimate is yielded once the next frame is
+    worker) observes frame t+1 (foreground, tracking); OpenCV and the compiled kernels
+    release the GIL, so the two halves share the cores instead of taking turns. Frame
+    t-1 is finished (smooth motion, joints) by whichever of the two is done with its half
+    first, so that the shorter half takes it whichever that is (posture on every frame or
+    not, a heavy frame or a light one). An estimate is yielded once the next frame is
     fitted (one frame of latency)."""
     it = iter(frame_sets)
     first = next(it, None)
     if first is None:
         return
-    observed = observer.submit(pipe.observe, first)
-    finished: Future[Estimate] | None = None
+    observed: Future[Any] = observer.submit(pipe.observe, first)
+    finishing: _FirstFree | None = None
     for fs in it:
         obs = observed.result()
-        observed = observer.submit(pipe.observe, fs)
+        last = finishing
+
+        def observe_then_finish(frame_set: FrameSet = fs, pending: _FirstFree | None = last) -> Any:
+            out = pipe.observe(frame_set)
+            if pending is not None:
+                pending.run()
+            return out
+
+        observed = observer.submit(observe_then_finish)
         fit = pipe.fit(obs)
-        if finished is not None:
-            yield finished.result()
-        # Queued behind the observation of fs: the worker runs them in order.
-        finished = observer.submit(pipe.finish, fit)
+        if last is not None:
+            yield last.result()
+        finishing = _FirstFree(pipe.finish, fit)
     fit = pipe.fit(observed.result())
-    if finished is not None:
-        yield finished.result()
+    if finishing is not None:
+        yield finishing.result()
     yield pipe.finish(fit)
 
 
@@ -155,10 +198,10 @@ def thread_plan(cpus: int, cameras: int, posture_every: int) -> ThreadPlan:
     """The plan for a machine with `cpus` cores (`make bench` row d measures both plans of
     two cores against each other).
 
-    With two cores and posture on every frame, fitting is the longer half: one core
-    observes the next frame set (the cameras one after the other) and finishes the last
-    one while the other fits with numba on one thread (a camera pool and numba's second
-    thread only contended with the other half). With posture on every 4th frame the
+    With two cores and posture on every frame, the halves are about even: one core
+    observes the next frame set (the cameras one after the other) while the other fits
+    with numba on one thread, and the first free finishes the last one (a camera pool and
+    numba's second thread only contended with the other half). With posture on every 4th frame the
     observing half is the longer one on average, and one frame after the other with the
     cameras on a thread each and numba on both cores is faster. With more cores, the
     cameras get threads of their own and numba the cores left over."""

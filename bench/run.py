@@ -12,7 +12,8 @@ Prints the machine (CPU, cores, load before and after) and one table:
   d. end to end: real-time factor (frames processed per second / 100) with posture every
      4th frame and every frame, as `vfs estimate` runs it (`app.estimate.thread_plan`),
      with both plans: pipelined (and the mean time per frame of each half, fit on one
-     thread, observe and finish on the other, beside each other and one after the other)
+     thread, observe on the other, finish on the first free, beside each other and one
+     after the other)
      and one update() after the other;
   e. scaling of the posture stage with cameras (2, 4, 6), dictionary size and n;
   f. dictionary build time for about 3600 input postures;
@@ -28,6 +29,7 @@ import math
 import os
 import platform
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -173,28 +175,35 @@ def run_clip(pipe: Pipeline, videos: dict[str, list[np.ndarray]], fps: float) ->
 @contextmanager
 def timed_halves(pipe: Pipeline) -> Iterator[dict[str, float]]:
     """Inside the block, the seconds `pipe` spends in `observe`, `fit` and `finish` are
-    summed into the dict yielded (instance attributes shadow the methods, so `update` and
-    `app.estimate.pipelined` are timed alike)."""
-    busy = dict.fromkeys(("observe", "fit", "finish"), 0.0)
+    summed into the dict yielded, and under "finished by fitter" the number of frames
+    finished on the thread that fits (instance attributes shadow the methods, so `update`
+    and `app.estimate.pipelined` are timed alike)."""
+    halves = ("observe", "fit", "finish")
+    busy = dict.fromkeys((*halves, "finished by fitter"), 0.0)
+    fitter: list[threading.Thread] = []
 
     def timed(name: str) -> Callable[[Any], Any]:
         method = getattr(pipe, name)
 
         def run(arg: Any) -> Any:
+            me = threading.current_thread()
+            if name == "fit" and not fitter:
+                fitter.append(me)
             a = time.perf_counter()
             try:
                 return method(arg)
             finally:
                 busy[name] += time.perf_counter() - a
+                busy["finished by fitter"] += name == "finish" and bool(fitter) and me is fitter[0]
 
         return run
 
-    for name in busy:
+    for name in halves:
         setattr(pipe, name, timed(name))
     try:
         yield busy
     finally:
-        for name in busy:
+        for name in halves:
             delattr(pipe, name)
 
 
@@ -495,8 +504,9 @@ def _bench_pipeline(
         # One update() after the other, the cameras on a thread each, numba on every core.
         pipe = Pipeline(body, dictionary, cams, cfg, bgs, map_cameras)
         _, seq = run_clip(pipe, videos, fps)
-        # Pipelined: this frame fitted while the next is observed and the last finished on
-        # another thread (on two cores: numba on one thread, the cameras one after the other).
+        # Pipelined: this frame fitted while the next is observed on another thread and the
+        # last finished by the first of the two that is free (on two cores: numba on one
+        # thread, the cameras one after the other).
         plan = thread_plan(cpus, C, every)
         split = plan if plan.pipelined else thread_plan(cpus, C, 1)
         planned = Pipeline(body, dictionary, cams, cfg, bgs, map_cameras if split.camera_threads > 1 else map)
@@ -505,6 +515,8 @@ def _bench_pipeline(
                 rate = run_clip_pipelined(planned, videos, fps, observer)
             with timed_halves(planned) as alone:  # the same halves, one after the other
                 run_clip(planned, videos, fps)
+        by_fitter = busy.pop("finished by fitter") / n
+        alone.pop("finished by fitter")
         ms = {k: v / n * 1e3 for k, v in busy.items()}
         ms_alone = {k: v / n * 1e3 for k, v in alone.items()}
         used = "pipelined" if plan.pipelined else "one update() after the other"
@@ -514,7 +526,8 @@ def _bench_pipeline(
             f"end to end, posture every {every}, as vfs estimate runs it on {cpus} cores: {used}",
             f"{chosen / fps:.2f} x real time",
             f"pipelined {rate / fps:.2f} x (mean ms per frame: fit {ms['fit']:.1f} on one thread, observe "
-            f"{ms['observe']:.1f} + finish {ms['finish']:.1f} on the other; one after the other on one thread: "
+            f"{ms['observe']:.1f} on the other, finish {ms['finish']:.1f} on the first free ({by_fitter:.0%} of "
+            f"frames on the fitting one); one after the other on one thread: "
             f"{ms_alone['fit']:.1f}, {ms_alone['observe']:.1f} + {ms_alone['finish']:.1f}); one update() after the "
             f"other (camera threads, all numba threads) {seq / fps:.2f} x",
         )

@@ -125,10 +125,31 @@ def test_walk_in_initialisation_search_and_accuracy(body, clip) -> None:
     assert late.smoothed_rotations is not None and late.rotations is not None and late.playhead is not None
 
 
+def test_first_free_runs_once_and_hands_on_errors() -> None:
+    """The pipelined loop's finish step runs exactly once however many threads ask for it,
+    and its error reaches the thread that asks for the result."""
+    from app.estimate import _FirstFree
+
+    calls = []
+    job = _FirstFree(lambda x: calls.append(x) or x, 7)
+    with ThreadPoolExecutor(max_workers=4) as pool:
+        list(pool.map(lambda _: job.run(), range(16)))
+    assert job.result() == 7 and calls == [7]
+
+    def fail(_: object) -> None:
+        raise RuntimeError("finish failed")
+
+    broken = _FirstFree(fail, None)
+    broken.run()
+    with pytest.raises(RuntimeError, match="finish failed"):
+        broken.result()
+
+
 @needs_gl
 def test_pipelined_estimates_equal_one_update_after_the_other(body, clip) -> None:
-    """Observing frame t+1 and finishing frame t-1 (smooth motion, joints) on another
-    thread while frame t is fitted (how `vfs estimate` runs) changes no estimate."""
+    """Observing frame t+1 on another thread while frame t is fitted, and finishing frame
+    t-1 (smooth motion, joints) on whichever is free first (how `vfs estimate` runs),
+    changes no estimate."""
     folder, d = clip
     ests, pipe = _run(body, d, folder, every=1)
     videos = {c.name: read_grey_video(folder / f"{c.name}.mkv") for c in pipe.cameras.cameras}
