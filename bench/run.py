@@ -379,18 +379,21 @@ def view_stage_us(
 ) -> list[float]:
     """Microseconds per view on one thread: projection, fill, matching (each from the
     difference of running one more stage), the per-triangle fill and the projection a
-    vertex at a time (the baselines)."""
+    vertex at a time (the baselines). Each stage's time is the least of 7 rounds, the
+    stages taking turns, so that a busy moment of the machine does not land on one."""
     e = fused.edges
     args = (fused.proto_xyz, protos.astype(np.int64), offsets, fused.faces, (e.ends, e.faces, e.signs))
     rest = (views.cams[0], views.rois[0], views.obs_shifted[0], float(views.obs_totals[0]), views.shift_px)
     proto_rows = np.ascontiguousarray(fused.proto_xyz.transpose(0, 2, 1))  # (P, V, 3), as before
-    cum = []
+    cum = [math.inf] * 5
     for stages in (1, 2, 3, 4, 5):
         _view_stages(*args, *rest, stages, proto_rows)
-        t = time.perf_counter()
-        for _ in range(reps):
-            _view_stages(*args, *rest, stages, proto_rows)
-        cum.append((time.perf_counter() - t) / (reps * protos.size) * 1e6)
+    for _ in range(7):
+        for k, stages in enumerate((1, 2, 3, 4, 5)):
+            t = time.perf_counter()
+            for _ in range(reps):
+                _view_stages(*args, *rest, stages, proto_rows)
+            cum[k] = min(cum[k], (time.perf_counter() - t) / (reps * protos.size) * 1e6)
     return [cum[0], cum[1] - cum[0], cum[2] - cum[1], cum[3] - cum[0], cum[4]]
 
 
