@@ -10,10 +10,10 @@ shared by two front-facing triangles is crossed once each way, so it cancels. Wh
 is the edges between a front-facing triangle and one that is not (about 600 of the body's
 3000), crossed by a few rows each; per row their crossings, sorted, give the spans where
 the winding number is positive, and a span is a few word-wide OR-s. The mask is the same
-as the per-triangle test's, except at a pixel centre lying exactly on an outline edge or a
-row passing exactly through an outline vertex (ties; none in the bench's 60 x 4 views,
-tests/test_render.py). Written by hand: no library fills a triangle union into a
-bit-packed mask.
+as the per-triangle test's, except where a pixel centre lies exactly on an outline edge
+(ties: none in 40 postures of the body at 320x240; on a triangle soup with its vertices
+on the pixel grid every other pixel is the same, tests/test_render.py). Written by hand: no
+library fills a triangle union into a bit-packed mask.
 """
 
 from __future__ import annotations
