@@ -201,10 +201,10 @@ def thread_plan(cpus: int, cameras: int, posture_every: int) -> ThreadPlan:
     With two cores and posture on every frame, the halves are about even: one core
     observes the next frame set (the cameras one after the other) while the other fits
     with numba on one thread, and the first free finishes the last one (a camera pool and
-    numba's second thread only contended with the other half). With posture on every 4th frame the
-    observing half is the longer one on average, and one frame after the other with the
-    cameras on a thread each and numba on both cores is faster. With more cores, the
-    cameras get threads of their own and numba the cores left over."""
+    numba's second thread only contended with the other half). With posture on every 4th
+    frame the observing half is the longer one on average, and one frame after the other
+    with the cameras on a thread each and numba on both cores is as fast or faster. With
+    more cores, the cameras get threads of their own and numba the cores left over."""
     if cpus <= 2:
         if posture_every == 1:
             return ThreadPlan(1, 1, pipelined=True)

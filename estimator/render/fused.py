@@ -62,8 +62,10 @@ def project_into(
     scale - 0.5.
 
     Coordinates in rows and numpy's error model (no ZeroDivisionError check, which kept
-    LLVM from vectorising the loop; Z is tested before it divides anyway) let the loop run
-    on SIMD lanes: 5x faster than a vertex at a time, the same numbers (tests/test_render.py)."""
+    LLVM from vectorising the loop; a point behind the camera gets NaN either way) let the
+    loop run on SIMD lanes: 3-5x faster than a vertex at a time with the same arithmetic
+    per vertex (`make bench` row a; OpenCV's pixels to float32 precision,
+    tests/test_render.py)."""
     c, s = np.cos(yaw), np.sin(yaw)
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = cam[0], cam[1], cam[2], cam[3], cam[4], cam[5], cam[6], cam[7], cam[8]
     t0, t1, t2 = cam[9], cam[10], cam[11]
