@@ -16,7 +16,6 @@ import hashlib
 import json
 import logging
 import math
-import os
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -208,9 +207,19 @@ def untested_parts(motion: Motion, spans: list[tuple[float, float | None]], marg
     return parts
 
 
+def _one_numba_thread() -> None:
+    """Each suite worker runs numba on one thread (the workers are the parallelism). Set
+    with `numba.set_num_threads`, not the NUMBA_NUM_THREADS environment variable: a worker
+    is forked from a parent whose numba threads may already run, and numba refuses to
+    compile anything once that variable disagrees with them."""
+    import numba
+
+    numba.set_num_threads(1)
+
+
 def _render_one(args: tuple[dict, str, str]) -> str:
     scenario_json, out_dir, cache_dir = args
-    os.environ["NUMBA_NUM_THREADS"] = "1"
+    _one_numba_thread()
     from app.assets import cached_body
     from app.synth import render_scenario
 
@@ -235,7 +244,7 @@ def _write(f: Any, record: dict[str, Any]) -> None:
 
 def _estimate_one(args: tuple[str, str, str, str, int, float, dict[str, Any]]) -> dict[str, Any]:
     foot, body_path, dict_path, out_path, every, start_heading_deg, estimator = args
-    os.environ["NUMBA_NUM_THREADS"] = "1"
+    _one_numba_thread()
     from app.estimate import estimate_record, read_frames, run_estimation
     from estimator.body import Body
     from estimator.camera import CameraSet
