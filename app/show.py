@@ -229,7 +229,12 @@ class ShowRunner:
         self.store.update_show(self.show_id, state="running", started_at=self.started_at)
         self._thread.start()
 
-    def stop(self, timeout_s: float = 10.0) -> None:
+    def stop(self, timeout_s: float = 120.0) -> None:
+        """Ask the show to stop and wait until it has (at most `timeout_s`). The show sees
+        the request between frame sets; one still building its pipeline, or compiling
+        numba's kernels on its first frames with an empty cache (a fresh checkout, tens of
+        seconds on a busy two-core machine), sees it only after that, and until then its
+        camera set is still in use."""
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(timeout_s)
