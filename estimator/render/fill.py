@@ -7,7 +7,7 @@ Filling ~1000 triangles of ~3x3 pixels one by one costs per triangle, not per pi
 the fill works from the mesh's *outline* instead: the number of front-facing triangles
 covering a pixel centre is the winding number about it of their boundaries, and every edge
 shared by two front-facing triangles is crossed once each way, so it cancels. What is left
-is the edges between a front-facing triangle and one that is not (about 600 of the body's
+is the edges between a front-facing triangle and one that is not (a few hundred of the body's
 3000), crossed by a few rows each; per row their crossings, sorted, give the spans where
 the winding number is positive, and a span is a few word-wide OR-s. The mask is the same
 as the per-triangle test's, except where a pixel centre lies exactly on an outline edge
