@@ -50,6 +50,7 @@ class BackgroundModel:
 
     def reset(self) -> None:
         self.background = self._initial.copy()
+        self._grid = gain_grid(self.background)
         self.gain = 1.0
         self._frames = 0
         self._box: tuple[int, int, int, int] | None = None  # the last mask's set pixels, x0 y0 x1 y1
@@ -85,11 +86,14 @@ class BackgroundModel:
         (the whole-frame difference was a large part of the foreground's cost); every
         `full_frame_every` frames, and whenever the silhouette reaches the box's edge or
         is gone from it, the whole frame is."""
+        if frame.shape != self.background.shape:
+            raise ValueError(f"frame shape {frame.shape} differs from background shape {self.background.shape}")
         roi = self._roi(frame.shape)
-        fg = foreground_mask(frame, self.background, self.config, self._open, self._close, roi)
+        gain = estimate_gain(frame, self.background, grid=self._grid)
+        fg = foreground_mask(frame, self.background, self.config, self._open, self._close, roi, gain)
         if roi is not None and (fg.box is None or _reaches_edge(fg.box, roi, frame.shape)):
             roi = None
-            fg = foreground_mask(frame, self.background, self.config, self._open, self._close)
+            fg = foreground_mask(frame, self.background, self.config, self._open, self._close, None, gain)
         self._since_whole = 0 if roi is None else self._since_whole + 1
         self._box = fg.box
         mask, gain, window = fg.mask, fg.gain, fg.window
@@ -108,6 +112,7 @@ class BackgroundModel:
                 still[y0:y1, x0:x1] = cv2.dilate(mask[y0:y1, x0:x1].view(np.uint8), self._grow) == 0
             rate = min(1.0, self.config.adapt_rate * n)
             cv2.accumulateWeighted(frame.astype(np.float32) * (1.0 / gain), self.background, rate, still)
+            self._grid = gain_grid(self.background)
         return mask
 
 
@@ -143,26 +148,51 @@ def _reaches_edge(box: tuple[int, int, int, int], roi: tuple[int, int, int, int]
     )
 
 
-def estimate_gain(frame: np.ndarray, background: np.ndarray, step: int = 8) -> float:
-    """Global brightness ratio frame/background (median over a sparse grid)."""
-    ratios = _gain_samples(frame, background, step)
-    return float(np.median(ratios)) if ratios.size else 1.0
+GAIN_STEP_PX = 8
+
+
+def gain_grid(background: np.ndarray, step: int = GAIN_STEP_PX) -> np.ndarray:
+    """The background's samples that `estimate_gain` reads, background[::step, ::step],
+    contiguous."""
+    return np.ascontiguousarray(background[::step, ::step], dtype=np.float32)
+
+
+def estimate_gain(
+    frame: np.ndarray, background: np.ndarray, step: int = GAIN_STEP_PX, grid: np.ndarray | None = None
+) -> float:
+    """Global brightness ratio frame/background: the median of frame/background on every
+    `step`-th row and column where the background is brighter than 20 (1.0 if none is).
+
+    Args:
+        frame: (H, W) uint8 grey.
+        background: (H, W) float32 grey.
+        grid: `gain_grid(background, step)` kept by the caller, or None to take it here.
+            Kept contiguous because the strided reads of a whole background that the
+            fitting thread has pushed out of the cache cost about 0.2 ms a camera-frame.
+    """
+    if grid is None:
+        grid = gain_grid(background, step)
+    H, W = frame.shape
+    if grid.shape != ((H + step - 1) // step, (W + step - 1) // step):
+        raise ValueError(f"gain grid shape {grid.shape} does not match frame shape {frame.shape} at step {step}")
+    return float(_gain(frame, grid, step))
 
 
 @njit(cache=True, nogil=True)
-def _gain_samples(frame: np.ndarray, background: np.ndarray, step: int) -> np.ndarray:
-    """float32 frame/background on every `step`-th row and column where the background is
-    brighter than 20 (compiled: the strided numpy version cost 0.2 ms a camera-frame)."""
-    H, W = frame.shape
-    out = np.empty(((H + step - 1) // step) * ((W + step - 1) // step), np.float32)
+def _gain(frame: np.ndarray, grid: np.ndarray, step: int) -> float:
+    """The median of float32 frame/background over the grid, as numpy's median of the
+    same float32 samples (compiled with the sampling: numpy's median cost about 0.1 ms)."""
+    out = np.empty(grid.size, np.float32)
     k = 0
-    for y in range(0, H, step):
-        for x in range(0, W, step):
-            b = background[y, x]
+    for gy in range(grid.shape[0]):
+        for gx in range(grid.shape[1]):
+            b = grid[gy, gx]
             if b > 20:
-                out[k] = np.float32(frame[y, x]) / b
+                out[k] = np.float32(frame[gy * step, gx * step]) / b
                 k += 1
-    return out[:k]
+    if k == 0:
+        return 1.0
+    return float(np.median(out[:k]))
 
 
 @njit(cache=True, nogil=True)
@@ -175,17 +205,30 @@ def _difference(
     rx0, ry0, rx1, ry1 = roi
     g = np.float32(gain)
     t = np.float32(threshold * gain)
-    bx0, by0, bx1, by1 = rx1, ry1, -1, -1
+    # Without a branch per pixel and over row slices (vectorised; indexing the 2-D arrays
+    # per pixel kept LLVM from it, 10x slower): the rows and columns with a set pixel
+    # are OR-ed up and their extent found afterwards.
+    cols = np.zeros(max(rx1 - rx0, 0), np.uint8)
+    by0, by1 = ry1, -1
     for y in range(ry0, ry1):
-        for x in range(rx0, rx1):
-            d = abs(np.float32(frame[y, x]) - background[y, x] * g)
-            if d > t:
-                out[y - ry0, x - rx0] = 255
-                bx0, bx1 = min(bx0, x), max(bx1, x + 1)
-                by0, by1 = min(by0, y), max(by1, y + 1)
-            else:
-                out[y - ry0, x - rx0] = 0
-    return bx0, by0, bx1, by1
+        fr, br, o = frame[y, rx0:rx1], background[y, rx0:rx1], out[y - ry0]
+        any_set = np.uint8(0)
+        for i in range(rx1 - rx0):
+            v = np.uint8(255) * np.uint8(abs(np.float32(fr[i]) - br[i] * g) > t)
+            o[i] = v
+            cols[i] |= v
+            any_set |= v
+        if any_set:
+            by0, by1 = min(by0, y), y + 1
+    if by1 < 0:
+        return rx1, ry1, -1, -1
+    bx0 = 0
+    while not cols[bx0]:
+        bx0 += 1
+    bx1 = cols.size
+    while not cols[bx1 - 1]:
+        bx1 -= 1
+    return rx0 + bx0, by0, rx0 + bx1, by1
 
 
 @njit(cache=True, nogil=True)
@@ -212,30 +255,38 @@ def _not_shadow(
     window is cut by the frame's edge or the differenced box's (the latter makes
     `BackgroundModel.update` difference the whole frame again)."""
     H, W = changed.shape
-    S = np.zeros((H + 1, W + 1, 5))  # summed-area tables of g, b, g*g, b*b, g*b
+    # The summed-area tables' rows in a ring of 8 (the 7 rows a patch spans and the one
+    # above it): the same sums as whole tables, without writing and reading back a
+    # table the size of the L2 cache.
+    R = 8
+    S = np.zeros((R, W + 1, 5))
     row = np.zeros(5)
-    for y in range(H):
-        row[:] = 0.0
-        for x in range(W):
-            gv = np.float64(np.float32(frame[y, x]) * np.float32(inv_gain))
-            bv = np.float64(background[y, x])
-            row[0] += gv
-            row[1] += bv
-            row[2] += gv * gv
-            row[3] += bv * bv
-            row[4] += gv * bv
-            for c in range(5):
-                S[y + 1, x + 1, c] = S[y, x + 1, c] + row[c]
     r = 3
+    done = 0  # table rows 0..done computed (row 0 is zeros)
     for y in range(H):
         ya, yb = max(y - r, 0), min(y + r + 1, H)
+        while done < yb:
+            cur, prev = S[(done + 1) % R], S[done % R]
+            row[:] = 0.0
+            for x in range(W):
+                gv = np.float64(np.float32(frame[done, x]) * np.float32(inv_gain))
+                bv = np.float64(background[done, x])
+                row[0] += gv
+                row[1] += bv
+                row[2] += gv * gv
+                row[3] += bv * bv
+                row[4] += gv * bv
+                for c in range(5):
+                    cur[x + 1, c] = prev[x + 1, c] + row[c]
+            done += 1
+        top, bottom = S[ya % R], S[yb % R]
         for x in range(W):
             if not changed[y, x]:
                 out[y, x] = 0
                 continue
             xa, xb = max(x - r, 0), min(x + r + 1, W)
             inv_n = 1.0 / ((yb - ya) * (xb - xa))
-            a, b, c_, d = S[yb, xb], S[ya, xb], S[yb, xa], S[ya, xa]
+            a, b, c_, d = bottom[xb], top[xb], bottom[xa], top[xa]
             mg = (a[0] - b[0] - c_[0] + d[0]) * inv_n
             mb = (a[1] - b[1] - c_[1] + d[1]) * inv_n
             var_g = (a[2] - b[2] - c_[2] + d[2]) * inv_n - mg * mg
@@ -254,6 +305,7 @@ def foreground_mask(
     open_kernel: np.ndarray | None = None,
     close_kernel: np.ndarray | None = None,
     roi: tuple[int, int, int, int] | None = None,
+    gain: float | None = None,
 ) -> Foreground:
     """Foreground of one grey frame against a background.
 
@@ -262,12 +314,15 @@ def foreground_mask(
         background: (H, W) float32 grey.
         roi: (x0, y0, x1, y1) pixels, exclusive ends: difference only there (the mask is
             empty outside); None: the whole frame.
+        gain: the frame/background brightness ratio if the caller has it
+            (`estimate_gain`); None: estimated here.
     """
     if frame.shape != background.shape:
         raise ValueError(f"frame shape {frame.shape} differs from background shape {background.shape}")
     H, W = frame.shape
     rx0, ry0, rx1, ry1 = (0, 0, W, H) if roi is None else roi
-    gain = estimate_gain(frame, background)
+    if gain is None:
+        gain = estimate_gain(frame, background)
     fg8 = np.empty((ry1 - ry0, rx1 - rx0), np.uint8)
     bx0, by0, bx1, by1 = _difference(frame, background, gain, config.threshold, (rx0, ry0, rx1, ry1), fg8)
     out = np.zeros((H, W), bool)

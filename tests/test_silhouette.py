@@ -4,7 +4,7 @@ import cv2
 import numpy as np
 
 from estimator.config import SilhouetteConfig
-from estimator.silhouette import BackgroundModel, _not_shadow, downscale_mask
+from estimator.silhouette import BackgroundModel, _difference, _not_shadow, downscale_mask, estimate_gain, gain_grid
 
 
 def test_shadow_suppressed_dark_object_kept_and_gain_divided_out() -> None:
@@ -143,3 +143,44 @@ def test_compiled_shadow_test_equals_a_box_filter_reference() -> None:
     assert changed[inner].mean() > 0.2
     assert np.array_equal(got[inner] > 0, want[inner])
     assert (got[40:110, 90:130] > 0).mean() > 0.95 and (got[25:65, 25:75] > 0).mean() < 0.05
+
+
+def test_gain_is_numpys_median_of_the_sampled_ratios() -> None:
+    """The compiled gain is numpy's median of frame/background (float32) on the sparse
+    grid where the background is brighter than 20, for odd and even sample counts, with
+    the grid taken here or kept by the caller; 1.0 where no background pixel is bright."""
+    rng = np.random.default_rng(7)
+    for H, W, step in [(480, 640, 8), (121, 163, 8), (60, 90, 5)]:
+        for _trial in range(6):
+            background = rng.uniform(0, 255, (H, W)).astype(np.float32)
+            background[: H // 3] = rng.uniform(0, 20, (H // 3, W))  # dark part: not sampled
+            frame = np.clip(background * rng.uniform(0.9, 1.1) + rng.normal(0, 3, (H, W)), 0, 255).astype(np.uint8)
+            b, f = background[::step, ::step], frame[::step, ::step]
+            want = float(np.median(f[b > 20].astype(np.float32) / b[b > 20]))
+            assert estimate_gain(frame, background, step) == want
+            assert estimate_gain(frame, background, step, grid=gain_grid(background, step)) == want
+    dark = np.full((40, 40), 10.0, np.float32)
+    assert estimate_gain(np.zeros((40, 40), np.uint8), dark) == 1.0
+
+
+def test_difference_mask_and_box_equal_numpy() -> None:
+    """The compiled difference over a region of interest sets the pixels numpy's
+    comparison sets and returns their bounding box (x1 = -1 when none is set)."""
+    rng = np.random.default_rng(8)
+    background = rng.uniform(30, 220, (120, 160)).astype(np.float32)
+    frame = np.clip(background * 1.02 + rng.normal(0, 2, background.shape), 0, 255).astype(np.uint8)
+    frame[40:70, 55:90] = 10
+    frame[95, 130] = 250
+    gain, threshold = 1.02, 18.0
+    for roi in [(0, 0, 160, 120), (50, 30, 140, 110), (60, 45, 70, 50), (0, 0, 20, 20)]:
+        x0, y0, x1, y1 = roi
+        out = np.empty((y1 - y0, x1 - x0), np.uint8)
+        box = _difference(frame, background, gain, threshold, roi, out)
+        win = np.abs(frame[y0:y1, x0:x1].astype(np.float32) - background[y0:y1, x0:x1] * np.float32(gain))
+        want = win > np.float32(threshold * gain)
+        assert np.array_equal(out > 0, want) and set(np.unique(out)) <= {0, 255}
+        if want.any():
+            ys, xs = np.nonzero(want)
+            assert box == (x0 + xs.min(), y0 + ys.min(), x0 + xs.max() + 1, y0 + ys.max() + 1)
+        else:
+            assert box[2] == -1
