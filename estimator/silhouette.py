@@ -18,6 +18,7 @@ import numpy as np
 from numba import njit
 
 from estimator.config import SilhouetteConfig
+from estimator.morphology import ellipse_half_widths, open_close
 
 log = logging.getLogger(__name__)
 
@@ -43,8 +44,8 @@ class BackgroundModel:
             raise ValueError(f"background: expected (H, W) or (N, H, W) grey images, got shape {frames.shape}")
         self.config = config
         self._initial = np.median(frames, axis=0).astype(np.float32)
-        self._open = _disk(config.open_px) if config.open_px else None
-        self._close = _disk(config.close_px) if config.close_px else None
+        self._open = ellipse_half_widths(config.open_px) if config.open_px else None
+        self._close = ellipse_half_widths(config.close_px) if config.close_px else None
         self._grow = _disk(6)
         self.reset()
 
@@ -302,8 +303,8 @@ def foreground_mask(
     frame: np.ndarray,
     background: np.ndarray,
     config: SilhouetteConfig,
-    open_kernel: np.ndarray | None = None,
-    close_kernel: np.ndarray | None = None,
+    open_widths: np.ndarray | None = None,
+    close_widths: np.ndarray | None = None,
     roi: tuple[int, int, int, int] | None = None,
     gain: float | None = None,
 ) -> Foreground:
@@ -312,6 +313,8 @@ def foreground_mask(
     Args:
         frame: (H, W) uint8 grey.
         background: (H, W) float32 grey.
+        open_widths, close_widths: `morphology.ellipse_half_widths` of the opening's and
+            the closing's kernels (None: that step is skipped).
         roi: (x0, y0, x1, y1) pixels, exclusive ends: difference only there (the mask is
             empty outside); None: the whole frame.
         gain: the frame/background brightness ratio if the caller has it
@@ -333,7 +336,7 @@ def foreground_mask(
     y0, y1 = max(by0 - m_px, ry0), min(by1 + m_px, ry1)
     x0, x1 = max(bx0 - m_px, rx0), min(bx1 + m_px, rx1)
     changed = fg8[y0 - ry0 : y1 - ry0, x0 - rx0 : x1 - rx0]
-    refined = _refine(frame[y0:y1, x0:x1], background[y0:y1, x0:x1], changed, gain, config, open_kernel, close_kernel)
+    refined = _refine(frame[y0:y1, x0:x1], background[y0:y1, x0:x1], changed, gain, config, open_widths, close_widths)
     out[y0:y1, x0:x1] = refined
     sx, sy, sw, sh = cv2.boundingRect(refined.view(np.uint8))
     box = None if sw == 0 else (x0 + sx, y0 + sy, x0 + sx + sw, y0 + sy + sh)
@@ -346,8 +349,8 @@ def _refine(
     changed: np.ndarray,
     gain: float,
     config: SilhouetteConfig,
-    open_kernel: np.ndarray | None,
-    close_kernel: np.ndarray | None,
+    open_widths: np.ndarray | None,
+    close_widths: np.ndarray | None,
 ) -> np.ndarray:
     """Shadow suppression and morphology of a thresholded difference (one window of the
     uint8 frame, the float32 background and the uint8 difference mask)."""
@@ -367,11 +370,9 @@ def _refine(
         config.shadow_correlation_min,
         m,
     )
-    if open_kernel is not None:
-        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, open_kernel)
-    if close_kernel is not None:
-        m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, close_kernel)
-    return m.astype(bool)
+    # Opening, then closing, on bit-packed rows (OpenCV's elliptic kernels, the same
+    # pixels as its morphologyEx at a fraction of the cost).
+    return open_close(m, open_widths, close_widths)
 
 
 def downscale_mask(mask: np.ndarray, size_wh: tuple[int, int], box: tuple[int, int, int, int] | None) -> np.ndarray:
