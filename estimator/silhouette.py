@@ -52,6 +52,7 @@ class BackgroundModel:
     def reset(self) -> None:
         self.background = self._initial.copy()
         self._grid = gain_grid(self.background)
+        self._still = np.ones(self.background.shape, np.uint8)  # where the background adapts
         self.gain = 1.0
         self._frames = 0
         self._box: tuple[int, int, int, int] | None = None  # the last mask's set pixels, x0 y0 x1 y1
@@ -104,15 +105,21 @@ class BackgroundModel:
         if self.config.adapt_rate > 0 and self._frames % n == 0:
             # Where nobody stands (the mask grown by 6 px), at n times the per-frame rate.
             # The mask is empty outside `window`, so only that part is dilated.
+            # `_still` is all ones between calls: only the window is written and put back
+            # (a new whole-frame mask and two whole-frame float temporaries every n-th
+            # frame were a visible part of a camera's foreground).
             H, W = mask.shape
-            still = np.ones((H, W), np.uint8)
+            still = self._still
+            x0 = y0 = x1 = y1 = 0
             if window is not None:
                 g = self._grow.shape[0] // 2
                 x0, y0, x1, y1 = window
                 x0, y0, x1, y1 = max(x0 - g, 0), max(y0 - g, 0), min(x1 + g, W), min(y1 + g, H)
                 still[y0:y1, x0:x1] = cv2.dilate(mask[y0:y1, x0:x1].view(np.uint8), self._grow) == 0
             rate = min(1.0, self.config.adapt_rate * n)
-            cv2.accumulateWeighted(frame.astype(np.float32) * (1.0 / gain), self.background, rate, still)
+            scaled = np.multiply(frame, np.float32(1.0 / gain), dtype=np.float32)
+            cv2.accumulateWeighted(scaled, self.background, rate, still)
+            still[y0:y1, x0:x1] = 1
             self._grid = gain_grid(self.background)
         return mask
 

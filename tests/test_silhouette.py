@@ -184,3 +184,24 @@ def test_difference_mask_and_box_equal_numpy() -> None:
             assert box == (x0 + xs.min(), y0 + ys.min(), x0 + xs.max() + 1, y0 + ys.max() + 1)
         else:
             assert box[2] == -1
+
+
+def test_background_adapts_where_nobody_stands_as_accumulate_weighted_over_the_frame() -> None:
+    """Every n-th frame the background moves towards frame / gain at n times the rate,
+    except within 6 px of the mask: the same numbers as OpenCV's accumulateWeighted over
+    the whole frame with a fresh mask (the model reuses one and writes only its window)."""
+    rng = np.random.default_rng(9)
+    floor, frames = _walker_frames(24, rng)
+    # then she is gone: the whole frame adapts again, where she stood too
+    frames += [np.clip(floor + rng.normal(0, 2.0, floor.shape), 0, 255).astype(np.uint8) for _ in range(6)]
+    cfg = SilhouetteConfig(adapt_rate=0.01, adapt_every=2)
+    model = BackgroundModel(floor, cfg)
+    want = floor.astype(np.float32)
+    grow = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (13, 13))
+    for i, f in enumerate(frames):
+        mask = model.update(f)
+        if (i + 1) % cfg.adapt_every == 0:
+            still = (cv2.dilate(mask.astype(np.uint8), grow) == 0).astype(np.uint8)
+            cv2.accumulateWeighted(f.astype(np.float32) * (1.0 / model.gain), want, cfg.adapt_rate * 2, still)
+        assert np.array_equal(model.background, want), i
+    assert not np.array_equal(want, floor.astype(np.float32))
