@@ -220,6 +220,70 @@ def run_clip_pipelined(pipe: Pipeline, videos: dict[str, list[np.ndarray]], fps:
     return n / (time.perf_counter() - t0)
 
 
+@njit(nogil=True, cache=True)
+def _stream(a: np.ndarray) -> float:
+    """One pass over `a` that reads and writes it, compiled, without the GIL."""
+    for i in range(a.size):
+        a[i] = a[i] * np.float32(0.999) + np.float32(1.0)
+    return float(a[0])
+
+
+def fit_beside(pipe: Pipeline, observations: list[Any], beside: Callable[[], object] | None) -> float:
+    """Mean ms per frame of `pipe.fit` over `observations` (the same work each time: the
+    pipeline is reset first) on this thread, while another thread calls `beside` over and
+    over (None: nothing)."""
+    stop = threading.Event()
+
+    def keep_busy() -> None:
+        while not stop.is_set() and beside is not None:
+            beside()
+
+    other = threading.Thread(target=keep_busy)
+    other.start()
+    try:
+        pipe.reset()
+        t = time.perf_counter()
+        for o in observations:
+            pipe.fit(o)
+        return (time.perf_counter() - t) / len(observations) * 1e3
+    finally:
+        stop.set()
+        other.join()
+
+
+def what_slows_the_fit(pipe: Pipeline, other: Pipeline, videos: dict[str, list[np.ndarray]], fps: float) -> str:
+    """The fitting half alone, beside a compiled loop that holds no GIL (streaming over
+    2.4 MB, two backgrounds' worth: the cores and the memory shared) and beside the
+    observing half (which also takes the GIL for its Python): each the least of 3
+    interleaved rounds, so that the box's swings hit all three alike."""
+    n = len(next(iter(videos.values())))
+    sets = [FrameSet(f, f / fps, {k: v[f] for k, v in videos.items()}) for f in range(n)]
+    pipe.reset()
+    observations = [pipe.observe(fs) for fs in sets]
+    memory = np.ones(600_000, np.float32)
+    frames: Iterator[FrameSet] = iter(())
+
+    def observe_next() -> None:
+        nonlocal frames
+        fs = next(frames, None)
+        if fs is None:
+            other.reset()
+            frames = iter(sets)
+            return
+        other.observe(fs)
+
+    loads: dict[str, Callable[[], object] | None] = {
+        "alone": None,
+        "beside a compiled loop without the GIL": partial(_stream, memory),
+        "beside the observing half": observe_next,
+    }
+    best = dict.fromkeys(loads, math.inf)
+    for _ in range(3):
+        for name, load in loads.items():
+            best[name] = min(best[name], fit_beside(pipe, observations, load))
+    return ", ".join(f"{k} {v:.1f} ms" for k, v in best.items())
+
+
 def pct(values: list[float]) -> str:
     p = np.percentile(values, [50, 95, 99])
     return f"p50 {p[0]:.1f} / p95 {p[1]:.1f} / p99 {p[2]:.1f} ms"
@@ -534,6 +598,10 @@ def _bench_pipeline(
             f"{ms_alone['fit']:.1f}, {ms_alone['observe']:.1f} + {ms_alone['finish']:.1f}); one update() after the "
             f"other (camera threads, all numba threads) {seq / fps:.2f} x",
         )
+        if every == 1 and plan.pipelined:
+            with numba_threads(split.numba_threads):
+                slows = what_slows_the_fit(planned, Pipeline(body, dictionary, cams, cfg, bgs, map), videos, fps)
+            row("d", "  what slows the fitting half (one thread, mean ms per frame, least of 3 rounds)", slows)
     log("bench c/d done")
 
 
