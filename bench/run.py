@@ -14,7 +14,8 @@ Prints the machine (CPU, cores, load before and after) and one table:
      with both plans: pipelined (and the mean time per frame of each half, fit on one
      thread, observe on the other, finish on the first free, beside each other and one
      after the other)
-     and one update() after the other;
+     and one update() after the other; and, every frame, the fitting half on one thread
+     alone, beside a compiled loop that holds no GIL, and beside the observing half;
   e. scaling of the posture stage with cameras (2, 4, 6), dictionary size and n;
   f. dictionary build time for about 3600 input postures;
   g. candidate selection by d1 against numpy eq. 1, and forward kinematics of one posture.
@@ -274,14 +275,14 @@ def what_slows_the_fit(pipe: Pipeline, other: Pipeline, videos: dict[str, list[n
 
     loads: dict[str, Callable[[], object] | None] = {
         "alone": None,
-        "beside a compiled loop without the GIL": partial(_stream, memory),
-        "beside the observing half": observe_next,
+        "no-GIL loop beside": partial(_stream, memory),
+        "observing beside": observe_next,
     }
     best = dict.fromkeys(loads, math.inf)
     for _ in range(3):
         for name, load in loads.items():
             best[name] = min(best[name], fit_beside(pipe, observations, load))
-    return ", ".join(f"{k} {v:.1f} ms" for k, v in best.items())
+    return ", ".join(f"{k} {v:.1f}" for k, v in best.items()) + " ms"
 
 
 def pct(values: list[float]) -> str:
@@ -601,7 +602,7 @@ def _bench_pipeline(
         if every == 1 and plan.pipelined:
             with numba_threads(split.numba_threads):
                 slows = what_slows_the_fit(planned, Pipeline(body, dictionary, cams, cfg, bgs, map), videos, fps)
-            row("d", "  what slows the fitting half (one thread, mean ms per frame, least of 3 rounds)", slows)
+            row("d", "  the fitting half per frame, least of 3 rounds", "", slows)
     log("bench c/d done")
 
 
