@@ -175,8 +175,9 @@ def estimate_gain(
         frame: (H, W) uint8 grey.
         background: (H, W) float32 grey.
         grid: `gain_grid(background, step)` kept by the caller, or None to take it here.
-            Kept contiguous because the strided reads of a whole background that the
-            fitting thread has pushed out of the cache cost about 0.2 ms a camera-frame.
+            Kept contiguous because strided reads of a whole background that the
+            fitting thread has pushed out of the cache were a large part of the gain's
+            cost (a cache line per sample).
     """
     if grid is None:
         grid = gain_grid(background, step)
@@ -189,7 +190,8 @@ def estimate_gain(
 @njit(cache=True, nogil=True)
 def _gain(frame: np.ndarray, grid: np.ndarray, step: int) -> float:
     """The median of float32 frame/background over the grid, as numpy's median of the
-    same float32 samples (compiled with the sampling: numpy's median cost about 0.1 ms)."""
+    same float32 samples (compiled with the sampling: numpy's median call cost more than
+    the sampling)."""
     out = np.empty(grid.size, np.float32)
     k = 0
     for gy in range(grid.shape[0]):

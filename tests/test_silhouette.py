@@ -2,6 +2,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+import pytest
 
 from estimator.config import SilhouetteConfig
 from estimator.silhouette import BackgroundModel, _difference, _not_shadow, downscale_mask, estimate_gain, gain_grid
@@ -161,6 +162,8 @@ def test_gain_is_numpys_median_of_the_sampled_ratios() -> None:
             assert estimate_gain(frame, background, step, grid=gain_grid(background, step)) == want
     dark = np.full((40, 40), 10.0, np.float32)
     assert estimate_gain(np.zeros((40, 40), np.uint8), dark) == 1.0
+    with pytest.raises(ValueError, match="gain grid shape"):
+        estimate_gain(np.zeros((40, 40), np.uint8), dark, grid=gain_grid(dark[:20]))
 
 
 def test_difference_mask_and_box_equal_numpy() -> None:
