@@ -27,8 +27,8 @@ def ellipse_half_widths(radius_px: int) -> np.ndarray:
     out = np.empty(k.shape[0], np.int64)
     for i, row in enumerate(k):
         ones = np.flatnonzero(row)
-        w = radius_px - int(ones[0])
-        if ones.size == 0 or ones.size != 2 * w + 1 or ones[-1] != radius_px + w:
+        w = radius_px - int(ones[0]) if ones.size else -1
+        if w < 0 or ones.size != 2 * w + 1 or ones[-1] != radius_px + w:
             raise ValueError(f"elliptic kernel of radius {radius_px}: row {i} is not a centred run of ones")
         out[i] = w
     return out
@@ -38,8 +38,8 @@ def open_close(mask: np.ndarray, open_widths: np.ndarray | None, close_widths: n
     """(H, W) bool: `mask` (H, W) uint8 or bool (non-zero = set) opened with the kernel of
     `open_widths`, then closed with that of `close_widths` (`ellipse_half_widths`; None
     skips the step), as OpenCV's MORPH_OPEN then MORPH_CLOSE on the same image."""
-    if mask.ndim != 2:
-        raise ValueError(f"mask must be (H, W), got shape {mask.shape}")
+    if mask.ndim != 2 or mask.dtype not in (np.uint8, np.bool_):
+        raise ValueError(f"mask must be (H, W) uint8 or bool, got shape {mask.shape} {mask.dtype}")
     H, W = mask.shape
     bits = _pack(np.ascontiguousarray(mask).view(np.uint8))
     for widths, ops in ((open_widths, (True, False)), (close_widths, (False, True))):
@@ -98,11 +98,11 @@ def _morph(bits: np.ndarray, width: int, half_widths: np.ndarray, erode: bool) -
             horiz[0, y, i] = bits[y, i]
         if erode:
             horiz[0, y, nw - 1] |= pad
+        src = horiz[0, y]
         for k in range(1, wmax + 1):
             s = np.uint64(k)
             t = np.uint64(64 - k)
             for i in range(nw):
-                src = horiz[0, y]
                 left = src[i - 1] if i > 0 else outside  # pixels x - k come from the word before
                 right = src[i + 1] if i + 1 < nw else outside
                 up = (src[i] << s) | (left >> t)

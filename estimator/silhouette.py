@@ -215,9 +215,9 @@ def _difference(
     rx0, ry0, rx1, ry1 = roi
     g = np.float32(gain)
     t = np.float32(threshold * gain)
-    # Without a branch per pixel and over row slices (vectorised; indexing the 2-D arrays
-    # per pixel kept LLVM from it, 10x slower): the rows and columns with a set pixel
-    # are OR-ed up and their extent found afterwards.
+    # Without a branch per pixel and over row slices, so that LLVM vectorises it
+    # (indexing the 2-D arrays per pixel kept it from doing so): the rows and columns
+    # with a set pixel are OR-ed up and their extent found afterwards.
     cols = np.zeros(max(rx1 - rx0, 0), np.uint8)
     by0, by1 = ry1, -1
     for y in range(ry0, ry1):

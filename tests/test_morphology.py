@@ -39,3 +39,5 @@ def test_half_widths_of_the_radius_5_ellipse() -> None:
     assert ellipse_half_widths(5).tolist() == [0, 3, 4, 5, 5, 5, 5, 5, 4, 3, 0]
     with pytest.raises(ValueError, match="radius"):
         ellipse_half_widths(-1)
+    with pytest.raises(ValueError, match="uint8 or bool"):
+        open_close(np.zeros((4, 4), np.int32), None, ellipse_half_widths(1))
