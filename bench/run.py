@@ -235,12 +235,13 @@ def fit_beside(pipe: Pipeline, observations: list[Any], beside: Callable[[], obj
     over (None: nothing)."""
     stop = threading.Event()
 
-    def keep_busy() -> None:
-        while not stop.is_set() and beside is not None:
-            beside()
+    def keep_busy(load: Callable[[], object]) -> None:
+        while not stop.is_set():
+            load()
 
-    other = threading.Thread(target=keep_busy)
-    other.start()
+    other = None if beside is None else threading.Thread(target=keep_busy, args=(beside,))
+    if other is not None:
+        other.start()
     try:
         pipe.reset()
         t = time.perf_counter()
@@ -249,7 +250,8 @@ def fit_beside(pipe: Pipeline, observations: list[Any], beside: Callable[[], obj
         return (time.perf_counter() - t) / len(observations) * 1e3
     finally:
         stop.set()
-        other.join()
+        if other is not None:
+            other.join()
 
 
 def what_slows_the_fit(pipe: Pipeline, other: Pipeline, videos: dict[str, list[np.ndarray]], fps: float) -> str:
