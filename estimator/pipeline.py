@@ -36,6 +36,7 @@ from estimator.config import EstimatorConfig
 from estimator.dictionary import PostureDictionary
 from estimator.frames import Estimate, FrameFit, FrameSet, Observation
 from estimator.heading import root_heading, turn_about_vertical, turn_root, yaw_matrices
+from estimator.observer import CameraObserver
 from estimator.position import AreaSelector, position_from_pixels, tracking_cameras
 from estimator.render import SilhouetteRenderer, make_renderer
 from estimator.render.fused import FusedScorer, pack_camera, project_points
@@ -52,11 +53,11 @@ from estimator.search import (
     successor_table,
     two_level_search,
 )
-from estimator.silhouette import BackgroundModel, downscale_mask
+from estimator.silhouette import downscale_mask
 from estimator.similarity import best_shift_scores
 from estimator.skeleton import forward_kinematics, matrix_from_quat_wxyz, posture_vectors, wrap_angle
 from estimator.smoothing import RetimedPlayback
-from estimator.tracking import TargetTracker, TrackState, largest_component
+from estimator.tracking import TrackState
 
 log = logging.getLogger(__name__)
 
@@ -156,12 +157,10 @@ class Pipeline:
         backgrounds: Mapping[str, np.ndarray | Sequence[np.ndarray]],
         map_cameras: Callable[..., Iterable[Any]] = map,
     ) -> None:
-        self._map = map_cameras
         if tuple(dictionary.joint_names) != tuple(body.skeleton.names):
             raise ValueError("the dictionary was built for another rig than the body's; rebuild it with this body")
-        missing = [c for c in cameras.names if c not in backgrounds]
-        if missing:
-            raise ValueError(f"no background images for cameras {missing}")
+        # The per-camera half first: it checks the backgrounds before the costly set-up.
+        self.observer = CameraObserver(cameras, config, backgrounds, map_cameras)
         self.body = body
         self.dictionary = dictionary
         self.cameras = cameras
@@ -189,8 +188,8 @@ class Pipeline:
         self.areas = AreaSelector(cameras)
         s = config.search.matching_scale
         self._camera_packs = {c.name: pack_camera(c, s) if fused_supports(c) else None for c in cameras.cameras}
-        self.backgrounds = {n: BackgroundModel(backgrounds[n], config.silhouette) for n in cameras.names}
-        self.trackers = {n: TargetTracker(config.tracking) for n in cameras.names}
+        self.backgrounds = self.observer.backgrounds
+        self.trackers = self.observer.trackers
         self._posture_joint_idx = idx
         horizon = round(config.search.successor_s / dictionary.frame_time)
         self._successors = successor_table(
@@ -210,10 +209,7 @@ class Pipeline:
         self.reset()
 
     def reset(self) -> None:
-        for bg in self.backgrounds.values():
-            bg.reset()
-        for tr in self.trackers.values():
-            tr.reset()
+        self.observer.reset()
         self.areas.reset()
         self.playback.reset()
         self.offsets = {n: np.zeros(2) for n in self.cameras.names}
@@ -228,25 +224,6 @@ class Pipeline:
         self._last_score: tuple[float | None, dict[str, float]] = (None, {})
 
     # ------------------------------------------------------------------ stages
-    def _track(self, fs: FrameSet, masks: dict[str, np.ndarray]) -> dict[str, tuple[TrackState, np.ndarray | None]]:
-        names = list(self.trackers)
-        return dict(zip(names, self._map(lambda n: self._track_one(n, fs.images[n], masks[n]), names), strict=True))
-
-    def _track_one(self, name: str, img: np.ndarray, fg: np.ndarray) -> tuple[TrackState, np.ndarray | None]:
-        """The camera's tracking result, and the offset from the points' mean to the
-        silhouette's centre when tracking started on this frame (else None)."""
-        tracker = self.trackers[name]
-        state = tracker.update(img, fg)
-        started = None
-        if not state.active:
-            comp, area = largest_component(fg)
-            if area >= self.config.tracking.min_silhouette_px and tracker.start(img, comp):
-                state = tracker.update(img, fg)  # zero motion: reports the seeded points
-                if state.active and state.position_px is not None:
-                    ys, xs = np.nonzero(comp)
-                    started = np.array([xs.mean(), ys.mean()]) - state.position_px
-        return state, started
-
     def _target_px(self, name: str, state: TrackState) -> np.ndarray:
         assert state.position_px is not None
         return state.position_px + self.offsets[name]
@@ -277,15 +254,6 @@ class Pipeline:
 
     def _initial_posture(self) -> int:
         return int(self.dictionary.sequence_labels[0])
-
-    def _foreground_one(self, name: str, img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The camera's foreground mask and the same at the matching resolution (in the
-        camera's thread, so that `estimate` finds it ready)."""
-        bg = self.backgrounds[name]
-        mask = bg.update(img)
-        W, H = self.cameras.camera(name).size_wh
-        s = self.config.search.matching_scale
-        return mask, downscale_mask(mask, (round(W * s), round(H * s)), bg.box)
 
     def _matching_masks(self, masks: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """The frame's foreground masks at the matching resolution: made by `observe`, or
@@ -597,29 +565,13 @@ class Pipeline:
         return self.finish(self.fit(self.observe(fs)))
 
     def observe(self, fs: FrameSet) -> Observation:
-        """Foreground and tracking of every camera (the per-camera half of a frame).
+        """Foreground and tracking of every camera (the per-camera half of a frame,
+        `CameraObserver`).
 
         Touches only the background models and trackers, so the application may observe
-        frame t+1 on another thread while `fit` works on frame t (app/estimate.py);
-        observations must be fitted in the order they were made."""
-        t0 = time.perf_counter()
-        for n in self.cameras.names:
-            if n not in fs.images:
-                raise ValueError(f"frame {fs.frame}: no image from camera {n}")
-        names = list(self.cameras.names)
-        fg = dict(zip(names, self._map(lambda n: self._foreground_one(n, fs.images[n]), names), strict=True))
-        masks = {n: m for n, (m, _) in fg.items()}
-        t1 = time.perf_counter()
-        tracked = self._track(fs, masks)
-        t2 = time.perf_counter()
-        return Observation(
-            frame_set=fs,
-            masks=masks,
-            matching_masks={n: small for n, (_, small) in fg.items()},
-            states={n: st for n, (st, _) in tracked.items()},
-            started={n: off for n, (_, off) in tracked.items() if off is not None},
-            timings_ms={"foreground": (t1 - t0) * 1e3, "tracking": (t2 - t1) * 1e3},
-        )
+        frame t+1 on another thread (or in another process) while `fit` works on frame t
+        (app/estimate.py); observations must be fitted in the order they were made."""
+        return self.observer.observe(fs)
 
     def fit(self, obs: Observation) -> FrameFit:
         """Position and posture of an observed frame set (the estimating half of a frame)."""
