@@ -17,7 +17,7 @@ import math
 import sys
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated
+from typing import TYPE_CHECKING, Annotated, cast
 
 import typer
 from tqdm import tqdm
@@ -286,13 +286,29 @@ def estimate(
     posture_every: Annotated[int | None, typer.Option(min=1, help="posture on every n-th frame (paper: 4)")] = None,
     renderer: Annotated[str | None, typer.Option(help="raster | pyrender")] = None,
     bvh: Annotated[Path | None, typer.Option(help="also write the smoothed motion as BVH")] = None,
+    observe: Annotated[
+        str | None,
+        typer.Option(
+            help="where the cameras' foreground and tracking run beside the posture fit: process (a second "
+            "process), thread, or inline (one frame after the other); default: chosen for the cores and interval"
+        ),
+    ] = None,
     as_json: Annotated[bool, typer.Option("--json", help="print a JSON summary")] = False,
 ) -> None:
     """Estimate position and posture on recorded footage (paper sections 3-4, 6.1)."""
-    from app.estimate import estimate_record, read_frames, run_estimation, video_frame_count, write_smoothed_bvh
+    from app.estimate import (
+        ObserveMode,
+        estimate_record,
+        read_frames,
+        run_estimation,
+        video_frame_count,
+        write_smoothed_bvh,
+    )
     from estimator.camera import CameraSet, CameraSetError
     from estimator.config import ConfigError, load_config
 
+    if observe not in (None, "process", "thread", "inline"):
+        raise _fail(f"--observe {observe}: choose process, thread or inline")
     b = _load_body(body)
     d = _load_dictionary(dictionary)
     try:
@@ -337,7 +353,8 @@ def estimate(
             estimates.append(e)
 
         try:
-            result = run_estimation(b, d, cams, cfg, by_cam, backgrounds, on_estimate, lambda n: _tick(bar))
+            where = cast("ObserveMode | None", observe)  # checked above
+            result = run_estimation(b, d, cams, cfg, by_cam, backgrounds, on_estimate, lambda n: _tick(bar), where)
         except ValueError as exc:
             raise _fail(str(exc)) from None
         finally:

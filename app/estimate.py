@@ -9,15 +9,16 @@ import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import cv2
 import numba
 import numpy as np
 
+from app.observing import ObservingProcess, observed_elsewhere
 from estimator.body import Body
 from estimator.bvh import motion_from_rotations, write_bvh
 from estimator.camera import CameraSet
@@ -183,33 +184,45 @@ def pipelined(pipe: Pipeline, frame_sets: Iterable[FrameSet], observer: ThreadPo
     yield pipe.finish(fit)
 
 
+#: How the per-camera half of each frame runs beside the fitting half: "inline" (one
+#: `update` after the other), "thread" (`pipelined`) or "process" (`app.observing`).
+ObserveMode = Literal["inline", "thread", "process"]
+
+
 @dataclass(frozen=True)
 class ThreadPlan:
     """How `run_estimation` uses the cores: threads for the cameras' foreground and
-    tracking, numba threads of the fitting thread, and whether the next frame is observed
-    (and the last finished) on another thread while this one is fitted (`pipelined`)."""
+    tracking, numba threads of the fitting thread, and where the per-camera half of the
+    frames after the one being fitted runs (`ObserveMode`)."""
 
     camera_threads: int
     numba_threads: int
-    pipelined: bool
+    observe: ObserveMode
+
+    @property
+    def pipelined(self) -> bool:
+        return self.observe != "inline"
 
 
-def thread_plan(cpus: int, cameras: int, posture_every: int) -> ThreadPlan:
-    """The plan for a machine with `cpus` cores (`make bench` row d measures both plans of
-    two cores against each other).
+def thread_plan(cpus: int, cameras: int, observe: ObserveMode | None = None) -> ThreadPlan:
+    """The plan for a machine with `cpus` cores (`make bench` row d measures the plans of
+    two cores against each other); `observe` forces where the per-camera half runs.
 
-    With two cores and posture on every frame, the halves are about even: one core
-    observes the next frame set (the cameras one after the other) while the other fits
-    with numba on one thread, and the first free finishes the last one (a camera pool and
-    numba's second thread only contended with the other half). With posture on every 4th
-    frame the observing half is the longer one on average, and one frame after the other
-    with the cameras on a thread each and numba on both cores is as fast or faster. With
-    more cores, the cameras get threads of their own and numba the cores left over."""
+    With two cores or more, a second process observes the frame sets ahead while this one
+    fits and finishes: in a thread of this process instead, the two halves' Python takes
+    turns at the GIL, and on two cores row d puts the process ahead of the thread and of
+    one frame after the other, with posture on every frame and on every 4th. On two cores
+    each half gets one (the cameras one after the other, numba on one thread); with more,
+    the cameras get threads of their own in the observing process and numba the cores
+    left over (measured on two cores only). One core: one frame after the other."""
+    cpus = max(cpus, 1)
+    if observe is None:
+        observe = "inline" if cpus == 1 else "process"
+    if observe == "inline":
+        return ThreadPlan(min(cameras, cpus), cpus, "inline")
     if cpus <= 2:
-        if posture_every == 1:
-            return ThreadPlan(1, 1, pipelined=True)
-        return ThreadPlan(min(cameras, max(cpus, 1)), max(cpus, 1), pipelined=False)
-    return ThreadPlan(min(cameras, cpus - 1), cpus - 1, pipelined=True)
+        return ThreadPlan(1, 1, observe)
+    return ThreadPlan(min(cameras, cpus - 1), cpus - 1, observe)
 
 
 @contextmanager
@@ -251,9 +264,11 @@ def run_estimation(
     backgrounds: dict[str, list[np.ndarray]],
     on_estimate: Callable[[Estimate], None],
     progress: Callable[[int], None] | None = None,
+    observe: ObserveMode | None = None,
 ) -> dict[str, float]:
     """Run the pipeline over the videos; returns frames, seconds (wall, decoding included)
-    and the fps the pipeline achieved (wall time less decoding and `on_estimate`)."""
+    and the fps the pipeline achieved (wall time less decoding and `on_estimate`).
+    `observe` forces where the per-camera half runs (default: `thread_plan`'s choice)."""
     fps_in = cameras.cameras[0].fps
     n = 0
     outside = 0.0
@@ -262,14 +277,25 @@ def run_estimation(
     # Threads as `thread_plan` says: a thread that observes the next frame set while the
     # current one is fitted (OpenCV and the compiled kernels release the GIL), or one
     # frame after the other with the cameras on threads of their own.
-    plan = thread_plan(os.cpu_count() or 1, len(cameras.cameras), config.posture_every)
+    plan = thread_plan(os.cpu_count() or 1, len(cameras.cameras), observe)
     with (
         numba_threads(plan.numba_threads),
         ThreadPoolExecutor(max_workers=plan.camera_threads, thread_name_prefix="camera") as pool,
         ThreadPoolExecutor(max_workers=1, thread_name_prefix="observe") as observer,
+        ExitStack() as stack,
     ):
-        pipe = Pipeline(body, dictionary, cameras, config, backgrounds, pool.map if plan.camera_threads > 1 else map)
-        estimates = pipelined(pipe, decoded, observer) if plan.pipelined else map(pipe.update, decoded)
+        in_thread = plan.observe != "process" and plan.camera_threads > 1
+        pipe = Pipeline(body, dictionary, cameras, config, backgrounds, pool.map if in_thread else map)
+        estimates: Iterable[Estimate]
+        if plan.observe == "process":
+            observing = stack.enter_context(
+                ObservingProcess(cameras, config, backgrounds, camera_threads=plan.camera_threads)
+            )
+            estimates = observed_elsewhere(pipe, decoded, observing)
+        elif plan.observe == "thread":
+            estimates = pipelined(pipe, decoded, observer)
+        else:
+            estimates = map(pipe.update, decoded)
         start = time.perf_counter()
         for est in estimates:
             a = time.perf_counter()

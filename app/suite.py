@@ -267,6 +267,7 @@ def _estimate_one(args: tuple[str, str, str, str, int, float, dict[str, Any]]) -
             {c.name: folder / f"{c.name}.mkv" for c in cams.cameras},
             bgs,
             lambda e: _write(f, estimate_record(e, names)),
+            observe="inline",  # the workers are the parallelism (every plan gives the same estimates)
         )
     return {"footage": foot, "estimates": out_path, **res}
 

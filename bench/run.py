@@ -9,13 +9,14 @@ Prints the machine (CPU, cores, load before and after) and one table:
   b. posture estimation per frame (p50/p95/p99 ms), 2 cameras, n = 60, t = 3, k = 3,
      +-4 px, posture on every frame; baseline: the same with the unfused renderer path;
   c. tracking per camera-frame and foreground per frame (ms);
-  d. end to end: real-time factor (frames processed per second / 100) with posture every
-     4th frame and every frame, as `vfs estimate` runs it (`app.estimate.thread_plan`),
-     with both plans: pipelined (and the mean time per frame of each half, fit on one
-     thread, observe on the other, finish on the first free, beside each other and one
-     after the other)
-     and one update() after the other; and, every frame, the fitting half on one thread
-     alone, beside a compiled loop that holds no GIL, and beside the observing half;
+  d. end to end: real-time factor (frames processed per second / 100, frames preloaded)
+     with posture every 4th frame and every frame, as `vfs estimate` runs it
+     (`app.estimate.thread_plan`), with each of its plans: one update() after the other,
+     the frames after the one being fitted observed in a thread, or in a second process
+     (`app/observing.py`); the median of 3 interleaved rounds with their range; the mean
+     time per frame of each half (beside each other, and one after the other); and,
+     every frame, the fitting half on one thread alone, beside a compiled loop that holds
+     no GIL, and beside the observing half;
   e. scaling of the posture stage with cameras (2, 4, 6), dictionary size and n;
   f. dictionary build time for about 3600 input postures;
   g. candidate selection by d1 against numpy eq. 1, and forward kinematics of one posture.
@@ -58,6 +59,9 @@ from estimator.retarget import Motion
 from estimator.similarity import best_shift_scores
 from estimator.skeleton import DEFAULT_POSTURE_JOINTS
 from estimator.synth.scenario import GaitConfig, ProceduralConfig, Scenario, StepConfig, motion_for
+
+#: Interleaved rounds of each plan of row d (the median is reported, with the range).
+PLAN_ROUNDS = 3
 
 ROWS: list[tuple[str, str, str, str]] = []  # (section, what, value, baseline / note)
 
@@ -219,6 +223,22 @@ def run_clip_pipelined(pipe: Pipeline, videos: dict[str, list[np.ndarray]], fps:
     for _ in pipelined(pipe, sets, observer):
         pass
     return n / (time.perf_counter() - t0)
+
+
+def run_clip_observed_elsewhere(
+    pipe: Pipeline, videos: dict[str, list[np.ndarray]], fps: float, observing: Any
+) -> tuple[float, float]:
+    """Frames per second of `app.observing.observed_elsewhere` over the preloaded clip, and
+    the ms the observing process spent on the frames (foreground + tracking)."""
+    from app.observing import observed_elsewhere
+
+    n = len(next(iter(videos.values())))
+    sets = (FrameSet(f, f / fps, {k: v[f] for k, v in videos.items()}) for f in range(n))
+    observed = 0.0
+    t0 = time.perf_counter()
+    for e in observed_elsewhere(pipe, sets, observing):
+        observed += e.timings_ms["foreground"] + e.timings_ms["tracking"]
+    return n / (time.perf_counter() - t0), observed
 
 
 @njit(nogil=True, cache=True)
@@ -566,44 +586,65 @@ def _bench_pipeline(
     row("c", "position per frame", pct([x["position"] for x in t]))
     row("c", "smoothing per frame", pct([x["smoothing"] for x in t]))
     from app.estimate import numba_threads, thread_plan
+    from app.observing import ObservingProcess
 
     cpus = os.cpu_count() or 1
     for every in (4, 1):
         cfg = EstimatorConfig(posture_every=every)
         n = len(videos[cams.cameras[0].name])
+        chosen = thread_plan(cpus, C)
         # One update() after the other, the cameras on a thread each, numba on every core.
-        pipe = Pipeline(body, dictionary, cams, cfg, bgs, map_cameras)
-        _, seq = run_clip(pipe, videos, fps)
-        # Pipelined: this frame fitted while the next is observed on another thread and the
-        # last finished by the first of the two that is free (on two cores: numba on one
-        # thread, the cameras one after the other).
-        plan = thread_plan(cpus, C, every)
-        split = plan if plan.pipelined else thread_plan(cpus, C, 1)
-        planned = Pipeline(body, dictionary, cams, cfg, bgs, map_cameras if split.camera_threads > 1 else map)
-        with numba_threads(split.numba_threads), ThreadPoolExecutor(max_workers=1) as observer:
-            with timed_halves(planned) as busy:
-                rate = run_clip_pipelined(planned, videos, fps, observer)
-            with timed_halves(planned) as alone:  # the same halves, one after the other
-                run_clip(planned, videos, fps)
-        by_fitter = busy.pop("finished by fitter") / n
-        alone.pop("finished by fitter")
-        ms = {k: v / n * 1e3 for k, v in busy.items()}
+        inline = Pipeline(body, dictionary, cams, cfg, bgs, map_cameras)
+        # Pipelined: this frame fitted while the frames after it are observed, in a thread
+        # of this process or in a second process (on two cores: numba on one thread, the
+        # cameras one after the other).
+        split = thread_plan(cpus, C, "thread")
+        threaded = Pipeline(body, dictionary, cams, cfg, bgs, map_cameras if split.camera_threads > 1 else map)
+        apart = Pipeline(body, dictionary, cams, cfg, bgs, map)
+        rates: dict[str, list[float]] = {"inline": [], "thread": [], "process": []}
+        with (
+            ThreadPoolExecutor(max_workers=1) as observer,
+            ObservingProcess(cams, cfg, bgs, camera_threads=split.camera_threads) as observing,
+            timed_halves(threaded) as busy,
+            timed_halves(apart) as busy_apart,
+        ):
+            observed_ms = 0.0
+            for _ in range(PLAN_ROUNDS):  # interleaved, so that the box's swings hit all alike
+                rates["inline"].append(run_clip(inline, videos, fps)[1])
+                with numba_threads(split.numba_threads):
+                    rates["thread"].append(run_clip_pipelined(threaded, videos, fps, observer))
+                    rate, observed = run_clip_observed_elsewhere(apart, videos, fps, observing)
+                    rates["process"].append(rate)
+                    observed_ms += observed
+        with numba_threads(split.numba_threads), timed_halves(threaded) as alone:  # one after the other
+            run_clip(threaded, videos, fps)
+        frames = PLAN_ROUNDS * n
+        by_fitter = busy.pop("finished by fitter") / frames
+        ms = {k: v / frames * 1e3 for k, v in busy.items()}
+        ms_apart = {k: v / frames * 1e3 for k, v in busy_apart.items()}
         ms_alone = {k: v / n * 1e3 for k, v in alone.items()}
-        used = "pipelined" if plan.pipelined else "one update() after the other"
-        chosen = rate if plan.pipelined else seq
+        median = {k: float(np.median(v)) / fps for k, v in rates.items()}
+        spread = {k: f"{min(v) / fps:.2f}-{max(v) / fps:.2f}" for k, v in rates.items()}
+        names = {"inline": "one update() after the other", "thread": "observing thread", "process": "observing process"}
         row(
             "d",
-            f"end to end, posture every {every}, as vfs estimate runs it on {cpus} cores: {used}",
-            f"{chosen / fps:.2f} x real time",
-            f"pipelined {rate / fps:.2f} x (mean ms per frame: fit {ms['fit']:.1f} on one thread, observe "
-            f"{ms['observe']:.1f} on the other, finish {ms['finish']:.1f} on the first free ({by_fitter:.0%} of "
-            f"frames on the fitting one); one after the other on one thread: "
-            f"{ms_alone['fit']:.1f}, {ms_alone['observe']:.1f} + {ms_alone['finish']:.1f}); one update() after the "
-            f"other (camera threads, all numba threads) {seq / fps:.2f} x",
+            f"end to end, posture every {every}, as vfs estimate runs it on {cpus} cores: {names[chosen.observe]}",
+            f"{median[chosen.observe]:.2f} x real time",
+            f"median of {PLAN_ROUNDS} interleaved rounds (range): "
+            + "; ".join(f"{names[k]} {median[k]:.2f} x ({spread[k]})" for k in rates),
         )
-        if every == 1 and plan.pipelined:
+        row(
+            "d",
+            "  mean ms per frame of each half",
+            "",
+            f"observing process: fit {ms_apart['fit']:.1f} + finish {ms_apart['finish']:.1f} here, observe "
+            f"{observed_ms / frames:.1f} there; observing thread: fit {ms['fit']:.1f}, observe {ms['observe']:.1f}, "
+            f"finish {ms['finish']:.1f} on the first free ({by_fitter:.0%} of frames on the fitting one); one after "
+            f"the other on one thread: {ms_alone['fit']:.1f}, {ms_alone['observe']:.1f} + {ms_alone['finish']:.1f}",
+        )
+        if every == 1:
             with numba_threads(split.numba_threads):
-                slows = what_slows_the_fit(planned, Pipeline(body, dictionary, cams, cfg, bgs, map), videos, fps)
+                slows = what_slows_the_fit(threaded, Pipeline(body, dictionary, cams, cfg, bgs, map), videos, fps)
             row("d", "  the fitting half per frame, least of 3 rounds", "", slows)
     log("bench c/d done")
 

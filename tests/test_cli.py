@@ -35,6 +35,14 @@ def test_estimate_with_a_missing_body(tmp_path: Path) -> None:
     assert "vfs body build" in r.output
 
 
+def test_estimate_with_an_unknown_observe_plan(tmp_path: Path) -> None:
+    args = ["estimate", "--body", "b.npz", "--dictionary", "d.npz", "--cameras", "c.json", "--videos", "cam0.mkv"]
+    r = runner.invoke(app, [*args, "--out", str(tmp_path / "e.jsonl"), "--observe", "gpu"])
+    assert r.exit_code == 2
+    assert "--observe gpu: choose process, thread or inline" in r.output
+    assert not (tmp_path / "e.jsonl").exists()
+
+
 def test_evaluate_rejects_other_files(tmp_path: Path) -> None:
     gt = tmp_path / "gt.jsonl"
     gt.write_text(json.dumps({"frame": 0, "joints": {"Hips": [0, 0, 0]}}) + "\n")

@@ -11,6 +11,7 @@ import pytest
 
 from app.estimate import ThreadPlan, pipelined, read_frames, run_estimation, thread_plan
 from app.groundtruth import read_jsonl
+from app.observing import ObservingProcess, observed_elsewhere
 from app.synth import read_grey_video, render_scenario
 from estimator.body import skin
 from estimator.camera import CameraSet
@@ -157,18 +158,78 @@ def test_pipelined_estimates_equal_one_update_after_the_other(body, clip) -> Non
     sets = (FrameSet(f, f / 100.0, {n: v[f] for n, v in videos.items()}) for f in range(len(videos["cam0"])))
     with ThreadPoolExecutor(max_workers=1) as observer:
         again = list(pipelined(pipe, sets, observer))
-    assert len(again) == len(ests)
     assert sum(e.posture_estimated for e in ests) > 200
+    _assert_same_estimates(ests, again)
+
+
+def _assert_same_estimates(ests: list, again: list) -> None:
+    assert len(again) == len(ests)
     for a, b in zip(ests, again, strict=True):
         assert (a.frame, a.posture_index, a.score, a.area) == (b.frame, b.posture_index, b.score, b.area)
         assert (a.position is None) == (b.position is None)
         if a.position is not None and b.position is not None:
             assert np.array_equal(a.position, b.position)
         assert a.playhead == b.playhead
+        assert a.timings_ms.keys() == b.timings_ms.keys()
         for x, y in ((a.joints, b.joints), (a.smoothed_joints, b.smoothed_joints)):
             assert (x is None) == (y is None)
             if x is not None and y is not None:
                 assert np.array_equal(x, y)
+
+
+def _clip_frame_sets(folder: Path, cams: CameraSet) -> list[FrameSet]:
+    videos = {c.name: read_grey_video(folder / f"{c.name}.mkv") for c in cams.cameras}
+    return [FrameSet(f, f / 100.0, {n: v[f] for n, v in videos.items()}) for f in range(len(videos["cam0"]))]
+
+
+@needs_gl
+def test_observing_in_another_process_changes_no_estimate(body, clip) -> None:
+    """The per-camera half in a child process (frames and masks through shared memory,
+    the frames ahead observed while this one is fitted) gives the estimates of one update
+    after the other, also when the same process is used for a second run (reset), with
+    few slots (each reused every third frame) and with its default."""
+    folder, d = clip
+    ests, pipe = _run(body, d, folder, every=1)
+    cams = pipe.cameras
+    bgs = {c.name: read_frames(folder / f"background_{c.name}.mkv", 30) for c in cams.cameras}
+    sets = _clip_frame_sets(folder, cams)
+    with ObservingProcess(cams, pipe.config, bgs, slots=3) as observing:
+        _assert_same_estimates(ests, list(observed_elsewhere(pipe, sets, observing)))
+        _assert_same_estimates(ests, list(observed_elsewhere(pipe, sets, observing)))
+    with ObservingProcess(cams, pipe.config, bgs) as observing:
+        _assert_same_estimates(ests, list(observed_elsewhere(pipe, iter(sets), observing)))
+
+
+def test_observing_process_reports_bad_frames_and_errors_of_the_child(tmp_path: Path) -> None:
+    """A frame set of the wrong size is refused here with what was wrong; an error inside
+    the child (a background of another size than the camera's frames) reaches this
+    process as itself, naming the frame; a child that dies is a clear error."""
+    from estimator.camera import Camera
+
+    K = np.array([[50.0, 0.0, 32.0], [0.0, 50.0, 24.0], [0.0, 0.0, 1.0]])
+    cams = CameraSet((Camera("cam0", (64, 48), 100.0, K, np.zeros(5), np.eye(3), np.array([0.0, 0.0, 5.0])),))
+    config = EstimatorConfig()
+    grey = np.full((48, 64), 100, np.uint8)
+    with ObservingProcess(cams, config, {"cam0": [grey]}, slots=2) as observing:
+        with pytest.raises(ValueError, match=r"frame 3, camera cam0: image is 32x48, the camera file says 64x48"):
+            observing.submit(FrameSet(3, 0.03, {"cam0": np.zeros((48, 32), np.uint8)}))
+        with pytest.raises(ValueError, match="frame 4: no image from camera cam0"):
+            observing.submit(FrameSet(4, 0.04, {}))
+        observing.submit(FrameSet(5, 0.05, {"cam0": grey}))
+        with pytest.raises(RuntimeError, match="at most 1 fit in its 2 slots"):
+            observing.submit(FrameSet(6, 0.06, {"cam0": grey}))
+        obs = observing.result()
+        assert obs.frame_set.frame == 5 and not obs.masks["cam0"].any() and not obs.states["cam0"].active
+    with ObservingProcess(cams, config, {"cam0": [np.zeros((40, 64), np.uint8)]}) as observing:
+        observing.submit(FrameSet(7, 0.07, {"cam0": grey}))
+        with pytest.raises(ValueError, match="differs from background shape") as err:
+            observing.result()
+        assert "in the observing process, frame 7" in "".join(getattr(err.value, "__notes__", []))
+    with ObservingProcess(cams, config, {"cam0": [grey]}) as observing:
+        observing._proc.kill()
+        observing._proc.join()
+        with pytest.raises(RuntimeError, match=r"observing process ended unexpectedly \(exit code -9\)"):
+            observing.submit(FrameSet(8, 0.08, {"cam0": grey}))
 
 
 @needs_gl
@@ -194,14 +255,18 @@ def test_run_estimation_gives_the_estimates_of_one_update_after_the_other(body, 
 
 
 def test_thread_plan_gives_each_half_of_a_frame_a_core_on_two_cores() -> None:
-    """On two cores with posture on every frame the observing and the fitting thread get
-    one core each (no camera pool, numba on one thread); at every 4th frame one frame after
-    the other, cameras and numba on both cores; more cores go to the cameras and to numba."""
-    assert thread_plan(2, 2, 1) == ThreadPlan(1, 1, pipelined=True)
-    assert thread_plan(2, 2, 4) == ThreadPlan(2, 2, pipelined=False)
-    assert thread_plan(1, 4, 4) == ThreadPlan(1, 1, pipelined=False)
-    assert thread_plan(8, 2, 4) == ThreadPlan(2, 7, pipelined=True)
-    assert thread_plan(16, 4, 1) == ThreadPlan(4, 15, pipelined=True)
+    """On two cores the observing process and the fitting thread get one core each (no
+    camera pool, numba on one thread), at either interval; more cores go to the cameras
+    and to numba; one core does one frame after the other."""
+    assert thread_plan(2, 2) == ThreadPlan(1, 1, "process")
+    assert thread_plan(1, 4) == ThreadPlan(1, 1, "inline")
+    assert thread_plan(4, 6) == ThreadPlan(3, 3, "process")
+    assert thread_plan(8, 2) == ThreadPlan(2, 7, "process")
+    assert thread_plan(16, 4) == ThreadPlan(4, 15, "process")
+    # Forced: `vfs estimate --observe`.
+    assert thread_plan(2, 2, "thread") == ThreadPlan(1, 1, "thread")
+    assert thread_plan(2, 2, "inline") == ThreadPlan(2, 2, "inline")
+    assert thread_plan(2, 2).pipelined and not thread_plan(1, 2).pipelined
 
 
 @needs_gl
