@@ -274,9 +274,9 @@ def run_estimation(
     outside = 0.0
     t0 = time.perf_counter()
     decoded = _Timed(frame_sets(videos, fps_in))
-    # Threads as `thread_plan` says: a thread that observes the next frame set while the
-    # current one is fitted (OpenCV and the compiled kernels release the GIL), or one
-    # frame after the other with the cameras on threads of their own.
+    # As `thread_plan` says: a second process (or a thread) that observes the frame sets
+    # ahead while this one fits, or one frame after the other with the cameras on
+    # threads of their own.
     plan = thread_plan(os.cpu_count() or 1, len(cameras.cameras), observe)
     with (
         numba_threads(plan.numba_threads),

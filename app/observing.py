@@ -90,10 +90,15 @@ def _serve(
     """The child: observe the frame set of each slot it is told of, in order."""
     shm = shared_memory.SharedMemory(name=shm_name)
     pool = ThreadPoolExecutor(camera_threads, thread_name_prefix="camera") if camera_threads > 1 else None
+    views = []
     try:
-        observer = CameraObserver(cameras, config, backgrounds, pool.map if pool is not None else map)
-        layout = _Layout.of(cameras, config)
-        views = layout.views(shm.buf, slots)
+        try:
+            observer = CameraObserver(cameras, config, backgrounds, pool.map if pool is not None else map)
+        except Exception as e:  # e.g. empty-stage frames that do not fit the cameras
+            e.add_note("(in the observing process, setting up)")
+            conn.send(("error", None, e))
+            return
+        views = _Layout.of(cameras, config).views(shm.buf, slots)
         conn.send(("ready",))
         while (msg := conn.recv()) is not None:
             if msg[0] == "reset":
@@ -116,13 +121,14 @@ def _serve(
                     conn.send(("error", frame, e))
                 except Exception:  # an error that does not pickle: its text
                     conn.send(("error", frame, RuntimeError("".join(traceback.format_exception(e)))))
-        del views
     except (EOFError, KeyboardInterrupt):
         pass  # the parent went away
     finally:
         if pool is not None:
             pool.shutdown()
-        shm.close()
+        views = []
+        with suppress(BufferError):  # an error's traceback may still hold a view
+            shm.close()
 
 
 class ObservingProcess:

@@ -202,8 +202,9 @@ def test_observing_in_another_process_changes_no_estimate(body, clip) -> None:
 
 def test_observing_process_reports_bad_frames_and_errors_of_the_child(tmp_path: Path) -> None:
     """A frame set of the wrong size is refused here with what was wrong; an error inside
-    the child (a background of another size than the camera's frames) reaches this
-    process as itself, naming the frame; a child that dies is a clear error."""
+    the child (a background of another size than the camera's frames, or empty-stage
+    frames it cannot use) reaches this process as itself, naming the frame or the set-up;
+    a child that dies is a clear error."""
     from estimator.camera import Camera
 
     K = np.array([[50.0, 0.0, 32.0], [0.0, 50.0, 24.0], [0.0, 0.0, 1.0]])
@@ -225,6 +226,9 @@ def test_observing_process_reports_bad_frames_and_errors_of_the_child(tmp_path: 
         with pytest.raises(ValueError, match="differs from background shape") as err:
             observing.result()
         assert "in the observing process, frame 7" in "".join(getattr(err.value, "__notes__", []))
+    with pytest.raises(ValueError, match=r"expected \(H, W\) or \(N, H, W\) grey images") as err:
+        ObservingProcess(cams, config, {"cam0": np.zeros(5, np.uint8)})
+    assert "in the observing process, setting up" in "".join(getattr(err.value, "__notes__", []))
     with ObservingProcess(cams, config, {"cam0": [grey]}) as observing:
         observing._proc.kill()
         observing._proc.join()
