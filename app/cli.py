@@ -370,7 +370,8 @@ def estimate(
         typer.echo(
             f"{result['frames']} frame sets in {result['pipeline_seconds']:.1f} s of pipeline time: "
             f"{result['fps']:.1f} fps ({result['fps'] / cams.cameras[0].fps:.2f} x real time at "
-            f"{cams.cameras[0].fps:g} fps), posture every {cfg.posture_every} -> {out}"
+            f"{cams.cameras[0].fps:g} fps), posture every {cfg.posture_every} -> {out} "
+            f"(decoding the videos took {result['decoding_seconds']:.1f} s more)"
         )
 
 

@@ -19,6 +19,7 @@ import numba
 import numpy as np
 
 from app.observing import ObservingProcess, observed_elsewhere
+from app.video import grey, open_video
 from estimator.body import Body
 from estimator.bvh import motion_from_rotations, write_bvh
 from estimator.camera import CameraSet
@@ -31,12 +32,8 @@ from estimator.skeleton import matrix_from_quat_wxyz
 log = logging.getLogger(__name__)
 
 
-def _grey(img: np.ndarray) -> np.ndarray:
-    return img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-
-
 def read_frames(path: Path, limit: int | None = None) -> list[np.ndarray]:
-    cap = cv2.VideoCapture(str(path))
+    cap = open_video(path)
     if not cap.isOpened():
         raise ValueError(f"cannot open video {path} (is it a video OpenCV can read?)")
     out: list[np.ndarray] = []
@@ -44,7 +41,7 @@ def read_frames(path: Path, limit: int | None = None) -> list[np.ndarray]:
         ok, img = cap.read()
         if not ok:
             break
-        out.append(_grey(img))
+        out.append(grey(img))
     cap.release()
     if not out:
         raise ValueError(f"video {path} holds no frames")
@@ -53,7 +50,7 @@ def read_frames(path: Path, limit: int | None = None) -> list[np.ndarray]:
 
 def frame_sets(videos: dict[str, Path], fps: float) -> Iterator[FrameSet]:
     """Frame sets of synchronised videos (one per camera), stopping at the shortest."""
-    caps = {n: cv2.VideoCapture(str(p)) for n, p in videos.items()}
+    caps = {n: open_video(p) for n, p in videos.items()}
     for n, c in caps.items():
         if not c.isOpened():
             raise ValueError(f"cannot open video {videos[n]} for camera {n}")
@@ -65,7 +62,7 @@ def frame_sets(videos: dict[str, Path], fps: float) -> Iterator[FrameSet]:
                 ok, img = c.read()
                 if not ok:
                     return
-                imgs[n] = _grey(img)
+                imgs[n] = grey(img)
             yield FrameSet(f, f / fps, imgs)
             f += 1
     finally:
@@ -266,8 +263,9 @@ def run_estimation(
     progress: Callable[[int], None] | None = None,
     observe: ObserveMode | None = None,
 ) -> dict[str, float]:
-    """Run the pipeline over the videos; returns frames, seconds (wall, decoding included)
-    and the fps the pipeline achieved (wall time less decoding and `on_estimate`).
+    """Run the pipeline over the videos; returns frames, seconds (wall, decoding and set-up
+    included), decoding_seconds (reading the videos, on this thread) and the fps the
+    pipeline achieved (wall time less decoding and `on_estimate`).
     `observe` forces where the per-camera half runs (default: `thread_plan`'s choice)."""
     fps_in = cameras.cameras[0].fps
     n = 0
@@ -306,7 +304,13 @@ def run_estimation(
             outside += time.perf_counter() - a
         busy = time.perf_counter() - start - outside - decoded.seconds
     wall = time.perf_counter() - t0
-    return {"frames": n, "seconds": wall, "pipeline_seconds": busy, "fps": n / busy if busy > 0 else 0.0}
+    return {
+        "frames": n,
+        "seconds": wall,
+        "decoding_seconds": decoded.seconds,
+        "pipeline_seconds": busy,
+        "fps": n / busy if busy > 0 else 0.0,
+    }
 
 
 def write_smoothed_bvh(body: Body, estimates: list[Estimate], frame_time: float, path: Path) -> int:

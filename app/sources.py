@@ -21,6 +21,7 @@ from typing import Protocol
 import cv2
 import numpy as np
 
+from app.video import grey, open_video
 from estimator.frames import FrameSet
 
 log = logging.getLogger(__name__)
@@ -31,10 +32,6 @@ VIDEO_SUFFIXES = (".mkv", ".mp4", ".avi", ".mov", ".webm")
 
 class SourceError(ValueError):
     """A frame source that cannot be opened or read; the message says what to fix."""
-
-
-def _grey(img: np.ndarray) -> np.ndarray:
-    return img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
 
 
 class FrameSource(Protocol):
@@ -63,7 +60,7 @@ class _CaptureSource:
 
     def read(self) -> np.ndarray | None:
         ok, img = self._cap.read()
-        return _grey(img) if ok else None
+        return grey(img) if ok else None
 
     def skip(self) -> bool:
         return bool(self._cap.grab())
@@ -84,7 +81,7 @@ class VideoSource(_CaptureSource):
         self.path = Path(path)
         if not self.path.is_file():
             raise SourceError(f"video {self.path} does not exist")
-        self._cap = cv2.VideoCapture(str(self.path))
+        self._cap = open_video(self.path)
         if not self._cap.isOpened():
             raise SourceError(f"cannot open video {self.path}: is it a video OpenCV can read?")
         own = float(self._cap.get(cv2.CAP_PROP_FPS) or 0.0)
@@ -94,7 +91,7 @@ class VideoSource(_CaptureSource):
 
     def rewind(self) -> None:
         self._cap.release()
-        self._cap = cv2.VideoCapture(str(self.path))
+        self._cap = open_video(self.path)
 
 
 class _IndexedSource:

@@ -22,6 +22,7 @@ import numpy as np
 import yaml
 
 from app.groundtruth import pose_records, write_jsonl
+from app.video import open_video
 from estimator.body import Body
 from estimator.camera import CameraSet
 from estimator.synth.render import RENDER_VERSION, SyntheticStage
@@ -44,7 +45,7 @@ def open_writer(path: Path, fps: float, size_wh: tuple[int, int]) -> cv2.VideoWr
 
 def read_grey_video(path: str | Path) -> list[np.ndarray]:
     """All frames of a video as (H, W) uint8 grey images."""
-    cap = cv2.VideoCapture(str(path))
+    cap = open_video(path)
     if not cap.isOpened():
         raise ValueError(f"cannot open video {path}")
     frames = []
