@@ -22,8 +22,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from app.settings import get_settings  # noqa: E402
-from app.video import grey, open_video  # noqa: E402
+from app.settings import get_settings
+from app.video import grey, open_video
 
 
 def frames_of(cap: cv2.VideoCapture, n: int) -> tuple[list[np.ndarray], float]:
