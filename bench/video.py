@@ -28,7 +28,7 @@ from app.video import grey, open_video
 
 def frames_of(cap: cv2.VideoCapture, n: int) -> tuple[list[np.ndarray], float]:
     """Up to n grey frames of an open capture and the seconds a frame took."""
-    out = []
+    out: list[np.ndarray] = []
     t = time.perf_counter()
     while len(out) < n:
         ok, img = cap.read()
