@@ -18,6 +18,8 @@ until the frame set `slots` frames later is observed (`observed_elsewhere` submi
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
+import shutil
 import traceback
 from collections import deque
 from collections.abc import Iterable, Iterator, Mapping, Sequence
@@ -131,6 +133,21 @@ def _serve(
             shm.close()
 
 
+def _check_shared_memory(size: int, folder: str = "/dev/shm") -> None:
+    """A clear error where the shared memory would not hold `size` bytes (a container's
+    /dev/shm is 64 MB unless it is given more): past its end, writing would kill this
+    process (SIGBUS) instead of raising."""
+    if not os.path.isdir(folder):
+        return  # not Linux's tmpfs: the system reports its own errors
+    free = shutil.disk_usage(folder).free
+    if free < size:
+        raise RuntimeError(
+            f"the observing process needs {size / 2**20:.0f} MB of shared memory, {folder} has "
+            f"{free / 2**20:.0f} MB free: give the container more (`docker run --shm-size=256m`) "
+            "or observe in a thread (`vfs estimate --observe thread`)"
+        )
+
+
 class ObservingProcess:
     """A child process that observes frame sets for this one (`CameraObserver` there).
 
@@ -163,7 +180,9 @@ class ObservingProcess:
         self.cameras = cameras
         self.slots = slots
         self._layout = _Layout.of(cameras, config)
-        self._shm = shared_memory.SharedMemory(create=True, size=self._layout.slot_bytes * slots)
+        size = self._layout.slot_bytes * slots
+        _check_shared_memory(size)
+        self._shm = shared_memory.SharedMemory(create=True, size=size)
         self._views = self._layout.views(self._shm.buf, slots)
         ctx = mp.get_context("spawn")  # not fork: this process has threads (numba, OpenCV)
         self._conn, child = ctx.Pipe()

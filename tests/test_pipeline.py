@@ -299,3 +299,11 @@ def test_first_posture_frame_runs_the_whole_dictionary_pass_at_once(body, clip, 
         if pipe.update(FrameSet(f, f / 100.0, {n: v[f] for n, v in videos.items()})).posture_estimated:
             break
     assert calls == (["representatives", "members"] if initial else ["representatives"])
+
+
+def test_observing_process_says_when_the_shared_memory_is_too_small(tmp_path: Path) -> None:
+    from app.observing import _check_shared_memory
+
+    _check_shared_memory(1024, str(tmp_path))
+    with pytest.raises(RuntimeError, match=r"needs .* MB of shared memory, .* free: give the container more"):
+        _check_shared_memory(1 << 60, str(tmp_path))
