@@ -303,9 +303,11 @@ class ObservingProcess:
 def observed_elsewhere(
     pipe: Pipeline, frame_sets: Iterable[FrameSet], observing: ObservingProcess
 ) -> Iterator[Estimate]:
-    """The estimates of `frame_sets`, in order, the same as `pipe.update` of each, with
-    the observing half in `observing`'s process: this process fits and finishes frame t
-    while the child observes the frame sets after it (as many as its slots allow)."""
+    """The estimates of `frame_sets`, in order, the same as `pipe.update` of each after
+    `pipe.reset()`, with the observing half in `observing`'s process: this process fits
+    and finishes frame t while the child observes the frame sets after it (as many as its
+    slots allow). Both start over (`reset`): the child's per-camera state and the
+    pipeline's own are two copies that must begin together."""
     pipe.reset()
     observing.reset()
     frames = iter(frame_sets)
