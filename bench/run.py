@@ -457,7 +457,7 @@ def _view_stages(
                 fill_bits(px, faces, edges[0], edges[1], edges[2], bits, W)
             total += float(bits[H // 2, 0] & np.uint64(1))
             if stages == 3:
-                total += _match(bits, obs_shifted, obs_total, float(W * H), s)[0]
+                total += _match(bits, obs_shifted, obs_total, float(W * H), s, 0)[0]
     return total
 
 

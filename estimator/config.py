@@ -76,6 +76,12 @@ class SearchConfig(_Frozen):
     )
     max_successors: int = Field(30, ge=0, description="at most this many such postures (the most frequent)")
     matching_scale: float = Field(0.5, gt=0, le=1, description="matching resolution / camera resolution")
+    similarity: Literal["paper", "iou"] = Field(
+        "paper",
+        description="silhouette similarity: paper (eq. 4-5, rho_in - rho_out) or iou (intersection over union of "
+        "the candidate's and the observed silhouette in R; beyond the paper, fewer failure frames on the recorded "
+        "suite, docs/estimation.md)",
+    )
     exhaustive: bool = Field(False, description="score every candidate (for tests and studies)")
     fused: bool = Field(
         True,

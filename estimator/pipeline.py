@@ -349,6 +349,7 @@ class Pipeline:
                 [v[2] for v in views],
                 cfg.shift_px,
                 [self._camera_packs[v[0].name] for v in views],
+                cfg.similarity,
             )
             offsets = self._root_offsets(g, protos)
 
@@ -366,7 +367,7 @@ class Pipeline:
             total = np.zeros(len(idx))
             for cam, roi, obs in views:
                 masks_c = mesh.renderer.render(verts[idx], cam, s, roi)
-                sc, sh = best_shift_scores(masks_c, obs, cfg.shift_px)
+                sc, sh = best_shift_scores(masks_c, obs, cfg.shift_px, cfg.similarity)
                 total += sc
                 for i, v, d in zip(idx, sc, sh, strict=True):
                     per_cam.setdefault(int(i), {})[cam.name] = (float(v), d)

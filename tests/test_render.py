@@ -80,9 +80,10 @@ def test_compiled_projection_equals_opencv() -> None:
     assert np.isnan(project_points(behind[None], pack_camera(cam, 0.5))).all()
 
 
-def test_fused_scorer_equals_render_then_match(body) -> None:
+@pytest.mark.parametrize("similarity", ["paper", "iou"])
+def test_fused_scorer_equals_render_then_match(body, similarity: str) -> None:
     """Projection, fill and popcount matching in one call give exactly the scores and
-    shifts of RasterRenderer masks scored by best_shift_scores."""
+    shifts of RasterRenderer masks scored by best_shift_scores, with either measure."""
     from estimator.render.fused import FusedScorer
     from estimator.similarity import best_shift_scores
 
@@ -103,11 +104,11 @@ def test_fused_scorer_equals_render_then_match(body) -> None:
         rois.append(roi)
         observed.append(obs)
     fused = FusedScorer(body.match.faces, world)  # world vertices as "prototypes": no turn, no offset
-    views = FusedScorer.views(cams, scale, rois, observed, s)
+    views = FusedScorer.views(cams, scale, rois, observed, s, similarity=similarity)
     scores, shifts = fused.score(views, np.arange(24), np.zeros(24), np.zeros((24, 3)))
     for c, cam in enumerate(cams):
         masks = raster.render(world, cam, scale, rois[c])
-        ref, ref_shift = best_shift_scores(masks, observed[c], s)
+        ref, ref_shift = best_shift_scores(masks, observed[c], s, similarity)
         np.testing.assert_array_equal(scores[:, c], ref)
         np.testing.assert_array_equal(shifts[:, c], ref_shift)
 

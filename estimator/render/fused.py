@@ -28,6 +28,7 @@ from numba.extending import intrinsic
 
 from estimator.camera import Camera
 from estimator.render.fill import MeshEdges, fill_bits
+from estimator.similarity import measure_code, score_from_counts
 
 
 @intrinsic
@@ -115,7 +116,7 @@ def project_points(points: np.ndarray, cam: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _match(bits: np.ndarray, obs_shifted: np.ndarray, obs_total: float, area_r: float, s: int) -> tuple:
+def _match(bits: np.ndarray, obs_shifted: np.ndarray, obs_total: float, area_r: float, s: int, measure: int) -> tuple:
     """Best (score, dx, dy) of one candidate's bits over the (2s+1)^2 shifts. (numpy's
     error model: 0 < |S_p| < |R| is tested before the divisions, so Python's zero checks
     in the shifts' loop are left out.)"""
@@ -145,8 +146,7 @@ def _match(bits: np.ndarray, obs_shifted: np.ndarray, obs_total: float, area_r: 
             ov = 0
             for i in range(k):
                 ov += _popcount(vals[i] & obs[rows[i] + dy, cols[i]])
-            o = float(ov)
-            v = o / ap - (obs_total - o) / (area_r - ap)
+            v = score_from_counts(float(ov), ap, obs_total, area_r, measure)
             if v > best:
                 best, bdx, bdy = v, dx - s, dy - s
     return best, bdx, bdy
@@ -167,6 +167,7 @@ def _score_all(
     obs_shifted: np.ndarray,
     obs_totals: np.ndarray,
     s: int,
+    measure: int,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     B, C = protos.shape[0], cams.shape[0]
     V = proto_verts.shape[2]
@@ -180,7 +181,7 @@ def _score_all(
         project_into(proto_verts[protos[b]], yaws[b], offsets[b], cams[c], rois[c, :2], px)
         bits = np.zeros((H, (W + 63) // 64), np.uint64)
         fill_bits(px, faces, edge_ends, edge_faces, edge_signs, bits, W)
-        v, dx, dy = _match(bits, obs_shifted[c], obs_totals[c], float(W * H), s)
+        v, dx, dy = _match(bits, obs_shifted[c], obs_totals[c], float(W * H), s, measure)
         best[b, c] = v
         sdx[b, c] = dx
         sdy[b, c] = dy
@@ -262,6 +263,7 @@ class FusedViews:
     obs_shifted: np.ndarray  # (C, 2s+1, Hmax+2s, words) uint64
     obs_totals: np.ndarray  # (C,)
     shift_px: int
+    measure: int = 0  # `estimator.similarity.MEASURES` code: 0 eq. 4-5, 1 intersection over union
 
 
 class FusedScorer:
@@ -282,9 +284,11 @@ class FusedScorer:
         observed: list[np.ndarray],
         shift_px: int,
         packs: list[np.ndarray | None] | None = None,
+        similarity: str = "paper",
     ) -> FusedViews:
         """Pack one frame's observations (each (h, w) bool in its window R); `packs`: the
-        cameras already packed at `scale` (`pack_camera`), to save doing it per call."""
+        cameras already packed at `scale` (`pack_camera`), to save doing it per call;
+        `similarity`: the measure they are scored with (`estimator.similarity.MEASURES`)."""
         s = int(shift_px)
         given = packs if packs is not None else [None] * len(cameras)
         hmax = max(r[3] for r in rois)
@@ -297,6 +301,7 @@ class FusedScorer:
             np.stack([p[0] for p in packed]),
             np.array([p[1] for p in packed]),
             s,
+            measure_code(similarity),
         )
 
     def score(
@@ -324,5 +329,6 @@ class FusedScorer:
             views.obs_shifted,
             views.obs_totals,
             views.shift_px,
+            views.measure,
         )
         return best, np.stack([dx, dy], axis=-1)
