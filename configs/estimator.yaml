@@ -40,6 +40,7 @@ search:
   successor_s: 0.3
   max_successors: 30
   matching_scale: 0.5
+  similarity: paper  # eq. 4-5; iou: intersection over union (beyond the paper, docs/estimation.md)
   exhaustive: false
   fused: true
   matching_faces: 0
