@@ -36,7 +36,7 @@ import numpy as np
 from estimator.camera import CameraSet
 from estimator.config import EstimatorConfig
 from estimator.frames import Estimate, FrameSet, Observation
-from estimator.observer import CameraObserver
+from estimator.observer import CameraObserver, matching_size_wh
 from estimator.pipeline import Pipeline
 
 #: Frame sets in the shared memory: up to 7 observed ahead of the one being fitted.
@@ -59,7 +59,7 @@ class _Layout:
     def of(cameras: CameraSet, config: EstimatorConfig) -> _Layout:
         s = config.search.matching_scale
         image = tuple((c.size_wh[1], c.size_wh[0]) for c in cameras.cameras)
-        small = tuple((round(c.size_wh[1] * s), round(c.size_wh[0] * s)) for c in cameras.cameras)
+        small = tuple(matching_size_wh(c, s)[::-1] for c in cameras.cameras)
         # image (uint8) + mask (bool) + matching mask (bool), 64-byte aligned per slot.
         size = sum(2 * h * w + hs * ws for (h, w), (hs, ws) in zip(image, small, strict=True))
         return _Layout(tuple(cameras.names), image, small, (size + 63) // 64 * 64)

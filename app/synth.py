@@ -22,7 +22,7 @@ import numpy as np
 import yaml
 
 from app.groundtruth import pose_records, write_jsonl
-from app.video import open_video
+from app.video import grey, open_video
 from estimator.body import Body
 from estimator.camera import CameraSet
 from estimator.synth.render import RENDER_VERSION, SyntheticStage
@@ -53,7 +53,7 @@ def read_grey_video(path: str | Path) -> list[np.ndarray]:
         ok, img = cap.read()
         if not ok:
             break
-        frames.append(img[..., 0].copy() if img.ndim == 3 else img)
+        frames.append(grey(img))
     cap.release()
     return frames
 

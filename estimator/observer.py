@@ -15,11 +15,16 @@ from typing import Any
 
 import numpy as np
 
-from estimator.camera import CameraSet
+from estimator.camera import Camera, CameraSet
 from estimator.config import EstimatorConfig
 from estimator.frames import FrameSet, Observation
 from estimator.silhouette import BackgroundModel, downscale_mask
 from estimator.tracking import TargetTracker, TrackState, largest_component
+
+
+def matching_size_wh(camera: Camera, scale: float) -> tuple[int, int]:
+    """(width, height) pixels of the camera's image at the matching resolution `scale`."""
+    return round(camera.size_wh[0] * scale), round(camera.size_wh[1] * scale)
 
 
 class CameraObserver:
@@ -50,7 +55,7 @@ class CameraObserver:
         self.backgrounds = {n: BackgroundModel(backgrounds[n], config.silhouette) for n in cameras.names}
         self.trackers = {n: TargetTracker(config.tracking) for n in cameras.names}
         s = config.search.matching_scale
-        self.matching_size_wh = {c.name: (round(c.size_wh[0] * s), round(c.size_wh[1] * s)) for c in cameras.cameras}
+        self.matching_size_wh = {c.name: matching_size_wh(c, s) for c in cameras.cameras}
 
     def reset(self) -> None:
         for bg in self.backgrounds.values():

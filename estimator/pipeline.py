@@ -36,7 +36,7 @@ from estimator.config import EstimatorConfig
 from estimator.dictionary import PostureDictionary
 from estimator.frames import Estimate, FrameFit, FrameSet, Observation
 from estimator.heading import root_heading, turn_about_vertical, turn_root, yaw_matrices
-from estimator.observer import CameraObserver
+from estimator.observer import CameraObserver, matching_size_wh
 from estimator.position import AreaSelector, position_from_pixels, tracking_cameras
 from estimator.render import SilhouetteRenderer, make_renderer
 from estimator.render.fused import FusedScorer, pack_camera, project_points
@@ -263,10 +263,9 @@ class Pipeline:
             s = self.config.search.matching_scale
             small = {}
             for n, fg in masks.items():
-                W, H = self.cameras.camera(n).size_wh
                 x, y, w, h = cv2.boundingRect(np.ascontiguousarray(fg, dtype=bool).view(np.uint8))
                 box = (x, y, x + w, y + h) if w else None
-                small[n] = downscale_mask(fg, (round(W * s), round(H * s)), box)
+                small[n] = downscale_mask(fg, matching_size_wh(self.cameras.camera(n), s), box)
             self._small_masks = (masks, small)
         return self._small_masks[1]
 
@@ -298,7 +297,7 @@ class Pipeline:
                     continue
                 px = px[ok]
             lo, hi = px.min(axis=0), px.max(axis=0)
-            W, H = round(cam.size_wh[0] * s), round(cam.size_wh[1] * s)
+            W, H = matching_size_wh(cam, s)
             x0, y0 = max(math.floor(lo[0]) - margin, 0), max(math.floor(lo[1]) - margin, 0)
             x1, y1 = min(math.ceil(hi[0]) + margin, W - 1), min(math.ceil(hi[1]) + margin, H - 1)
             if x1 <= x0 or y1 <= y0:
