@@ -41,6 +41,8 @@ search:
   max_successors: 30
   matching_scale: 0.5
   similarity: paper  # eq. 4-5; iou: intersection over union (beyond the paper, docs/estimation.md)
+  contour_weight: 0.0  # beyond the paper: the outlines' truncated chamfer agreement mixed in (docs/estimation.md)
+  contour_px: 4
   exhaustive: false
   fused: true
   matching_faces: 0

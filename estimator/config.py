@@ -82,6 +82,15 @@ class SearchConfig(_Frozen):
         "the candidate's and the observed silhouette in R; beyond the paper, fewer failure frames on the recorded "
         "suite, docs/estimation.md)",
     )
+    contour_weight: float = Field(
+        0.0,
+        ge=0,
+        lt=1,
+        description="beyond the paper: w in (1 - w) * similarity + w * contour term, the truncated chamfer "
+        "agreement of the candidate's and the observed outline at the chosen shift (estimator/contour.py; 0: off, "
+        "the paper)",
+    )
+    contour_px: int = Field(4, ge=1, le=16, description="the contour term's truncation tau, matching pixels")
     exhaustive: bool = Field(False, description="score every candidate (for tests and studies)")
     fused: bool = Field(
         True,

@@ -33,6 +33,7 @@ import numpy as np
 from estimator.body import Body, SkinnedMesh, decimate, skin
 from estimator.camera import Area, Camera, CameraSet
 from estimator.config import EstimatorConfig
+from estimator.contour import observed_contour_distance
 from estimator.dictionary import PostureDictionary
 from estimator.frames import Estimate, FrameFit, FrameSet, Observation
 from estimator.heading import root_heading, turn_about_vertical, turn_root, yaw_matrices
@@ -220,6 +221,7 @@ class Pipeline:
         self._last_global_t: float | None = None
         self._pending_reps: np.ndarray | None = None  # a split whole-dictionary pass's first half
         self._small_masks: tuple[object, dict[str, np.ndarray]] = (None, {})
+        self._contour_distances: tuple[object, dict[str, np.ndarray]] = (None, {})
         self._last_t: float | None = None
         self._last_score: tuple[float | None, dict[str, float]] = (None, {})
 
@@ -268,6 +270,15 @@ class Pipeline:
                 small[n] = downscale_mask(fg, matching_size_wh(self.cameras.camera(n), s), box)
             self._small_masks = (masks, small)
         return self._small_masks[1]
+
+    def _observed_contours(self, masks: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Per camera, the distance of each matching pixel to the observed outline, for the
+        contour term (`estimator.contour`; once per frame)."""
+        if self._contour_distances[0] is not masks:
+            tau = self.config.search.contour_px
+            small = self._matching_masks(masks)
+            self._contour_distances = (masks, {n: observed_contour_distance(m, tau) for n, m in small.items()})
+        return self._contour_distances[1]
 
     def _views(self, g: np.ndarray, area: Area, masks: dict[str, np.ndarray], protos: np.ndarray) -> list[View]:
         """Per camera of the area that sees the body: (camera, region R at the matching
@@ -340,6 +351,10 @@ class Pipeline:
         views = self._views(g, area, masks, protos)
         per_cam: dict[int, dict[str, tuple[float, np.ndarray]]] = {}
         fused = mesh.fused if all(fused_supports(cam) for cam, _, _ in views) else None
+        contours: list[np.ndarray] | None = None
+        if cfg.contour_weight > 0:
+            distances = self._observed_contours(masks)
+            contours = [distances[cam.name][y : y + h, x : x + w] for cam, (x, y, w, h), _ in views]
         if fused is not None and views:
             packed = FusedScorer.views(
                 [v[0] for v in views],
@@ -349,6 +364,7 @@ class Pipeline:
                 cfg.shift_px,
                 [self._camera_packs[v[0].name] for v in views],
                 cfg.similarity,
+                None if contours is None else (contours, cfg.contour_px, cfg.contour_weight),
             )
             offsets = self._root_offsets(g, protos)
 
@@ -364,9 +380,10 @@ class Pipeline:
 
         def score(idx: np.ndarray) -> np.ndarray:
             total = np.zeros(len(idx))
-            for cam, roi, obs in views:
+            for c, (cam, roi, obs) in enumerate(views):
                 masks_c = mesh.renderer.render(verts[idx], cam, s, roi)
-                sc, sh = best_shift_scores(masks_c, obs, cfg.shift_px, cfg.similarity)
+                contour = None if contours is None else (contours[c], cfg.contour_px, cfg.contour_weight)
+                sc, sh = best_shift_scores(masks_c, obs, cfg.shift_px, cfg.similarity, contour)
                 total += sc
                 for i, v, d in zip(idx, sc, sh, strict=True):
                     per_cam.setdefault(int(i), {})[cam.name] = (float(v), d)

@@ -18,6 +18,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from estimator.contour import contour_similarity_reference
+
 #: `search.similarity` values, in the order of the codes the compiled kernels take.
 MEASURES = ("paper", "iou")
 
@@ -76,10 +78,16 @@ def _best_shifts(cands: np.ndarray, obs: np.ndarray, s: int, measure: int) -> tu
 
 
 def best_shift_scores(
-    candidates: np.ndarray, observed: np.ndarray, shift_px: int, similarity: str = "paper"
+    candidates: np.ndarray,
+    observed: np.ndarray,
+    shift_px: int,
+    similarity: str = "paper",
+    contour: tuple[np.ndarray, int, float] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per candidate, max over shifts d in [-s, s]^2 of rho_in - rho_out (eq. 5's inner
-    max), or of the intersection over union with `similarity="iou"`.
+    max), or of the intersection over union with `similarity="iou"`; with `contour` =
+    (R's window of `estimator.contour.observed_contour_distance`, tau, weight w > 0),
+    (1 - w) * that + w * the contour term at that shift.
 
     The window R is the candidates' frame, (H, W); `observed` covers the same window. A
     shifted candidate reads the observation outside the window as empty.
@@ -100,6 +108,11 @@ def best_shift_scores(
     padded = np.zeros((o.shape[0] + 2 * s, o.shape[1] + 2 * s), np.float64)
     padded[s : s + o.shape[0], s : s + o.shape[1]] = o
     best, dx, dy = _best_shifts(c, padded, s, measure_code(similarity))
+    if contour is not None and contour[2] > 0:
+        distance, tau, weight = contour
+        for b in np.flatnonzero(best > -2.0):
+            e = contour_similarity_reference(c[b], distance, (int(dx[b]), int(dy[b])), tau)
+            best[b] = (1.0 - weight) * best[b] + weight * e
     return best, np.stack([dx, dy], axis=1)
 
 

@@ -80,10 +80,13 @@ def test_compiled_projection_equals_opencv() -> None:
     assert np.isnan(project_points(behind[None], pack_camera(cam, 0.5))).all()
 
 
-@pytest.mark.parametrize("similarity", ["paper", "iou"])
-def test_fused_scorer_equals_render_then_match(body, similarity: str) -> None:
+@pytest.mark.parametrize(("similarity", "contour_weight"), [("paper", 0.0), ("iou", 0.0), ("iou", 0.4)])
+def test_fused_scorer_equals_render_then_match(body, similarity: str, contour_weight: float) -> None:
     """Projection, fill and popcount matching in one call give exactly the scores and
-    shifts of RasterRenderer masks scored by best_shift_scores, with either measure."""
+    shifts of RasterRenderer masks scored by best_shift_scores, with either measure, and
+    with the contour term (bit-packed bands against the distance transforms of
+    `contour_similarity_reference`)."""
+    from estimator.contour import observed_contour_distance
     from estimator.render.fused import FusedScorer
     from estimator.similarity import best_shift_scores
 
@@ -103,14 +106,21 @@ def test_fused_scorer_equals_render_then_match(body, similarity: str) -> None:
         obs |= rng.random(obs.shape) < 0.05  # noise, so that rho_out matters
         rois.append(roi)
         observed.append(obs)
+    tau = 5
+    distances = [observed_contour_distance(o, tau) for o in observed]
+    assert max(r[2] for r in rois) > 64  # outlines and bands cross word boundaries
     fused = FusedScorer(body.match.faces, world)  # world vertices as "prototypes": no turn, no offset
-    views = FusedScorer.views(cams, scale, rois, observed, s, similarity=similarity)
+    views = FusedScorer.views(
+        cams, scale, rois, observed, s, similarity=similarity, contour=(distances, tau, contour_weight)
+    )
     scores, shifts = fused.score(views, np.arange(24), np.zeros(24), np.zeros((24, 3)))
     for c, cam in enumerate(cams):
         masks = raster.render(world, cam, scale, rois[c])
-        ref, ref_shift = best_shift_scores(masks, observed[c], s, similarity)
-        np.testing.assert_array_equal(scores[:, c], ref)
+        ref, ref_shift = best_shift_scores(masks, observed[c], s, similarity, (distances[c], tau, contour_weight))
+        np.testing.assert_allclose(scores[:, c], ref, rtol=0, atol=1e-12)
         np.testing.assert_array_equal(shifts[:, c], ref_shift)
+        if contour_weight == 0.0:
+            np.testing.assert_array_equal(scores[:, c], ref)
 
 
 def test_fused_scorer_turns_and_places_prototypes(body) -> None:

@@ -27,6 +27,7 @@ from numba import njit, prange, types
 from numba.extending import intrinsic
 
 from estimator.camera import Camera
+from estimator.contour import contour_score_from_hits, distance_bands
 from estimator.render.fill import MeshEdges, fill_bits
 from estimator.similarity import measure_code, score_from_counts
 
@@ -117,7 +118,7 @@ def project_points(points: np.ndarray, cam: np.ndarray) -> np.ndarray:
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _match(bits: np.ndarray, obs_shifted: np.ndarray, obs_total: float, area_r: float, s: int, measure: int) -> tuple:
-    """Best (score, dx, dy) of one candidate's bits over the (2s+1)^2 shifts. (numpy's
+    """Best (area score, dx, dy) of one candidate's bits over the (2s+1)^2 shifts. (numpy's
     error model: 0 < |S_p| < |R| is tested before the divisions, so Python's zero checks
     in the shifts' loop are left out.)"""
     H, nw = bits.shape
@@ -152,6 +153,80 @@ def _match(bits: np.ndarray, obs_shifted: np.ndarray, obs_total: float, area_r: 
     return best, bdx, bdy
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _neighbours(x: np.ndarray, y: int, w: int) -> tuple:
+    """Word w of row y of `x` read one pixel to the left and one to the right (bit i holds
+    pixel i - 1, resp. i + 1; pixels outside the rows read empty)."""
+    nw = x.shape[1]
+    v = x[y, w]
+    left = v << np.uint64(1)
+    right = v >> np.uint64(1)
+    if w > 0:
+        left |= x[y, w - 1] >> np.uint64(63)
+    if w + 1 < nw:
+        right |= x[y, w + 1] << np.uint64(63)
+    return left, right
+
+
+@njit(cache=True, nogil=True)
+def _dilate(x: np.ndarray, rows: np.ndarray, last: np.uint64) -> None:
+    """x := x dilated by the 3x3 square, clipped to the window (`last`: the last word's
+    pixels inside it); `rows` is scratch of x's shape."""
+    H, nw = x.shape
+    for y in range(H):
+        for w in range(nw):
+            left, right = _neighbours(x, y, w)
+            rows[y, w] = x[y, w] | left | right
+        rows[y, nw - 1] &= last
+    for y in range(H):
+        for w in range(nw):
+            v = rows[y, w]
+            if y > 0:
+                v |= rows[y - 1, w]
+            if y + 1 < H:
+                v |= rows[y + 1, w]
+            x[y, w] = v
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _contour_term(bits: np.ndarray, bands: np.ndarray, outline_o: float, ix: int, iy: int, width: int) -> float:
+    """`estimator.contour`'s e of one candidate's bits at the shift of indices (ix, iy)
+    against the observed bands (tau, 2s+1, rows, words): band k of the horizontal shift
+    ix holds the window's pixels within k of the observed outline, band 0 the outline."""
+    H, nw = bits.shape
+    tau = bands.shape[0]
+    one = np.uint64(1)
+    last = ~np.uint64(0) if width % 64 == 0 else (one << np.uint64(width % 64)) - one
+    edge = np.empty((H, nw), np.uint64)
+    for y in range(H):
+        for w in range(nw):
+            v = bits[y, w]
+            if v:
+                left, right = _neighbours(bits, y, w)
+                up = bits[y - 1, w] if y > 0 else np.uint64(0)
+                down = bits[y + 1, w] if y + 1 < H else np.uint64(0)
+                v &= ~(left & right & up & down)
+            edge[y, w] = v
+    grown = edge.copy()
+    scratch = np.empty((H, nw), np.uint64)
+    outline_p = 0
+    near_p = 0
+    near_o = 0
+    for y in range(H):
+        for w in range(nw):
+            outline_p += _popcount(edge[y, w])
+    observed = bands[0, ix]
+    for k in range(tau):
+        if k > 0:
+            _dilate(grown, scratch, last)
+        band = bands[k, ix]
+        for y in range(H):
+            for w in range(nw):
+                near_p += _popcount(edge[y, w] & band[y + iy, w])
+                near_o += _popcount(grown[y, w] & observed[y + iy, w])
+    return contour_score_from_hits(float(near_p), float(outline_p), float(near_o), outline_o, tau)
+
+
 @njit(cache=True, parallel=True, nogil=True)
 def _score_all(
     proto_verts: np.ndarray,
@@ -168,6 +243,9 @@ def _score_all(
     obs_totals: np.ndarray,
     s: int,
     measure: int,
+    bands: np.ndarray,
+    outline_totals: np.ndarray,
+    contour_weight: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     B, C = protos.shape[0], cams.shape[0]
     V = proto_verts.shape[2]
@@ -182,6 +260,9 @@ def _score_all(
         bits = np.zeros((H, (W + 63) // 64), np.uint64)
         fill_bits(px, faces, edge_ends, edge_faces, edge_signs, bits, W)
         v, dx, dy = _match(bits, obs_shifted[c], obs_totals[c], float(W * H), s, measure)
+        if contour_weight > 0.0 and v > -2.0:
+            e = _contour_term(bits, bands[c], outline_totals[c], dx + s, dy + s, W)
+            v = (1.0 - contour_weight) * v + contour_weight * e
         best[b, c] = v
         sdx[b, c] = dx
         sdy[b, c] = dy
@@ -253,6 +334,10 @@ def _pack_shifts(obs: np.ndarray, s: int, out: np.ndarray) -> int:
     return total
 
 
+_NO_BANDS = np.zeros((0, 0, 0, 0, 0), np.uint64)
+_NO_TOTALS = np.zeros(0)
+
+
 @dataclass(frozen=True)
 class FusedViews:
     """One frame's cameras, windows R and packed observations for `FusedScorer.score`."""
@@ -263,7 +348,12 @@ class FusedViews:
     obs_shifted: np.ndarray  # (C, 2s+1, Hmax+2s, words) uint64
     obs_totals: np.ndarray  # (C,)
     shift_px: int
-    measure: int = 0  # `estimator.similarity.MEASURES` code: 0 eq. 4-5, 1 intersection over union
+    measure: int  # `estimator.similarity.MEASURES` code: 0 eq. 4-5, 1 intersection over union
+    # The contour term (`estimator.contour`; weight 0: off): the observed bands
+    # (C, tau, 2s+1, Hmax+2s, words) uint64, packed as obs_shifted, and |C_o| in each R.
+    contour_bands: np.ndarray
+    outline_totals: np.ndarray
+    contour_weight: float
 
 
 class FusedScorer:
@@ -285,15 +375,24 @@ class FusedScorer:
         shift_px: int,
         packs: list[np.ndarray | None] | None = None,
         similarity: str = "paper",
+        contour: tuple[list[np.ndarray], int, float] | None = None,
     ) -> FusedViews:
         """Pack one frame's observations (each (h, w) bool in its window R); `packs`: the
         cameras already packed at `scale` (`pack_camera`), to save doing it per call;
-        `similarity`: the measure they are scored with (`estimator.similarity.MEASURES`)."""
+        `similarity`: the measure they are scored with (`estimator.similarity.MEASURES`);
+        `contour`: (each R's window of `estimator.contour.observed_contour_distance`,
+        tau, weight) for the contour term."""
         s = int(shift_px)
         given = packs if packs is not None else [None] * len(cameras)
         hmax = max(r[3] for r in rois)
         words = max((r[2] + 63) // 64 for r in rois)
         packed = [pack_observed(o, s, hmax, words) for o in observed]
+        bands, outline_totals, weight = _NO_BANDS, _NO_TOTALS, 0.0
+        if contour is not None and contour[2] > 0:
+            distances, tau, weight = contour
+            per_cam = [[pack_observed(b, s, hmax, words) for b in distance_bands(d, tau)] for d in distances]
+            bands = np.stack([np.stack([b[0] for b in cam]) for cam in per_cam])
+            outline_totals = np.array([cam[0][1] for cam in per_cam])
         return FusedViews(
             tuple(c.name for c in cameras),
             np.stack([pack_camera(c, scale) if p is None else p for c, p in zip(cameras, given, strict=True)]),
@@ -302,12 +401,16 @@ class FusedScorer:
             np.array([p[1] for p in packed]),
             s,
             measure_code(similarity),
+            bands,
+            outline_totals,
+            float(weight),
         )
 
     def score(
         self, views: FusedViews, protos: np.ndarray, yaws: np.ndarray, offsets: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Scores (B, C) float64 (rho_in - rho_out at the best shift) and best shifts
+        """Scores (B, C) float64 (the similarity at the best shift, with the contour term
+        mixed in where the views carry one) and best shifts
         (B, C, 2) int (dx, dy) matching pixels.
 
         Args:
@@ -330,5 +433,8 @@ class FusedScorer:
             views.obs_totals,
             views.shift_px,
             views.measure,
+            views.contour_bands,
+            views.outline_totals,
+            views.contour_weight,
         )
         return best, np.stack([dx, dy], axis=-1)
