@@ -11,6 +11,8 @@ union |S_p and S_o| / (|S_p| + |S_o and R| - |S_p and S_o|), from the same count
 divides the observed pixels outside the candidate by all of R outside it, so an arm she
 holds out that the candidate lacks costs a few times less than the same arm drawn where
 she has none; the union weighs the two alike (docs/estimation.md has the suite's figures).
+Either can have the outlines' contour term mixed in (`search.contour_weight`,
+`estimator/contour.py`).
 """
 
 from __future__ import annotations

@@ -10,7 +10,10 @@ inner loop over 81 shifts; here every pair is one parallel iteration that
 2. fills its silhouette into a bit-packed mask (one bit per pixel, 64 pixels per word)
    from the outline of its front-facing triangles (`estimator/render/fill.py`),
 3. counts |S_p and S_o| for every shift with AND + popcount against the observed mask,
-   pre-shifted once per frame for each horizontal shift.
+   pre-shifted once per frame for each horizontal shift,
+4. with `search.contour_weight`, mixes in the contour term at the chosen shift
+   (`estimator/contour.py`): the candidate's outline and its dilations ANDed with the
+   observed outline's distance bands, packed the same way.
 
 The counts are integers, so the scores are the same numbers `best_shift_scores` gives on
 the masks `RasterRenderer` draws (tests/test_render.py checks equality). Written by hand
