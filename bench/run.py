@@ -5,7 +5,8 @@
 Prints the machine (CPU, cores, load before and after) and one table:
   a. silhouettes rendered and scored per second: fused raster vs raster masks + matcher vs
      pyrender (OSMesa) masks + matcher, same 2000-face body and 60 candidates, 3 resolutions;
-     and at 320x240 what one view costs on one thread: projection, fill, matching;
+     and at 320x240 what one view costs on one thread: projection, fill, matching, and
+     what the contour term (search.contour_weight) does to the views per second;
   b. posture estimation per frame (p50/p95/p99 ms), 2 cameras, n = 60, t = 3, k = 3,
      +-4 px, posture on every frame; baseline: the same with the unfused renderer path;
   c. tracking per camera-frame and foreground per frame (ms);
@@ -48,6 +49,7 @@ from app.settings import get_settings
 from estimator.body import Body, Phenotype, decimate, skin
 from estimator.camera import Area, Camera, CameraSet, look_at
 from estimator.config import EstimatorConfig
+from estimator.contour import observed_contour_distance
 from estimator.dictionary import PostureDictionary, build_dictionary
 from estimator.frames import FrameSet
 from estimator.pipeline import Pipeline
@@ -532,6 +534,23 @@ def bench_throughput(body: Body, dictionary: PostureDictionary, quick: bool) -> 
                 "  its projection in SIMD lanes against a vertex at a time (the projection before)",
                 f"{proj:.1f} us",
                 f"{per_vertex:.1f} us a vertex at a time ({per_vertex / proj:.2f}x)",
+            )
+            # The contour term (search.contour_weight), against the same views without it.
+            tau = 8
+            contour = ([observed_contour_distance(obs, tau)], tau, 0.5)
+            views_c = FusedScorer.views([cam], scale, [roi], [obs], s, contour=contour)
+            plain = per_second(partial(fused.score, views, protos, np.zeros(60), offsets), reps)
+            with_c = per_second(partial(fused.score, views_c, protos, np.zeros(60), offsets), reps)
+            pack = per_second(partial(FusedScorer.views, [cam], scale, [roi], [obs], s), 100 * reps, batch=1)
+            pack_c = per_second(
+                partial(FusedScorer.views, [cam], scale, [roi], [obs], s, contour=contour), 100 * reps, batch=1
+            )
+            row(
+                "a",
+                f"  with the contour term (search.contour_weight 0.5, contour_px {tau}; not the default)",
+                f"{with_c:,.0f} views/s",
+                f"{plain / with_c:.2f}x the time of {plain:,.0f} without; packing a view "
+                f"{1e6 / pack_c:.0f} us against {1e6 / pack:.0f}",
             )
             # The option of drawing candidates with the matching mesh decimated further.
             coarse = decimate(body.match, 1000)

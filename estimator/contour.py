@@ -21,7 +21,7 @@ where she has none. The search's score for a camera becomes (1 - w) * area measu
 `observed_contour_distance` is computed once per frame and camera on the whole matching
 mask; the windows R read it (so the distance counts observed outline outside R too), and
 C_o of the second term is its zero set inside R. For the fused scorer the distances are
-handed over as bands (distance <= k for k < tau), whose bit-packed AND with the
+handed over as bands (distance <= k for k < tau, `estimator.render.fused.pack_bands`), whose bit-packed AND with the
 candidate's outline, dilated k times, counts the pixels within k (`estimator/render/fused.py`).
 """
 
@@ -49,18 +49,25 @@ def outline(mask: np.ndarray, border_inside: bool = True) -> np.ndarray:
 
 def observed_contour_distance(mask: np.ndarray, tau: int) -> np.ndarray:
     """(H, W) uint8: each pixel's chessboard distance to the outline of the observed
-    silhouette `mask`, clipped to `tau` (tau everywhere when nothing is observed)."""
-    edge = outline(mask)
+    silhouette `mask`, clipped to `tau` (tau everywhere when nothing is observed).
+
+    Computed in the silhouette's bounding box grown by tau + 1 (a tenth of the image or
+    less; the rest is tau): no outline lies outside the box, and the crop's edges away from
+    the image's border hold no silhouette, so the outline is the same as the whole image's."""
+    m = np.ascontiguousarray(mask, dtype=np.uint8)
+    out = np.full(m.shape, tau, np.uint8)
+    x, y, w, h = cv2.boundingRect(m)
+    if w == 0:
+        return out
+    g = tau + 1
+    x0, y0 = max(x - g, 0), max(y - g, 0)
+    x1, y1 = min(x + w + g, m.shape[1]), min(y + h + g, m.shape[0])
+    edge = outline(m[y0:y1, x0:x1])
     if not edge.any():
-        return np.full(edge.shape, tau, np.uint8)
+        return out
     dist = cv2.distanceTransform((~edge).astype(np.uint8), cv2.DIST_C, 3)
-    return np.minimum(dist, tau).astype(np.uint8)
-
-
-def distance_bands(distance: np.ndarray, tau: int) -> np.ndarray:
-    """(tau, H, W) bool: band k holds the pixels within k of the observed outline."""
-    d = np.asarray(distance)
-    return d[None] <= np.arange(tau)[:, None, None]
+    out[y0:y1, x0:x1] = np.minimum(dist, tau)
+    return out
 
 
 @njit(cache=True, inline="always")

@@ -30,7 +30,7 @@ from numba import njit, prange, types
 from numba.extending import intrinsic
 
 from estimator.camera import Camera
-from estimator.contour import contour_score_from_hits, distance_bands
+from estimator.contour import contour_score_from_hits
 from estimator.render.fill import MeshEdges, fill_bits
 from estimator.similarity import measure_code, score_from_counts
 
@@ -337,6 +337,30 @@ def _pack_shifts(obs: np.ndarray, s: int, out: np.ndarray) -> int:
     return total
 
 
+def pack_bands(distance: np.ndarray, tau: int, s: int, max_height: int, words: int) -> tuple[np.ndarray, float]:
+    """(tau, 2s+1, max_height + 2s, words) uint64: band k (the window's pixels within k of
+    the observed outline, from a window of `estimator.contour.observed_contour_distance`)
+    packed as `pack_observed` packs the silhouette; and the outline's pixels in the window."""
+    d = np.ascontiguousarray(distance, dtype=np.uint8)
+    H, W = d.shape
+    if max_height < H or words < (W + 63) // 64:
+        raise ValueError(f"observed window {W}x{H} does not fit {words} words x {max_height} rows")
+    out = np.zeros((tau, 2 * s + 1, max_height + 2 * s, words), np.uint64)
+    return out, float(_pack_bands(d, s, out))
+
+
+@njit(cache=True, nogil=True)
+def _pack_bands(distance: np.ndarray, s: int, out: np.ndarray) -> int:
+    """Fill `out` as `pack_bands` describes (one compiled call for all bands: a Python call
+    per band and camera cost more than the packing); returns the outline's pixel count."""
+    total = 0
+    for k in range(out.shape[0]):
+        n = _pack_shifts(distance <= k, s, out[k])
+        if k == 0:
+            total = n
+    return total
+
+
 _NO_BANDS = np.zeros((0, 0, 0, 0, 0), np.uint64)
 _NO_TOTALS = np.zeros(0)
 
@@ -393,9 +417,9 @@ class FusedScorer:
         bands, outline_totals, weight = _NO_BANDS, _NO_TOTALS, 0.0
         if contour is not None and contour[2] > 0:
             distances, tau, weight = contour
-            per_cam = [[pack_observed(b, s, hmax, words) for b in distance_bands(d, tau)] for d in distances]
-            bands = np.stack([np.stack([b[0] for b in cam]) for cam in per_cam])
-            outline_totals = np.array([cam[0][1] for cam in per_cam])
+            per_cam = [pack_bands(d, tau, s, hmax, words) for d in distances]
+            bands = np.stack([b[0] for b in per_cam])
+            outline_totals = np.array([b[1] for b in per_cam])
         return FusedViews(
             tuple(c.name for c in cameras),
             np.stack([pack_camera(c, scale) if p is None else p for c, p in zip(cameras, given, strict=True)]),
