@@ -21,8 +21,9 @@ where she has none. The search's score for a camera becomes (1 - w) * area measu
 `observed_contour_distance` is computed once per frame and camera on the whole matching
 mask; the windows R read it (so the distance counts observed outline outside R too), and
 C_o of the second term is its zero set inside R. For the fused scorer the distances are
-handed over as bands (distance <= k for k < tau, `estimator.render.fused.pack_bands`), whose bit-packed AND with the
-candidate's outline, dilated k times, counts the pixels within k (`estimator/render/fused.py`).
+handed over as bands (distance <= k for k < tau, `estimator.render.fused.pack_bands`),
+whose bit-packed AND with the candidate's outline, dilated k times, counts the pixels
+within k (`estimator/render/fused.py`).
 """
 
 from __future__ import annotations
@@ -51,9 +52,9 @@ def observed_contour_distance(mask: np.ndarray, tau: int) -> np.ndarray:
     """(H, W) uint8: each pixel's chessboard distance to the outline of the observed
     silhouette `mask`, clipped to `tau` (tau everywhere when nothing is observed).
 
-    Computed in the silhouette's bounding box grown by tau + 1 (a tenth of the image or
-    less; the rest is tau): no outline lies outside the box, and the crop's edges away from
-    the image's border hold no silhouette, so the outline is the same as the whole image's."""
+    Computed in the silhouette's bounding box grown by tau + 1 (the rest is tau): no
+    outline lies outside the box, and the crop's edges away from the image's border hold
+    no silhouette, so the outline is the same as the whole image's."""
     m = np.ascontiguousarray(mask, dtype=np.uint8)
     out = np.full(m.shape, tau, np.uint8)
     x, y, w, h = cv2.boundingRect(m)

@@ -288,14 +288,18 @@ def supports(camera: Camera) -> bool:
     return not (camera.dist.size > 5 and np.any(camera.dist[5:] != 0))
 
 
+def _check_fits(shape: tuple[int, ...], max_height: int, words: int) -> None:
+    H, W = shape
+    if max_height < H or words < (W + 63) // 64:
+        raise ValueError(f"observed window {W}x{H} does not fit {words} words x {max_height} rows")
+
+
 def pack_observed(observed: np.ndarray, s: int, max_height: int, words: int) -> tuple[np.ndarray, float]:
     """(2s+1, max_height + 2s, words) uint64: the observed window, padded by s with empty
     pixels, bit-packed once per horizontal shift (bit x of shift dx holds pixel x + dx - s);
     and the number of observed pixels in the window."""
     obs = np.ascontiguousarray(observed, dtype=np.bool_)
-    H, W = obs.shape
-    if max_height < H or words < (W + 63) // 64:
-        raise ValueError(f"observed window {W}x{H} does not fit {words} words x {max_height} rows")
+    _check_fits(obs.shape, max_height, words)
     out = np.zeros((2 * s + 1, max_height + 2 * s, words), np.uint64)
     return out, float(_pack_shifts(obs, s, out))
 
@@ -342,9 +346,7 @@ def pack_bands(distance: np.ndarray, tau: int, s: int, max_height: int, words: i
     the observed outline, from a window of `estimator.contour.observed_contour_distance`)
     packed as `pack_observed` packs the silhouette; and the outline's pixels in the window."""
     d = np.ascontiguousarray(distance, dtype=np.uint8)
-    H, W = d.shape
-    if max_height < H or words < (W + 63) // 64:
-        raise ValueError(f"observed window {W}x{H} does not fit {words} words x {max_height} rows")
+    _check_fits(d.shape, max_height, words)
     out = np.zeros((tau, 2 * s + 1, max_height + 2 * s, words), np.uint64)
     return out, float(_pack_bands(d, s, out))
 
