@@ -130,3 +130,23 @@ def test_contour_term_is_one_on_the_same_shape_and_falls_as_an_arm_moves_off() -
     assert terms[0] == 1.0
     assert all(a > b for a, b in pairwise(terms[:5]))  # drops 0..8 px
     assert terms[4] == terms[5] == terms[6]  # past tau + the arm's width: truncated
+
+
+def test_observed_contour_distance_in_the_silhouettes_box_equals_the_whole_image() -> None:
+    """Computing the distances in the silhouette's box (grown by tau + 1) gives the whole
+    image's distance transform, clipped; also where the silhouette touches the border."""
+    import cv2
+
+    rng = np.random.default_rng(3)
+    for touch in (False, True):
+        mask = np.zeros((120, 160), bool)
+        mask[40:90, 60:85] = True
+        mask[50:55, 85:110] = True
+        if touch:
+            mask[0:30, 0:20] = True  # cut by the image's corner: no outline along the cut
+        mask ^= (rng.random(mask.shape) < 0.05) & np.pad(np.ones((60, 60), bool), ((35, 25), (55, 45)))
+        for tau in (1, 4, 8):
+            edge = outline(mask)
+            whole = np.minimum(cv2.distanceTransform((~edge).astype(np.uint8), cv2.DIST_C, 3), tau)
+            np.testing.assert_array_equal(observed_contour_distance(mask, tau), whole.astype(np.uint8))
+    assert (observed_contour_distance(np.zeros((10, 10), bool), 5) == 5).all()
