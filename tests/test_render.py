@@ -80,12 +80,14 @@ def test_compiled_projection_equals_opencv() -> None:
     assert np.isnan(project_points(behind[None], pack_camera(cam, 0.5))).all()
 
 
-@pytest.mark.parametrize(("similarity", "contour_weight"), [("paper", 0.0), ("iou", 0.0), ("iou", 0.4)])
-def test_fused_scorer_equals_render_then_match(body, similarity: str, contour_weight: float) -> None:
+@pytest.mark.parametrize(
+    ("similarity", "contour_weight", "s"), [("paper", 0.0, 4), ("iou", 0.0, 4), ("iou", 0.4, 4), ("paper", 0.4, 36)]
+)
+def test_fused_scorer_equals_render_then_match(body, similarity: str, contour_weight: float, s: int) -> None:
     """Projection, fill and popcount matching in one call give exactly the scores and
     shifts of RasterRenderer masks scored by best_shift_scores, with either measure, and
     with the contour term (bit-packed bands against the distance transforms of
-    `contour_similarity_reference`)."""
+    `contour_similarity_reference`; shifts past a word, too)."""
     from estimator.contour import observed_contour_distance
     from estimator.render.fused import FusedScorer
     from estimator.similarity import best_shift_scores
@@ -96,7 +98,7 @@ def test_fused_scorer_equals_render_then_match(body, similarity: str, contour_we
     root = np.stack([np.full(24, 1.5), heights, np.full(24, 1.4)], axis=1)
     world = skin(body.match, body.skeleton, rots, root).astype(np.float32)
     raster = RasterRenderer(body.match.faces)
-    scale, s = 0.5, 4
+    scale = 0.5
     rois, observed = [], []
     for cam in cams:
         full = raster.render(world[:1], cam, scale, (0, 0, 320, 240))[0]

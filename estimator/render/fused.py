@@ -194,8 +194,8 @@ def _dilate(x: np.ndarray, rows: np.ndarray, last: np.uint64) -> None:
 @njit(cache=True, nogil=True, error_model="numpy")
 def _contour_term(bits: np.ndarray, bands: np.ndarray, outline_o: float, ix: int, iy: int, width: int) -> float:
     """`estimator.contour`'s e of one candidate's bits at the shift of indices (ix, iy)
-    against the observed bands (tau, 2s+1, rows, words): band k of the horizontal shift
-    ix holds the window's pixels within k of the observed outline, band 0 the outline."""
+    against the observed bands (tau, rows, words) of `pack_bands`: band k holds the
+    window's pixels within k of the observed outline, band 0 the outline."""
     H, nw = bits.shape
     tau = bands.shape[0]
     one = np.uint64(1)
@@ -218,15 +218,15 @@ def _contour_term(bits: np.ndarray, bands: np.ndarray, outline_o: float, ix: int
     for y in range(H):
         for w in range(nw):
             outline_p += _popcount(edge[y, w])
-    observed = bands[0, ix]
+    observed = bands[0]
     for k in range(tau):
         if k > 0:
             _dilate(grown, scratch, last)
-        band = bands[k, ix]
+        band = bands[k]
         for y in range(H):
             for w in range(nw):
-                near_p += _popcount(edge[y, w] & band[y + iy, w])
-                near_o += _popcount(grown[y, w] & observed[y + iy, w])
+                near_p += _popcount(edge[y, w] & _band_word(band, y + iy, w, ix))
+                near_o += _popcount(grown[y, w] & _band_word(observed, y + iy, w, ix))
     return contour_score_from_hits(float(near_p), float(outline_p), float(near_o), outline_o, tau)
 
 
@@ -342,28 +342,49 @@ def _pack_shifts(obs: np.ndarray, s: int, out: np.ndarray) -> int:
 
 
 def pack_bands(distance: np.ndarray, tau: int, s: int, max_height: int, words: int) -> tuple[np.ndarray, float]:
-    """(tau, 2s+1, max_height + 2s, words) uint64: band k (the window's pixels within k of
-    the observed outline, from a window of `estimator.contour.observed_contour_distance`)
-    packed as `pack_observed` packs the silhouette; and the outline's pixels in the window."""
+    """(tau, max_height + 2s, words + 2s / 64 + 1) uint64: band k (the window's pixels within k of the
+    observed outline, from a window of `estimator.contour.observed_contour_distance`) as
+    bit-packed rows padded by s empty pixels on every side (bit j of row y + s holds
+    pixel (j - s, y)); and the outline's pixels in the window. Unlike the silhouette's,
+    a band is read at one shift per candidate, so it is not packed once per horizontal
+    shift: `_band_word` shifts a word when it is read."""
     d = np.ascontiguousarray(distance, dtype=np.uint8)
     _check_fits(d.shape, max_height, words)
-    out = np.zeros((tau, 2 * s + 1, max_height + 2 * s, words), np.uint64)
-    return out, float(_pack_bands(d, s, out))
+    out = np.zeros((tau, max_height + 2 * s, words + (2 * s >> 6) + 1), np.uint64)
+    return out, float(_pack_band_rows(d, s, out))
 
 
 @njit(cache=True, nogil=True)
-def _pack_bands(distance: np.ndarray, s: int, out: np.ndarray) -> int:
-    """Fill `out` as `pack_bands` describes (one compiled call for all bands: a Python call
-    per band and camera cost more than the packing); returns the outline's pixel count."""
+def _pack_band_rows(distance: np.ndarray, s: int, out: np.ndarray) -> int:
+    """Fill `out` as `pack_bands` describes; returns the outline's pixel count (band 0)."""
+    H, W = distance.shape
+    one = np.uint64(1)
     total = 0
-    for k in range(out.shape[0]):
-        n = _pack_shifts(distance <= k, s, out[k])
-        if k == 0:
-            total = n
+    for y in range(H):
+        for x in range(W):
+            v = distance[y, x]
+            if v == 0:
+                total += 1
+            j = x + s
+            bit = one << np.uint64(j & 63)
+            for k in range(v, out.shape[0]):
+                out[k, y + s, j >> 6] |= bit
     return total
 
 
-_NO_BANDS = np.zeros((0, 0, 0, 0, 0), np.uint64)
+@njit(cache=True, nogil=True, inline="always")
+def _band_word(band: np.ndarray, row: int, w: int, ix: int) -> np.uint64:
+    """Word w of a `pack_bands` row read at horizontal shift index ix: bit x holds the
+    band's pixel x + ix - s (as word w of `pack_observed`'s shift ix)."""
+    base = w + (ix >> 6)
+    sh = np.uint64(ix & 63)
+    v = band[row, base] >> sh
+    if sh != 0:
+        v |= band[row, base + 1] << (np.uint64(64) - sh)
+    return v
+
+
+_NO_BANDS = np.zeros((0, 0, 0, 0), np.uint64)
 _NO_TOTALS = np.zeros(0)
 
 
@@ -379,7 +400,7 @@ class FusedViews:
     shift_px: int
     measure: int  # `estimator.similarity.MEASURES` code: 0 eq. 4-5, 1 intersection over union
     # The contour term (`estimator.contour`; weight 0: off): the observed bands
-    # (C, tau, 2s+1, Hmax+2s, words) uint64, packed as obs_shifted, and |C_o| in each R.
+    # (C, tau, Hmax+2s, words+2s/64+1) uint64 (`pack_bands`) and |C_o| in each R.
     contour_bands: np.ndarray
     outline_totals: np.ndarray
     contour_weight: float
