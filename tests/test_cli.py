@@ -84,6 +84,18 @@ def test_the_shipped_config_shows_the_defaults() -> None:
     assert load_config(REPO / "configs" / "estimator.yaml") == EstimatorConfig()
 
 
+def test_the_shipped_outline_config_changes_only_the_similarity() -> None:
+    """configs/estimator_outlines.yaml (the suite's best measured settings) loads and
+    differs from the defaults in the three similarity settings alone."""
+    from estimator.config import EstimatorConfig
+    from tests.conftest import REPO
+
+    got = load_config(REPO / "configs" / "estimator_outlines.yaml")
+    search = {"similarity": "iou", "contour_weight": 0.5, "contour_px": 8}
+    default = EstimatorConfig()
+    assert got == default.model_copy(update={"search": default.search.model_copy(update=search)})
+
+
 def test_evaluate_suite_checks_its_estimator_config_before_any_work(tmp_path: Path) -> None:
     work = tmp_path / "work"
     r = runner.invoke(app, ["evaluate-suite", "--work", str(work), "--config", str(tmp_path / "nope.yaml")])
