@@ -13,7 +13,7 @@ inner loop over 81 shifts; here every pair is one parallel iteration that
    pre-shifted once per frame for each horizontal shift,
 4. with `search.contour_weight`, mixes in the contour term at the chosen shift
    (`estimator/contour.py`): the candidate's outline and its dilations ANDed with the
-   observed outline's distance bands, packed the same way.
+   observed outline's distance bands (`pack_bands`: packed once, shifted when read).
 
 The counts are integers, so the scores are the same numbers `best_shift_scores` gives on
 the masks `RasterRenderer` draws (tests/test_render.py checks equality). Written by hand
@@ -342,8 +342,8 @@ def _pack_shifts(obs: np.ndarray, s: int, out: np.ndarray) -> int:
 
 
 def pack_bands(distance: np.ndarray, tau: int, s: int, max_height: int, words: int) -> tuple[np.ndarray, float]:
-    """(tau, max_height + 2s, words + 2s / 64 + 1) uint64: band k (the window's pixels within k of the
-    observed outline, from a window of `estimator.contour.observed_contour_distance`) as
+    """(tau, max_height + 2s, words + 2s / 64 + 1) uint64: band k (the window's pixels
+    within k of the observed outline, from a window of `observed_contour_distance`) as
     bit-packed rows padded by s empty pixels on every side (bit j of row y + s holds
     pixel (j - s, y)); and the outline's pixels in the window. Unlike the silhouette's,
     a band is read at one shift per candidate, so it is not packed once per horizontal
