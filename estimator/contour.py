@@ -81,6 +81,12 @@ def contour_score_from_hits(near_p: float, outline_p: float, near_o: float, outl
     return 1.0 - (mean_p + mean_o) / (2.0 * tau)
 
 
+@njit(cache=True, inline="always")
+def mixed_score(area_score: float, e: float, weight: float) -> float:
+    """A camera's score with the contour term: (1 - w) * area measure + w * e."""
+    return (1.0 - weight) * area_score + weight * e
+
+
 def contour_similarity_reference(
     candidate: np.ndarray, observed_distance: np.ndarray, shift: tuple[int, int], tau: int
 ) -> float:

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from estimator.contour import contour_similarity_reference
+from estimator.contour import contour_similarity_reference, mixed_score
 
 #: `search.similarity` values, in the order of the codes the compiled kernels take.
 MEASURES = ("paper", "iou")
@@ -114,7 +114,7 @@ def best_shift_scores(
         distance, tau, weight = contour
         for b in np.flatnonzero(best > -2.0):
             e = contour_similarity_reference(c[b], distance, (int(dx[b]), int(dy[b])), tau)
-            best[b] = (1.0 - weight) * best[b] + weight * e
+            best[b] = mixed_score(best[b], e, weight)
     return best, np.stack([dx, dy], axis=1)
 
 

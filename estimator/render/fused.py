@@ -30,7 +30,7 @@ from numba import njit, prange, types
 from numba.extending import intrinsic
 
 from estimator.camera import Camera
-from estimator.contour import contour_score_from_hits
+from estimator.contour import contour_score_from_hits, mixed_score
 from estimator.render.fill import MeshEdges, fill_bits
 from estimator.similarity import measure_code, score_from_counts
 
@@ -265,7 +265,7 @@ def _score_all(
         v, dx, dy = _match(bits, obs_shifted[c], obs_totals[c], float(W * H), s, measure)
         if contour_weight > 0.0 and v > -2.0:
             e = _contour_term(bits, bands[c], outline_totals[c], dx + s, dy + s, W)
-            v = (1.0 - contour_weight) * v + contour_weight * e
+            v = mixed_score(v, e, contour_weight)
         best[b, c] = v
         sdx[b, c] = dx
         sdy[b, c] = dy
