@@ -307,3 +307,40 @@ def test_observing_process_says_when_the_shared_memory_is_too_small(tmp_path: Pa
     _check_shared_memory(1024, str(tmp_path))
     with pytest.raises(RuntimeError, match=r"needs .* MB of shared memory, .* free: give the container more"):
         _check_shared_memory(1 << 60, str(tmp_path))
+
+
+@needs_gl
+@pytest.mark.parametrize("fused", [True, False])
+def test_continuity_prior_subtracts_its_penalty_from_every_score(body, clip, fused: bool) -> None:
+    """With `search.continuity_weight` every scored set (local, whole-dictionary, heading)
+    gets the summed similarities less lambda * mean joint distance to the last estimate."""
+    from estimator.continuity import continuity_penalty
+
+    folder, d = clip
+    cams = CameraSet.load(folder / "cameras.json")
+    bgs = {c.name: read_frames(folder / f"background_{c.name}.mkv", 30) for c in cams.cameras}
+    config = EstimatorConfig.model_validate({"posture_every": 4, "search": {"continuity_weight": 2.0, "fused": fused}})
+    plain = config.model_copy(update={"search": config.search.model_copy(update={"continuity_weight": 0.0})})
+    checked: list[float] = []
+
+    class Watched(Pipeline):
+        def _scorer(self, g, area, masks, protos, yaws, mesh=None):  # type: ignore[no-untyped-def]
+            score, per_cam = super()._scorer(g, area, masks, protos, yaws, mesh)
+            if self.posture is not None and len(checked) < 40:
+                idx = np.arange(len(protos))
+                with_prior = score(idx)
+                self.config, on = plain, self.config
+                without = super()._scorer(g, area, masks, protos, yaws, mesh)[0](idx)
+                self.config = on
+                want = continuity_penalty(self._posture_rel, protos, yaws, self.posture, self.yaw, 2.0)
+                np.testing.assert_allclose(without - with_prior, want, rtol=1e-9, atol=1e-12)
+                checked.extend(want.tolist())
+            return score, per_cam
+
+    pipe = Watched(body, d, cams, config, bgs)
+    videos = {c.name: read_grey_video(folder / f"{c.name}.mkv") for c in cams.cameras}
+    for f in range(len(videos["cam0"])):
+        pipe.update(FrameSet(f, f / 100.0, {n: v[f] for n, v in videos.items()}))
+        if len(checked) >= 40:
+            break
+    assert len(checked) >= 40 and max(checked) > 0.0
