@@ -343,10 +343,12 @@ class Pipeline:
         protos: np.ndarray,
         yaws: np.ndarray,
         mesh: MatchingMesh | None = None,
+        continuity: bool = False,
     ) -> tuple[Callable[[np.ndarray], np.ndarray], dict[int, dict[str, tuple[float, np.ndarray]]]]:
         """`score(positions) -> summed similarities` over the set (protos, yaws) posed at G,
-        drawn with `mesh` (default: the matching mesh), less the continuity prior when it
-        is on, and the dict it fills with per-camera scores and best shifts."""
+        drawn with `mesh` (default: the matching mesh), less the continuity prior where
+        `continuity` asks for it and the config has it on, and the dict it fills with
+        per-camera scores and best shifts."""
         cfg = self.config.search
         s = cfg.matching_scale
         mesh = self.mesh if mesh is None else mesh
@@ -354,7 +356,7 @@ class Pipeline:
         per_cam: dict[int, dict[str, tuple[float, np.ndarray]]] = {}
         fused = mesh.fused if all(fused_supports(cam) for cam, _, _ in views) else None
         prior = np.zeros(len(protos))
-        if cfg.continuity_weight > 0 and self.posture is not None:
+        if continuity and cfg.continuity_weight > 0 and self.posture is not None:
             prior = continuity_penalty(self._posture_rel, protos, yaws, self.posture, self.yaw, cfg.continuity_weight)
         contours: list[np.ndarray] | None = None
         if cfg.contour_weight > 0:
@@ -435,7 +437,9 @@ class Pipeline:
             cands = pool[rows]
             yaws = yaw_all[cands]
             pd2 = d2(ortho[:, rows], ortho[:, rows])
-        score, per_cam = self._scorer(g, area, masks, cands, yaws)
+        # The prior only among the candidates near the last posture: the whole-dictionary
+        # pass is there to leave a wrong estimate, which a pull towards it would resist.
+        score, per_cam = self._scorer(g, area, masks, cands, yaws, continuity=not everything)
         return FrameSearch(cands, np.asarray(yaws, np.float64), pd2, score, per_cam, s)
 
     def _ortho(self, g: np.ndarray, area: Area, protos: np.ndarray, yaws: np.ndarray) -> np.ndarray:

@@ -311,9 +311,10 @@ def test_observing_process_says_when_the_shared_memory_is_too_small(tmp_path: Pa
 
 @needs_gl
 @pytest.mark.parametrize("fused", [True, False])
-def test_continuity_prior_subtracts_its_penalty_from_every_score(body, clip, fused: bool) -> None:
-    """With `search.continuity_weight` every scored set (local, whole-dictionary, heading)
-    gets the summed similarities less lambda * mean joint distance to the last estimate."""
+def test_continuity_prior_subtracts_its_penalty_in_the_local_search_only(body, clip, fused: bool) -> None:
+    """With `search.continuity_weight` the candidates near the last posture get the summed
+    similarities less lambda * mean joint distance to the last estimate; every other scored
+    set (whole-dictionary pass, margin, headings) gets the similarities alone."""
     from estimator.continuity import continuity_penalty
 
     folder, d = clip
@@ -321,26 +322,32 @@ def test_continuity_prior_subtracts_its_penalty_from_every_score(body, clip, fus
     bgs = {c.name: read_frames(folder / f"background_{c.name}.mkv", 30) for c in cams.cameras}
     config = EstimatorConfig.model_validate({"posture_every": 4, "search": {"continuity_weight": 2.0, "fused": fused}})
     plain = config.model_copy(update={"search": config.search.model_copy(update={"continuity_weight": 0.0})})
-    checked: list[float] = []
+    penalties: list[float] = []
+    unpenalised_sets = 0
 
     class Watched(Pipeline):
-        def _scorer(self, g, area, masks, protos, yaws, mesh=None):  # type: ignore[no-untyped-def]
-            score, per_cam = super()._scorer(g, area, masks, protos, yaws, mesh)
-            if self.posture is not None and len(checked) < 40:
+        def _scorer(self, g, area, masks, protos, yaws, mesh=None, continuity=False):  # type: ignore[no-untyped-def]
+            nonlocal unpenalised_sets
+            score, per_cam = super()._scorer(g, area, masks, protos, yaws, mesh, continuity)
+            if self.posture is not None:
                 idx = np.arange(len(protos))
-                with_prior = score(idx)
+                got = score(idx)
                 self.config, on = plain, self.config
-                without = super()._scorer(g, area, masks, protos, yaws, mesh)[0](idx)
+                without = super()._scorer(g, area, masks, protos, yaws, mesh, continuity)[0](idx)
                 self.config = on
-                want = continuity_penalty(self._posture_rel, protos, yaws, self.posture, self.yaw, 2.0)
-                np.testing.assert_allclose(without - with_prior, want, rtol=1e-9, atol=1e-12)
-                checked.extend(want.tolist())
+                if continuity:
+                    want = continuity_penalty(self._posture_rel, protos, yaws, self.posture, self.yaw, 2.0)
+                    np.testing.assert_allclose(without - got, want, rtol=1e-9, atol=1e-12)
+                    penalties.extend(want.tolist())
+                else:
+                    np.testing.assert_array_equal(got, without)
+                    unpenalised_sets += 1
             return score, per_cam
 
     pipe = Watched(body, d, cams, config, bgs)
     videos = {c.name: read_grey_video(folder / f"{c.name}.mkv") for c in cams.cameras}
     for f in range(len(videos["cam0"])):
         pipe.update(FrameSet(f, f / 100.0, {n: v[f] for n, v in videos.items()}))
-        if len(checked) >= 40:
+        if len(penalties) >= 40 and unpenalised_sets >= 3:
             break
-    assert len(checked) >= 40 and max(checked) > 0.0
+    assert len(penalties) >= 40 and max(penalties) > 0.0 and unpenalised_sets >= 3
