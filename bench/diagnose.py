@@ -66,9 +66,9 @@ class DiagnosingPipeline(Pipeline):
         self._scored: set[int] = set()
         self.records = []
 
-    def _scorer(self, g, area, masks, protos, yaws, mesh=None, continuity=False):
+    def _scorer(self, g, area, masks, protos, yaws, mesh=None):
         self._scored.update(int(p) for p in protos)
-        return super()._scorer(g, area, masks, protos, yaws, mesh, continuity)
+        return super()._scorer(g, area, masks, protos, yaws, mesh)
 
     def _estimate_posture(self, g: np.ndarray, area: Area, masks: dict[str, np.ndarray]) -> PostureFit:
         self._scored = set()

@@ -43,7 +43,6 @@ search:
   similarity: paper  # eq. 4-5; iou: intersection over union (beyond the paper, docs/estimation.md)
   contour_weight: 0.0  # beyond the paper: the outlines' truncated chamfer agreement mixed in (docs/estimation.md)
   contour_px: 4
-  continuity_weight: 0.0  # beyond the paper: prefer candidates near the last estimate (docs/estimation.md)
   exhaustive: false
   fused: true
   matching_faces: 0

@@ -91,13 +91,6 @@ class SearchConfig(_Frozen):
         "the paper)",
     )
     contour_px: int = Field(4, ge=1, le=16, description="the contour term's truncation tau, matching pixels")
-    continuity_weight: float = Field(
-        0.0,
-        ge=0,
-        description="beyond the paper: lambda, subtracted from each candidate's summed similarity per metre of "
-        "mean joint distance to the last estimate (root-relative, estimator/continuity.py; 0: off, the paper; "
-        "the estimate's total score then includes it)",
-    )
     exhaustive: bool = Field(False, description="score every candidate (for tests and studies)")
     fused: bool = Field(
         True,

@@ -33,7 +33,6 @@ import numpy as np
 from estimator.body import Body, SkinnedMesh, decimate, skin
 from estimator.camera import Area, Camera, CameraSet
 from estimator.config import EstimatorConfig
-from estimator.continuity import continuity_penalty
 from estimator.contour import observed_contour_distance
 from estimator.dictionary import PostureDictionary
 from estimator.frames import Estimate, FrameFit, FrameSet, Observation
@@ -203,7 +202,6 @@ class Pipeline:
         )
         # Whole-dictionary search: clusters of root-relative joints turned to face +Z.
         joints = dictionary.joints_body[:, idx] - dictionary.joints_body[:, :1]
-        self._posture_rel = joints.astype(np.float64)  # (P, J, 3) metres, for the continuity prior
         facing = turn_about_vertical(joints, -self._proto_heading)
         self._cluster_reps, self._cluster_labels = coarse_clusters(
             facing.reshape(len(facing), -1),
@@ -343,11 +341,9 @@ class Pipeline:
         protos: np.ndarray,
         yaws: np.ndarray,
         mesh: MatchingMesh | None = None,
-        continuity: bool = False,
     ) -> tuple[Callable[[np.ndarray], np.ndarray], dict[int, dict[str, tuple[float, np.ndarray]]]]:
         """`score(positions) -> summed similarities` over the set (protos, yaws) posed at G,
-        drawn with `mesh` (default: the matching mesh), less the continuity prior where
-        `continuity` asks for it and the config has it on, and the dict it fills with
+        drawn with `mesh` (default: the matching mesh), and the dict it fills with
         per-camera scores and best shifts."""
         cfg = self.config.search
         s = cfg.matching_scale
@@ -355,9 +351,6 @@ class Pipeline:
         views = self._views(g, area, masks, protos)
         per_cam: dict[int, dict[str, tuple[float, np.ndarray]]] = {}
         fused = mesh.fused if all(fused_supports(cam) for cam, _, _ in views) else None
-        prior = np.zeros(len(protos))
-        if continuity and cfg.continuity_weight > 0 and self.posture is not None:
-            prior = continuity_penalty(self._posture_rel, protos, yaws, self.posture, self.yaw, cfg.continuity_weight)
         contours: list[np.ndarray] | None = None
         if cfg.contour_weight > 0:
             distances = self._observed_contours(masks)
@@ -379,7 +372,7 @@ class Pipeline:
                 sc, sh = fused.score(packed, protos[idx], yaws[idx], offsets[idx])
                 for k, (i, row) in enumerate(zip(idx.tolist(), sc.tolist(), strict=True)):
                     per_cam[i] = {n: (row[c], sh[k, c]) for c, n in enumerate(packed.names)}
-                return sc.sum(axis=1) - prior[idx]
+                return sc.sum(axis=1)
 
             return score_fused, per_cam
 
@@ -394,7 +387,7 @@ class Pipeline:
                 total += sc
                 for i, v, d in zip(idx, sc, sh, strict=True):
                     per_cam.setdefault(int(i), {})[cam.name] = (float(v), d)
-            return total - prior[idx]
+            return total
 
         return score, per_cam
 
@@ -437,9 +430,7 @@ class Pipeline:
             cands = pool[rows]
             yaws = yaw_all[cands]
             pd2 = d2(ortho[:, rows], ortho[:, rows])
-        # The prior only among the candidates near the last posture: the whole-dictionary
-        # pass is there to leave a wrong estimate, which a pull towards it would resist.
-        score, per_cam = self._scorer(g, area, masks, cands, yaws, continuity=not everything)
+        score, per_cam = self._scorer(g, area, masks, cands, yaws)
         return FrameSearch(cands, np.asarray(yaws, np.float64), pd2, score, per_cam, s)
 
     def _ortho(self, g: np.ndarray, area: Area, protos: np.ndarray, yaws: np.ndarray) -> np.ndarray:
