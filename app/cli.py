@@ -429,7 +429,7 @@ def evaluate_suite(
     """Render (cached), estimate and tabulate the benchmark suite (paper Table 1). With the
     shared motion capture present, the performances are real recordings (configs/suite.yaml,
     `recorded`); otherwise, or with --procedural, the built-in choreography."""
-    from app.suite import load_suite, run_suite
+    from app.suite import WorkFolderBusyError, load_suite, run_suite
     from estimator.config import ConfigError, load_config
 
     try:
@@ -455,7 +455,7 @@ def evaluate_suite(
             procedural,
             estimator_cfg,
         )
-    except FileNotFoundError as exc:
+    except (FileNotFoundError, WorkFolderBusyError) as exc:
         raise _fail(str(exc)) from None
 
 

@@ -12,11 +12,14 @@ Two kinds of performance (configs/suite.yaml):
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import hashlib
 import json
 import logging
 import math
-from collections.abc import Callable
+import os
+from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Annotated, Any
@@ -319,6 +322,39 @@ def _retargeted_sources(suite: SuiteConfig, skeleton: Skeleton) -> dict[Path, Mo
     return {f.resolve(): retarget(read_bvh(f), skeleton).resample(suite.dictionary.fps) for f in files}
 
 
+class WorkFolderBusyError(RuntimeError):
+    """Another `vfs evaluate-suite` holds the work folder."""
+
+
+@contextlib.contextmanager
+def work_folder_lock(work: Path) -> Iterator[None]:
+    """Hold `work` for one suite run. Two runs in one folder would write the same
+    estimates files at once (each opens them for writing) and tabulate each other's
+    half-written lines, silently; so the second one stops at once instead. An advisory
+    lock (flock) on `work/.suite.lock`: the system drops it when the process ends, however
+    it ends, so a killed run never leaves the folder locked."""
+    work.mkdir(parents=True, exist_ok=True)
+    path = work / ".suite.lock"
+    with open(path, "a+") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.seek(0)
+            holder = f.read().strip() or "unknown"
+            raise WorkFolderBusyError(
+                f"{work} is in use by another `vfs evaluate-suite` (pid {holder}): two runs in one work folder "
+                "overwrite each other's estimates and tables. Wait for it to finish, or give this run another --work."
+            ) from None
+        f.seek(0)
+        f.truncate()
+        f.write(str(os.getpid()))
+        f.flush()
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
 def run_suite(
     suite: SuiteConfig,
     work: Path,
@@ -332,7 +368,22 @@ def run_suite(
     """Render, build dictionaries, estimate; returns per interval the table rows. Recorded
     performances when the suite has them and their folder exists (unless `procedural`).
     `estimator`: the parameters of every run (default: the defaults); its posture_every
-    and initial_heading_deg are replaced by the interval and each sequence's start heading."""
+    and initial_heading_deg are replaced by the interval and each sequence's start heading.
+    Raises WorkFolderBusyError when another run holds `work`."""
+    with work_folder_lock(work):
+        return _run_suite(suite, work, cache_dir, intervals, workers, echo, procedural, estimator)
+
+
+def _run_suite(
+    suite: SuiteConfig,
+    work: Path,
+    cache_dir: Path,
+    intervals: list[int],
+    workers: int,
+    echo: Callable[[str], None],
+    procedural: bool,
+    estimator: EstimatorConfig | None,
+) -> dict[int, list[Any]]:
     from app.assets import cached_body
     from app.evaluate import evaluate_files
     from estimator.body import Body

@@ -105,3 +105,37 @@ def test_evaluate_suite_checks_its_estimator_config_before_any_work(tmp_path: Pa
     r = runner.invoke(app, ["evaluate-suite", "--work", str(work), "--config", str(bad)])
     assert r.exit_code == 2 and "global_split" in r.output
     assert not work.exists()
+
+
+def test_evaluate_suite_refuses_a_work_folder_another_run_holds(tmp_path: Path) -> None:
+    """Two runs in one work folder would write the same estimates files at once: the second
+    stops with the holder's pid, before it writes anything; the lock goes with its holder."""
+    import subprocess
+    import sys
+
+    from app.suite import work_folder_lock
+
+    work = tmp_path / "work"
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import sys, time; from pathlib import Path; from app.suite import work_folder_lock\n"
+            f"with work_folder_lock(Path({str(work)!r})):\n    print('held', flush=True); time.sleep(600)",
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+        cwd=Path(__file__).resolve().parents[1],
+    )
+    try:
+        assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
+        r = runner.invoke(app, ["evaluate-suite", "--work", str(work), "--procedural"])
+        assert r.exit_code == 2
+        assert f"in use by another `vfs evaluate-suite` (pid {holder.pid})" in r.output
+        assert "another --work" in r.output
+        assert sorted(p.name for p in work.iterdir()) == [".suite.lock"]
+    finally:
+        holder.kill()
+        holder.wait()
+    with work_folder_lock(work):  # free again once its holder is gone, however it ended
+        pass
