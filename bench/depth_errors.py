@@ -106,7 +106,7 @@ def failure_frames(
         for c in cams:
             model = BackgroundModel(read_frames(folder / f"background_{c.name}.mkv", 30), SilhouetteConfig())
             masks[c.name] = {
-                f: cv2.distanceTransform((~model.foreground(img)).astype(np.uint8), cv2.DIST_L2, 3)
+                f: cv2.distanceTransform((~model.foreground(img)).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
                 for f, img in _frames(folder / f"{c.name}.mkv", wanted).items()
             }
     lost_on: dict[bool, list[bool]] = {True: [], False: []}

@@ -14,3 +14,19 @@ def test_across_sight_part_of_an_error() -> None:
     np.testing.assert_allclose(across_sight_m(error, joint, centres), [0.0, 0.2, 0.0], atol=1e-12)
     slanted = 0.2 * np.array([np.sin(0.3), 0.0, np.cos(0.3)])
     np.testing.assert_allclose(across_sight_m(slanted, joint, centres)[0], 0.2 * np.sin(0.3), rtol=1e-12)
+
+
+def test_outside_distance_of_a_projected_joint() -> None:
+    """0 inside the silhouette, the distance to it outside, infinite off the image or behind
+    the camera (a NaN projection)."""
+    import cv2
+
+    from bench.depth_errors import _outside_px
+
+    mask = np.zeros((20, 30), bool)
+    mask[5:10, 5:10] = True
+    dist = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    assert _outside_px(dist, np.array([7.2, 6.8])) == 0.0
+    assert abs(_outside_px(dist, np.array([14.0, 7.0])) - 5.0) < 0.1
+    assert _outside_px(dist, np.array([40.0, 7.0])) == float("inf")
+    assert _outside_px(dist, np.array([np.nan, np.nan])) == float("inf")
