@@ -46,7 +46,7 @@ def across_sight_m(error_m: np.ndarray, joint_m: np.ndarray, centres_m: np.ndarr
 
 
 def _frames(path: Path, wanted: set[int]) -> dict[int, np.ndarray]:
-    """The grey frames `wanted` of a video, decoded in order (FFV1 seeks are not exact)."""
+    """The grey frames `wanted` of a video, in one pass without seeking."""
     cap = open_video(path)
     out: dict[int, np.ndarray] = {}
     f = 0
@@ -104,7 +104,8 @@ def failure_frames(
     if inside:
         wanted = set(posture_frames)
         for c in cams:
-            model = BackgroundModel(read_frames(folder / f"background_{c.name}.mkv", 30), SilhouetteConfig())
+            config = SilhouetteConfig()
+            model = BackgroundModel(read_frames(folder / f"background_{c.name}.mkv", config.background_frames), config)
             masks[c.name] = {
                 f: cv2.distanceTransform((~model.foreground(img)).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
                 for f, img in _frames(folder / f"{c.name}.mkv", wanted).items()
