@@ -371,131 +371,117 @@ def run_suite(
     and initial_heading_deg are replaced by the interval and each sequence's start heading.
     Raises WorkFolderBusyError when another run holds `work`."""
     with work_folder_lock(work):
-        return _run_suite(suite, work, cache_dir, intervals, workers, echo, procedural, estimator)
+        from app.assets import cached_body
+        from app.evaluate import evaluate_files
+        from estimator.body import Body
+        from estimator.dictionary import build_dictionary
+        from estimator.evaluation import format_table, table_rows
+        from estimator.skeleton import DEFAULT_POSTURE_JOINTS
+        from estimator.synth.scenario import motion_for
 
-
-def _run_suite(
-    suite: SuiteConfig,
-    work: Path,
-    cache_dir: Path,
-    intervals: list[int],
-    workers: int,
-    echo: Callable[[str], None],
-    procedural: bool,
-    estimator: EstimatorConfig | None,
-) -> dict[int, list[Any]]:
-    from app.assets import cached_body
-    from app.evaluate import evaluate_files
-    from estimator.body import Body
-    from estimator.dictionary import build_dictionary
-    from estimator.evaluation import format_table, table_rows
-    from estimator.skeleton import DEFAULT_POSTURE_JOINTS
-    from estimator.synth.scenario import motion_for
-
-    recorded = suite.recorded_available() and not procedural
-    if suite.recorded is not None and not recorded and not procedural:
-        echo(f"no shared motion capture at {suite.recorded.mocap_dir}: using the procedural performances")
-    echo(f"suite {suite.name}: {'recorded' if recorded else 'procedural'} performances")
-    work.mkdir(parents=True, exist_ok=True)
-    if recorded:
-        assert suite.recorded is not None
-        tests = [
-            recorded_performance(suite, subj, sc, i)
-            for subj in suite.subjects
-            for sc, seqs in suite.recorded.scenarios.items()
-            for i in range(len(seqs))
-        ]
-    else:
-        tests = [
-            performance(suite, subj, sc, "seq", i, for_dictionary=False)
-            for subj in suite.subjects
-            for sc in suite.scenarios
-            for i in range(suite.sequences)
-        ]
-    for bc in suite.subjects.values():
-        cached_body(cache_dir, bc.phenotype(), bc.match_faces)  # build bodies once, before forking
-    jobs = [(t.model_dump(), str(work / t.name), str(cache_dir)) for t in tests]
-    echo(f"rendering {len(jobs)} sequences (cached ones are skipped) ...")
-    with ProcessPoolExecutor(workers) as pool:
-        for i, done in enumerate(pool.map(_render_one, jobs), start=1):
-            echo(f"  [{i}/{len(jobs)}] {Path(done).name}")
-
-    dict_paths: dict[str, Path] = {}  # test name -> dictionary
-    body_paths: dict[str, Path] = {}
-    for subj, bc in suite.subjects.items():
-        body, body_paths[subj] = cached_body(cache_dir, bc.phenotype(), bc.match_faces)
-        sources: dict[Path, Motion] | None = None
-        for t in [t for t in tests if t.name.split("-")[0] == subj] if recorded else [None]:
-            name = f"dictionary_{t.name}" if t is not None else f"dictionary_{subj}"
-            path = work / f"{name}.npz"
-            # The camera rig and the realism make no difference to a dictionary.
-            key_src = [suite.model_dump(mode="json", exclude={"stage", "realism"}), subj, name, DICTIONARY_VERSION]
-            key = hashlib.sha256(json.dumps(key_src, sort_keys=True).encode()).hexdigest()
-            stamp = path.with_suffix(".key")
-            if not (path.is_file() and stamp.is_file() and stamp.read_text() == key):
-                if t is not None:
-                    if sources is None:
-                        sources = _retargeted_sources(suite, body.skeleton)
-                    motions = recorded_dictionary_motions(suite, body.skeleton, t, sources)
-                else:
-                    motions = []
-                    for sc in suite.scenarios:
-                        for v in range(suite.dictionary.variations):
-                            perf = performance(suite, subj, sc, "dict", v, for_dictionary=True)
-                            m = motion_for(perf, body.skeleton, body.hb, Path("."))
-                            motions.append(m.resample(suite.dictionary.fps))
-                d = build_dictionary(
-                    body.skeleton, motions, DEFAULT_POSTURE_JOINTS, math.radians(suite.dictionary.threshold_deg)
-                )
-                d.save(path)
-                stamp.write_text(key)
-                n_in = sum(m.num_frames for m in motions)
-                echo(f"{name}: {n_in} poses from {len(motions)} recordings -> {d.num_prototypes} prototypes")
-            for tt in tests:
-                if tt.name.split("-")[0] == subj and (t is None or tt.name == t.name):
-                    dict_paths[tt.name] = path
-
-    # The show's start heading is configuration the crew gives (where she faces as she
-    # enters), as the standing start posture is in the paper (4.3).
-    from estimator.synth.scenario import heading_deg
-
-    start_heading: dict[str, float] = {}
-    for t in tests:
-        body = Body.load(body_paths[t.name.split("-")[0]])
-        start_heading[t.name] = heading_deg(motion_for(t, body.skeleton, body.hb, Path(".")).local_rotations[0, 0])
-
-    tables: dict[int, list[Any]] = {}
-    estimator_json = (estimator or EstimatorConfig()).model_dump(mode="json")
-    for every in intervals:
-        est_jobs = []
-        for t in tests:
-            subj = t.name.split("-")[0]
-            out = work / t.name / f"estimates_every{every}.jsonl"
-            est_jobs.append(
-                (
-                    str(work / t.name),
-                    str(body_paths[subj]),
-                    str(dict_paths[t.name]),
-                    str(out),
-                    every,
-                    start_heading[t.name],
-                    estimator_json,
-                )
-            )
-        echo(f"estimating {len(est_jobs)} sequences, posture every {every} frame(s) ...")
-        fps = []
+        recorded = suite.recorded_available() and not procedural
+        if suite.recorded is not None and not recorded and not procedural:
+            echo(f"no shared motion capture at {suite.recorded.mocap_dir}: using the procedural performances")
+        echo(f"suite {suite.name}: {'recorded' if recorded else 'procedural'} performances")
+        if recorded:
+            assert suite.recorded is not None
+            tests = [
+                recorded_performance(suite, subj, sc, i)
+                for subj in suite.subjects
+                for sc, seqs in suite.recorded.scenarios.items()
+                for i in range(len(seqs))
+            ]
+        else:
+            tests = [
+                performance(suite, subj, sc, "seq", i, for_dictionary=False)
+                for subj in suite.subjects
+                for sc in suite.scenarios
+                for i in range(suite.sequences)
+            ]
+        for bc in suite.subjects.values():
+            cached_body(cache_dir, bc.phenotype(), bc.match_faces)  # build bodies once, before forking
+        jobs = [(t.model_dump(), str(work / t.name), str(cache_dir)) for t in tests]
+        echo(f"rendering {len(jobs)} sequences (cached ones are skipped) ...")
         with ProcessPoolExecutor(workers) as pool:
-            for r in pool.map(_estimate_one, est_jobs):
-                fps.append(r["fps"])
-        results: dict[str, list[Any]] = {}
-        for t, job in zip(tests, est_jobs, strict=True):
-            subj, sc, _ = t.name.split("-")
-            gt = Path(job[0]) / "ground_truth.jsonl"
-            res = evaluate_files(t.name, Path(job[3]), gt, DEFAULT_POSTURE_JOINTS, 0.15)
-            results.setdefault(f"{subj}-{sc}", []).append(res)
-        rows = table_rows(results)
-        tables[every] = rows
-        echo(f"\nposture every {every} frame(s) at 100 fps input (pipeline fps, median {np.median(fps):.1f})")
-        echo(format_table(rows))
-        (work / f"table_every{every}.json").write_text(json.dumps([r.__dict__ for r in rows], indent=2) + "\n")
-    return tables
+            for i, done in enumerate(pool.map(_render_one, jobs), start=1):
+                echo(f"  [{i}/{len(jobs)}] {Path(done).name}")
+
+        dict_paths: dict[str, Path] = {}  # test name -> dictionary
+        body_paths: dict[str, Path] = {}
+        for subj, bc in suite.subjects.items():
+            body, body_paths[subj] = cached_body(cache_dir, bc.phenotype(), bc.match_faces)
+            sources: dict[Path, Motion] | None = None
+            for t in [t for t in tests if t.name.split("-")[0] == subj] if recorded else [None]:
+                name = f"dictionary_{t.name}" if t is not None else f"dictionary_{subj}"
+                path = work / f"{name}.npz"
+                # The camera rig and the realism make no difference to a dictionary.
+                key_src = [suite.model_dump(mode="json", exclude={"stage", "realism"}), subj, name, DICTIONARY_VERSION]
+                key = hashlib.sha256(json.dumps(key_src, sort_keys=True).encode()).hexdigest()
+                stamp = path.with_suffix(".key")
+                if not (path.is_file() and stamp.is_file() and stamp.read_text() == key):
+                    if t is not None:
+                        if sources is None:
+                            sources = _retargeted_sources(suite, body.skeleton)
+                        motions = recorded_dictionary_motions(suite, body.skeleton, t, sources)
+                    else:
+                        motions = []
+                        for sc in suite.scenarios:
+                            for v in range(suite.dictionary.variations):
+                                perf = performance(suite, subj, sc, "dict", v, for_dictionary=True)
+                                m = motion_for(perf, body.skeleton, body.hb, Path("."))
+                                motions.append(m.resample(suite.dictionary.fps))
+                    d = build_dictionary(
+                        body.skeleton, motions, DEFAULT_POSTURE_JOINTS, math.radians(suite.dictionary.threshold_deg)
+                    )
+                    d.save(path)
+                    stamp.write_text(key)
+                    n_in = sum(m.num_frames for m in motions)
+                    echo(f"{name}: {n_in} poses from {len(motions)} recordings -> {d.num_prototypes} prototypes")
+                for tt in tests:
+                    if tt.name.split("-")[0] == subj and (t is None or tt.name == t.name):
+                        dict_paths[tt.name] = path
+
+        # The show's start heading is configuration the crew gives (where she faces as she
+        # enters), as the standing start posture is in the paper (4.3).
+        from estimator.synth.scenario import heading_deg
+
+        start_heading: dict[str, float] = {}
+        for t in tests:
+            body = Body.load(body_paths[t.name.split("-")[0]])
+            start_heading[t.name] = heading_deg(motion_for(t, body.skeleton, body.hb, Path(".")).local_rotations[0, 0])
+
+        tables: dict[int, list[Any]] = {}
+        estimator_json = (estimator or EstimatorConfig()).model_dump(mode="json")
+        for every in intervals:
+            est_jobs = []
+            for t in tests:
+                subj = t.name.split("-")[0]
+                out = work / t.name / f"estimates_every{every}.jsonl"
+                est_jobs.append(
+                    (
+                        str(work / t.name),
+                        str(body_paths[subj]),
+                        str(dict_paths[t.name]),
+                        str(out),
+                        every,
+                        start_heading[t.name],
+                        estimator_json,
+                    )
+                )
+            echo(f"estimating {len(est_jobs)} sequences, posture every {every} frame(s) ...")
+            fps = []
+            with ProcessPoolExecutor(workers) as pool:
+                for r in pool.map(_estimate_one, est_jobs):
+                    fps.append(r["fps"])
+            results: dict[str, list[Any]] = {}
+            for t, job in zip(tests, est_jobs, strict=True):
+                subj, sc, _ = t.name.split("-")
+                gt = Path(job[0]) / "ground_truth.jsonl"
+                res = evaluate_files(t.name, Path(job[3]), gt, DEFAULT_POSTURE_JOINTS, 0.15)
+                results.setdefault(f"{subj}-{sc}", []).append(res)
+            rows = table_rows(results)
+            tables[every] = rows
+            echo(f"\nposture every {every} frame(s) at 100 fps input (pipeline fps, median {np.median(fps):.1f})")
+            echo(format_table(rows))
+            (work / f"table_every{every}.json").write_text(json.dumps([r.__dict__ for r in rows], indent=2) + "\n")
+        return tables

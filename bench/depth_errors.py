@@ -34,6 +34,8 @@ from estimator.skeleton import DEFAULT_POSTURE_JOINTS
 #: A true joint further than this from the observed silhouette was lost by the foreground
 #: (not a pixel of rounding at the outline).
 LOST_PX = 2.0
+#: A camera "sees" an error whose part across its line of sight is at least this (metres).
+SEEN_M = 0.10
 
 
 def across_sight_m(error_m: np.ndarray, joint_m: np.ndarray, centres_m: np.ndarray) -> np.ndarray:
@@ -100,18 +102,16 @@ def failure_frames(
         posture_frames[r["frame"]] = bool(err[k] > threshold_m)
         if err[k] > threshold_m:
             found.append((r["frame"], gt[k], est[k], DEFAULT_POSTURE_JOINTS[k], float(err[k])))
-    masks: dict[str, dict[int, np.ndarray]] = {}
+    masks: dict[str, dict[int, np.ndarray]] = {}  # camera -> frame -> pixels to the silhouette
+    lost_on: dict[bool, list[bool]] = {True: [], False: []}
     if inside:
-        wanted = set(posture_frames)
+        config = SilhouetteConfig()
         for c in cams:
-            config = SilhouetteConfig()
             model = BackgroundModel(read_frames(folder / f"background_{c.name}.mkv", config.background_frames), config)
             masks[c.name] = {
                 f: cv2.distanceTransform((~model.foreground(img)).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-                for f, img in _frames(folder / f"{c.name}.mkv", wanted).items()
+                for f, img in _frames(folder / f"{c.name}.mkv", set(posture_frames)).items()
             }
-    lost_on: dict[bool, list[bool]] = {True: [], False: []}
-    if inside:
         for f, failed in posture_frames.items():
             hands = np.array([truth[f]["joints"][j] for j in HANDS])
             lost_on[failed].append(
@@ -123,11 +123,11 @@ def failure_frames(
         hidden: bool | None = None
         lost: bool | None = None
         if inside:
-            views = [c for c, s in zip(cams, seen, strict=True) if s >= 0.10]
+            views = [c for c, s in zip(cams, seen, strict=True) if s >= SEEN_M]
             true_out = [_outside_px(masks[c.name][f], c.project(true_m[None])[0]) for c in views]
             est_out = [_outside_px(masks[c.name][f], c.project(est_m[None])[0]) for c in views]
-            hidden = max(true_out + est_out) == 0.0
-            lost = max(true_out) > LOST_PX
+            hidden = max(true_out + est_out, default=0.0) == 0.0  # no view that sees it: hidden too
+            lost = max(true_out, default=0.0) > LOST_PX
         out.append((joint, e, float(seen.max()), hidden, lost))
     return out, lost_on[True], lost_on[False]
 
@@ -171,7 +171,7 @@ def main() -> None:
         hidden = np.mean([bool(r[3]) for r in rows])
         print(
             "  the true and the estimated joint both inside the observed silhouette in every camera that sees "
-            f"the error by 10 cm: {100 * hidden:.0f}% of failure frames"
+            f"the error by {100 * SEEN_M:.0f} cm: {100 * hidden:.0f}% of failure frames"
         )
         lost = np.mean([bool(r[4]) for r in rows])
         print(
