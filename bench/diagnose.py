@@ -15,6 +15,11 @@ Causes of a failure frame (largest world joint error over the posture joints > 0
               candidates: d1/d2 selection, successors, whole-dictionary pass);
   search      the oracle scores higher and was scored, at some heading: the tree or the
               heading variants let it go.
+The last line says how often her true posture (the ground truth's rotations, skinned, at
+her true root) scores higher than the estimate's: where it does, the similarity would
+prefer the truth and what failed is the search space (the dictionary's postures, arm
+recombination and refinement); where it does not, no search could help. The estimate,
+the oracle and the truth are scored as one set, so their scores compare.
 The sequences run one after the other with the default estimator, or the one of
 --config (as `vfs evaluate-suite --config`; their start headings
 from the ground truth's first frame, as the suite gives them), so a run takes a few
@@ -36,6 +41,7 @@ from app.estimate import read_frames
 from app.groundtruth import read_jsonl
 from app.settings import get_settings
 from app.synth import read_grey_video
+from estimator.body import skin
 from estimator.camera import Area, CameraSet
 from estimator.config import ConfigError, EstimatorConfig, load_config
 from estimator.dictionary import PostureDictionary
@@ -66,9 +72,10 @@ class DiagnosingPipeline(Pipeline):
         self._scored: set[int] = set()
         self.records = []
 
-    def _scorer(self, g, area, masks, protos, yaws, mesh=None):
-        self._scored.update(int(p) for p in protos)
-        return super()._scorer(g, area, masks, protos, yaws, mesh)
+    def _scorer(self, g, area, masks, protos, yaws, mesh=None, vertices=None):
+        if vertices is None:  # arm recombinations are no prototype's whole posture
+            self._scored.update(int(p) for p in protos)
+        return super()._scorer(g, area, masks, protos, yaws, mesh, vertices)
 
     def _estimate_posture(self, g: np.ndarray, area: Area, masks: dict[str, np.ndarray]) -> PostureFit:
         self._scored = set()
@@ -80,8 +87,24 @@ class DiagnosingPipeline(Pipeline):
         err = errors_at_heading(self._rel, self._heading, joints, h)
         oracle = int(np.argmin(err))
         yaw = float(wrap_angle(h - self._heading[oracle]))
-        score, _ = super()._scorer(g, area, masks, np.array([fit.prototype, oracle]), np.array([fit.yaw, yaw]))
-        both = score(np.arange(2))
+        # One set (so the scores compare): the estimate's posture (arm recombination and
+        # refinement included), the oracle, and her true posture where she truly is.
+        names = self._names
+        truth_q = np.array([self.truth["rotations"][n] for n in names])
+        rh = self.dictionary.root_height[fit.prototype]
+        truth_root = np.array(self.truth["joints"][names[0]]) - np.array([g[0], rh, g[2]])
+        R = matrix_from_quat_wxyz(np.stack([self._fit_rotations(fit), truth_q]))
+        posed = skin(self._match_mesh, self.body.skeleton, R, np.stack([np.zeros(3), truth_root]))
+        verts = np.stack([posed[0], self.proto_vertices[oracle], posed[1]]).astype(np.float32)
+        score, _ = super()._scorer(
+            g,
+            area,
+            masks,
+            np.array([fit.prototype, oracle, fit.prototype]),
+            np.array([fit.yaw, yaw, 0.0]),
+            vertices=verts,
+        )
+        both = score(np.arange(3))
         self.records.append(
             {
                 "frame": int(self.truth["frame"]),
@@ -90,6 +113,7 @@ class DiagnosingPipeline(Pipeline):
                 "oracle_error_m": float(err[oracle]),
                 "winner_score": float(both[0]),
                 "oracle_score": float(both[1]),
+                "truth_score": float(both[2]),
                 "oracle_scored": oracle in scored,
             }
         )
@@ -98,9 +122,10 @@ class DiagnosingPipeline(Pipeline):
 
 def diagnose(
     folder: Path, every: int, cache_dir: Path, base: EstimatorConfig
-) -> tuple[Counter[str], Counter[str], int]:
+) -> tuple[Counter[str], Counter[str], int, Counter[str]]:
     """Cause counts of one sequence's failure frames, how often each joint was the one
-    furthest off on them, and its number of posture frames."""
+    furthest off on them, its number of posture frames, and how often her true posture
+    scores higher than the estimate ("failure"/"other" frames, "..._truth_higher")."""
     sc, _ = load_scenario(folder / "scenario.yaml")
     body, _ = cached_body(cache_dir, sc.body.phenotype(), sc.body.match_faces)
     d = PostureDictionary.load(folder.parent / f"dictionary_{folder.name}.npz")
@@ -117,6 +142,7 @@ def diagnose(
     causes: Counter[str] = Counter()
     worst: Counter[str] = Counter()
     frames = 0
+    truth_higher: Counter[str] = Counter()
     fps = cams.cameras[0].fps
     for f in range(min(len(v) for v in videos.values())):
         pipe.truth = truth[f]
@@ -129,7 +155,10 @@ def diagnose(
         gt = np.array([truth[f]["joints"][n] for n in DEFAULT_POSTURE_JOINTS])
         est = e.joints[pj]
         error = np.linalg.norm(est - gt, axis=1)
-        if error.max() <= 0.15:
+        kind = "failure" if error.max() > 0.15 else "other"
+        truth_higher[kind] += 1
+        truth_higher[f"{kind}_truth_higher"] += rec["truth_score"] > rec["winner_score"]
+        if kind == "other":
             continue
         worst[DEFAULT_POSTURE_JOINTS[int(np.argmax(error))]] += 1
         relative = np.linalg.norm((est - est[:1]) - (gt - gt[:1]), axis=1).max()
@@ -143,7 +172,7 @@ def diagnose(
             causes["selection"] += 1
         else:
             causes["search"] += 1
-    return causes, worst, frames
+    return causes, worst, frames, truth_higher
 
 
 def main() -> None:
@@ -164,15 +193,17 @@ def main() -> None:
     cache_dir = get_settings().cache_dir
     total: Counter[str] = Counter()
     worst_total: Counter[str] = Counter()
+    truth_total: Counter[str] = Counter()
     frames = 0
     rows = {}
     for name in names:
         folder = args.work / name
         if not (folder.parent / f"dictionary_{name}.npz").is_file():
             raise SystemExit(f"{folder}: no dictionary_{name}.npz beside it (a recorded-suite work folder is needed)")
-        causes, worst, n = diagnose(folder, args.every, cache_dir, base)
-        rows[name] = {"posture_frames": n, **causes, "worst_joints": dict(worst)}
+        causes, worst, n, truth_higher = diagnose(folder, args.every, cache_dir, base)
+        rows[name] = {"posture_frames": n, **causes, "worst_joints": dict(worst), **truth_higher}
         total += causes
+        truth_total += truth_higher
         worst_total += worst
         frames += n
         print(f"{name:12s} {n:5d} posture frames, failures: " + ", ".join(f"{c} {causes[c]}" for c in CAUSES))
@@ -183,6 +214,13 @@ def main() -> None:
     print(
         "  the joint furthest off: "
         + ", ".join(f"{j} {100 * k / max(fails, 1):.0f}%" for j, k in worst_total.most_common(6))
+    )
+    print(
+        "  her true posture scores higher than the estimate on "
+        + ", ".join(
+            f"{100 * truth_total[f'{k}_truth_higher'] / max(truth_total[k], 1):.0f}% of the {truth_total[k]} {k} frames"
+            for k in ("failure", "other")
+        )
     )
     if args.json:
         args.json.write_text(json.dumps({"every": args.every, "sequences": rows}, indent=2) + "\n")

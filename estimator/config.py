@@ -177,12 +177,43 @@ class SearchConfig(_Frozen):
         description="free heading: with each whole-dictionary pass the winner is also tried turned by +-1/2 and +-1 "
         "times this; kept only when better by the margin (0: off)",
     )
+    arm_donors: int = Field(
+        0,
+        ge=0,
+        description="beyond the paper: after the search, each arm of the winner is tried with the same arm of "
+        "this many of the best-scoring other local candidates, and the best variant kept (0: off; "
+        "estimator/limbs.py)",
+    )
+    arm_atlas: int = Field(
+        0,
+        ge=0,
+        description="beyond the paper: with arm_donors, also try each arm of this many clusters of the whole "
+        "dictionary's arms (k-means of each arm's joints in the frame of the joint it hangs from; 0: none)",
+    )
+    refine_steps_deg: tuple[float, ...] = Field(
+        (),
+        description="beyond the paper: after the search (and arm recombination), each of refine_joints is turned by "
+        "+- each of these angles in turn about its three local axes, and the turns that raise the summed score "
+        "kept (empty: off; estimator/limbs.py)",
+    )
+    refine_joints: tuple[str, ...] = Field(
+        ("LeftArm", "LeftForeArm", "RightArm", "RightForeArm"),
+        min_length=1,
+        description="the joints refine_steps_deg turns (names of the body's rig)",
+    )
     global_margin: float = Field(
         0.03,
         ge=0,
         description="the whole-dictionary winner replaces the local one only when its summed score is higher by "
         "this much (silhouettes are ambiguous; the local search carries her continuity)",
     )
+
+    @field_validator("refine_steps_deg")
+    @classmethod
+    def _turns_are_angles(cls, v: tuple[float, ...]) -> tuple[float, ...]:
+        if any(not 0 < a <= 90 for a in v):
+            raise ValueError(f"every step must be in (0, 90] degrees, got {list(v)}")
+        return v
 
     @field_validator("global_rep_faces", "matching_faces")
     @classmethod

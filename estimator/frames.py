@@ -63,6 +63,8 @@ class FrameFit:
         position: (3,) metres, world, G on the plane H, or None before initialisation.
         posture_index: the dictionary prototype (None before the first estimate).
         yaw: radians about +Y applied to the prototype's root.
+        rotations: (J, 4) wxyz local rotations of the posture where they are not the
+            prototype's own (arm recombination, `search.arm_donors`), else None.
         posture_estimated: whether the posture was searched on this frame.
         score, camera_scores: the last search's similarities (total, per camera).
         area: name of the camera area used.
@@ -75,6 +77,7 @@ class FrameFit:
     position: np.ndarray | None
     posture_index: int | None
     yaw: float
+    rotations: np.ndarray | None
     posture_estimated: bool
     score: float | None
     camera_scores: dict[str, float]
@@ -95,7 +98,9 @@ class Estimate:
         frame, t: as in the frame set (seconds).
         position: (3,) metres, world: the body centre G on the plane H (x, h_b, z), or None
             before initialisation.
-        posture_index: the dictionary prototype (None before the first posture estimate).
+        posture_index: the dictionary prototype (None before the first posture estimate);
+            with arm recombination (`search.arm_donors`) the one whose torso and legs the
+            posture has, and `rotations` and `joints` may carry other prototypes' arms.
         posture_estimated: whether the posture was estimated on this frame (paper: every
             4th) or carried over.
         score: total similarity, sum over cameras of rho_in - rho_out.

@@ -37,6 +37,7 @@ from estimator.contour import observed_contour_distance
 from estimator.dictionary import PostureDictionary
 from estimator.frames import Estimate, FrameFit, FrameSet, Observation
 from estimator.heading import root_heading, turn_about_vertical, turn_root, yaw_matrices
+from estimator.limbs import best_turns, limb_chains, limb_features, turned_joints, with_limb
 from estimator.observer import CameraObserver, matching_size_wh
 from estimator.position import AreaSelector, position_from_pixels, tracking_cameras
 from estimator.render import SilhouetteRenderer, make_renderer
@@ -133,6 +134,9 @@ class PostureFit:
     score: float
     camera_scores: dict[str, float]
     shifts_px: dict[str, np.ndarray]  # camera pixels (dx, dy) of the best shift
+    # (J, 4) wxyz local rotations where they are not the prototype's own (arm recombination:
+    # the prototype's torso and legs with other prototypes' arms), else None.
+    rotations: np.ndarray | None = None
 
 
 class Pipeline:
@@ -172,6 +176,21 @@ class Pipeline:
         self.proto_vertices = self.mesh.proto_vertices
         # The whole-dictionary pass ranks its representatives among themselves only, so a
         # coarser mesh does (decimated from the matching mesh, same skin weights).
+        self._match_mesh = match
+        self._arm_chains = limb_chains(body.skeleton)
+        unknown = [n for n in config.search.refine_joints if n not in body.skeleton.names]
+        if unknown:
+            raise ValueError(
+                f"search.refine_joints: {unknown} are not joints of the body's rig; its joints: {body.skeleton.names}"
+            )
+        self._refine_joints = body.skeleton.indices(config.search.refine_joints)
+        # Per arm, one prototype of each cluster of the dictionary's arms (arm_atlas).
+        self._arm_atlas = [
+            coarse_clusters(limb_features(body.skeleton, dictionary.rotations, chain), config.search.arm_atlas)[0]
+            if config.search.arm_atlas > 0
+            else np.zeros(0, np.int64)
+            for chain in self._arm_chains
+        ]
         rep = _decimated(match, config.search.global_rep_faces)
         self._rep_mesh = self.mesh if rep is match else MatchingMesh.build(body, dictionary, config, rep)
         horizontal = np.linalg.norm(self.proto_vertices[..., [0, 2]], axis=-1)
@@ -217,6 +236,7 @@ class Pipeline:
         self.position: np.ndarray | None = None
         self.posture: int | None = None
         self.yaw = 0.0  # radians the current prototype is turned by (heading-free matching)
+        self.rotations: np.ndarray | None = None  # (J, 4) wxyz where not the prototype's (arm recombination)
         self._since_init = 0
         self._last_global_t: float | None = None
         self._pending_reps: np.ndarray | None = None  # a split whole-dictionary pass's first half
@@ -280,21 +300,36 @@ class Pipeline:
             self._contour_distances = (masks, {n: observed_contour_distance(m, tau) for n, m in small.items()})
         return self._contour_distances[1]
 
-    def _views(self, g: np.ndarray, area: Area, masks: dict[str, np.ndarray], protos: np.ndarray) -> list[View]:
+    def _views(
+        self,
+        g: np.ndarray,
+        area: Area,
+        masks: dict[str, np.ndarray],
+        protos: np.ndarray,
+        vertices: np.ndarray | None = None,
+    ) -> list[View]:
         """Per camera of the area that sees the body: (camera, region R at the matching
         resolution, observed silhouette in R). R is the image of the upright cylinder about
-        G that holds every prototype of the set (precomputed radius and height range), plus
-        the shifts. rho_out depends on R, so scores compare only within one set; winners
-        of different sets are re-scored together (`_fit_among`)."""
+        G that holds every prototype of the set (precomputed radius and height range; or
+        every mesh of `vertices`, body frame, rooted at `protos`' hip heights), plus the
+        shifts. rho_out depends on R, so scores compare only within one set; winners of
+        different sets are re-scored together (`_fit_among`)."""
         cfg = self.config.search
         s = cfg.matching_scale
         small = self._matching_masks(masks)
-        r = self._proto_radius[protos].max()
         heights = self.dictionary.root_height[protos]
+        if vertices is None:
+            r = self._proto_radius[protos].max()
+            y_lo = (heights + self._proto_y_range[protos, 0]).min()
+            y_hi = (heights + self._proto_y_range[protos, 1]).max()
+        else:
+            r = float(np.linalg.norm(vertices[..., [0, 2]], axis=-1).max())
+            y_lo = (heights + vertices[..., 1].min(axis=1)).min()
+            y_hi = (heights + vertices[..., 1].max(axis=1)).max()
         box = np.empty((8, 3))  # the cylinder's bounding box: corners (+-r, lo/hi, +-r) about G
         box[:, 0] = g[0] + r * _BOX_XZ_SIGNS[:, 0]
-        box[:4, 1] = (heights + self._proto_y_range[protos, 0]).min()
-        box[4:, 1] = (heights + self._proto_y_range[protos, 1]).max()
+        box[:4, 1] = y_lo
+        box[4:, 1] = y_hi
         box[:, 2] = g[2] + r * _BOX_XZ_SIGNS[:, 1]
         margin = cfg.shift_px + 1
         views = []
@@ -316,11 +351,9 @@ class Pipeline:
             views.append((cam, (x0, y0, x1 - x0 + 1, y1 - y0 + 1), small[n][y0 : y1 + 1, x0 : x1 + 1]))
         return views
 
-    def _posed_vertices(
-        self, g: np.ndarray, protos: np.ndarray, yaws: np.ndarray, proto_vertices: np.ndarray
-    ) -> np.ndarray:
-        """(B, V, 3) float32 metres, world: prototypes turned by `yaws` and placed at G."""
-        verts = proto_vertices[protos]
+    def _posed_vertices(self, g: np.ndarray, protos: np.ndarray, yaws: np.ndarray, verts: np.ndarray) -> np.ndarray:
+        """(B, V, 3) float32 metres, world: body-frame meshes `verts` (B, V, 3) turned by
+        `yaws` and placed at G, each root at its prototype's hip height."""
         if np.any(yaws != 0.0):
             verts = np.einsum("nab,nvb->nva", yaw_matrices(yaws).astype(np.float32), verts)
         return verts + self._root_offsets(g, protos)[:, None].astype(np.float32)
@@ -341,16 +374,21 @@ class Pipeline:
         protos: np.ndarray,
         yaws: np.ndarray,
         mesh: MatchingMesh | None = None,
+        vertices: np.ndarray | None = None,
     ) -> tuple[Callable[[np.ndarray], np.ndarray], dict[int, dict[str, tuple[float, np.ndarray]]]]:
         """`score(positions) -> summed similarities` over the set (protos, yaws) posed at G,
         drawn with `mesh` (default: the matching mesh), and the dict it fills with
-        per-camera scores and best shifts."""
+        per-camera scores and best shifts. `vertices` (B, V, 3) float32, body frame: the
+        matching mesh in postures that are no prototype (arm recombinations), one per
+        entry of `protos`, which then give only the hip heights."""
         cfg = self.config.search
         s = cfg.matching_scale
         mesh = self.mesh if mesh is None else mesh
-        views = self._views(g, area, masks, protos)
+        views = self._views(g, area, masks, protos, vertices)
         per_cam: dict[int, dict[str, tuple[float, np.ndarray]]] = {}
         fused = mesh.fused if all(fused_supports(cam) for cam, _, _ in views) else None
+        if fused is not None and vertices is not None:
+            fused = fused.posed_as(vertices)
         contours: list[np.ndarray] | None = None
         if cfg.contour_weight > 0:
             distances = self._observed_contours(masks)
@@ -369,14 +407,15 @@ class Pipeline:
             offsets = self._root_offsets(g, protos)
 
             def score_fused(idx: np.ndarray) -> np.ndarray:
-                sc, sh = fused.score(packed, protos[idx], yaws[idx], offsets[idx])
+                rows = idx if vertices is not None else protos[idx]
+                sc, sh = fused.score(packed, rows, yaws[idx], offsets[idx])
                 for k, (i, row) in enumerate(zip(idx.tolist(), sc.tolist(), strict=True)):
                     per_cam[i] = {n: (row[c], sh[k, c]) for c, n in enumerate(packed.names)}
                 return sc.sum(axis=1)
 
             return score_fused, per_cam
 
-        verts = self._posed_vertices(g, protos, yaws, mesh.proto_vertices)
+        verts = self._posed_vertices(g, protos, yaws, mesh.proto_vertices[protos] if vertices is None else vertices)
 
         def score(idx: np.ndarray) -> np.ndarray:
             total = np.zeros(len(idx))
@@ -455,6 +494,7 @@ class Pipeline:
         """Best (prototype, yaw) at G with its total and per-camera scores and best shifts."""
         cfg = self.config.search
         first = self.posture is None
+        local: tuple[FrameSearch, SearchResult] | None = None
         if first and self._heading_free and self.config.initial_posture == "first":
             # She starts in the standing posture, facing roughly as recorded; a silhouette
             # cannot tell front from back, so only headings around that one are tried.
@@ -467,7 +507,8 @@ class Pipeline:
         else:
             everything = first and self.config.initial_posture == "search"
             fsr = self.prepare_search(g, area, masks, everything)
-            fit = self._winner(fsr, self._search(fsr, cfg.exhaustive or first))
+            local = (fsr, self._search(fsr, cfg.exhaustive or first))
+            fit = self._winner(*local)
         searched_all = False
         if self._pending_reps is not None:
             # Second half of a split whole-dictionary pass (representatives scored on the
@@ -496,7 +537,95 @@ class Pipeline:
             offsets = np.concatenate([[0.0], -steps[::-1], steps])  # 0, -k .. -1, 1 .. k
             yaws = fit.yaw + math.radians(cfg.heading_step_deg) * offsets
             fit = self._fit_among(g, area, masks, np.full(yaws.size, fit.prototype), yaws)
+        if cfg.arm_donors > 0 and local is not None:
+            fit = self._recombine_arms(g, area, masks, fit, self._arm_donors(*local, fit.prototype))
+        if cfg.refine_steps_deg and local is not None:
+            fit = self._refine_turns(g, area, masks, fit)
         return fit
+
+    def _arm_donors(self, fsr: FrameSearch, result: SearchResult, winner: int) -> np.ndarray:
+        """The `arm_donors` best-scoring prototypes of the local search other than `winner`."""
+        ranked = sorted(result.scores, key=lambda pos: -result.scores[pos])
+        protos = [int(fsr.candidates[pos]) for pos in ranked]
+        return np.array([p for p in dict.fromkeys(protos) if p != winner][: self.config.search.arm_donors], np.int64)
+
+    def _recombine_arms(
+        self, g: np.ndarray, area: Area, masks: dict[str, np.ndarray], fit: PostureFit, donors: np.ndarray
+    ) -> PostureFit:
+        """`fit` with each arm in turn replaced by the one that scores best, if any scores
+        higher than keeping it (estimator/limbs.py): the arms of the `donors`, of the arm
+        atlas and of the last estimate (her arm moves little between posture frames)."""
+        if donors.size == 0:
+            return fit
+        current = self._fit_rotations(fit)
+        last = (
+            []
+            if self.posture is None
+            else [self.dictionary.rotations[self.posture] if self.rotations is None else self.rotations]
+        )
+        for chain, atlas in zip(self._arm_chains, self._arm_atlas, strict=True):
+            arms = np.concatenate(
+                [self.dictionary.rotations[np.unique(np.concatenate([donors, atlas]))], *[r[None] for r in last]]
+            )
+            rows = np.concatenate([current[None], with_limb(current, arms, chain)])
+            scores, per_cam = self._score_postures(g, area, masks, fit, rows)
+            best = int(np.argmax(scores))  # the first of equals: the current arm stays on a tie
+            current = rows[best]
+        return self._posture_fit(fit, current, float(scores[best]), per_cam[best])
+
+    def _refine_turns(self, g: np.ndarray, area: Area, masks: dict[str, np.ndarray], fit: PostureFit) -> PostureFit:
+        """`fit` with the joints of `refine_joints` turned, step by step of
+        `refine_steps_deg`, wherever that raises the summed score (estimator/limbs.py)."""
+        cfg = self.config.search
+        current = self._fit_rotations(fit)
+        result = fit
+        for step in cfg.refine_steps_deg:
+            turned = turned_joints(current, self._refine_joints, math.radians(step))
+            scores, per_cam = self._score_postures(g, area, masks, fit, np.concatenate([current[None], turned]))
+            gains = scores[1:] - scores[0]
+            if not (gains > 0).any():
+                result = self._posture_fit(fit, current, float(scores[0]), per_cam[0])
+                continue
+            # Every joint's best turn at once, against the single best turn and no turn.
+            rows = np.stack(
+                [current, turned[int(np.argmax(gains))], best_turns(current, turned, gains, self._refine_joints)]
+            )
+            scores, per_cam = self._score_postures(g, area, masks, fit, rows)
+            best = int(np.argmax(scores))
+            current = rows[best]
+            result = self._posture_fit(fit, current, float(scores[best]), per_cam[best])
+        return result
+
+    def _fit_rotations(self, fit: PostureFit) -> np.ndarray:
+        """(J, 4) wxyz local rotations of a fit's posture."""
+        return self.dictionary.rotations[fit.prototype] if fit.rotations is None else fit.rotations
+
+    def _score_postures(
+        self, g: np.ndarray, area: Area, masks: dict[str, np.ndarray], fit: PostureFit, rows: np.ndarray
+    ) -> tuple[np.ndarray, dict[int, dict[str, tuple[float, np.ndarray]]]]:
+        """Summed scores (n,) of the postures `rows` (n, J, 4) wxyz at G, turned by the fit's
+        yaw, at its prototype's hip height, as one set (so that they compare), and the
+        per-camera scores and shifts."""
+        n = len(rows)
+        verts = skin(self._match_mesh, self.body.skeleton, matrix_from_quat_wxyz(rows), np.zeros((n, 3)))
+        score, per_cam = self._scorer(
+            g, area, masks, np.full(n, fit.prototype), np.full(n, fit.yaw), vertices=verts.astype(np.float32)
+        )
+        return score(np.arange(n)), per_cam
+
+    def _posture_fit(
+        self, fit: PostureFit, rotations: np.ndarray, score: float, per: dict[str, tuple[float, np.ndarray]]
+    ) -> PostureFit:
+        """`fit` with the posture `rotations` (J, 4) and its scores and best shifts."""
+        own = np.array_equal(rotations, self.dictionary.rotations[fit.prototype])
+        return PostureFit(
+            prototype=fit.prototype,
+            yaw=fit.yaw,
+            score=score,
+            camera_scores={c: v for c, (v, _) in per.items()},
+            shifts_px={c: d.astype(np.float64) / self.config.search.matching_scale for c, (_, d) in per.items()},
+            rotations=None if own else rotations,
+        )
 
     def _cluster_yaws(self, local: PostureFit, protos: np.ndarray) -> np.ndarray:
         """Yaws that turn `protos` to the heading of the local winner (free heading)."""
@@ -613,6 +742,7 @@ class Pipeline:
                 g = self._refine(g, area, states, fit.shifts_px)
                 self.posture = fit.prototype
                 self.yaw = fit.yaw
+                self.rotations = fit.rotations
                 self._last_score = (fit.score, fit.camera_scores)
                 estimated = True
             self._since_init += 1
@@ -625,6 +755,7 @@ class Pipeline:
             position=None if self.position is None else self.position.copy(),
             posture_index=self.posture,
             yaw=self.yaw,
+            rotations=None if self.rotations is None else self.rotations.copy(),
             posture_estimated=estimated,
             score=self._last_score[0],
             camera_scores=dict(self._last_score[1]),
@@ -650,9 +781,17 @@ class Pipeline:
         rotations = joints = smoothed_joints = None
         if m is not None and fit.position is not None:
             g = fit.position
-            rotations = turn_root(self.dictionary.rotations[m], fit.yaw)
+            local = self.dictionary.rotations[m] if fit.rotations is None else fit.rotations
+            rotations = turn_root(local, fit.yaw)
             root = np.array([g[0], self.dictionary.root_height[m], g[2]])
-            joints = self.dictionary.joints_body[m] @ yaw_matrices(fit.yaw).T + root
+            if fit.rotations is None:
+                joints_body = self.dictionary.joints_body[m]
+            else:
+                _, at_origin = forward_kinematics(
+                    self.body.skeleton, matrix_from_quat_wxyz(local[None]), np.zeros((1, 3))
+                )
+                joints_body = at_origin[0]
+            joints = joints_body @ yaw_matrices(fit.yaw).T + root
             seq_root = self.dictionary.sequence_root[min(int(play.playhead), len(self.dictionary.sequence_root) - 1)]
             sroot = np.array([[g[0], seq_root[1], g[2]]])
             smoothed_q = turn_root(smoothed_q, fit.yaw)

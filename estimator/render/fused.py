@@ -22,6 +22,7 @@ because no library offers a batched silhouette rasteriser with popcount matching
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import numpy as np
@@ -415,6 +416,15 @@ class FusedScorer:
         self.faces = np.ascontiguousarray(faces, dtype=np.int32)
         self.edges = MeshEdges.of(self.faces)
         self.proto_xyz = np.ascontiguousarray(np.asarray(proto_vertices, dtype=np.float32).transpose(0, 2, 1))
+
+    def posed_as(self, vertices: np.ndarray) -> FusedScorer:
+        """The same mesh with other body-frame vertices (B, V, 3) metres as its rows (postures
+        that are no prototype, e.g. arm recombinations); faces and edges are shared."""
+        if vertices.ndim != 3 or vertices.shape[1:] != (self.proto_xyz.shape[2], 3):
+            raise ValueError(f"vertices must be (B, {self.proto_xyz.shape[2]}, 3), got {vertices.shape}")
+        out = copy.copy(self)
+        out.proto_xyz = np.ascontiguousarray(np.asarray(vertices, dtype=np.float32).transpose(0, 2, 1))
+        return out
 
     @staticmethod
     def views(

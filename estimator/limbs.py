@@ -1,0 +1,85 @@
+"""Postures beyond the dictionary's (beyond the paper; off by default).
+
+The dictionary holds whole postures, and on most failure frames the joint furthest off is
+a hand (docs/estimation.md): the right arm may be in one prototype and the right torso
+and legs in another, or in none. Two steps after the search change the winner's arms:
+
+* **arm recombination** (`search.arm_donors`, `search.arm_atlas`): each arm in turn is
+  replaced by the same arm (its local rotations from the shoulder down, so it hangs from
+  the winner's own torso) of each of the best-scoring other candidates, of the last
+  estimate and of one prototype per cluster of the dictionary's arms, and the variant that
+  scores best is kept;
+* **refinement** (`search.refine_steps_deg`): each of a few joints is turned about its
+  local axes by a shrinking step, keeping the turns that raise the score.
+
+Either decides an arm with the rest of the body held fixed, so the score compares only
+what the arm changes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from estimator.skeleton import Skeleton, check_shape, forward_kinematics, matrix_from_quat_wxyz
+
+#: The joints whose subtrees are the arms, in the order they are recombined.
+ARM_ROOTS: tuple[str, ...] = ("LeftShoulder", "RightShoulder")
+
+
+def limb_chains(skeleton: Skeleton, roots: tuple[str, ...] = ARM_ROOTS) -> list[np.ndarray]:
+    """Per root joint: the indices of it and every joint below it (its limb)."""
+    chains = []
+    for name in roots:
+        j = skeleton.index(name)
+        chains.append(np.array([j, *skeleton.descendants(j)], dtype=np.int64))
+    return chains
+
+
+def limb_features(skeleton: Skeleton, rotations: np.ndarray, chain: np.ndarray) -> np.ndarray:
+    """(P, 3 n) metres: the n joints of `chain` relative to the joint it hangs from, in that
+    joint's frame, for postures `rotations` (P, J, 4) wxyz: the same arm hung from any torso
+    gives the same features (for clustering the dictionary's arms)."""
+    check_shape("rotations", rotations, (None, skeleton.num_joints, 4))
+    parent = int(skeleton.parents[int(chain[0])])
+    P = rotations.shape[0]
+    G, pos = forward_kinematics(skeleton, matrix_from_quat_wxyz(rotations), np.zeros((P, 3)))
+    rel = pos[:, chain] - pos[:, parent : parent + 1]
+    out: np.ndarray = np.einsum("pji,pnj->pni", G[:, parent], rel).reshape(P, -1)
+    return out
+
+
+def with_limb(base: np.ndarray, donors: np.ndarray, chain: np.ndarray) -> np.ndarray:
+    """(K, J, 4) local rotations (quaternions wxyz): `base` (J, 4) with the joints of
+    `chain` taken from each of the `donors` (K, J, 4)."""
+    check_shape("base", base, (None, 4))
+    check_shape("donors", donors, (None, base.shape[0], 4))
+    out = np.repeat(base[None], donors.shape[0], axis=0)
+    out[:, chain] = donors[:, chain]
+    return out
+
+
+def turned_joints(rotations: np.ndarray, joints: np.ndarray, angle_rad: float) -> np.ndarray:
+    """(6 n, J, 4) wxyz: `rotations` (J, 4) with one of the n `joints` turned by
+    +-`angle_rad` about one of its local axes x, y, z (rows: joint-major, then axis, then
+    sign), for a local search beyond the dictionary's postures."""
+    check_shape("rotations", rotations, (None, 4))
+    steps = np.concatenate([np.eye(3) * angle_rad, -np.eye(3) * angle_rad])[[0, 3, 1, 4, 2, 5]]  # +x -x +y ...
+    turn = Rotation.from_rotvec(steps)
+    out = np.repeat(rotations[None], 6 * len(joints), axis=0)
+    for i, j in enumerate(joints):
+        q = (Rotation.from_quat(rotations[j], scalar_first=True) * turn).as_quat(scalar_first=True)
+        out[6 * i : 6 * i + 6, j] = q * np.where(q[:, :1] < 0, -1.0, 1.0)
+    return out
+
+
+def best_turns(rotations: np.ndarray, turned: np.ndarray, gains: np.ndarray, joints: np.ndarray) -> np.ndarray:
+    """(J, 4): `rotations` with each joint's best turn of `turned` (`turned_joints`' rows)
+    applied where it gained (gains (6 n,) > 0), all at once: the joints of different
+    limbs hardly affect each other's silhouette, so their gains add."""
+    out = rotations.copy()
+    for i, j in enumerate(joints):
+        k = 6 * i + int(np.argmax(gains[6 * i : 6 * i + 6]))
+        if gains[k] > 0:
+            out[j] = turned[k, j]
+    return out

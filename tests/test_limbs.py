@@ -1,0 +1,171 @@
+"""Arm recombination (`search.arm_donors`, estimator/limbs.py): the chains, the hybrid
+rotations, the scorer's vertex rows and the pipeline step that picks an arm."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from estimator.body import skin
+from estimator.config import EstimatorConfig
+from estimator.dictionary import build_dictionary
+from estimator.limbs import best_turns, limb_chains, turned_joints, with_limb
+from estimator.pipeline import Pipeline, PostureFit
+from estimator.render.raster import RasterRenderer
+from estimator.skeleton import DEFAULT_POSTURE_JOINTS, matrix_from_quat_wxyz
+from estimator.synth.choreography import default_runway, generate
+from estimator.synth.stage import StageSpec, build_rig
+
+
+def test_arm_chains_are_the_shoulders_and_everything_below(body) -> None:
+    sk = body.skeleton
+    left, right = limb_chains(sk)
+    names = [sk.names[j] for j in left]
+    assert names[0] == "LeftShoulder" and {"LeftArm", "LeftForeArm", "LeftHand"} <= set(names)
+    assert sk.names[right[0]] == "RightShoulder" and sk.index("RightHand") in right
+    assert not set(left) & set(right)
+    torso_and_legs = {sk.index(n) for n in ("Hips", "Spine1", "Neck", "Head", "LeftUpLeg", "RightUpLeg")}
+    assert not torso_and_legs & (set(left.tolist()) | set(right.tolist()))
+
+
+def test_with_limb_takes_only_the_chain_from_each_donor() -> None:
+    rng = np.random.default_rng(0)
+    base, donors = rng.normal(size=(6, 4)), rng.normal(size=(3, 6, 4))
+    chain = np.array([2, 4])
+    out = with_limb(base, donors, chain)
+    assert out.shape == (3, 6, 4)
+    np.testing.assert_array_equal(out[:, chain], donors[:, chain])
+    np.testing.assert_array_equal(out[:, [0, 1, 3, 5]], np.broadcast_to(base[[0, 1, 3, 5]], (3, 4, 4)))
+    with pytest.raises(ValueError, match="donors"):
+        with_limb(base, donors[:, :5], chain)
+
+
+@pytest.fixture(scope="module")
+def staged(body):
+    """A pipeline on the default rig's first area with a dictionary of the default runway."""
+    motion = generate(default_runway(), body.skeleton, body.hb, 30.0)
+    d = build_dictionary(body.skeleton, [motion], DEFAULT_POSTURE_JOINTS, math.radians(7))
+    rig = build_rig(StageSpec(pairs=(0,)))
+    config = EstimatorConfig.model_validate({"search": {"arm_donors": 8}})
+    bgs = {c.name: np.zeros((c.size_wh[1], c.size_wh[0]), np.uint8) for c in rig.cameras}
+    return Pipeline(body, d, rig, config, bgs), rig, bgs
+
+
+def _two_different_left_arms(pipe: Pipeline) -> tuple[int, int]:
+    """Two prototypes whose left arms' local rotations differ the most."""
+    q = pipe.dictionary.rotations[:, pipe._arm_chains[0]]  # (P, n, 4)
+    apart = (1.0 - np.abs(np.einsum("anq,bnq->abn", q, q))).sum(axis=-1)
+    a, b = np.unravel_index(np.argmax(apart), apart.shape)
+    return int(a), int(b)
+
+
+def _observed(pipe: Pipeline, rig, rotations: np.ndarray, root: np.ndarray) -> dict[str, np.ndarray]:
+    """Full-resolution masks of the matching mesh in `rotations` (J, 4) with its root at `root`."""
+    verts = skin(pipe._match_mesh, pipe.body.skeleton, matrix_from_quat_wxyz(rotations)[None], root[None])
+    raster = RasterRenderer(pipe._match_mesh.faces)
+    return {c.name: raster.render(verts, c, 1.0, (0, 0, *c.size_wh))[0] for c in rig.cameras}
+
+
+def test_recombination_takes_the_observed_arm_and_keeps_a_right_one(staged) -> None:
+    pipe, rig, _ = staged
+    a, b = _two_different_left_arms(pipe)
+    area = rig.areas[0]
+    g = np.array([float(np.mean(area.x_range)), pipe.body.hb, float(np.mean(area.z_range))])
+    root = np.array([g[0], pipe.dictionary.root_height[a], g[2]])
+    left, _ = pipe._arm_chains
+    hybrid = with_limb(pipe.dictionary.rotations[a], pipe.dictionary.rotations[[b]], left)[0]
+    others = np.array([p for p in range(pipe.dictionary.num_prototypes) if p not in (a, b)][:5])
+    donors = np.concatenate([others[:2], [b], others[2:]])
+    start = PostureFit(prototype=a, yaw=0.0, score=0.0, camera_scores={}, shifts_px={})
+
+    fit = pipe._recombine_arms(g, area, _observed(pipe, rig, hybrid, root), start, donors)
+    assert fit.prototype == a and fit.rotations is not None
+    np.testing.assert_array_equal(fit.rotations, hybrid)
+    assert set(fit.camera_scores) == set(area.cameras) and min(fit.camera_scores.values()) > 0.9
+
+    kept = pipe._recombine_arms(g, area, _observed(pipe, rig, pipe.dictionary.rotations[a], root), start, donors)
+    assert kept.rotations is None
+
+
+def test_scoring_vertex_rows_equals_scoring_their_prototypes(staged) -> None:
+    """The scorer drawing given body-frame vertices (fused: `FusedScorer.posed_as`; and
+    the unfused renderer) gives the prototypes' own scores when the vertices are theirs."""
+    pipe, rig, bgs = staged
+    area = rig.areas[0]
+    g = np.array([float(np.mean(area.x_range)), pipe.body.hb, float(np.mean(area.z_range))])
+    a, _ = _two_different_left_arms(pipe)
+    masks = _observed(pipe, rig, pipe.dictionary.rotations[a], np.array([g[0], pipe.dictionary.root_height[a], g[2]]))
+    protos = np.arange(0, pipe.dictionary.num_prototypes, max(1, pipe.dictionary.num_prototypes // 12))
+    yaws = np.linspace(-0.3, 0.3, protos.size)
+    by_index, _ = pipe._scorer(g, area, masks, protos, yaws)
+    by_rows, _ = pipe._scorer(g, area, masks, protos, yaws, vertices=pipe.proto_vertices[protos])
+    positions = np.arange(protos.size)
+    np.testing.assert_allclose(by_rows(positions), by_index(positions), atol=1e-12)
+    unfused = EstimatorConfig.model_validate({"search": {"fused": False}})
+    pipe_u = Pipeline(pipe.body, pipe.dictionary, rig, unfused, bgs)
+    rows_u, _ = pipe_u._scorer(g, area, masks, protos, yaws, vertices=pipe_u.proto_vertices[protos])
+    np.testing.assert_allclose(rows_u(positions), by_index(positions), atol=1e-9)
+    with pytest.raises(ValueError, match="vertices must be"):
+        pipe.mesh.fused.posed_as(pipe.proto_vertices[protos, :10])  # type: ignore[union-attr]
+
+
+def test_turned_joints_turn_one_joint_about_each_local_axis_both_ways() -> None:
+    rng = np.random.default_rng(1)
+    q = rng.normal(size=(5, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    joints = np.array([1, 3])
+    out = turned_joints(q, joints, math.radians(10))
+    assert out.shape == (12, 5, 4)
+    for i, j in enumerate(joints):
+        for k, (axis, sign) in enumerate([(0, 1), (0, -1), (1, 1), (1, -1), (2, 1), (2, -1)]):
+            row = out[6 * i + k]
+            np.testing.assert_array_equal(np.delete(row, j, axis=0), np.delete(q, j, axis=0))
+            # the turn is local: R_new = R_old @ R_axis(+-10 deg)
+            rel = matrix_from_quat_wxyz(q[j]).T @ matrix_from_quat_wxyz(row[j])
+            expect = np.zeros(3)
+            expect[axis] = sign * math.radians(10)
+            np.testing.assert_allclose(Rotation.from_matrix(rel).as_rotvec(), expect, atol=1e-12)
+
+
+def test_best_turns_applies_each_joints_gaining_turn_only() -> None:
+    q = np.tile([1.0, 0.0, 0.0, 0.0], (4, 1))
+    joints = np.array([0, 2])
+    turned = turned_joints(q, joints, 0.2)
+    gains = np.full(12, -1.0)
+    gains[3] = 0.5  # joint 0, -y
+    out = best_turns(q, turned, gains, joints)
+    np.testing.assert_array_equal(out[0], turned[3, 0])
+    np.testing.assert_array_equal(out[1:], q[1:])  # joint 2 gained nowhere: kept
+
+
+def test_refinement_finds_a_turned_forearm(staged) -> None:
+    """The observed posture is a prototype with its left forearm turned by 16 degrees about
+    its local x axis: the refinement with one 16-degree step finds exactly that turn."""
+    pipe, rig, bgs = staged
+    config = EstimatorConfig.model_validate({"search": {"refine_steps_deg": [16.0], "refine_joints": ["LeftForeArm"]}})
+    pipe = Pipeline(pipe.body, pipe.dictionary, rig, config, bgs)
+    area = rig.areas[0]
+    g = np.array([float(np.mean(area.x_range)), pipe.body.hb, float(np.mean(area.z_range))])
+    a = int(
+        np.argmax(np.linalg.norm(pipe.dictionary.joints_body[:, pipe.body.skeleton.index("LeftHand"), [0, 2]], axis=1))
+    )
+    truth = turned_joints(pipe.dictionary.rotations[a], pipe._refine_joints, math.radians(16))[0]
+    root = np.array([g[0], pipe.dictionary.root_height[a], g[2]])
+    start = PostureFit(prototype=a, yaw=0.0, score=0.0, camera_scores={}, shifts_px={})
+    fit = pipe._refine_turns(g, area, _observed(pipe, rig, truth, root), start)
+    assert fit.rotations is not None
+    np.testing.assert_array_equal(fit.rotations, truth)
+    kept = pipe._refine_turns(g, area, _observed(pipe, rig, pipe.dictionary.rotations[a], root), start)
+    assert kept.rotations is None
+
+
+def test_refinement_joints_must_be_the_rigs(staged) -> None:
+    pipe, rig, bgs = staged
+    config = EstimatorConfig.model_validate({"search": {"refine_joints": ["LeftElbow"]}})
+    with pytest.raises(ValueError, match="LeftElbow"):
+        Pipeline(pipe.body, pipe.dictionary, rig, config, bgs)
+    with pytest.raises(ValueError, match="90"):
+        EstimatorConfig.model_validate({"search": {"refine_steps_deg": [120.0]}})
