@@ -184,12 +184,6 @@ class SearchConfig(_Frozen):
         "this many of the best-scoring other local candidates, and the best variant kept (0: off; "
         "estimator/limbs.py)",
     )
-    arm_atlas: int = Field(
-        0,
-        ge=0,
-        description="beyond the paper: with arm_donors, also try each arm of this many clusters of the whole "
-        "dictionary's arms (k-means of each arm's joints in the frame of the joint it hangs from; 0: none)",
-    )
     refine_steps_deg: tuple[float, ...] = Field(
         (),
         description="beyond the paper: after the search (and arm recombination), each of refine_joints is turned by "

@@ -4,11 +4,10 @@ The dictionary holds whole postures, and on most failure frames the joint furthe
 a hand (docs/estimation.md): the right arm may be in one prototype and the right torso
 and legs in another, or in none. Two steps after the search change the winner's arms:
 
-* **arm recombination** (`search.arm_donors`, `search.arm_atlas`): each arm in turn is
-  replaced by the same arm (its local rotations from the shoulder down, so it hangs from
-  the winner's own torso) of each of the best-scoring other candidates, of the last
-  estimate and of one prototype per cluster of the dictionary's arms, and the variant that
-  scores best is kept;
+* **arm recombination** (`search.arm_donors`): each arm in turn is replaced by the same
+  arm (its local rotations from the shoulder down, so it hangs from the winner's own
+  torso) of each of the best-scoring other candidates of the local search, and the
+  variant that scores best is kept;
 * **refinement** (`search.refine_steps_deg`): each of a few joints is turned about its
   local axes by a shrinking step, keeping the turns that raise the score.
 
@@ -21,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from estimator.skeleton import Skeleton, check_shape, forward_kinematics, matrix_from_quat_wxyz
+from estimator.skeleton import Skeleton, check_shape
 
 #: The joints whose subtrees are the arms, in the order they are recombined.
 ARM_ROOTS: tuple[str, ...] = ("LeftShoulder", "RightShoulder")
@@ -34,19 +33,6 @@ def limb_chains(skeleton: Skeleton, roots: tuple[str, ...] = ARM_ROOTS) -> list[
         j = skeleton.index(name)
         chains.append(np.array([j, *skeleton.descendants(j)], dtype=np.int64))
     return chains
-
-
-def limb_features(skeleton: Skeleton, rotations: np.ndarray, chain: np.ndarray) -> np.ndarray:
-    """(P, 3 n) metres: the n joints of `chain` relative to the joint it hangs from, in that
-    joint's frame, for postures `rotations` (P, J, 4) wxyz: the same arm hung from any torso
-    gives the same features (for clustering the dictionary's arms)."""
-    check_shape("rotations", rotations, (None, skeleton.num_joints, 4))
-    parent = int(skeleton.parents[int(chain[0])])
-    P = rotations.shape[0]
-    G, pos = forward_kinematics(skeleton, matrix_from_quat_wxyz(rotations), np.zeros((P, 3)))
-    rel = pos[:, chain] - pos[:, parent : parent + 1]
-    out: np.ndarray = np.einsum("pji,pnj->pni", G[:, parent], rel).reshape(P, -1)
-    return out
 
 
 def with_limb(base: np.ndarray, donors: np.ndarray, chain: np.ndarray) -> np.ndarray:

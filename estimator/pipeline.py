@@ -37,7 +37,7 @@ from estimator.contour import observed_contour_distance
 from estimator.dictionary import PostureDictionary
 from estimator.frames import Estimate, FrameFit, FrameSet, Observation
 from estimator.heading import root_heading, turn_about_vertical, turn_root, yaw_matrices
-from estimator.limbs import best_turns, limb_chains, limb_features, turned_joints, with_limb
+from estimator.limbs import best_turns, limb_chains, turned_joints, with_limb
 from estimator.observer import CameraObserver, matching_size_wh
 from estimator.position import AreaSelector, position_from_pixels, tracking_cameras
 from estimator.render import SilhouetteRenderer, make_renderer
@@ -184,13 +184,6 @@ class Pipeline:
                 f"search.refine_joints: {unknown} are not joints of the body's rig; its joints: {body.skeleton.names}"
             )
         self._refine_joints = body.skeleton.indices(config.search.refine_joints)
-        # Per arm, one prototype of each cluster of the dictionary's arms (arm_atlas).
-        self._arm_atlas = [
-            coarse_clusters(limb_features(body.skeleton, dictionary.rotations, chain), config.search.arm_atlas)[0]
-            if config.search.arm_atlas > 0
-            else np.zeros(0, np.int64)
-            for chain in self._arm_chains
-        ]
         rep = _decimated(match, config.search.global_rep_faces)
         self._rep_mesh = self.mesh if rep is match else MatchingMesh.build(body, dictionary, config, rep)
         horizontal = np.linalg.norm(self.proto_vertices[..., [0, 2]], axis=-1)
@@ -552,22 +545,13 @@ class Pipeline:
     def _recombine_arms(
         self, g: np.ndarray, area: Area, masks: dict[str, np.ndarray], fit: PostureFit, donors: np.ndarray
     ) -> PostureFit:
-        """`fit` with each arm in turn replaced by the one that scores best, if any scores
-        higher than keeping it (estimator/limbs.py): the arms of the `donors`, of the arm
-        atlas and of the last estimate (her arm moves little between posture frames)."""
+        """`fit` with each arm in turn replaced by the donor's that scores best, if any
+        scores higher than keeping it (estimator/limbs.py)."""
         if donors.size == 0:
             return fit
         current = self._fit_rotations(fit)
-        last = (
-            []
-            if self.posture is None
-            else [self.dictionary.rotations[self.posture] if self.rotations is None else self.rotations]
-        )
-        for chain, atlas in zip(self._arm_chains, self._arm_atlas, strict=True):
-            arms = np.concatenate(
-                [self.dictionary.rotations[np.unique(np.concatenate([donors, atlas]))], *[r[None] for r in last]]
-            )
-            rows = np.concatenate([current[None], with_limb(current, arms, chain)])
+        for chain in self._arm_chains:
+            rows = np.concatenate([current[None], with_limb(current, self.dictionary.rotations[donors], chain)])
             scores, per_cam = self._score_postures(g, area, masks, fit, rows)
             best = int(np.argmax(scores))  # the first of equals: the current arm stays on a tie
             current = rows[best]

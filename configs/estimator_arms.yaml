@@ -1,0 +1,15 @@
+# Beyond the paper: the settings with the fewest failure frames measured on the recorded
+# four-camera suite (docs/estimation.md, "Beyond the dictionary"): those of
+# configs/estimator_outlines.yaml (the intersection over union with the outlines' contour
+# term) plus arm recombination: after the search, each arm of the winner is tried with the
+# same arm of the 30 best-scoring other local candidates (estimator/limbs.py).
+#
+#   vfs estimate ... --config configs/estimator_arms.yaml
+#   vfs evaluate-suite --work W --config configs/estimator_arms.yaml
+#
+# Everything not named here keeps its default (configs/estimator.yaml).
+search:
+  similarity: iou
+  contour_weight: 0.5
+  contour_px: 8
+  arm_donors: 30
