@@ -9,8 +9,9 @@ together at the estimated G, and every failure frame gets one cause.
 Causes of a failure frame (largest world joint error over the posture joints > 0.15 m):
   position    the root-relative error is within 0.15 m: G is what is off;
   dictionary  even the oracle is over 0.15 m off (root-relative): no search can do it;
-  similarity  the winner scores at least as high as the oracle: eq. 4-5 on these
-              silhouettes prefers the wrong posture;
+  similarity  the winner scores at least as high as the oracle: the similarity prefers
+              the wrong posture to the nearest prototype (not necessarily to her true
+              posture: see the last line);
   selection   the oracle scores higher but was not scored on this frame (not among the
               candidates: d1/d2 selection, successors, whole-dictionary pass);
   search      the oracle scores higher and was scored, at some heading: the tree or the

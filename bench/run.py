@@ -9,6 +9,7 @@ Prints the machine (CPU, cores, load before and after) and one table:
      what the contour term (search.contour_weight) does to the views per second;
   b. posture estimation per frame (p50/p95/p99 ms), 2 cameras, n = 60, t = 3, k = 3,
      +-4 px, posture on every frame; baseline: the same with the unfused renderer path;
+     and configs/estimator_arms.yaml's arm recombination against configs/estimator_outlines.yaml;
   c. tracking per camera-frame and foreground per frame (ms);
   d. end to end: real-time factor (frames processed per second / 100, frames preloaded)
      with posture every 4th frame and every frame, as `vfs estimate` runs it
@@ -48,7 +49,7 @@ from app.assets import cached_body
 from app.settings import get_settings
 from estimator.body import Body, Phenotype, decimate, skin
 from estimator.camera import Area, Camera, CameraSet, look_at
-from estimator.config import EstimatorConfig
+from estimator.config import EstimatorConfig, load_config
 from estimator.contour import observed_contour_distance
 from estimator.dictionary import PostureDictionary, build_dictionary
 from estimator.frames import FrameSet
@@ -598,6 +599,18 @@ def _bench_pipeline(
             what = f"posture per frame, {label}, {name} dictionary ({d.num_prototypes} prototypes)"
             row("b", what, pct(post), f"{base / np.median(post):.1f}x baseline p50")
         default_timings = default_timings or results["fused (default)"]
+    # Beyond the paper: the outlines' settings, and those with arm recombination, against them.
+    repo = Path(__file__).resolve().parents[1]
+    beyond = {}
+    for label, file in (("outlines", "estimator_outlines.yaml"), ("with arm recombination", "estimator_arms.yaml")):
+        cfg = load_config(repo / "configs" / file).model_copy(update={"posture_every": 1})
+        beyond[label], _ = run_clip(Pipeline(body, dictionary, cams, cfg, bgs, map_cameras), videos, fps)
+        log(f"bench b: configs/{file} done")
+    base = np.median([t["posture"] for t in beyond["outlines"]])
+    for label, file in (("outlines", "estimator_outlines.yaml"), ("with arm recombination", "estimator_arms.yaml")):
+        post = [t["posture"] for t in beyond[label]]
+        what = f"posture per frame, configs/{file} ({label}), procedural dictionary"
+        row("b", what, pct(post), f"{np.median(post) / base:.2f}x the outlines' p50")
     t = default_timings
     C = len(cams.cameras)
     row("c", "tracking per camera-frame", pct([x["tracking"] / C for x in t]))

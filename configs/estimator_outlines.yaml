@@ -1,5 +1,6 @@
-# Beyond the paper: the settings with the fewest failure frames measured on the recorded
-# four-camera suite (docs/estimation.md, "The contour term"): the intersection over union
+# Beyond the paper: the contour term's settings with the fewest failure frames measured on
+# the recorded four-camera suite (docs/estimation.md, "The contour term"; fewer still with
+# configs/estimator_arms.yaml, which adds arm recombination): the intersection over union
 # instead of eq. 5, with the outlines' contour term mixed in. 7.8% failure frames with
 # posture every 4th frame and 8.1% on every frame, against the paper's defaults' 14.6%
 # and 12.6%; a candidate view costs about 1.6 times as much (bench row a).

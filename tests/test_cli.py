@@ -85,7 +85,7 @@ def test_the_shipped_config_shows_the_defaults() -> None:
 
 
 def test_the_shipped_outline_config_changes_only_the_similarity() -> None:
-    """configs/estimator_outlines.yaml (the suite's best measured settings) loads and
+    """configs/estimator_outlines.yaml (the contour term's best measured settings) loads and
     differs from the defaults in the three similarity settings alone."""
     from estimator.config import EstimatorConfig
     from tests.conftest import REPO
@@ -94,6 +94,16 @@ def test_the_shipped_outline_config_changes_only_the_similarity() -> None:
     search = {"similarity": "iou", "contour_weight": 0.5, "contour_px": 8}
     default = EstimatorConfig()
     assert got == default.model_copy(update={"search": default.search.model_copy(update=search)})
+
+
+def test_the_shipped_arms_config_adds_only_arm_recombination() -> None:
+    """configs/estimator_arms.yaml (the suite's best measured settings) is the outlines'
+    config plus `search.arm_donors` alone."""
+    from tests.conftest import REPO
+
+    outlines = load_config(REPO / "configs" / "estimator_outlines.yaml")
+    got = load_config(REPO / "configs" / "estimator_arms.yaml")
+    assert got == outlines.model_copy(update={"search": outlines.search.model_copy(update={"arm_donors": 30})})
 
 
 def test_evaluate_suite_checks_its_estimator_config_before_any_work(tmp_path: Path) -> None:
