@@ -184,6 +184,12 @@ class SearchConfig(_Frozen):
         "this many of the best-scoring other local candidates, and the best variant kept (0: off; "
         "estimator/limbs.py)",
     )
+    arm_bases: int = Field(
+        1,
+        ge=1,
+        description="beyond the paper: with arm_donors, the arms of the winner and of this many - 1 best other "
+        "local candidates are recombined, and the best result kept (1: the winner's alone)",
+    )
     refine_steps_deg: tuple[float, ...] = Field(
         (),
         description="beyond the paper: after the search (and arm recombination), each of refine_joints is turned by "

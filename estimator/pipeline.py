@@ -531,7 +531,7 @@ class Pipeline:
             yaws = fit.yaw + math.radians(cfg.heading_step_deg) * offsets
             fit = self._fit_among(g, area, masks, np.full(yaws.size, fit.prototype), yaws)
         if cfg.arm_donors > 0 and local is not None:
-            fit = self._recombine_arms(g, area, masks, fit, self._arm_donors(*local, fit.prototype))
+            fit = self._recombine_bases(g, area, masks, fit, *local)
         if cfg.refine_steps_deg and local is not None:
             fit = self._refine_turns(g, area, masks, fit)
         return fit
@@ -541,6 +541,33 @@ class Pipeline:
         ranked = sorted(result.scores, key=lambda pos: -result.scores[pos])
         protos = [int(fsr.candidates[pos]) for pos in ranked]
         return np.array([p for p in dict.fromkeys(protos) if p != winner][: self.config.search.arm_donors], np.int64)
+
+    def _recombine_bases(
+        self,
+        g: np.ndarray,
+        area: Area,
+        masks: dict[str, np.ndarray],
+        fit: PostureFit,
+        fsr: FrameSearch,
+        result: SearchResult,
+    ) -> PostureFit:
+        """Arm recombination of the winner and of the `arm_bases` - 1 best other local
+        candidates (each at its own yaw), and the best of them, scored as one set: a
+        runner-up with the right torso and a wrong arm may beat the winner once its arm is
+        put right."""
+        others = [p for p in self._arm_donors(fsr, result, fit.prototype)[: self.config.search.arm_bases - 1]]
+        yaw_of = {int(fsr.candidates[pos]): float(fsr.yaws[pos]) for pos in result.scores}
+        fits = [self._recombine_arms(g, area, masks, fit, self._arm_donors(fsr, result, fit.prototype))]
+        for p in others:
+            base = PostureFit(prototype=int(p), yaw=yaw_of[int(p)], score=0.0, camera_scores={}, shifts_px={})
+            fits.append(self._recombine_arms(g, area, masks, base, self._arm_donors(fsr, result, int(p))))
+        if len(fits) == 1:
+            return fits[0]
+        rows = np.stack([self._fit_rotations(f) for f in fits])
+        protos = np.array([f.prototype for f in fits])
+        scores, per_cam = self._score_postures(g, area, masks, rows, protos, np.array([f.yaw for f in fits]))
+        best = int(np.argmax(scores))  # the winner's on a tie
+        return self._posture_fit(fits[best], rows[best], float(scores[best]), per_cam[best])
 
     def _recombine_arms(
         self, g: np.ndarray, area: Area, masks: dict[str, np.ndarray], fit: PostureFit, donors: np.ndarray
@@ -552,7 +579,7 @@ class Pipeline:
         current = self._fit_rotations(fit)
         for chain in self._arm_chains:
             rows = np.concatenate([current[None], with_limb(current, self.dictionary.rotations[donors], chain)])
-            scores, per_cam = self._score_postures(g, area, masks, fit, rows)
+            scores, per_cam = self._score_postures(g, area, masks, rows, *self._repeated(fit, len(rows)))
             best = int(np.argmax(scores))  # the first of equals: the current arm stays on a tie
             current = rows[best]
         return self._posture_fit(fit, current, float(scores[best]), per_cam[best])
@@ -565,7 +592,9 @@ class Pipeline:
         result = fit
         for step in cfg.refine_steps_deg:
             turned = turned_joints(current, self._refine_joints, math.radians(step))
-            scores, per_cam = self._score_postures(g, area, masks, fit, np.concatenate([current[None], turned]))
+            scores, per_cam = self._score_postures(
+                g, area, masks, np.concatenate([current[None], turned]), *self._repeated(fit, 1 + len(turned))
+            )
             gains = scores[1:] - scores[0]
             if not (gains > 0).any():
                 result = self._posture_fit(fit, current, float(scores[0]), per_cam[0])
@@ -574,7 +603,7 @@ class Pipeline:
             rows = np.stack(
                 [current, turned[int(np.argmax(gains))], best_turns(current, turned, gains, self._refine_joints)]
             )
-            scores, per_cam = self._score_postures(g, area, masks, fit, rows)
+            scores, per_cam = self._score_postures(g, area, masks, rows, *self._repeated(fit, len(rows)))
             best = int(np.argmax(scores))
             current = rows[best]
             result = self._posture_fit(fit, current, float(scores[best]), per_cam[best])
@@ -584,17 +613,26 @@ class Pipeline:
         """(J, 4) wxyz local rotations of a fit's posture."""
         return self.dictionary.rotations[fit.prototype] if fit.rotations is None else fit.rotations
 
+    @staticmethod
+    def _repeated(fit: PostureFit, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """(n,) copies of the fit's prototype and yaw."""
+        return np.full(n, fit.prototype), np.full(n, fit.yaw)
+
     def _score_postures(
-        self, g: np.ndarray, area: Area, masks: dict[str, np.ndarray], fit: PostureFit, rows: np.ndarray
+        self,
+        g: np.ndarray,
+        area: Area,
+        masks: dict[str, np.ndarray],
+        rows: np.ndarray,
+        protos: np.ndarray,
+        yaws: np.ndarray,
     ) -> tuple[np.ndarray, dict[int, dict[str, tuple[float, np.ndarray]]]]:
-        """Summed scores (n,) of the postures `rows` (n, J, 4) wxyz at G, turned by the fit's
-        yaw, at its prototype's hip height, as one set (so that they compare), and the
+        """Summed scores (n,) of the postures `rows` (n, J, 4) wxyz at G, turned by `yaws`,
+        at the hip heights of `protos`, as one set (so that they compare), and the
         per-camera scores and shifts."""
         n = len(rows)
         verts = skin(self._match_mesh, self.body.skeleton, matrix_from_quat_wxyz(rows), np.zeros((n, 3)))
-        score, per_cam = self._scorer(
-            g, area, masks, np.full(n, fit.prototype), np.full(n, fit.yaw), vertices=verts.astype(np.float32)
-        )
+        score, per_cam = self._scorer(g, area, masks, protos, yaws, vertices=verts.astype(np.float32))
         return score(np.arange(n)), per_cam
 
     def _posture_fit(

@@ -169,3 +169,33 @@ def test_refinement_joints_must_be_the_rigs(staged) -> None:
         Pipeline(pipe.body, pipe.dictionary, rig, config, bgs)
     with pytest.raises(ValueError, match="90"):
         EstimatorConfig.model_validate({"search": {"refine_steps_deg": [120.0]}})
+
+
+def test_recombining_a_runner_up_can_beat_the_winner(staged) -> None:
+    """With `arm_bases` 2 the runner-up of the local search is recombined too: observed is
+    the runner-up's torso with a third candidate's left arm, so the recombined runner-up
+    beats the recombined winner; with 1 the winner's torso stays."""
+    from estimator.pipeline import FrameSearch
+    from estimator.search import SearchResult
+
+    pipe, rig, bgs = staged
+    b, c = _two_different_left_arms(pipe)
+    joints = pipe.dictionary.joints_body
+    a = int(np.argmax(np.linalg.norm(joints - joints[b], axis=-1).max(axis=1)))  # far from b's posture
+    area = rig.areas[0]
+    g = np.array([float(np.mean(area.x_range)), pipe.body.hb, float(np.mean(area.z_range))])
+    observed = with_limb(pipe.dictionary.rotations[b], pipe.dictionary.rotations[[c]], pipe._arm_chains[0])[0]
+    masks = _observed(pipe, rig, observed, np.array([g[0], pipe.dictionary.root_height[b], g[2]]))
+    cands = np.array([a, b, c])
+    fsr = FrameSearch(cands, np.zeros(3), np.zeros((3, 3)), lambda idx: np.zeros(len(idx)), {}, 0.5)
+    result = SearchResult(best=0, scores={0: 3.0, 1: 2.9, 2: 2.8})
+    winner = PostureFit(prototype=a, yaw=0.0, score=3.0, camera_scores={}, shifts_px={})
+    fits = {}
+    for bases in (1, 2):
+        cfg = EstimatorConfig.model_validate({"search": {"arm_donors": 2, "arm_bases": bases}})
+        fits[bases] = Pipeline(pipe.body, pipe.dictionary, rig, cfg, bgs)._recombine_bases(
+            g, area, masks, winner, fsr, result
+        )
+    assert fits[1].prototype == a
+    assert fits[2].prototype == b and fits[2].rotations is not None
+    np.testing.assert_array_equal(fits[2].rotations, observed)
