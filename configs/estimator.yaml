@@ -60,6 +60,10 @@ search:
   global_initial: true
   global_split: true
   heading_sweep_deg: 60.0
+  arm_donors: 0  # beyond the paper: arm recombination after the search (estimator/limbs.py)
+  arm_bases: 1
+  refine_steps_deg: []  # beyond the paper: arm joints turned while the score rises
+  refine_joints: [LeftArm, LeftForeArm, RightArm, RightForeArm]
   global_margin: 0.03
 smoothing:
   start_d1_deg: 25.0
