@@ -176,6 +176,9 @@ class Pipeline:
         self.proto_vertices = self.mesh.proto_vertices
         # The whole-dictionary pass ranks its representatives among themselves only, so a
         # coarser mesh does (decimated from the matching mesh, same skin weights).
+        rep = _decimated(match, config.search.global_rep_faces)
+        self._rep_mesh = self.mesh if rep is match else MatchingMesh.build(body, dictionary, config, rep)
+        # Postures beyond the dictionary's (estimator/limbs.py) are skinned from this mesh.
         self._match_mesh = match
         self._arm_chains = limb_chains(body.skeleton)
         unknown = [n for n in config.search.refine_joints if n not in body.skeleton.names]
@@ -184,8 +187,6 @@ class Pipeline:
                 f"search.refine_joints: {unknown} are not joints of the body's rig; its joints: {body.skeleton.names}"
             )
         self._refine_joints = body.skeleton.indices(config.search.refine_joints)
-        rep = _decimated(match, config.search.global_rep_faces)
-        self._rep_mesh = self.mesh if rep is match else MatchingMesh.build(body, dictionary, config, rep)
         horizontal = np.linalg.norm(self.proto_vertices[..., [0, 2]], axis=-1)
         self._proto_radius = horizontal.max(axis=1).astype(np.float64)  # (P,) metres about the root
         self._proto_y_range = np.stack(
@@ -555,12 +556,12 @@ class Pipeline:
         candidates (each at its own yaw), and the best of them, scored as one set: a
         runner-up with the right torso and a wrong arm may beat the winner once its arm is
         put right."""
-        others = [p for p in self._arm_donors(fsr, result, fit.prototype)[: self.config.search.arm_bases - 1]]
+        donors = self._arm_donors(fsr, result, fit.prototype)
         yaw_of = {int(fsr.candidates[pos]): float(fsr.yaws[pos]) for pos in result.scores}
-        fits = [self._recombine_arms(g, area, masks, fit, self._arm_donors(fsr, result, fit.prototype))]
-        for p in others:
-            base = PostureFit(prototype=int(p), yaw=yaw_of[int(p)], score=0.0, camera_scores={}, shifts_px={})
-            fits.append(self._recombine_arms(g, area, masks, base, self._arm_donors(fsr, result, int(p))))
+        fits = [self._recombine_arms(g, area, masks, fit, donors)]
+        for p in donors[: self.config.search.arm_bases - 1].tolist():
+            base = PostureFit(prototype=p, yaw=yaw_of[p], score=0.0, camera_scores={}, shifts_px={})
+            fits.append(self._recombine_arms(g, area, masks, base, self._arm_donors(fsr, result, p)))
         if len(fits) == 1:
             return fits[0]
         rows = np.stack([self._fit_rotations(f) for f in fits])

@@ -1,5 +1,6 @@
-"""Arm recombination (`search.arm_donors`, estimator/limbs.py): the chains, the hybrid
-rotations, the scorer's vertex rows and the pipeline step that picks an arm."""
+"""Postures beyond the dictionary's (estimator/limbs.py): the arm chains, the recombined
+and turned rotations, the scorer's vertex rows, and the pipeline steps that pick an arm
+(`search.arm_donors`, `search.arm_bases`) or a turn (`search.refine_steps_deg`)."""
 
 from __future__ import annotations
 
