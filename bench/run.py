@@ -601,13 +601,14 @@ def _bench_pipeline(
         default_timings = default_timings or results["fused (default)"]
     # Beyond the paper: the outlines' settings, and those with arm recombination, against them.
     repo = Path(__file__).resolve().parents[1]
+    files = {"outlines": "estimator_outlines.yaml", "with arm recombination": "estimator_arms.yaml"}
     beyond = {}
-    for label, file in (("outlines", "estimator_outlines.yaml"), ("with arm recombination", "estimator_arms.yaml")):
+    for label, file in files.items():
         cfg = load_config(repo / "configs" / file).model_copy(update={"posture_every": 1})
         beyond[label], _ = run_clip(Pipeline(body, dictionary, cams, cfg, bgs, map_cameras), videos, fps)
         log(f"bench b: configs/{file} done")
     base = np.median([t["posture"] for t in beyond["outlines"]])
-    for label, file in (("outlines", "estimator_outlines.yaml"), ("with arm recombination", "estimator_arms.yaml")):
+    for label, file in files.items():
         post = [t["posture"] for t in beyond[label]]
         what = f"posture per frame, configs/{file} ({label}), procedural dictionary"
         row("b", what, pct(post), f"{np.median(post) / base:.2f}x the outlines' p50")

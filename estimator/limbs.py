@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from estimator.skeleton import Skeleton, check_shape
+from estimator.skeleton import Skeleton, check_shape, matrix_from_quat_wxyz, quat_wxyz_from_matrix
 
 #: The joints whose subtrees are the arms, in the order they are recombined.
 ARM_ROOTS: tuple[str, ...] = ("LeftShoulder", "RightShoulder")
@@ -51,11 +51,10 @@ def turned_joints(rotations: np.ndarray, joints: np.ndarray, angle_rad: float) -
     sign), for a local search beyond the dictionary's postures."""
     check_shape("rotations", rotations, (None, 4))
     steps = np.concatenate([np.eye(3) * angle_rad, -np.eye(3) * angle_rad])[[0, 3, 1, 4, 2, 5]]  # +x -x +y ...
-    turn = Rotation.from_rotvec(steps)
+    turn = Rotation.from_rotvec(steps).as_matrix()  # (6, 3, 3), applied in the joint's own frame
     out = np.repeat(rotations[None], 6 * len(joints), axis=0)
     for i, j in enumerate(joints):
-        q = (Rotation.from_quat(rotations[j], scalar_first=True) * turn).as_quat(scalar_first=True)
-        out[6 * i : 6 * i + 6, j] = q * np.where(q[:, :1] < 0, -1.0, 1.0)
+        out[6 * i : 6 * i + 6, j] = quat_wxyz_from_matrix(matrix_from_quat_wxyz(rotations[j]) @ turn)
     return out
 
 
