@@ -21,7 +21,8 @@ Prints the machine (CPU, cores, load before and after) and one table:
      no GIL, and beside the observing half;
   e. scaling of the posture stage with cameras (2, 4, 6), dictionary size and n;
   f. dictionary build time for about 3600 input postures;
-  g. candidate selection by d1 against numpy eq. 1, and forward kinematics of one posture.
+  g. candidate selection by d1 against numpy eq. 1, forward kinematics of one posture, and
+     skinning a set of postures (matmuls against the same sums as einsums).
 Footage, body and dictionaries are built once into $VFS_CACHE_DIR/bench (a few minutes).
 """
 
@@ -810,6 +811,30 @@ def bench_selection(body: Body) -> None:
     forward_kinematics(body.skeleton, R, root)
     fk = min(timeit.repeat(lambda: forward_kinematics(body.skeleton, R, root), number=1000, repeat=5))
     row("g", "forward kinematics of one posture", f"{fk:.3f} ms")
+    # Skinning a set of postures beyond the dictionary (arm recombination: 31 per arm),
+    # against the same sums written as einsums (how estimator.body.skin wrote them before).
+    from estimator.body import skin, skinning_transforms
+
+    mesh = body.match
+    rng = np.random.default_rng(1)
+    rots = matrix_from_quat_wxyz(rng.normal(size=(31, body.skeleton.num_joints, 4)))
+    roots = np.zeros((31, 3))
+
+    def einsum_skin() -> np.ndarray:
+        A, b = skinning_transforms(body.skeleton, rots, roots)
+        M = np.concatenate([A, b[..., None]], axis=-1).reshape(31, -1, 12)
+        Mv = np.einsum("vj,bjk->bvk", mesh.weights, M).reshape(31, -1, 3, 4)
+        return np.einsum("bvik,vk->bvi", Mv[..., :3], mesh.vertices) + Mv[..., 3]
+
+    np.testing.assert_allclose(skin(mesh, body.skeleton, rots, roots), einsum_skin(), atol=1e-9)
+    ours = min(timeit.repeat(lambda: skin(mesh, body.skeleton, rots, roots), number=20, repeat=5)) / 20 * 1e3
+    base = min(timeit.repeat(einsum_skin, number=20, repeat=5)) / 20 * 1e3
+    row(
+        "g",
+        f"skinning 31 postures, matching mesh ({len(mesh.vertices)} vertices)",
+        f"{ours:.2f} ms",
+        f"einsum sums (baseline) {base:.2f} ms",
+    )
 
 
 def main() -> None:

@@ -60,6 +60,8 @@ search:
   global_initial: true
   global_split: true
   heading_sweep_deg: 60.0
+  blend_candidates: 0  # beyond the paper: the winner blended towards the best other candidates (estimator/blend.py)
+  blend_fractions: [0.25, 0.5, 0.75]
   arm_donors: 0  # beyond the paper: arm recombination after the search (estimator/limbs.py)
   arm_bases: 1
   refine_steps_deg: []  # beyond the paper: arm joints turned while the score rises

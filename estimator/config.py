@@ -177,6 +177,18 @@ class SearchConfig(_Frozen):
         description="free heading: with each whole-dictionary pass the winner is also tried turned by +-1/2 and +-1 "
         "times this; kept only when better by the margin (0: off)",
     )
+    blend_candidates: int = Field(
+        0,
+        ge=0,
+        description="beyond the paper: after the search, the winner's posture is blended (every joint's rotation "
+        "slerped, heading included) towards each of this many best-scoring other local candidates by each of "
+        "blend_fractions, and the best-scoring blend kept (0: off; estimator/blend.py)",
+    )
+    blend_fractions: tuple[float, ...] = Field(
+        (0.25, 0.5, 0.75),
+        min_length=1,
+        description="how far each blend goes from the winner towards the other candidate (each in (0, 1))",
+    )
     arm_donors: int = Field(
         0,
         ge=0,
@@ -213,6 +225,15 @@ class SearchConfig(_Frozen):
     def _turns_are_angles(cls, v: tuple[float, ...]) -> tuple[float, ...]:
         if any(not 0 < a <= 90 for a in v):
             raise ValueError(f"every step must be in (0, 90] degrees, got {list(v)}")
+        return v
+
+    @field_validator("blend_fractions")
+    @classmethod
+    def _fractions_between(cls, v: tuple[float, ...]) -> tuple[float, ...]:
+        if any(not 0 < t < 1 for t in v):
+            raise ValueError(
+                f"every fraction must be in (0, 1) (0 is the winner, 1 the other candidate), got {list(v)}"
+            )
         return v
 
     @field_validator("global_rep_faces", "matching_faces")

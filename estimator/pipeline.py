@@ -30,6 +30,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from estimator.blend import blended_postures
 from estimator.body import Body, SkinnedMesh, decimate, skin
 from estimator.camera import Area, Camera, CameraSet
 from estimator.config import EstimatorConfig
@@ -531,11 +532,46 @@ class Pipeline:
             offsets = np.concatenate([[0.0], -steps[::-1], steps])  # 0, -k .. -1, 1 .. k
             yaws = fit.yaw + math.radians(cfg.heading_step_deg) * offsets
             fit = self._fit_among(g, area, masks, np.full(yaws.size, fit.prototype), yaws)
+        if cfg.blend_candidates > 0 and local is not None:
+            fit = self._blend(g, area, masks, fit, *local)
         if cfg.arm_donors > 0 and local is not None:
             fit = self._recombine_bases(g, area, masks, fit, *local)
         if cfg.refine_steps_deg and local is not None:
             fit = self._refine_turns(g, area, masks, fit)
         return fit
+
+    def _blend(
+        self,
+        g: np.ndarray,
+        area: Area,
+        masks: dict[str, np.ndarray],
+        fit: PostureFit,
+        fsr: FrameSearch,
+        result: SearchResult,
+    ) -> PostureFit:
+        """`fit` blended towards each of the `blend_candidates` best-scoring other local
+        candidates (each at its own yaw) by each of `blend_fractions`, if a blend scores
+        higher than `fit` itself (estimator/blend.py)."""
+        cfg = self.config.search
+        ranked = sorted(result.scores, key=lambda pos: -result.scores[pos])
+        others = [pos for pos in ranked if int(fsr.candidates[pos]) != fit.prototype][: cfg.blend_candidates]
+        if not others:
+            return fit
+        # The others turned into the winner's frame (its yaw applied on scoring): a
+        # candidate's heading relative to the winner's is blended like any joint.
+        towards = np.stack(
+            [
+                turn_root(self.dictionary.rotations[int(fsr.candidates[pos])], float(fsr.yaws[pos]) - fit.yaw)
+                for pos in others
+            ]
+        )
+        current = self._fit_rotations(fit)
+        rows = np.concatenate([current[None], blended_postures(current, towards, np.array(cfg.blend_fractions))])
+        scores, per_cam = self._score_postures(g, area, masks, rows, *self._repeated(fit, len(rows)))
+        best = int(np.argmax(scores))  # the first of equals: the winner stays on a tie
+        if best == 0:
+            return fit
+        return self._posture_fit(fit, rows[best], float(scores[best]), per_cam[best])
 
     def _arm_donors(self, fsr: FrameSearch, result: SearchResult, winner: int) -> np.ndarray:
         """The `arm_donors` best-scoring prototypes of the local search other than `winner`."""

@@ -97,13 +97,22 @@ def test_the_shipped_outline_config_changes_only_the_similarity() -> None:
 
 
 def test_the_shipped_arms_config_adds_only_arm_recombination() -> None:
-    """configs/estimator_arms.yaml (the suite's best measured settings) is the outlines'
-    config plus `search.arm_donors` alone."""
+    """configs/estimator_arms.yaml is the outlines' config plus `search.arm_donors` alone."""
     from tests.conftest import REPO
 
     outlines = load_config(REPO / "configs" / "estimator_outlines.yaml")
     got = load_config(REPO / "configs" / "estimator_arms.yaml")
     assert got == outlines.model_copy(update={"search": outlines.search.model_copy(update={"arm_donors": 30})})
+
+
+def test_the_shipped_blend_config_adds_only_blending_to_the_arms_config() -> None:
+    """configs/estimator_blend.yaml (the suite's best measured settings) is
+    configs/estimator_arms.yaml plus `search.blend_candidates` 5 alone."""
+    from tests.conftest import REPO
+
+    arms = load_config(REPO / "configs" / "estimator_arms.yaml")
+    got = load_config(REPO / "configs" / "estimator_blend.yaml")
+    assert got == arms.model_copy(update={"search": arms.search.model_copy(update={"blend_candidates": 5})})
 
 
 def test_evaluate_suite_checks_its_estimator_config_before_any_work(tmp_path: Path) -> None:

@@ -1,6 +1,7 @@
-"""Postures beyond the dictionary's (estimator/limbs.py): the arm chains, the recombined
-and turned rotations, the scorer's vertex rows, and the pipeline steps that pick an arm
-(`search.arm_donors`, `search.arm_bases`) or a turn (`search.refine_steps_deg`)."""
+"""Postures beyond the dictionary's (estimator/limbs.py, estimator/blend.py): the arm
+chains, the recombined, turned and blended rotations, the scorer's vertex rows, and the
+pipeline steps that pick an arm (`search.arm_donors`, `search.arm_bases`), a turn
+(`search.refine_steps_deg`) or a blend (`search.blend_candidates`)."""
 
 from __future__ import annotations
 
@@ -10,12 +11,15 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from estimator.blend import blended_postures
 from estimator.body import skin
 from estimator.config import EstimatorConfig
 from estimator.dictionary import build_dictionary
+from estimator.heading import turn_root
 from estimator.limbs import best_turns, limb_chains, turned_joints, with_limb
-from estimator.pipeline import Pipeline, PostureFit
+from estimator.pipeline import FrameSearch, Pipeline, PostureFit
 from estimator.render.raster import RasterRenderer
+from estimator.search import SearchResult
 from estimator.skeleton import DEFAULT_POSTURE_JOINTS, matrix_from_quat_wxyz
 from estimator.synth.choreography import default_runway, generate
 from estimator.synth.stage import StageSpec, build_rig
@@ -176,8 +180,6 @@ def test_recombining_a_runner_up_can_beat_the_winner(staged) -> None:
     """With `arm_bases` 2 the runner-up of the local search is recombined too: observed is
     the runner-up's torso with a third candidate's left arm, so the recombined runner-up
     beats the recombined winner; with 1 the winner's torso stays."""
-    from estimator.pipeline import FrameSearch
-    from estimator.search import SearchResult
 
     pipe, rig, bgs = staged
     b, c = _two_different_left_arms(pipe)
@@ -200,3 +202,52 @@ def test_recombining_a_runner_up_can_beat_the_winner(staged) -> None:
     assert fits[1].prototype == a
     assert fits[2].prototype == b and fits[2].rotations is not None
     np.testing.assert_array_equal(fits[2].rotations, observed)
+
+
+def test_blends_turn_each_joint_part_of_the_way_on_the_shorter_arc() -> None:
+    rng = np.random.default_rng(2)
+    q = rng.normal(size=(5, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q *= np.sign(q[:, :1])
+    turn = np.array([0.3, -0.5, 0.8])
+    turn *= math.radians(60) / np.linalg.norm(turn)
+    other = q.copy()
+    other[2] = Rotation.from_matrix(matrix_from_quat_wxyz(q[2]) @ Rotation.from_rotvec(turn).as_matrix()).as_quat(
+        scalar_first=True
+    )
+    flipped = other.copy()
+    flipped[2] *= -1  # the same rotation, the other sign
+    out = blended_postures(q, np.stack([other, flipped]), np.array([0.25, 0.5]))
+    assert out.shape == (4, 5, 4) and (out[..., 0] >= 0).all()
+    for row, t in zip(out, [0.25, 0.5, 0.25, 0.5], strict=True):
+        np.testing.assert_allclose(np.delete(row, 2, axis=0), np.delete(q, 2, axis=0), atol=1e-12)
+        rel = matrix_from_quat_wxyz(q[2]).T @ matrix_from_quat_wxyz(row[2])
+        np.testing.assert_allclose(Rotation.from_matrix(rel).as_rotvec(), t * turn, atol=1e-12)
+    with pytest.raises(ValueError, match="others"):
+        blended_postures(q, other[None, :4], np.array([0.5]))
+
+
+def test_blending_finds_a_posture_between_two_candidates(staged) -> None:
+    """Observed is halfway between the winner (at yaw 0) and the runner-up turned by 0.2
+    rad: the blend towards the runner-up at 0.5 is kept, exactly; a winner that is what
+    she does stays."""
+    pipe, rig, bgs = staged
+    cfg = EstimatorConfig.model_validate({"search": {"blend_candidates": 1, "blend_fractions": [0.25, 0.5, 0.75]}})
+    pipe = Pipeline(pipe.body, pipe.dictionary, rig, cfg, bgs)
+    a, b = 0, pipe.dictionary.num_prototypes // 2
+    area = rig.areas[0]
+    g = np.array([float(np.mean(area.x_range)), pipe.body.hb, float(np.mean(area.z_range))])
+    root = np.array([g[0], pipe.dictionary.root_height[a], g[2]])
+    rot = pipe.dictionary.rotations
+    halfway = blended_postures(rot[a], turn_root(rot[b], 0.2)[None], np.array([0.5]))[0]
+    fsr = FrameSearch(np.array([a, b]), np.array([0.0, 0.2]), np.zeros((2, 2)), lambda idx: np.zeros(len(idx)), {}, 0.5)
+    result = SearchResult(best=0, scores={0: 3.0, 1: 2.9})
+    winner = PostureFit(prototype=a, yaw=0.0, score=3.0, camera_scores={}, shifts_px={})
+    fit = pipe._blend(g, area, _observed(pipe, rig, halfway, root), winner, fsr, result)
+    assert fit.prototype == a and fit.rotations is not None
+    np.testing.assert_allclose(fit.rotations, halfway, atol=1e-12)
+    assert min(fit.camera_scores.values()) > 0.9
+    kept = pipe._blend(g, area, _observed(pipe, rig, rot[a], root), winner, fsr, result)
+    assert kept is winner
+    with pytest.raises(ValueError, match=r"\(0, 1\)"):
+        EstimatorConfig.model_validate({"search": {"blend_fractions": [0.5, 1.0]}})
