@@ -135,9 +135,18 @@ class PostureFit:
     score: float
     camera_scores: dict[str, float]
     shifts_px: dict[str, np.ndarray]  # camera pixels (dx, dy) of the best shift
-    # (J, 4) wxyz local rotations where they are not the prototype's own (arm recombination:
-    # the prototype's torso and legs with other prototypes' arms), else None.
+    # (J, 4) wxyz local rotations where they are not the prototype's own (blending, arm
+    # recombination: the prototype's torso and legs with other prototypes' arms), else None.
     rotations: np.ndarray | None = None
+
+
+#: One frame's local search and its outcome (the candidates beyond-the-dictionary steps draw on).
+LocalSearch = tuple[FrameSearch, SearchResult]
+
+
+def _by_score(result: SearchResult) -> list[int]:
+    """The scored candidate positions, best first."""
+    return sorted(result.scores, key=lambda pos: -result.scores[pos])
 
 
 class Pipeline:
@@ -489,7 +498,7 @@ class Pipeline:
         """Best (prototype, yaw) at G with its total and per-camera scores and best shifts."""
         cfg = self.config.search
         first = self.posture is None
-        local: tuple[FrameSearch, SearchResult] | None = None
+        local: LocalSearch | None = None
         if first and self._heading_free and self.config.initial_posture == "first":
             # She starts in the standing posture, facing roughly as recorded; a silhouette
             # cannot tell front from back, so only headings around that one are tried.
@@ -533,7 +542,7 @@ class Pipeline:
             yaws = fit.yaw + math.radians(cfg.heading_step_deg) * offsets
             fit = self._fit_among(g, area, masks, np.full(yaws.size, fit.prototype), yaws)
         if cfg.blend_candidates > 0 and local is not None:
-            fit = self._blend(g, area, masks, fit, *local)
+            fit = self._blend(g, area, masks, fit, local)
         if cfg.arm_donors > 0 and local is not None:
             fit = self._recombine_bases(g, area, masks, fit, *local)
         if cfg.refine_steps_deg and local is not None:
@@ -541,20 +550,14 @@ class Pipeline:
         return fit
 
     def _blend(
-        self,
-        g: np.ndarray,
-        area: Area,
-        masks: dict[str, np.ndarray],
-        fit: PostureFit,
-        fsr: FrameSearch,
-        result: SearchResult,
+        self, g: np.ndarray, area: Area, masks: dict[str, np.ndarray], fit: PostureFit, local: LocalSearch
     ) -> PostureFit:
         """`fit` blended towards each of the `blend_candidates` best-scoring other local
         candidates (each at its own yaw) by each of `blend_fractions`, if a blend scores
         higher than `fit` itself (estimator/blend.py)."""
+        fsr, result = local
         cfg = self.config.search
-        ranked = sorted(result.scores, key=lambda pos: -result.scores[pos])
-        others = [pos for pos in ranked if int(fsr.candidates[pos]) != fit.prototype][: cfg.blend_candidates]
+        others = [pos for pos in _by_score(result) if int(fsr.candidates[pos]) != fit.prototype][: cfg.blend_candidates]
         if not others:
             return fit
         # The others turned into the winner's frame (its yaw applied on scoring): a
@@ -575,8 +578,7 @@ class Pipeline:
 
     def _arm_donors(self, fsr: FrameSearch, result: SearchResult, winner: int) -> np.ndarray:
         """The `arm_donors` best-scoring prototypes of the local search other than `winner`."""
-        ranked = sorted(result.scores, key=lambda pos: -result.scores[pos])
-        protos = [int(fsr.candidates[pos]) for pos in ranked]
+        protos = [int(fsr.candidates[pos]) for pos in _by_score(result)]
         return np.array([p for p in dict.fromkeys(protos) if p != winner][: self.config.search.arm_donors], np.int64)
 
     def _recombine_bases(

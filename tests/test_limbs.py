@@ -243,11 +243,11 @@ def test_blending_finds_a_posture_between_two_candidates(staged) -> None:
     fsr = FrameSearch(np.array([a, b]), np.array([0.0, 0.2]), np.zeros((2, 2)), lambda idx: np.zeros(len(idx)), {}, 0.5)
     result = SearchResult(best=0, scores={0: 3.0, 1: 2.9})
     winner = PostureFit(prototype=a, yaw=0.0, score=3.0, camera_scores={}, shifts_px={})
-    fit = pipe._blend(g, area, _observed(pipe, rig, halfway, root), winner, fsr, result)
+    fit = pipe._blend(g, area, _observed(pipe, rig, halfway, root), winner, (fsr, result))
     assert fit.prototype == a and fit.rotations is not None
     np.testing.assert_allclose(fit.rotations, halfway, atol=1e-12)
     assert min(fit.camera_scores.values()) > 0.9
-    kept = pipe._blend(g, area, _observed(pipe, rig, rot[a], root), winner, fsr, result)
+    kept = pipe._blend(g, area, _observed(pipe, rig, rot[a], root), winner, (fsr, result))
     assert kept is winner
     with pytest.raises(ValueError, match=r"\(0, 1\)"):
         EstimatorConfig.model_validate({"search": {"blend_fractions": [0.5, 1.0]}})
