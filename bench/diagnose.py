@@ -19,8 +19,12 @@ Causes of a failure frame (largest world joint error over the posture joints > 0
 The last line says how often her true posture (the ground truth's rotations, skinned, at
 her true root) scores higher than the estimate's: where it does, the similarity would
 prefer the truth and what failed is the search space (the dictionary's postures, arm
-recombination and refinement); where it does not, no search could help. The estimate,
-the oracle and the truth are scored as one set, so their scores compare.
+recombination and refinement); where it does not, no search could help. The line after it
+swaps the halves: the estimate with her arms (her local rotations from each shoulder
+down), and her torso and legs (at her true root) with the estimate's arms; where only the
+second scores higher, the arms fit the wrong torso and cannot be put right alone. The
+estimate, the oracle, the truth and the swaps are scored as one set, so their scores
+compare.
 The sequences run one after the other with the default estimator, or the one of
 --config (as `vfs evaluate-suite --config`; their start headings
 from the ground truth's first frame, as the suite gives them), so a run takes a few
@@ -94,18 +98,27 @@ class DiagnosingPipeline(Pipeline):
         truth_q = np.array([self.truth["rotations"][n] for n in names])
         rh = self.dictionary.root_height[fit.prototype]
         truth_root = np.array(self.truth["joints"][names[0]]) - np.array([g[0], rh, g[2]])
-        R = matrix_from_quat_wxyz(np.stack([self._fit_rotations(fit), truth_q]))
-        posed = skin(self._match_mesh, self.body.skeleton, R, np.stack([np.zeros(3), truth_root]))
-        verts = np.stack([posed[0], self.proto_vertices[oracle], posed[1]]).astype(np.float32)
+        # And the two halves swapped: the estimate with her arms (her local rotations from
+        # each shoulder down), and her torso and legs, where she truly is, with the
+        # estimate's arms.
+        estimate = self._fit_rotations(fit)
+        her_arms, her_torso = estimate.copy(), truth_q.copy()
+        for chain in self._arm_chains:
+            her_arms[chain] = truth_q[chain]
+            her_torso[chain] = estimate[chain]
+        R = matrix_from_quat_wxyz(np.stack([estimate, truth_q, her_arms, her_torso]))
+        roots = np.stack([np.zeros(3), truth_root, np.zeros(3), truth_root])
+        posed = skin(self._match_mesh, self.body.skeleton, R, roots)
+        verts = np.stack([posed[0], self.proto_vertices[oracle], *posed[1:]]).astype(np.float32)
         score, _ = super()._scorer(
             g,
             area,
             masks,
-            np.array([fit.prototype, oracle, fit.prototype]),
-            np.array([fit.yaw, yaw, 0.0]),
+            np.array([fit.prototype, oracle, fit.prototype, fit.prototype, fit.prototype]),
+            np.array([fit.yaw, yaw, 0.0, fit.yaw, 0.0]),
             vertices=verts,
         )
-        both = score(np.arange(3))
+        both = score(np.arange(5))
         self.records.append(
             {
                 "frame": int(self.truth["frame"]),
@@ -115,6 +128,8 @@ class DiagnosingPipeline(Pipeline):
                 "winner_score": float(both[0]),
                 "oracle_score": float(both[1]),
                 "truth_score": float(both[2]),
+                "her_arms_score": float(both[3]),
+                "her_torso_score": float(both[4]),
                 "oracle_scored": oracle in scored,
             }
         )
@@ -126,7 +141,8 @@ def diagnose(
 ) -> tuple[Counter[str], Counter[str], int, Counter[str]]:
     """Cause counts of one sequence's failure frames, how often each joint was the one
     furthest off on them, its number of posture frames, and how often her true posture
-    scores higher than the estimate ("failure"/"other" frames, "..._truth_higher")."""
+    scores higher than the estimate ("failure"/"other" frames, "..._truth_higher"; "..._her_arms_higher" and
+    "..._her_torso_higher" for the swapped halves)."""
     sc, _ = load_scenario(folder / "scenario.yaml")
     body, _ = cached_body(cache_dir, sc.body.phenotype(), sc.body.match_faces)
     d = PostureDictionary.load(folder.parent / f"dictionary_{folder.name}.npz")
@@ -159,6 +175,8 @@ def diagnose(
         kind = "failure" if error.max() > 0.15 else "other"
         truth_higher[kind] += 1
         truth_higher[f"{kind}_truth_higher"] += rec["truth_score"] > rec["winner_score"]
+        truth_higher[f"{kind}_her_arms_higher"] += rec["her_arms_score"] > rec["winner_score"]
+        truth_higher[f"{kind}_her_torso_higher"] += rec["her_torso_score"] > rec["winner_score"]
         if kind == "other":
             continue
         worst[DEFAULT_POSTURE_JOINTS[int(np.argmax(error))]] += 1
@@ -222,6 +240,12 @@ def main() -> None:
             f"{100 * truth_total[f'{k}_truth_higher'] / max(truth_total[k], 1):.0f}% of the {truth_total[k]} {k} frames"
             for k in ("failure", "other")
         )
+    )
+    print(
+        "  on the failure frames, the estimate with her arms scores higher than the estimate on "
+        + f"{100 * truth_total['failure_her_arms_higher'] / max(truth_total['failure'], 1):.0f}%, "
+        + "her torso and legs with the estimate's arms on "
+        + f"{100 * truth_total['failure_her_torso_higher'] / max(truth_total['failure'], 1):.0f}%"
     )
     if args.json:
         args.json.write_text(json.dumps({"every": args.every, "sequences": rows}, indent=2) + "\n")

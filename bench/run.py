@@ -9,7 +9,8 @@ Prints the machine (CPU, cores, load before and after) and one table:
      what the contour term (search.contour_weight) does to the views per second;
   b. posture estimation per frame (p50/p95/p99 ms), 2 cameras, n = 60, t = 3, k = 3,
      +-4 px, posture on every frame; baseline: the same with the unfused renderer path;
-     and configs/estimator_arms.yaml's arm recombination against configs/estimator_outlines.yaml;
+     and configs/estimator_arms.yaml's arm recombination and configs/estimator_blend.yaml's
+     blending against configs/estimator_outlines.yaml;
   c. tracking per camera-frame and foreground per frame (ms);
   d. end to end: real-time factor (frames processed per second / 100, frames preloaded)
      with posture every 4th frame and every frame, as `vfs estimate` runs it
@@ -600,9 +601,13 @@ def _bench_pipeline(
             what = f"posture per frame, {label}, {name} dictionary ({d.num_prototypes} prototypes)"
             row("b", what, pct(post), f"{base / np.median(post):.1f}x baseline p50")
         default_timings = default_timings or results["fused (default)"]
-    # Beyond the paper: the outlines' settings, and those with arm recombination, against them.
+    # Beyond the paper: the outlines' settings, and those with arm recombination and blending, against them.
     repo = Path(__file__).resolve().parents[1]
-    files = {"outlines": "estimator_outlines.yaml", "with arm recombination": "estimator_arms.yaml"}
+    files = {
+        "outlines": "estimator_outlines.yaml",
+        "with arm recombination": "estimator_arms.yaml",
+        "with blending and arm recombination": "estimator_blend.yaml",
+    }
     beyond = {}
     for label, file in files.items():
         cfg = load_config(repo / "configs" / file).model_copy(update={"posture_every": 1})
