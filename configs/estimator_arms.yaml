@@ -1,5 +1,5 @@
-# Beyond the paper: the settings with the fewest failure frames measured on the recorded
-# four-camera suite (docs/estimation.md, "Beyond the dictionary"): those of
+# Beyond the paper (docs/estimation.md, "Beyond the dictionary"; fewer failure frames still
+# with configs/estimator_blend.yaml, which adds blending): the settings of
 # configs/estimator_outlines.yaml (the intersection over union with the outlines' contour
 # term) plus arm recombination: after the search, each arm of the winner is tried with the
 # same arm of the 30 best-scoring other local candidates (estimator/limbs.py). 6.8% failure

@@ -64,7 +64,8 @@ class FrameFit:
         posture_index: the dictionary prototype (None before the first estimate).
         yaw: radians about +Y applied to the prototype's root.
         rotations: (J, 4) wxyz local rotations of the posture where they are not the
-            prototype's own (arm recombination, `search.arm_donors`), else None.
+            prototype's own (blending, `search.blend_candidates`; arm recombination,
+            `search.arm_donors`), else None.
         posture_estimated: whether the posture was searched on this frame.
         score, camera_scores: the last search's similarities (total, per camera).
         area: name of the camera area used.
@@ -100,7 +101,8 @@ class Estimate:
             before initialisation.
         posture_index: the dictionary prototype (None before the first posture estimate);
             with arm recombination (`search.arm_donors`) the one whose torso and legs the
-            posture has, and `rotations` and `joints` may carry other prototypes' arms.
+            posture has, and `rotations` and `joints` may carry other prototypes' arms;
+            with blending (`search.blend_candidates`) the one the blend started from.
         posture_estimated: whether the posture was estimated on this frame (paper: every
             4th) or carried over.
         score: total similarity, sum over cameras of rho_in - rho_out.
