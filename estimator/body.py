@@ -185,8 +185,9 @@ def skin(mesh: SkinnedMesh, skeleton: Skeleton, local_rotations: np.ndarray, roo
     A, b = skinning_transforms(skeleton, local_rotations, root_positions)
     B, J = A.shape[:2]
     # Blend the 3x4 joint matrices per vertex, then apply. Both as matmuls (BLAS): about
-    # six times faster than the same sums as einsums, which matters for the postures
-    # beyond the dictionary (estimator/limbs.py, blend.py), skinned on every posture frame.
+    # seven times faster than the same sums as einsums (bench row g), which matters for the
+    # postures beyond the dictionary (estimator/limbs.py, blend.py), skinned on every
+    # posture frame.
     M = np.concatenate([A, b[..., None]], axis=-1).reshape(B, J, 12)
     Mv = np.matmul(mesh.weights, M).reshape(B, -1, 3, 4)
     return (Mv[..., :3] @ mesh.vertices[:, :, None])[..., 0] + Mv[..., 3]
