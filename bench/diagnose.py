@@ -11,15 +11,16 @@ Causes of a failure frame (largest world joint error over the posture joints > 0
   dictionary  even the oracle is over 0.15 m off (root-relative): no search can do it;
   similarity  the winner scores at least as high as the oracle: the similarity prefers
               the wrong posture to the nearest prototype (not necessarily to her true
-              posture: see the last line);
+              posture: see the line "her true posture scores higher");
   selection   the oracle scores higher but was not scored on this frame (not among the
               candidates: d1/d2 selection, successors, whole-dictionary pass);
   search      the oracle scores higher and was scored, at some heading: the tree or the
               heading variants let it go.
-The last line says how often her true posture (the ground truth's rotations, skinned, at
-her true root) scores higher than the estimate's: where it does, the similarity would
-prefer the truth and what failed is the search space (the dictionary's postures, arm
-recombination and refinement); where it does not, no search could help. The line after it
+The line "her true posture scores higher" says how often her true posture (the ground
+truth's rotations, skinned, at her true root) scores higher than the estimate's: where it
+does, the similarity would prefer the truth and what failed is the search space (the
+dictionary's postures, blending, arm recombination and refinement); where it does not, no
+search could help. The last line
 swaps the halves: the estimate with her arms (her local rotations from each shoulder
 down), and her torso and legs (at her true root) with the estimate's arms; where only the
 second scores higher, the arms fit the wrong torso and cannot be put right alone. The
