@@ -15,15 +15,15 @@ from app.observing import ObservingProcess, observed_elsewhere
 from app.synth import read_grey_video, render_scenario
 from estimator.body import skin
 from estimator.camera import CameraSet
-from estimator.config import EstimatorConfig
+from estimator.config import EstimatorConfig, load_config
 from estimator.dictionary import build_dictionary
 from estimator.frames import FrameSet
 from estimator.pipeline import Pipeline
 from estimator.render.raster import RasterRenderer
 from estimator.search import exhaustive_search
-from estimator.skeleton import DEFAULT_POSTURE_JOINTS, matrix_from_quat_wxyz
+from estimator.skeleton import DEFAULT_POSTURE_JOINTS, forward_kinematics, matrix_from_quat_wxyz
 from estimator.synth.scenario import GaitConfig, ProceduralConfig, Scenario, StepConfig, motion_for
-from tests.conftest import needs_gl
+from tests.conftest import REPO, needs_gl
 
 STEPS = [
     StepConfig(walk_to=[1.5, 1.5]),
@@ -111,6 +111,44 @@ def test_walk_in_initialisation_search_and_accuracy(body, clip) -> None:
     assert np.mean(pipe.agree) >= 0.95, np.mean(pipe.agree)
 
     # And the estimates are right: after the first second in view, joints within 15 cm.
+    share = _failure_share(body, gt, ests, started + 100)
+    assert share < 0.1, share
+    # Smooth playback started and every frame carries both postures.
+    late = ests[-1]
+    assert late.smoothed_rotations is not None and late.rotations is not None and late.playhead is not None
+
+
+@needs_gl
+def test_the_blend_config_gives_postures_beyond_the_dictionary_whose_joints_are_theirs(body, clip) -> None:
+    """With configs/estimator_blend.yaml's settings, estimates carry postures that are no
+    prototype's (blends, recombined arms), each estimate's joints are the forward
+    kinematics of its rotations, and the estimates stay right."""
+    folder, d = clip
+    gt = read_jsonl(folder / "ground_truth.jsonl")
+    cams = CameraSet.load(folder / "cameras.json")
+    bgs = {c.name: read_frames(folder / f"background_{c.name}.mkv", 30) for c in cams.cameras}
+    config = load_config(REPO / "configs" / "estimator_blend.yaml").model_copy(update={"posture_every": 4})
+    pipe = Pipeline(body, d, cams, config, bgs)
+    videos = {c.name: read_grey_video(folder / f"{c.name}.mkv") for c in cams.cameras}
+    frames = range(len(videos["cam0"]))
+    ests = [pipe.update(FrameSet(f, f / 100.0, {n: v[f] for n, v in videos.items()})) for f in frames]
+    posed = [e for e in ests if e.posture_estimated and e.rotations is not None and e.joints is not None]
+    beyond = 0
+    for e in posed:
+        assert e.rotations is not None and e.joints is not None and e.posture_index is not None
+        _, joints = forward_kinematics(body.skeleton, matrix_from_quat_wxyz(e.rotations)[None], e.joints[None, 0])
+        np.testing.assert_allclose(joints[0], e.joints, atol=1e-6)
+        # Below the root (which carries the yaw) a prototype's own rotations, up to sign?
+        own = d.rotations[e.posture_index, 1:]
+        beyond += not np.allclose(np.abs((e.rotations[1:] * own).sum(axis=-1)), 1.0, atol=1e-9)
+    assert beyond > len(posed) // 4, (beyond, len(posed))
+    share = _failure_share(body, gt, ests, posed[0].frame + 100)
+    assert share < 0.1, share
+
+
+def _failure_share(body, gt: list, ests: list, after: int) -> float:
+    """Share of the posture frames after frame `after` whose largest posture-joint error
+    (world) exceeds 0.15 m."""
     names = list(body.skeleton.names)
     pj = [names.index(n) for n in DEFAULT_POSTURE_JOINTS]
     errs = [
@@ -118,12 +156,9 @@ def test_walk_in_initialisation_search_and_accuracy(body, clip) -> None:
             e.joints[pj] - np.array([gt[e.frame]["joints"][n] for n in DEFAULT_POSTURE_JOINTS]), axis=1
         ).max()
         for e in ests
-        if e.posture_estimated and e.frame > started + 100
+        if e.posture_estimated and e.frame > after and e.joints is not None
     ]
-    assert np.mean(np.array(errs) > 0.15) < 0.1, np.mean(np.array(errs) > 0.15)
-    # Smooth playback started and every frame carries both postures.
-    late = ests[-1]
-    assert late.smoothed_rotations is not None and late.rotations is not None and late.playhead is not None
+    return float(np.mean(np.array(errs) > 0.15))
 
 
 def test_first_free_runs_once_and_hands_on_errors() -> None:
