@@ -544,7 +544,7 @@ class Pipeline:
         if cfg.blend_candidates > 0 and local is not None:
             fit = self._blend(g, area, masks, fit, local)
         if cfg.arm_donors > 0 and local is not None:
-            fit = self._recombine_bases(g, area, masks, fit, *local)
+            fit = self._recombine_bases(g, area, masks, fit, local)
         if cfg.refine_steps_deg and local is not None:
             fit = self._refine_turns(g, area, masks, fit)
         return fit
@@ -582,26 +582,22 @@ class Pipeline:
         return np.array([p for p in dict.fromkeys(protos) if p != winner][: self.config.search.arm_donors], np.int64)
 
     def _recombine_bases(
-        self,
-        g: np.ndarray,
-        area: Area,
-        masks: dict[str, np.ndarray],
-        fit: PostureFit,
-        fsr: FrameSearch,
-        result: SearchResult,
+        self, g: np.ndarray, area: Area, masks: dict[str, np.ndarray], fit: PostureFit, local: LocalSearch
     ) -> PostureFit:
         """Arm recombination of the winner and of the `arm_bases` - 1 best other local
         candidates (each at its own yaw), and the best of them, scored as one set: a
         runner-up with the right torso and a wrong arm may beat the winner once its arm is
         put right."""
+        fsr, result = local
         donors = self._arm_donors(fsr, result, fit.prototype)
-        yaw_of = {int(fsr.candidates[pos]): float(fsr.yaws[pos]) for pos in result.scores}
         fits = [self._recombine_arms(g, area, masks, fit, donors)]
-        for p in donors[: self.config.search.arm_bases - 1].tolist():
+        bases = donors[: self.config.search.arm_bases - 1].tolist()
+        if not bases:
+            return fits[0]
+        yaw_of = {int(fsr.candidates[pos]): float(fsr.yaws[pos]) for pos in result.scores}
+        for p in bases:
             base = PostureFit(prototype=p, yaw=yaw_of[p], score=0.0, camera_scores={}, shifts_px={})
             fits.append(self._recombine_arms(g, area, masks, base, self._arm_donors(fsr, result, p)))
-        if len(fits) == 1:
-            return fits[0]
         rows = np.stack([self._fit_rotations(f) for f in fits])
         protos = np.array([f.prototype for f in fits])
         scores, per_cam = self._score_postures(g, area, masks, rows, protos, np.array([f.yaw for f in fits]))

@@ -197,7 +197,7 @@ def test_recombining_a_runner_up_can_beat_the_winner(staged) -> None:
     for bases in (1, 2):
         cfg = EstimatorConfig.model_validate({"search": {"arm_donors": 2, "arm_bases": bases}})
         fits[bases] = Pipeline(pipe.body, pipe.dictionary, rig, cfg, bgs)._recombine_bases(
-            g, area, masks, winner, fsr, result
+            g, area, masks, winner, (fsr, result)
         )
     assert fits[1].prototype == a
     assert fits[2].prototype == b and fits[2].rotations is not None
