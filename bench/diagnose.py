@@ -20,12 +20,14 @@ The line "her true posture scores higher" says how often her true posture (the g
 truth's rotations, skinned, at her true root) scores higher than the estimate's: where it
 does, the similarity would prefer the truth and what failed is the search space (the
 dictionary's postures, blending, arm recombination and refinement); where it does not, no
-search could help. The last line
+search could help. The line "the estimate with her arms"
 swaps the halves: the estimate with her arms (her local rotations from each shoulder
 down), and her torso and legs (at her true root) with the estimate's arms; where only the
 second scores higher, the arms fit the wrong torso and cannot be put right alone. The
 estimate, the oracle, the truth and the swaps are scored as one set, so their scores
 compare.
+The line "the estimate with her legs" puts her legs (her local rotations from each hip down) into the estimate,
+and then her root's rotation (heading and tilt) in place of the estimate's.
 The sequences run one after the other with the default estimator, or the one of
 --config (as `vfs evaluate-suite --config`; their start headings
 from the ground truth's first frame, as the suite gives them), so a run takes a few
@@ -53,12 +55,17 @@ from estimator.config import ConfigError, EstimatorConfig, load_config
 from estimator.dictionary import PostureDictionary
 from estimator.evaluation import errors_at_heading
 from estimator.frames import FrameSet
-from estimator.heading import root_heading
+from estimator.heading import root_heading, turn_root
+from estimator.limbs import limb_chains
 from estimator.pipeline import Pipeline, PostureFit
 from estimator.skeleton import DEFAULT_POSTURE_JOINTS, matrix_from_quat_wxyz, wrap_angle
 from estimator.synth.scenario import load_scenario
 
 CAUSES = ("position", "dictionary", "similarity", "selection", "search")
+#: Her part put into the estimate (or the estimate's arms into her), scored against it.
+SWAPS = ("arms", "torso", "legs", "root")
+#: The joints whose subtrees are the legs.
+LEG_ROOTS = ("LeftUpLeg", "RightUpLeg")
 
 
 class DiagnosingPipeline(Pipeline):
@@ -76,6 +83,7 @@ class DiagnosingPipeline(Pipeline):
         self._rel = self.dictionary.joints_body[:, self._pj] - self.dictionary.joints_body[:, :1]
         self._heading = root_heading(matrix_from_quat_wxyz(self.dictionary.rotations[:, 0]))
         self._scored: set[int] = set()
+        self._leg_chains = limb_chains(self.body.skeleton, LEG_ROOTS)
         self.records = []
 
     def _scorer(self, g, area, masks, protos, yaws, mesh=None, vertices=None):
@@ -107,19 +115,26 @@ class DiagnosingPipeline(Pipeline):
         for chain in self._arm_chains:
             her_arms[chain] = truth_q[chain]
             her_torso[chain] = estimate[chain]
-        R = matrix_from_quat_wxyz(np.stack([estimate, truth_q, her_arms, her_torso]))
-        roots = np.stack([np.zeros(3), truth_root, np.zeros(3), truth_root])
+        # And the estimate with her legs (her local rotations from each hip down), and with
+        # her root's rotation (heading and tilt) in place of its own.
+        her_legs = estimate.copy()
+        for chain in self._leg_chains:
+            her_legs[chain] = truth_q[chain]
+        her_root = turn_root(estimate, fit.yaw)
+        her_root[0] = truth_q[0]
+        R = matrix_from_quat_wxyz(np.stack([estimate, truth_q, her_arms, her_torso, her_legs, her_root]))
+        roots = np.stack([np.zeros(3), truth_root, np.zeros(3), truth_root, np.zeros(3), np.zeros(3)])
         posed = skin(self._match_mesh, self.body.skeleton, R, roots)
         verts = np.stack([posed[0], self.proto_vertices[oracle], *posed[1:]]).astype(np.float32)
         score, _ = super()._scorer(
             g,
             area,
             masks,
-            np.array([fit.prototype, oracle, fit.prototype, fit.prototype, fit.prototype]),
-            np.array([fit.yaw, yaw, 0.0, fit.yaw, 0.0]),
+            np.array([fit.prototype, oracle, *[fit.prototype] * 5]),
+            np.array([fit.yaw, yaw, 0.0, fit.yaw, 0.0, fit.yaw, 0.0]),
             vertices=verts,
         )
-        both = score(np.arange(5))
+        both = score(np.arange(7))
         self.records.append(
             {
                 "frame": int(self.truth["frame"]),
@@ -131,6 +146,8 @@ class DiagnosingPipeline(Pipeline):
                 "truth_score": float(both[2]),
                 "her_arms_score": float(both[3]),
                 "her_torso_score": float(both[4]),
+                "her_legs_score": float(both[5]),
+                "her_root_score": float(both[6]),
                 "oracle_scored": oracle in scored,
             }
         )
@@ -176,8 +193,8 @@ def diagnose(
         kind = "failure" if error.max() > 0.15 else "other"
         truth_higher[kind] += 1
         truth_higher[f"{kind}_truth_higher"] += rec["truth_score"] > rec["winner_score"]
-        truth_higher[f"{kind}_her_arms_higher"] += rec["her_arms_score"] > rec["winner_score"]
-        truth_higher[f"{kind}_her_torso_higher"] += rec["her_torso_score"] > rec["winner_score"]
+        for part in SWAPS:
+            truth_higher[f"{kind}_her_{part}_higher"] += rec[f"her_{part}_score"] > rec["winner_score"]
         if kind == "other":
             continue
         worst[DEFAULT_POSTURE_JOINTS[int(np.argmax(error))]] += 1
@@ -247,6 +264,12 @@ def main() -> None:
         + f"{100 * truth_total['failure_her_arms_higher'] / max(truth_total['failure'], 1):.0f}%, "
         + "her torso and legs with the estimate's arms on "
         + f"{100 * truth_total['failure_her_torso_higher'] / max(truth_total['failure'], 1):.0f}%"
+    )
+    print(
+        "  on the failure frames, the estimate with her legs scores higher than the estimate on "
+        + f"{100 * truth_total['failure_her_legs_higher'] / max(truth_total['failure'], 1):.0f}%, "
+        + "the estimate with her root's rotation (heading and tilt) on "
+        + f"{100 * truth_total['failure_her_root_higher'] / max(truth_total['failure'], 1):.0f}%"
     )
     if args.json:
         args.json.write_text(json.dumps({"every": args.every, "sequences": rows}, indent=2) + "\n")
