@@ -191,11 +191,13 @@ class Pipeline:
         # Postures beyond the dictionary's (estimator/limbs.py) are skinned from this mesh.
         self._match_mesh = match
         self._arm_chains = limb_chains(body.skeleton)
-        unknown = [n for n in config.search.refine_joints if n not in body.skeleton.names]
-        if unknown:
-            raise ValueError(
-                f"search.refine_joints: {unknown} are not joints of the body's rig; its joints: {body.skeleton.names}"
-            )
+        for field in ("refine_joints", "recombined_limbs"):
+            unknown = [n for n in getattr(config.search, field) if n not in body.skeleton.names]
+            if unknown:
+                raise ValueError(
+                    f"search.{field}: {unknown} are not joints of the body's rig; its joints: {body.skeleton.names}"
+                )
+        self._recombined_chains = limb_chains(body.skeleton, config.search.recombined_limbs)
         self._refine_joints = body.skeleton.indices(config.search.refine_joints)
         horizontal = np.linalg.norm(self.proto_vertices[..., [0, 2]], axis=-1)
         self._proto_radius = horizontal.max(axis=1).astype(np.float64)  # (P,) metres about the root
@@ -241,6 +243,9 @@ class Pipeline:
         self.posture: int | None = None
         self.yaw = 0.0  # radians the current prototype is turned by (heading-free matching)
         self.rotations: np.ndarray | None = None  # (J, 4) wxyz where not the prototype's (arm recombination)
+        # The last two posture frames' postures, heading included ((J, 4) wxyz, oldest first):
+        # what `search.blend_previous` carries into the next frame's blend.
+        self._recent_postures: list[np.ndarray] = []
         self._since_init = 0
         self._last_global_t: float | None = None
         self._pending_reps: np.ndarray | None = None  # a split whole-dictionary pass's first half
@@ -558,23 +563,41 @@ class Pipeline:
         fsr, result = local
         cfg = self.config.search
         others = [pos for pos in _by_score(result) if int(fsr.candidates[pos]) != fit.prototype][: cfg.blend_candidates]
-        if not others:
-            return fit
         # The others turned into the winner's frame (its yaw applied on scoring): a
         # candidate's heading relative to the winner's is blended like any joint.
-        towards = np.stack(
+        targets = [
+            turn_root(self.dictionary.rotations[int(fsr.candidates[pos])], float(fsr.yaws[pos]) - fit.yaw)
+            for pos in others
+        ]
+        carried = self._carried_postures(fit.yaw) if cfg.blend_previous else []
+        targets += carried
+        if not targets:
+            return fit
+        current = self._fit_rotations(fit)
+        rows = np.concatenate(
             [
-                turn_root(self.dictionary.rotations[int(fsr.candidates[pos])], float(fsr.yaws[pos]) - fit.yaw)
-                for pos in others
+                current[None],
+                *(c[None] for c in carried),
+                blended_postures(current, np.stack(targets), np.array(cfg.blend_fractions)),
             ]
         )
-        current = self._fit_rotations(fit)
-        rows = np.concatenate([current[None], blended_postures(current, towards, np.array(cfg.blend_fractions))])
         scores, per_cam = self._score_postures(g, area, masks, rows, *self._repeated(fit, len(rows)))
         best = int(np.argmax(scores))  # the first of equals: the winner stays on a tie
         if best == 0:
             return fit
         return self._posture_fit(fit, rows[best], float(scores[best]), per_cam[best])
+
+    def _carried_postures(self, yaw: float) -> list[np.ndarray]:
+        """The last posture frame's estimate and, with the one before, its constant-velocity
+        prediction (each joint turned on by as much as it turned between the two), in the
+        frame of a fit turned by `yaw` (J, 4 wxyz each)."""
+        recent = self._recent_postures
+        if not recent:
+            return []
+        out = [recent[-1]]
+        if len(recent) == 2:
+            out.append(blended_postures(recent[0], recent[1][None], np.array([2.0]))[0])
+        return [turn_root(q, -yaw) for q in out]
 
     def _arm_donors(self, fsr: FrameSearch, result: SearchResult, winner: int) -> np.ndarray:
         """The `arm_donors` best-scoring prototypes of the local search other than `winner`."""
@@ -612,7 +635,7 @@ class Pipeline:
         if donors.size == 0:
             return fit
         current = self._fit_rotations(fit)
-        for chain in self._arm_chains:
+        for chain in self._recombined_chains:
             rows = np.concatenate([current[None], with_limb(current, self.dictionary.rotations[donors], chain)])
             scores, per_cam = self._score_postures(g, area, masks, rows, *self._repeated(fit, len(rows)))
             best = int(np.argmax(scores))  # the first of equals: the current arm stays on a tie
@@ -800,6 +823,7 @@ class Pipeline:
                 self.posture = fit.prototype
                 self.yaw = fit.yaw
                 self.rotations = fit.rotations
+                self._recent_postures = [*self._recent_postures[-1:], turn_root(self._fit_rotations(fit), fit.yaw)]
                 self._last_score = (fit.score, fit.camera_scores)
                 estimated = True
             self._since_init += 1

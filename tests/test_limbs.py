@@ -167,11 +167,12 @@ def test_refinement_finds_a_turned_forearm(staged) -> None:
     assert kept.rotations is None
 
 
-def test_refinement_joints_must_be_the_rigs(staged) -> None:
+def test_refined_and_recombined_joints_must_be_the_rigs(staged) -> None:
     pipe, rig, bgs = staged
-    config = EstimatorConfig.model_validate({"search": {"refine_joints": ["LeftElbow"]}})
-    with pytest.raises(ValueError, match="LeftElbow"):
-        Pipeline(pipe.body, pipe.dictionary, rig, config, bgs)
+    for field in ("refine_joints", "recombined_limbs"):
+        config = EstimatorConfig.model_validate({"search": {field: ["LeftElbow"]}})
+        with pytest.raises(ValueError, match=f"search.{field}.*LeftElbow"):
+            Pipeline(pipe.body, pipe.dictionary, rig, config, bgs)
     with pytest.raises(ValueError, match="90"):
         EstimatorConfig.model_validate({"search": {"refine_steps_deg": [120.0]}})
 
@@ -251,3 +252,34 @@ def test_blending_finds_a_posture_between_two_candidates(staged) -> None:
     assert kept is winner
     with pytest.raises(ValueError, match=r"\(0, 1\)"):
         EstimatorConfig.model_validate({"search": {"blend_fractions": [0.5, 1.0]}})
+
+
+def test_blending_carries_the_last_estimate_and_its_prediction(staged) -> None:
+    """With blend_previous, the last posture frame's estimate (here a posture no candidate
+    is near, at another heading) is scored as it was, and with two of them their
+    constant-velocity prediction: whichever she shows is kept exactly, in the winner's
+    frame; without blend_previous neither is tried."""
+    pipe, rig, bgs = staged
+    search = {"blend_candidates": 1, "blend_previous": True}
+    pipe = Pipeline(pipe.body, pipe.dictionary, rig, EstimatorConfig.model_validate({"search": search}), bgs)
+    a, b = 0, pipe.dictionary.num_prototypes // 2
+    area = rig.areas[0]
+    g = np.array([float(np.mean(area.x_range)), pipe.body.hb, float(np.mean(area.z_range))])
+    root = np.array([g[0], pipe.dictionary.root_height[a], g[2]])
+    rot = pipe.dictionary.rotations
+    fsr = FrameSearch(np.array([a]), np.array([0.3]), np.zeros((1, 1)), lambda idx: np.zeros(len(idx)), {}, 0.5)
+    result = SearchResult(best=0, scores={0: 3.0})
+    winner = PostureFit(prototype=a, yaw=0.3, score=3.0, camera_scores={}, shifts_px={})
+    before, last = turn_root(rot[b], 0.1), turn_root(rot[b], 0.25)  # world frame, heading included
+    pipe._recent_postures = [last]
+    fit = pipe._blend(g, area, _observed(pipe, rig, last, root), winner, (fsr, result))
+    np.testing.assert_allclose(turn_root(fit.rotations, 0.3), last, atol=1e-9)
+    pipe._recent_postures = [before, last]
+    predicted = turn_root(rot[b], 0.4)  # turned on by as much again
+    fit = pipe._blend(g, area, _observed(pipe, rig, predicted, root), winner, (fsr, result))
+    np.testing.assert_allclose(turn_root(fit.rotations, 0.3), predicted, atol=1e-9)
+    off = Pipeline(
+        pipe.body, pipe.dictionary, rig, EstimatorConfig.model_validate({"search": {"blend_candidates": 1}}), bgs
+    )
+    off._recent_postures = [before, last]
+    assert off._blend(g, area, _observed(pipe, rig, predicted, root), winner, (fsr, result)) is winner
