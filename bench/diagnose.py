@@ -27,7 +27,8 @@ second scores higher, the arms fit the wrong torso and cannot be put right alone
 estimate, the oracle, the truth and the swaps are scored as one set, so their scores
 compare.
 The line "the estimate with her legs" puts her legs (her local rotations from each hip down) into the estimate,
-and then her root's rotation (heading and tilt) in place of the estimate's.
+then her root's rotation (heading and tilt) in place of the estimate's, and then moves the
+estimate, as it is, to where her root truly is (G and the hip height).
 The sequences run one after the other with the default estimator, or the one of
 --config (as `vfs evaluate-suite --config`; their start headings
 from the ground truth's first frame, as the suite gives them), so a run takes a few
@@ -63,7 +64,7 @@ from estimator.synth.scenario import load_scenario
 
 CAUSES = ("position", "dictionary", "similarity", "selection", "search")
 #: Her part put into the estimate (or the estimate's arms into her), scored against it.
-SWAPS = ("arms", "torso", "legs", "root")
+SWAPS = ("arms", "torso", "legs", "root", "position")
 #: The joints whose subtrees are the legs.
 LEG_ROOTS = ("LeftUpLeg", "RightUpLeg")
 
@@ -122,19 +123,21 @@ class DiagnosingPipeline(Pipeline):
             her_legs[chain] = truth_q[chain]
         her_root = turn_root(estimate, fit.yaw)
         her_root[0] = truth_q[0]
-        R = matrix_from_quat_wxyz(np.stack([estimate, truth_q, her_arms, her_torso, her_legs, her_root]))
-        roots = np.stack([np.zeros(3), truth_root, np.zeros(3), truth_root, np.zeros(3), np.zeros(3)])
+        # And the estimate where her root truly is (G and the prototype's hip height off).
+        at_her_root = turn_root(estimate, fit.yaw)
+        R = matrix_from_quat_wxyz(np.stack([estimate, truth_q, her_arms, her_torso, her_legs, her_root, at_her_root]))
+        roots = np.stack([np.zeros(3), truth_root, np.zeros(3), truth_root, np.zeros(3), np.zeros(3), truth_root])
         posed = skin(self._match_mesh, self.body.skeleton, R, roots)
         verts = np.stack([posed[0], self.proto_vertices[oracle], *posed[1:]]).astype(np.float32)
         score, _ = super()._scorer(
             g,
             area,
             masks,
-            np.array([fit.prototype, oracle, *[fit.prototype] * 5]),
-            np.array([fit.yaw, yaw, 0.0, fit.yaw, 0.0, fit.yaw, 0.0]),
+            np.array([fit.prototype, oracle, *[fit.prototype] * 6]),
+            np.array([fit.yaw, yaw, 0.0, fit.yaw, 0.0, fit.yaw, 0.0, 0.0]),
             vertices=verts,
         )
-        both = score(np.arange(7))
+        both = score(np.arange(8))
         self.records.append(
             {
                 "frame": int(self.truth["frame"]),
@@ -148,6 +151,7 @@ class DiagnosingPipeline(Pipeline):
                 "her_torso_score": float(both[4]),
                 "her_legs_score": float(both[5]),
                 "her_root_score": float(both[6]),
+                "her_position_score": float(both[7]),
                 "oracle_scored": oracle in scored,
             }
         )
@@ -269,7 +273,9 @@ def main() -> None:
         "  on the failure frames, the estimate with her legs scores higher than the estimate on "
         + f"{100 * truth_total['failure_her_legs_higher'] / max(truth_total['failure'], 1):.0f}%, "
         + "the estimate with her root's rotation (heading and tilt) on "
-        + f"{100 * truth_total['failure_her_root_higher'] / max(truth_total['failure'], 1):.0f}%"
+        + f"{100 * truth_total['failure_her_root_higher'] / max(truth_total['failure'], 1):.0f}%, "
+        + "the estimate where her root truly is on "
+        + f"{100 * truth_total['failure_her_position_higher'] / max(truth_total['failure'], 1):.0f}%"
     )
     if args.json:
         args.json.write_text(json.dumps({"every": args.every, "sequences": rows}, indent=2) + "\n")
