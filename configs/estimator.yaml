@@ -42,6 +42,7 @@ search:
   matching_scale: 0.5
   similarity: paper  # eq. 4-5; iou: intersection over union (beyond the paper, docs/estimation.md)
   contour_weight: 0.0  # beyond the paper: the outlines' truncated chamfer agreement mixed in (docs/estimation.md)
+  cameras_combined: sum  # beyond the paper: log sums the logarithms of the per-camera similarities
   contour_px: 4
   exhaustive: false
   fused: true

@@ -90,6 +90,12 @@ class SearchConfig(_Frozen):
         "agreement of the candidate's and the observed outline at the chosen shift (estimator/contour.py; 0: off, "
         "the paper)",
     )
+    cameras_combined: Literal["sum", "log"] = Field(
+        "sum",
+        description="how a candidate's per-camera similarities make its score: their sum (the paper) or the sum "
+        "of their logarithms (beyond the paper: one view's clear disagreement outweighs the others' small "
+        "agreement; needs similarities above 0, as iou's are)",
+    )
     contour_px: int = Field(4, ge=1, le=16, description="the contour term's truncation tau, matching pixels")
     exhaustive: bool = Field(False, description="score every candidate (for tests and studies)")
     fused: bool = Field(

@@ -149,6 +149,22 @@ def _by_score(result: SearchResult) -> list[int]:
     return sorted(result.scores, key=lambda pos: -result.scores[pos])
 
 
+def _summed(per_camera: np.ndarray) -> np.ndarray:
+    """(B,) the per-camera similarities (B, C) summed (the paper)."""
+    return per_camera.sum(axis=1)
+
+
+#: The smallest similarity a logarithm is taken of (a view with no overlap at all).
+_LOG_FLOOR = 1e-3
+
+
+def _combined_logs(per_camera: np.ndarray) -> np.ndarray:
+    """(B,) the logarithms of the per-camera similarities (B, C) summed: the log of their
+    product, in which a view that disagrees clearly costs more than several views that
+    agree a little better gain (`search.cameras_combined: log`)."""
+    return np.log(np.maximum(per_camera, _LOG_FLOOR)).sum(axis=1)
+
+
 class Pipeline:
     """Stateful estimator: `update(frame_set) -> Estimate`, `reset()`.
 
@@ -395,6 +411,7 @@ class Pipeline:
         mesh = self.mesh if mesh is None else mesh
         views = self._views(g, area, masks, protos, vertices)
         per_cam: dict[int, dict[str, tuple[float, np.ndarray]]] = {}
+        combine = _combined_logs if cfg.cameras_combined == "log" else _summed
         fused = mesh.fused if all(fused_supports(cam) for cam, _, _ in views) else None
         if fused is not None and vertices is not None:
             fused = fused.posed_as(vertices)
@@ -420,22 +437,22 @@ class Pipeline:
                 sc, sh = fused.score(packed, rows, yaws[idx], offsets[idx])
                 for k, (i, row) in enumerate(zip(idx.tolist(), sc.tolist(), strict=True)):
                     per_cam[i] = {n: (row[c], sh[k, c]) for c, n in enumerate(packed.names)}
-                return sc.sum(axis=1)
+                return combine(sc)
 
             return score_fused, per_cam
 
         verts = self._posed_vertices(g, protos, yaws, mesh.proto_vertices[protos] if vertices is None else vertices)
 
         def score(idx: np.ndarray) -> np.ndarray:
-            total = np.zeros(len(idx))
+            per_view = np.zeros((len(idx), len(views)))
             for c, (cam, roi, obs) in enumerate(views):
                 masks_c = mesh.renderer.render(verts[idx], cam, s, roi)
                 contour = None if contours is None else (contours[c], cfg.contour_px, cfg.contour_weight)
                 sc, sh = best_shift_scores(masks_c, obs, cfg.shift_px, cfg.similarity, contour)
-                total += sc
+                per_view[:, c] = sc
                 for i, v, d in zip(idx, sc, sh, strict=True):
                     per_cam.setdefault(int(i), {})[cam.name] = (float(v), d)
-            return total
+            return combine(per_view)
 
         return score, per_cam
 

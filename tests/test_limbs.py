@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+import estimator.pipeline as pipeline_module
 from estimator.blend import blended_postures
 from estimator.body import skin
 from estimator.config import EstimatorConfig
@@ -115,6 +116,32 @@ def test_scoring_vertex_rows_equals_scoring_their_prototypes(staged) -> None:
     np.testing.assert_allclose(rows_u(positions), by_index(positions), atol=1e-9)
     with pytest.raises(ValueError, match="vertices must be"):
         pipe.mesh.fused.posed_as(pipe.proto_vertices[protos, :10])  # type: ignore[union-attr]
+
+
+def test_cameras_combined_by_logs_sum_each_views_log(staged) -> None:
+    """`cameras_combined: log` scores a candidate by the sum of the logarithms of its
+    per-camera similarities (fused and unfused alike), so one view that disagrees outweighs
+    the others' small gains; a view with no overlap is floored, not minus infinity."""
+    pipe, rig, bgs = staged
+    area = rig.areas[0]
+    g = np.array([float(np.mean(area.x_range)), pipe.body.hb, float(np.mean(area.z_range))])
+    a, _ = _two_different_left_arms(pipe)
+    masks = _observed(pipe, rig, pipe.dictionary.rotations[a], np.array([g[0], pipe.dictionary.root_height[a], g[2]]))
+    protos = np.arange(0, pipe.dictionary.num_prototypes, max(1, pipe.dictionary.num_prototypes // 12))
+    yaws = np.zeros(protos.size)
+    positions = np.arange(protos.size)
+    for fused in (True, False):
+        search = {"similarity": "iou", "cameras_combined": "log", "fused": fused}
+        logs = Pipeline(pipe.body, pipe.dictionary, rig, EstimatorConfig.model_validate({"search": search}), bgs)
+        score, per_cam = logs._scorer(g, area, masks, protos, yaws)
+        total = score(positions)
+        views = np.array([[v for v, _ in per_cam[i].values()] for i in positions])
+        assert views.shape == (protos.size, len(area.cameras)) and (views > 0).all()
+        np.testing.assert_allclose(total, np.log(views).sum(axis=1), atol=1e-12)
+    # Equal sums, unequal logs: the even pair of views wins.
+    even, uneven, one_off = pipeline_module._combined_logs(np.array([[0.9, 0.9], [0.99, 0.81], [0.8, 1.0]]))
+    assert even > uneven > one_off
+    assert np.isfinite(pipeline_module._combined_logs(np.array([[0.0, 1.0]]))).all()
 
 
 def test_turned_joints_turn_one_joint_about_each_local_axis_both_ways() -> None:
