@@ -42,7 +42,6 @@ search:
   matching_scale: 0.5
   similarity: paper  # eq. 4-5; iou: intersection over union (beyond the paper, docs/estimation.md)
   contour_weight: 0.0  # beyond the paper: the outlines' truncated chamfer agreement mixed in (docs/estimation.md)
-  cameras_combined: sum  # beyond the paper: log sums the logarithms of the per-camera similarities
   contour_px: 4
   exhaustive: false
   fused: true
@@ -63,9 +62,7 @@ search:
   heading_sweep_deg: 60.0
   blend_candidates: 0  # beyond the paper: the winner blended towards the best other candidates (estimator/blend.py)
   blend_fractions: [0.25, 0.5, 0.75]
-  blend_previous: false  # with blending: the last estimate and its prediction join the blend
   arm_donors: 0  # beyond the paper: arm recombination after the search (estimator/limbs.py)
-  recombined_limbs: [LeftShoulder, RightShoulder]  # with arm_donors: the limbs recombined
   arm_bases: 1
   refine_steps_deg: []  # beyond the paper: arm joints turned while the score rises
   refine_joints: [LeftArm, LeftForeArm, RightArm, RightForeArm]

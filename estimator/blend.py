@@ -19,8 +19,7 @@ from estimator.skeleton import check_shape
 
 def blended_postures(current: np.ndarray, others: np.ndarray, fractions: np.ndarray) -> np.ndarray:
     """(K T, J, 4) wxyz: per joint, slerp from `current` (J, 4) towards each of `others`
-    (K, J, 4) by each of `fractions` (T,) (rows: other-major, then fraction): in (0, 1) a
-    blend between the two, above 1 an extrapolation beyond the other (2: as far again).
+    (K, J, 4) by each of `fractions` (T,) in (0, 1) (rows: other-major, then fraction).
 
     A joint's blend is current * exp(t log(current^-1 other)): the shorter arc, whatever
     the signs of the two quaternions."""

@@ -90,12 +90,6 @@ class SearchConfig(_Frozen):
         "agreement of the candidate's and the observed outline at the chosen shift (estimator/contour.py; 0: off, "
         "the paper)",
     )
-    cameras_combined: Literal["sum", "log"] = Field(
-        "sum",
-        description="how a candidate's per-camera similarities make its score: their sum (the paper) or the sum "
-        "of their logarithms (beyond the paper: one view's clear disagreement outweighs the others' small "
-        "agreement; needs similarities above 0, as iou's are)",
-    )
     contour_px: int = Field(4, ge=1, le=16, description="the contour term's truncation tau, matching pixels")
     exhaustive: bool = Field(False, description="score every candidate (for tests and studies)")
     fused: bool = Field(
@@ -195,25 +189,12 @@ class SearchConfig(_Frozen):
         min_length=1,
         description="how far each blend goes from the winner towards the other candidate (each in (0, 1))",
     )
-    blend_previous: bool = Field(
-        False,
-        description="beyond the paper: with blend_candidates, the last posture frame's estimate (and its "
-        "constant-velocity prediction from the two last) also join the blend, as whole postures and as "
-        "blend targets, so that a posture found beyond the dictionary is not lost on the next frame",
-    )
     arm_donors: int = Field(
         0,
         ge=0,
         description="beyond the paper: after the search, each arm of the winner is tried with the same arm of "
         "this many of the best-scoring other local candidates, and the best variant kept (0: off; "
         "estimator/limbs.py)",
-    )
-    recombined_limbs: tuple[str, ...] = Field(
-        ("LeftShoulder", "RightShoulder"),
-        min_length=1,
-        description="with arm_donors: the joints whose subtrees (the limbs hanging from them) are recombined, "
-        "one after the other (names of the body's rig; the arms by default, the legs' LeftUpLeg and RightUpLeg "
-        "may be added)",
     )
     arm_bases: int = Field(
         1,

@@ -149,22 +149,6 @@ def _by_score(result: SearchResult) -> list[int]:
     return sorted(result.scores, key=lambda pos: -result.scores[pos])
 
 
-def _summed(per_camera: np.ndarray) -> np.ndarray:
-    """(B,) the per-camera similarities (B, C) summed (the paper)."""
-    return per_camera.sum(axis=1)
-
-
-#: The smallest similarity a logarithm is taken of (a view with no overlap at all).
-_LOG_FLOOR = 1e-3
-
-
-def _combined_logs(per_camera: np.ndarray) -> np.ndarray:
-    """(B,) the logarithms of the per-camera similarities (B, C) summed: the log of their
-    product, in which a view that disagrees clearly costs more than several views that
-    agree a little better gain (`search.cameras_combined: log`)."""
-    return np.log(np.maximum(per_camera, _LOG_FLOOR)).sum(axis=1)
-
-
 class Pipeline:
     """Stateful estimator: `update(frame_set) -> Estimate`, `reset()`.
 
@@ -207,13 +191,11 @@ class Pipeline:
         # Postures beyond the dictionary's (estimator/limbs.py) are skinned from this mesh.
         self._match_mesh = match
         self._arm_chains = limb_chains(body.skeleton)
-        for field in ("refine_joints", "recombined_limbs"):
-            unknown = [n for n in getattr(config.search, field) if n not in body.skeleton.names]
-            if unknown:
-                raise ValueError(
-                    f"search.{field}: {unknown} are not joints of the body's rig; its joints: {body.skeleton.names}"
-                )
-        self._recombined_chains = limb_chains(body.skeleton, config.search.recombined_limbs)
+        unknown = [n for n in config.search.refine_joints if n not in body.skeleton.names]
+        if unknown:
+            raise ValueError(
+                f"search.refine_joints: {unknown} are not joints of the body's rig; its joints: {body.skeleton.names}"
+            )
         self._refine_joints = body.skeleton.indices(config.search.refine_joints)
         horizontal = np.linalg.norm(self.proto_vertices[..., [0, 2]], axis=-1)
         self._proto_radius = horizontal.max(axis=1).astype(np.float64)  # (P,) metres about the root
@@ -259,9 +241,6 @@ class Pipeline:
         self.posture: int | None = None
         self.yaw = 0.0  # radians the current prototype is turned by (heading-free matching)
         self.rotations: np.ndarray | None = None  # (J, 4) wxyz where not the prototype's (arm recombination)
-        # The last two posture frames' postures, heading included ((J, 4) wxyz, oldest first):
-        # what `search.blend_previous` carries into the next frame's blend.
-        self._recent_postures: list[np.ndarray] = []
         self._since_init = 0
         self._last_global_t: float | None = None
         self._pending_reps: np.ndarray | None = None  # a split whole-dictionary pass's first half
@@ -411,7 +390,6 @@ class Pipeline:
         mesh = self.mesh if mesh is None else mesh
         views = self._views(g, area, masks, protos, vertices)
         per_cam: dict[int, dict[str, tuple[float, np.ndarray]]] = {}
-        combine = _combined_logs if cfg.cameras_combined == "log" else _summed
         fused = mesh.fused if all(fused_supports(cam) for cam, _, _ in views) else None
         if fused is not None and vertices is not None:
             fused = fused.posed_as(vertices)
@@ -437,22 +415,22 @@ class Pipeline:
                 sc, sh = fused.score(packed, rows, yaws[idx], offsets[idx])
                 for k, (i, row) in enumerate(zip(idx.tolist(), sc.tolist(), strict=True)):
                     per_cam[i] = {n: (row[c], sh[k, c]) for c, n in enumerate(packed.names)}
-                return combine(sc)
+                return sc.sum(axis=1)
 
             return score_fused, per_cam
 
         verts = self._posed_vertices(g, protos, yaws, mesh.proto_vertices[protos] if vertices is None else vertices)
 
         def score(idx: np.ndarray) -> np.ndarray:
-            per_view = np.zeros((len(idx), len(views)))
+            total = np.zeros(len(idx))
             for c, (cam, roi, obs) in enumerate(views):
                 masks_c = mesh.renderer.render(verts[idx], cam, s, roi)
                 contour = None if contours is None else (contours[c], cfg.contour_px, cfg.contour_weight)
                 sc, sh = best_shift_scores(masks_c, obs, cfg.shift_px, cfg.similarity, contour)
-                per_view[:, c] = sc
+                total += sc
                 for i, v, d in zip(idx, sc, sh, strict=True):
                     per_cam.setdefault(int(i), {})[cam.name] = (float(v), d)
-            return combine(per_view)
+            return total
 
         return score, per_cam
 
@@ -580,41 +558,23 @@ class Pipeline:
         fsr, result = local
         cfg = self.config.search
         others = [pos for pos in _by_score(result) if int(fsr.candidates[pos]) != fit.prototype][: cfg.blend_candidates]
+        if not others:
+            return fit
         # The others turned into the winner's frame (its yaw applied on scoring): a
         # candidate's heading relative to the winner's is blended like any joint.
-        targets = [
-            turn_root(self.dictionary.rotations[int(fsr.candidates[pos])], float(fsr.yaws[pos]) - fit.yaw)
-            for pos in others
-        ]
-        carried = self._carried_postures(fit.yaw) if cfg.blend_previous else []
-        targets += carried
-        if not targets:
-            return fit
-        current = self._fit_rotations(fit)
-        rows = np.concatenate(
+        towards = np.stack(
             [
-                current[None],
-                *(c[None] for c in carried),
-                blended_postures(current, np.stack(targets), np.array(cfg.blend_fractions)),
+                turn_root(self.dictionary.rotations[int(fsr.candidates[pos])], float(fsr.yaws[pos]) - fit.yaw)
+                for pos in others
             ]
         )
+        current = self._fit_rotations(fit)
+        rows = np.concatenate([current[None], blended_postures(current, towards, np.array(cfg.blend_fractions))])
         scores, per_cam = self._score_postures(g, area, masks, rows, *self._repeated(fit, len(rows)))
         best = int(np.argmax(scores))  # the first of equals: the winner stays on a tie
         if best == 0:
             return fit
         return self._posture_fit(fit, rows[best], float(scores[best]), per_cam[best])
-
-    def _carried_postures(self, yaw: float) -> list[np.ndarray]:
-        """The last posture frame's estimate and, with the one before, its constant-velocity
-        prediction (each joint turned on by as much as it turned between the two), in the
-        frame of a fit turned by `yaw` (J, 4 wxyz each)."""
-        recent = self._recent_postures
-        if not recent:
-            return []
-        out = [recent[-1]]
-        if len(recent) == 2:
-            out.append(blended_postures(recent[0], recent[1][None], np.array([2.0]))[0])
-        return [turn_root(q, -yaw) for q in out]
 
     def _arm_donors(self, fsr: FrameSearch, result: SearchResult, winner: int) -> np.ndarray:
         """The `arm_donors` best-scoring prototypes of the local search other than `winner`."""
@@ -652,7 +612,7 @@ class Pipeline:
         if donors.size == 0:
             return fit
         current = self._fit_rotations(fit)
-        for chain in self._recombined_chains:
+        for chain in self._arm_chains:
             rows = np.concatenate([current[None], with_limb(current, self.dictionary.rotations[donors], chain)])
             scores, per_cam = self._score_postures(g, area, masks, rows, *self._repeated(fit, len(rows)))
             best = int(np.argmax(scores))  # the first of equals: the current arm stays on a tie
@@ -840,7 +800,6 @@ class Pipeline:
                 self.posture = fit.prototype
                 self.yaw = fit.yaw
                 self.rotations = fit.rotations
-                self._recent_postures = [*self._recent_postures[-1:], turn_root(self._fit_rotations(fit), fit.yaw)]
                 self._last_score = (fit.score, fit.camera_scores)
                 estimated = True
             self._since_init += 1

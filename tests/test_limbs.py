@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-import estimator.pipeline as pipeline_module
 from estimator.blend import blended_postures
 from estimator.body import skin
 from estimator.config import EstimatorConfig
@@ -118,32 +117,6 @@ def test_scoring_vertex_rows_equals_scoring_their_prototypes(staged) -> None:
         pipe.mesh.fused.posed_as(pipe.proto_vertices[protos, :10])  # type: ignore[union-attr]
 
 
-def test_cameras_combined_by_logs_sum_each_views_log(staged) -> None:
-    """`cameras_combined: log` scores a candidate by the sum of the logarithms of its
-    per-camera similarities (fused and unfused alike), so one view that disagrees outweighs
-    the others' small gains; a view with no overlap is floored, not minus infinity."""
-    pipe, rig, bgs = staged
-    area = rig.areas[0]
-    g = np.array([float(np.mean(area.x_range)), pipe.body.hb, float(np.mean(area.z_range))])
-    a, _ = _two_different_left_arms(pipe)
-    masks = _observed(pipe, rig, pipe.dictionary.rotations[a], np.array([g[0], pipe.dictionary.root_height[a], g[2]]))
-    protos = np.arange(0, pipe.dictionary.num_prototypes, max(1, pipe.dictionary.num_prototypes // 12))
-    yaws = np.zeros(protos.size)
-    positions = np.arange(protos.size)
-    for fused in (True, False):
-        search = {"similarity": "iou", "cameras_combined": "log", "fused": fused}
-        logs = Pipeline(pipe.body, pipe.dictionary, rig, EstimatorConfig.model_validate({"search": search}), bgs)
-        score, per_cam = logs._scorer(g, area, masks, protos, yaws)
-        total = score(positions)
-        views = np.array([[v for v, _ in per_cam[i].values()] for i in positions])
-        assert views.shape == (protos.size, len(area.cameras)) and (views > 0).all()
-        np.testing.assert_allclose(total, np.log(views).sum(axis=1), atol=1e-12)
-    # Equal sums, unequal logs: the even pair of views wins.
-    even, uneven, one_off = pipeline_module._combined_logs(np.array([[0.9, 0.9], [0.99, 0.81], [0.8, 1.0]]))
-    assert even > uneven > one_off
-    assert np.isfinite(pipeline_module._combined_logs(np.array([[0.0, 1.0]]))).all()
-
-
 def test_turned_joints_turn_one_joint_about_each_local_axis_both_ways() -> None:
     rng = np.random.default_rng(1)
     q = rng.normal(size=(5, 4))
@@ -194,12 +167,11 @@ def test_refinement_finds_a_turned_forearm(staged) -> None:
     assert kept.rotations is None
 
 
-def test_refined_and_recombined_joints_must_be_the_rigs(staged) -> None:
+def test_refinement_joints_must_be_the_rigs(staged) -> None:
     pipe, rig, bgs = staged
-    for field in ("refine_joints", "recombined_limbs"):
-        config = EstimatorConfig.model_validate({"search": {field: ["LeftElbow"]}})
-        with pytest.raises(ValueError, match=f"search.{field}.*LeftElbow"):
-            Pipeline(pipe.body, pipe.dictionary, rig, config, bgs)
+    config = EstimatorConfig.model_validate({"search": {"refine_joints": ["LeftElbow"]}})
+    with pytest.raises(ValueError, match="LeftElbow"):
+        Pipeline(pipe.body, pipe.dictionary, rig, config, bgs)
     with pytest.raises(ValueError, match="90"):
         EstimatorConfig.model_validate({"search": {"refine_steps_deg": [120.0]}})
 
@@ -279,34 +251,3 @@ def test_blending_finds_a_posture_between_two_candidates(staged) -> None:
     assert kept is winner
     with pytest.raises(ValueError, match=r"\(0, 1\)"):
         EstimatorConfig.model_validate({"search": {"blend_fractions": [0.5, 1.0]}})
-
-
-def test_blending_carries_the_last_estimate_and_its_prediction(staged) -> None:
-    """With blend_previous, the last posture frame's estimate (here a posture no candidate
-    is near, at another heading) is scored as it was, and with two of them their
-    constant-velocity prediction: whichever she shows is kept exactly, in the winner's
-    frame; without blend_previous neither is tried."""
-    pipe, rig, bgs = staged
-    search = {"blend_candidates": 1, "blend_previous": True}
-    pipe = Pipeline(pipe.body, pipe.dictionary, rig, EstimatorConfig.model_validate({"search": search}), bgs)
-    a, b = 0, pipe.dictionary.num_prototypes // 2
-    area = rig.areas[0]
-    g = np.array([float(np.mean(area.x_range)), pipe.body.hb, float(np.mean(area.z_range))])
-    root = np.array([g[0], pipe.dictionary.root_height[a], g[2]])
-    rot = pipe.dictionary.rotations
-    fsr = FrameSearch(np.array([a]), np.array([0.3]), np.zeros((1, 1)), lambda idx: np.zeros(len(idx)), {}, 0.5)
-    result = SearchResult(best=0, scores={0: 3.0})
-    winner = PostureFit(prototype=a, yaw=0.3, score=3.0, camera_scores={}, shifts_px={})
-    before, last = turn_root(rot[b], 0.1), turn_root(rot[b], 0.25)  # world frame, heading included
-    pipe._recent_postures = [last]
-    fit = pipe._blend(g, area, _observed(pipe, rig, last, root), winner, (fsr, result))
-    np.testing.assert_allclose(turn_root(fit.rotations, 0.3), last, atol=1e-9)
-    pipe._recent_postures = [before, last]
-    predicted = turn_root(rot[b], 0.4)  # turned on by as much again
-    fit = pipe._blend(g, area, _observed(pipe, rig, predicted, root), winner, (fsr, result))
-    np.testing.assert_allclose(turn_root(fit.rotations, 0.3), predicted, atol=1e-9)
-    off = Pipeline(
-        pipe.body, pipe.dictionary, rig, EstimatorConfig.model_validate({"search": {"blend_candidates": 1}}), bgs
-    )
-    off._recent_postures = [before, last]
-    assert off._blend(g, area, _observed(pipe, rig, predicted, root), winner, (fsr, result)) is winner
