@@ -26,9 +26,9 @@ down), and her torso and legs (at her true root) with the estimate's arms; where
 second scores higher, the arms fit the wrong torso and cannot be put right alone. The
 estimate, the oracle, the truth and the swaps are scored as one set, so their scores
 compare.
-The line "the estimate with her legs" puts her legs (her local rotations from each hip down) into the estimate,
-then her root's rotation (heading and tilt) in place of the estimate's, and then moves the
-estimate, as it is, to where her root truly is (G and the hip height).
+The line "the estimate with her legs" scores three more variants of the estimate: with her
+legs (her local rotations from each hip down), with her root's rotation (heading and tilt)
+in place of its own, and as it is but where her root truly is (G and the hip height).
 The sequences run one after the other with the default estimator, or the one of
 --config (as `vfs evaluate-suite --config`; their start headings
 from the ground truth's first frame, as the suite gives them), so a run takes a few
@@ -116,15 +116,15 @@ class DiagnosingPipeline(Pipeline):
         for chain in self._arm_chains:
             her_arms[chain] = truth_q[chain]
             her_torso[chain] = estimate[chain]
-        # And the estimate with her legs (her local rotations from each hip down), and with
-        # her root's rotation (heading and tilt) in place of its own.
+        # And the estimate with her legs (her local rotations from each hip down).
         her_legs = estimate.copy()
         for chain in self._leg_chains:
             her_legs[chain] = truth_q[chain]
-        her_root = turn_root(estimate, fit.yaw)
-        her_root[0] = truth_q[0]
-        # And the estimate where her root truly is (G and the prototype's hip height off).
+        # The estimate in the world frame (scored at yaw 0): with her root's rotation
+        # (heading and tilt) in place of its own, and as it is but where her root truly is.
         at_her_root = turn_root(estimate, fit.yaw)
+        her_root = at_her_root.copy()
+        her_root[0] = truth_q[0]
         R = matrix_from_quat_wxyz(np.stack([estimate, truth_q, her_arms, her_torso, her_legs, her_root, at_her_root]))
         roots = np.stack([np.zeros(3), truth_root, np.zeros(3), truth_root, np.zeros(3), np.zeros(3), truth_root])
         posed = skin(self._match_mesh, self.body.skeleton, R, roots)
@@ -263,19 +263,18 @@ def main() -> None:
             for k in ("failure", "other")
         )
     )
+
+    def on_failures(part: str) -> str:
+        return f"{100 * truth_total[f'failure_her_{part}_higher'] / max(truth_total['failure'], 1):.0f}%"
+
     print(
         "  on the failure frames, the estimate with her arms scores higher than the estimate on "
-        + f"{100 * truth_total['failure_her_arms_higher'] / max(truth_total['failure'], 1):.0f}%, "
-        + "her torso and legs with the estimate's arms on "
-        + f"{100 * truth_total['failure_her_torso_higher'] / max(truth_total['failure'], 1):.0f}%"
+        + f"{on_failures('arms')}, her torso and legs with the estimate's arms on {on_failures('torso')}"
     )
     print(
         "  on the failure frames, the estimate with her legs scores higher than the estimate on "
-        + f"{100 * truth_total['failure_her_legs_higher'] / max(truth_total['failure'], 1):.0f}%, "
-        + "the estimate with her root's rotation (heading and tilt) on "
-        + f"{100 * truth_total['failure_her_root_higher'] / max(truth_total['failure'], 1):.0f}%, "
-        + "the estimate where her root truly is on "
-        + f"{100 * truth_total['failure_her_position_higher'] / max(truth_total['failure'], 1):.0f}%"
+        + f"{on_failures('legs')}, the estimate with her root's rotation (heading and tilt) on "
+        + f"{on_failures('root')}, the estimate where her root truly is on {on_failures('position')}"
     )
     if args.json:
         args.json.write_text(json.dumps({"every": args.every, "sequences": rows}, indent=2) + "\n")
