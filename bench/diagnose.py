@@ -125,33 +125,34 @@ class DiagnosingPipeline(Pipeline):
         at_her_root = turn_root(estimate, fit.yaw)
         her_root = at_her_root.copy()
         her_root[0] = truth_q[0]
-        R = matrix_from_quat_wxyz(np.stack([estimate, truth_q, her_arms, her_torso, her_legs, her_root, at_her_root]))
-        roots = np.stack([np.zeros(3), truth_root, np.zeros(3), truth_root, np.zeros(3), np.zeros(3), truth_root])
-        posed = skin(self._match_mesh, self.body.skeleton, R, roots)
-        verts = np.stack([posed[0], self.proto_vertices[oracle], *posed[1:]]).astype(np.float32)
-        score, _ = super()._scorer(
-            g,
-            area,
-            masks,
-            np.array([fit.prototype, oracle, *[fit.prototype] * 6]),
-            np.array([fit.yaw, yaw, 0.0, fit.yaw, 0.0, fit.yaw, 0.0, 0.0]),
-            vertices=verts,
-        )
-        both = score(np.arange(8))
+        # Each skinned variant: (local rotations, root offset from G at the estimate's hip
+        # height, yaw it is scored at).
+        zero = np.zeros(3)
+        variants = {
+            "winner": (estimate, zero, fit.yaw),
+            "truth": (truth_q, truth_root, 0.0),
+            "her_arms": (her_arms, zero, fit.yaw),
+            "her_torso": (her_torso, truth_root, 0.0),
+            "her_legs": (her_legs, zero, fit.yaw),
+            "her_root": (her_root, zero, 0.0),
+            "her_position": (at_her_root, truth_root, 0.0),
+        }
+        rotations, roots, yaws = (np.stack(column) for column in zip(*variants.values(), strict=True))
+        posed = skin(self._match_mesh, self.body.skeleton, matrix_from_quat_wxyz(rotations), roots)
+        # The oracle is a prototype: its own vertices, at its heading, second in the set.
+        verts = np.concatenate([posed[:1], self.proto_vertices[oracle][None], posed[1:]]).astype(np.float32)
+        names_in_set = ["winner", "oracle", *list(variants)[1:]]
+        protos = np.full(len(names_in_set), fit.prototype)
+        protos[1] = oracle
+        score, _ = super()._scorer(g, area, masks, protos, np.insert(yaws, 1, yaw), vertices=verts)
+        scores = dict(zip(names_in_set, score(np.arange(len(names_in_set))).tolist(), strict=True))
         self.records.append(
             {
                 "frame": int(self.truth["frame"]),
                 "winner": fit.prototype,
                 "oracle": oracle,
                 "oracle_error_m": float(err[oracle]),
-                "winner_score": float(both[0]),
-                "oracle_score": float(both[1]),
-                "truth_score": float(both[2]),
-                "her_arms_score": float(both[3]),
-                "her_torso_score": float(both[4]),
-                "her_legs_score": float(both[5]),
-                "her_root_score": float(both[6]),
-                "her_position_score": float(both[7]),
+                **{f"{name}_score": value for name, value in scores.items()},
                 "oracle_scored": oracle in scored,
             }
         )
@@ -163,8 +164,8 @@ def diagnose(
 ) -> tuple[Counter[str], Counter[str], int, Counter[str]]:
     """Cause counts of one sequence's failure frames, how often each joint was the one
     furthest off on them, its number of posture frames, and how often her true posture
-    scores higher than the estimate ("failure"/"other" frames, "..._truth_higher"; "..._her_arms_higher" and
-    "..._her_torso_higher" for the swapped halves)."""
+    scores higher than the estimate ("failure"/"other" frames, "..._truth_higher"; "..._her_{part}_higher"
+    for each part of SWAPS)."""
     sc, _ = load_scenario(folder / "scenario.yaml")
     body, _ = cached_body(cache_dir, sc.body.phenotype(), sc.body.match_faces)
     d = PostureDictionary.load(folder.parent / f"dictionary_{folder.name}.npz")
