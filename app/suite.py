@@ -22,7 +22,7 @@ import os
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import numpy as np
 import yaml
@@ -45,6 +45,9 @@ from estimator.synth.scenario import (
     StepConfig,
 )
 
+if TYPE_CHECKING:
+    from estimator.body import Body
+
 log = logging.getLogger(__name__)
 
 #: Bump when the way dictionaries are made changes, to rebuild cached ones.
@@ -64,6 +67,13 @@ class SuiteDictionaryConfig(BaseModel):
     threshold_deg: float = Field(7.0, gt=0)
     pose_gain: Annotated[list[float], Field(min_length=2, max_length=2)] = [0.85, 1.15]
     pose_jitter_deg: float = Field(3.0, ge=0)
+    varied: Literal["performance", "parts"] = Field(
+        "performance",
+        description="recorded suite only: what the varied performances vary. `performance`: the tested "
+        "sequence as performed, its cross-fades between recordings included (a rehearsal of the show, as the "
+        "paper's dictionary was); `parts`: only the recordings' time ranges it plays, so the cross-fades are in "
+        "no dictionary recording (docs/estimation.md, 'The cross-fades')",
+    )
 
 
 class RecordedSequence(BaseModel):
@@ -276,16 +286,20 @@ def _estimate_one(args: tuple[str, str, str, str, int, float, dict[str, Any]]) -
 
 
 def recorded_dictionary_motions(
-    suite: SuiteConfig, skeleton: Skeleton, test: Scenario, sources: dict[Path, Motion]
+    suite: SuiteConfig, body: Body, test: Scenario, sources: dict[Path, Motion]
 ) -> list[Motion]:
     """A tested recorded sequence's dictionary recordings: every shared recording with the
-    sequence's frames cut out (plus a margin), and `variations` varied performances of the
-    cut-out parts (estimator/synth/variation.py), all at the dictionary rate.
+    sequence's frames cut out (plus a margin), and `variations` varied performances
+    (estimator/synth/variation.py), all at the dictionary rate. What is varied is
+    `suite.dictionary.varied`: the sequence as performed, its cross-fades included (the
+    default: a rehearsal of the show), or only the recordings' time ranges it plays.
 
     Args:
-        sources: every shared recording retargeted to `skeleton` at the dictionary rate,
+        body: the subject's body (its skeleton and standing hip height place the performance).
+        sources: every shared recording retargeted to `body.skeleton` at the dictionary rate,
             by resolved path.
     """
+    from estimator.synth.scenario import motion_for
     from estimator.synth.variation import vary_motion
 
     rec = suite.recorded
@@ -299,7 +313,13 @@ def recorded_dictionary_motions(
     for path, motion in sources.items():
         motions += untested_parts(motion, spans.get(path, []), margin) if path in spans else [motion]
     rng = np.random.default_rng(_seed(suite.name, test.name, "variations"))
-    lo, hi = suite.dictionary.pose_gain
+    gain = (suite.dictionary.pose_gain[0], suite.dictionary.pose_gain[1])
+    jitter = suite.dictionary.pose_jitter_deg
+    if suite.dictionary.varied == "performance":
+        performed = motion_for(test, body.skeleton, body.hb, Path("."))
+        for _ in range(suite.dictionary.variations):
+            motions.append(vary_motion(performed, rng, gain, jitter, fps=suite.dictionary.fps))
+        return motions
     for path, ranges in spans.items():
         src = sources[path]
         for a, b in ranges:
@@ -307,7 +327,7 @@ def recorded_dictionary_motions(
             i1 = src.num_frames if b is None else min(src.num_frames, round(b * suite.dictionary.fps) + 1)
             part = Motion(src.local_rotations[i0:i1], src.root_positions[i0:i1], src.frame_time, src.source)
             for _ in range(suite.dictionary.variations):
-                motions.append(vary_motion(part, rng, (lo, hi), suite.dictionary.pose_jitter_deg))
+                motions.append(vary_motion(part, rng, gain, jitter))
     return motions
 
 
@@ -422,7 +442,7 @@ def run_suite(
                     if t is not None:
                         if sources is None:
                             sources = _retargeted_sources(suite, body.skeleton)
-                        motions = recorded_dictionary_motions(suite, body.skeleton, t, sources)
+                        motions = recorded_dictionary_motions(suite, body, t, sources)
                     else:
                         motions = []
                         for sc in suite.scenarios:

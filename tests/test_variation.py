@@ -7,7 +7,7 @@ from scipy.spatial.transform import Rotation
 
 from app.suite import untested_parts
 from estimator.retarget import Motion
-from estimator.synth.scenario import append_blended, heading_deg
+from estimator.synth.scenario import append_blended, heading_deg, motion_for
 from estimator.synth.variation import vary_motion
 from tests.conftest import REPO, needs_shared
 
@@ -70,7 +70,8 @@ def test_untested_parts_cut_out_the_spans() -> None:
 @needs_shared
 def test_recorded_suite_dictionaries_never_hold_tested_frames(body) -> None:
     """Every dictionary recording of a tested sequence lies outside the sequence's spans
-    (by at least the margin), and the varied performances copy no frame."""
+    (by at least the margin), and the varied performances copy no frame, neither of the
+    recordings' tested spans nor of the performance as performed."""
     from app.suite import (
         _retargeted_sources,
         load_suite,
@@ -83,7 +84,7 @@ def test_recorded_suite_dictionaries_never_hold_tested_frames(body) -> None:
     assert suite.recorded_available()
     test = recorded_performance(suite, "S", "M1", 0)
     sources = _retargeted_sources(suite, body.skeleton)
-    motions = recorded_dictionary_motions(suite, body.skeleton, test, sources)
+    motions = recorded_dictionary_motions(suite, body, test, sources)
     spans = tested_spans(test)
     margin = 1.0 / suite.dictionary.fps
     for m in motions:
@@ -97,10 +98,61 @@ def test_recorded_suite_dictionaries_never_hold_tested_frames(body) -> None:
         for lo, hi in spans.get(Path(path).resolve(), []):
             hi = np.inf if hi is None else hi
             assert b <= lo - margin + 1e-6 or a >= hi + margin - 1e-6, (m.source, lo, hi)
+    performed = motion_for(test, body.skeleton, body.hb, Path("."))
     tested = np.concatenate(
         [sources[p].local_rotations[round(a * 60) : round(b * 60)] for p, rs in spans.items() for a, b in rs]
+        + [performed.local_rotations, performed.resample(suite.dictionary.fps).local_rotations]
     )
     for m in motions:
         if "(variation)" in m.source:
             d = np.abs(m.local_rotations[:, None, 1:] - tested[None, :, 1:]).max(axis=(2, 3, 4))
             assert d.min() > 1e-6
+
+
+def _nearest_deg(performed: Motion, motions: list[Motion], joints: list[int]) -> np.ndarray:
+    """(F,) degrees: per performed frame, the smallest over the motions' frames of the
+    largest rotation angle between the two frames' local rotations of `joints`."""
+    rots = np.concatenate([m.local_rotations[:, joints] for m in motions])
+    out = np.empty(performed.num_frames)
+    for i, frame in enumerate(performed.local_rotations[:, joints]):
+        cos = (np.einsum("jab,njab->nj", frame, rots) - 1.0) / 2.0
+        out[i] = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))).max(axis=1).min()
+    return out
+
+
+@needs_shared
+def test_recorded_suite_dictionaries_rehearse_the_cross_fades(body) -> None:
+    """With `varied: performance` (the default) the cross-fades between a sequence's
+    recordings are as near to a dictionary posture as the rest of it; varying only the
+    recordings' parts leaves them far off (the failure frames' cause, docs/estimation.md)."""
+    from app.suite import _retargeted_sources, load_suite, recorded_dictionary_motions, recorded_performance
+    from estimator.skeleton import DEFAULT_POSTURE_JOINTS
+
+    suite = load_suite(REPO / "configs" / "suite.yaml")
+    assert suite.dictionary.varied == "performance"
+    test = recorded_performance(suite, "S", "M1", 0)
+    bvh = test.motion.bvh
+    assert bvh is not None and bvh.blend_s > 0
+    sources = _retargeted_sources(suite, body.skeleton)
+    performed = motion_for(test, body.skeleton, body.hb, Path(".")).resample(suite.dictionary.fps)
+    t = np.arange(performed.num_frames) * performed.frame_time
+    fade = np.zeros(performed.num_frames, dtype=bool)
+    start = 0.0
+    for k, seg in enumerate(bvh.segments):
+        if k:  # segment k starts cross-fading from the previous one's last blend_s seconds
+            fade |= (t >= start) & (t <= start + bvh.blend_s)
+        assert seg.end_s is not None
+        start += seg.end_s - seg.start_s - bvh.blend_s
+    assert 0.1 < fade.mean() < 0.5
+    names = body.skeleton.names
+    joints = [names.index(j) for j in DEFAULT_POSTURE_JOINTS if j != names[0]]
+
+    def nearest(varied: str) -> np.ndarray:
+        s = suite.model_copy(update={"dictionary": suite.dictionary.model_copy(update={"varied": varied})})
+        return _nearest_deg(performed, recorded_dictionary_motions(s, body, test, sources), joints)
+
+    rehearsal, parts = nearest("performance"), nearest("parts")
+    # The rest of the performance is near a dictionary posture either way (gains, jitter).
+    assert rehearsal[~fade].max() < 12 and parts[~fade].max() < 12
+    assert rehearsal[fade].max() <= rehearsal[~fade].max() + 1.0
+    assert parts[fade].max() > 2 * parts[~fade].max()
