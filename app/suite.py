@@ -4,7 +4,7 @@ performances (cached), estimate every sequence and print Table 1.
 Two kinds of performance (configs/suite.yaml):
 * recorded (used when the shared motion-capture folder exists): chains of time ranges of
   real BVH recordings; the dictionary of each tested sequence is every shared recording with
-  that sequence's frames cut out;
+  that sequence's frames cut out, plus varied performances of the sequence (a rehearsal);
 * procedural (otherwise, or with --procedural): the built-in choreography; a subject's
   dictionary comes from other procedural performances of every scenario (other gaits, pose
   amplitudes, jitter and seeds).

@@ -52,14 +52,20 @@ dictionary:
   threshold_deg: 7.0
   pose_gain: [0.85, 1.15]
   pose_jitter_deg: 3.0
+  # Recorded suite: vary the sequence as performed, its cross-fades between recordings
+  # included, as a rehearsal of the show would hold them (the paper's dictionary came from
+  # the performer's own earlier capture); `parts` varies only the recordings' time ranges,
+  # so no dictionary recording holds a cross-fade (docs/estimation.md, "The cross-fades").
+  varied: performance
 # The recorded-motion variant, used when the shared motion-capture folder exists (else the
 # procedural scenarios above are used; `vfs evaluate-suite --procedural` forces them). Every
 # sequence is a chain of time ranges of real recordings, each continuing where and in the
 # heading the previous one ended (cross-faded over blend_s); seq0 uses the "feminine"
 # recordings, seq1 the "normal" ones. The dictionary of each tested sequence is built from
-# every shared recording with that sequence's frames cut out: never the frames it is
-# tested on. Times in seconds of the source recording; turn_deg turns a segment relative to
-# the heading the previous one ended with.
+# every shared recording with that sequence's frames cut out, plus `variations` varied
+# performances of the sequence (dictionary.varied, above): never the frames it is tested
+# on. Times in seconds of the source recording; turn_deg turns a segment relative to the
+# heading the previous one ended with.
 recorded:
   mocap_dir: ../../shared/data/mocap  # relative to this file
   blend_s: 0.5
