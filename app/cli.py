@@ -425,6 +425,14 @@ def evaluate_suite(
             "(the paper's four-camera experiments; the suite file's stage.facing_pairs)"
         ),
     ] = False,
+    vary_parts: Annotated[
+        bool,
+        typer.Option(
+            help="recorded suite: vary only the recordings' time ranges a sequence plays for its dictionary, so "
+            "the cross-fades between them are in no dictionary recording (the suite file's dictionary.varied: "
+            "parts; the default varies the sequence as performed, as a rehearsal); give it its own --work"
+        ),
+    ] = False,
 ) -> None:
     """Render (cached), estimate and tabulate the benchmark suite (paper Table 1). With the
     shared motion capture present, the performances are real recordings (configs/suite.yaml,
@@ -439,6 +447,8 @@ def evaluate_suite(
         raise _fail(str(exc)) from None
     if two_cameras:
         cfg = cfg.model_copy(update={"stage": cfg.stage.model_copy(update={"facing_pairs": False})})
+    if vary_parts:
+        cfg = cfg.model_copy(update={"dictionary": cfg.dictionary.model_copy(update={"varied": "parts"})})
     settings = get_settings()
     kind = "recorded" if cfg.recorded_available() and not procedural else "procedural"
     from estimator.synth.stage import build_rig
@@ -447,7 +457,7 @@ def evaluate_suite(
     try:
         run_suite(
             cfg,
-            work or settings.cache_dir / "suite" / f"{cfg.name}-{kind}-{cams}cams",
+            work or settings.cache_dir / "suite" / f"{cfg.name}-{kind}-{cams}cams{'-parts' if vary_parts else ''}",
             settings.cache_dir,
             every or [4, 1],
             workers,

@@ -158,3 +158,16 @@ def test_evaluate_suite_refuses_a_work_folder_another_run_holds(tmp_path: Path) 
         holder.wait()
     with work_folder_lock(work):  # free again once its holder is gone, however it ended
         pass
+
+
+def test_evaluate_suite_vary_parts_reaches_the_suite(tmp_path: Path, monkeypatch) -> None:
+    """--vary-parts runs the suite with its recorded dictionaries varied from the parts only,
+    in a default work folder of its own; without it the suite file's setting holds."""
+    got: list[tuple[str, Path]] = []
+    monkeypatch.setattr("app.suite.run_suite", lambda cfg, work, *a, **k: got.append((cfg.dictionary.varied, work)))
+    monkeypatch.setenv("VFS_CACHE_DIR", str(tmp_path))
+    for args in ([], ["--vary-parts"]):
+        r = runner.invoke(app, ["evaluate-suite", *args])
+        assert r.exit_code == 0, r.output
+    assert [v for v, _ in got] == ["performance", "parts"]
+    assert got[1][1].name == got[0][1].name + "-parts"
