@@ -152,6 +152,11 @@ def test_recorded_suite_dictionaries_rehearse_the_cross_fades(body) -> None:
         return _nearest_deg(performed, recorded_dictionary_motions(s, body, test, sources), joints)
 
     rehearsal, parts = nearest("performance"), nearest("parts")
+    print(  # shown with pytest -s; docs/estimation.md quotes them
+        f"largest angle to the nearest dictionary frame, cross-fades / elsewhere (deg): rehearsal "
+        f"{rehearsal[fade].max():.1f} / {rehearsal[~fade].max():.1f}, parts {parts[fade].max():.1f} / "
+        f"{parts[~fade].max():.1f}"
+    )
     # The rest of the performance is near a dictionary posture either way (gains, jitter).
     assert rehearsal[~fade].max() < 12 and parts[~fade].max() < 12
     assert rehearsal[fade].max() <= rehearsal[~fade].max() + 1.0
