@@ -7,8 +7,7 @@ Reads each sequence's `scenario.yaml`, `ground_truth.jsonl` and `estimates_every
 (written by `vfs evaluate-suite --work W --every N`) and prints, per sequence and in all,
 the posture frames and failure frames inside the cross-fades and outside them. A
 cross-fade is the `blend_s` seconds in which a segment is blended in over the previous
-one's end (estimator/synth/scenario.py, `append_blended`); its frames are counted from the
-segments' time ranges at the stage's frame rate, as `motion_for` cuts them.
+one's end (estimator/synth/scenario.py, `append_blended` and `cross_fade_frames`).
 """
 
 from __future__ import annotations
@@ -21,32 +20,7 @@ import numpy as np
 from app.evaluate import evaluate_files
 from app.groundtruth import read_jsonl
 from estimator.skeleton import DEFAULT_POSTURE_JOINTS
-from estimator.synth.scenario import Scenario, load_scenario
-
-
-def cross_fade_frames(scenario: Scenario) -> np.ndarray:
-    """(F,) bool over the performance's frames: True inside a cross-fade. Assumes every
-    segment's `end_s` lies within its recording (`motion_for` clips it otherwise)."""
-    bvh = scenario.motion.bvh
-    if bvh is None:
-        raise ValueError(f"{scenario.name}: not a recorded (BVH) performance")
-    fps = scenario.stage.fps
-    nb = round(bvh.blend_s * fps)
-    length, fades = 0, []
-    for k, seg in enumerate(bvh.segments):
-        if seg.end_s is None:
-            raise ValueError(f"{scenario.name}: segment {seg.path} has no end_s; its length needs the recording")
-        n = round(seg.end_s * fps) - round(seg.start_s * fps)
-        if k and nb:
-            overlap = min(nb, length - 1, n - 1)
-            fades.append((length - overlap, length))
-            length += n - overlap
-        else:
-            length += n
-    inside = np.zeros(length, dtype=bool)
-    for a, b in fades:
-        inside[a:b] = True
-    return inside
+from estimator.synth.scenario import cross_fade_frames, load_scenario
 
 
 def main() -> None:
@@ -66,7 +40,9 @@ def main() -> None:
         res = evaluate_files(
             folder.name, folder / name, folder / "ground_truth.jsonl", DEFAULT_POSTURE_JOINTS, args.threshold
         )
-        fades = cross_fade_frames(scenario)
+        if scenario.motion.bvh is None:
+            raise SystemExit(f"{folder}: not a recorded (BVH) performance; cross-fades are the recorded suite's")
+        fades = cross_fade_frames(scenario.motion.bvh, scenario.stage.fps)
         # The evaluated frames: the scheduled ones before the first estimate, then the estimated ones.
         used = [r["frame"] for r in read_jsonl(folder / name) if r.get("posture_estimated") and r.get("joints")]
         first = used[0] if used else res.frames * args.every

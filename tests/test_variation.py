@@ -7,7 +7,7 @@ from scipy.spatial.transform import Rotation
 
 from app.suite import untested_parts
 from estimator.retarget import Motion
-from estimator.synth.scenario import append_blended, heading_deg, motion_for
+from estimator.synth.scenario import append_blended, cross_fade_frames, heading_deg, motion_for
 from estimator.synth.variation import vary_motion
 from tests.conftest import REPO, needs_shared
 
@@ -134,16 +134,10 @@ def test_recorded_suite_dictionaries_rehearse_the_cross_fades(body) -> None:
     bvh = test.motion.bvh
     assert bvh is not None and bvh.blend_s > 0
     sources = _retargeted_sources(suite, body.skeleton)
-    performed = motion_for(test, body.skeleton, body.hb, Path(".")).resample(suite.dictionary.fps)
-    t = np.arange(performed.num_frames) * performed.frame_time
-    fade = np.zeros(performed.num_frames, dtype=bool)
-    start = 0.0
-    for k, seg in enumerate(bvh.segments):
-        if k:  # segment k starts cross-fading from the previous one's last blend_s seconds
-            fade |= (t >= start) & (t <= start + bvh.blend_s)
-        assert seg.end_s is not None
-        start += seg.end_s - seg.start_s - bvh.blend_s
-    assert 0.1 < fade.mean() < 0.5
+    performed = motion_for(test, body.skeleton, body.hb, Path("."))
+    fade = cross_fade_frames(bvh, test.stage.fps)
+    assert fade.size == performed.num_frames
+    assert fade.sum() == (len(bvh.segments) - 1) * round(bvh.blend_s * test.stage.fps)
     names = body.skeleton.names
     joints = [names.index(j) for j in DEFAULT_POSTURE_JOINTS if j != names[0]]
 

@@ -275,6 +275,26 @@ def append_blended(first: Motion, second: Motion, blend_frames: int, turn_deg: f
     return Motion(np.concatenate(rots), np.concatenate(roots), first.frame_time, f"{first.source};{second.source}")
 
 
+def cross_fade_frames(cfg: BvhMotionConfig, fps: float) -> np.ndarray:
+    """(F,) bool over the frames of the performance `motion_for` makes at `fps`: True where
+    a segment is cross-faded in over the previous one's end (`append_blended`). Counted from
+    the segments' time ranges as `motion_for` cuts them, so every segment's `end_s` must lie
+    within its recording (`motion_for` clips it otherwise)."""
+    nb = round(cfg.blend_s * fps)
+    length, fades = 0, []
+    for k, seg in enumerate(cfg.segments):
+        if seg.end_s is None:
+            raise ValueError(f"BVH segment {seg.path} has no end_s: its length needs the recording")
+        n = round(seg.end_s * fps) - round(seg.start_s * fps)
+        overlap = min(nb, length - 1, n - 1) if k and nb > 0 else 0
+        fades.append((length - overlap, length))
+        length += n - overlap
+    inside = np.zeros(length, dtype=bool)
+    for a, b in fades:
+        inside[a:b] = True
+    return inside
+
+
 def motion_for(scenario: Scenario, skeleton: Skeleton, hb: float, base_dir: Path) -> Motion:
     """The scenario's performance as a rig motion at the stage's frame rate."""
     fps = scenario.stage.fps
