@@ -37,7 +37,7 @@ lint: install
 
 typecheck: install
 	$(BIN)/mypy
-	$(BIN)/mypy bench/run.py bench/oracle.py bench/stream.py bench/calibration.py bench/diagnose.py bench/video.py bench/depth_errors.py
+	$(BIN)/mypy bench/run.py bench/oracle.py bench/stream.py bench/calibration.py bench/diagnose.py bench/video.py bench/depth_errors.py bench/crossfades.py
 
 pytest: install
 	$(BIN)/pytest -q
