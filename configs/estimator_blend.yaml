@@ -4,9 +4,12 @@
 # term, and arm recombination) plus blending: after the search, the winner's posture is
 # slerped, every joint and the heading at once, a quarter, half and three quarters of the
 # way towards each of the 5 best-scoring other local candidates, and the best-scoring
-# blend kept, before the arms are recombined (estimator/blend.py). 5.5% failure frames
-# with posture every 4th frame and 4.8% on every frame, against the arms file's 6.8% and
-# 6.0% and the paper's defaults' 14.6% and 12.6%.
+# blend kept, before the arms are recombined (estimator/blend.py). With the suite's
+# rehearsal dictionaries (the default since commit 5a10a81): 1.5% failure frames with
+# posture every 4th frame and 1.3% on every frame (docs/estimation.md, "The cross-fades").
+# With the dictionaries of the recordings' parts only (`vfs evaluate-suite --vary-parts`):
+# 5.5% and 4.8%, against the arms file's 6.8% and 6.0% and the paper's defaults' 14.6%
+# and 12.6%.
 #
 #   vfs estimate ... --config configs/estimator_blend.yaml
 #   vfs evaluate-suite --work W --config configs/estimator_blend.yaml
