@@ -18,7 +18,6 @@ from pathlib import Path
 import numpy as np
 
 from app.evaluate import evaluate_files
-from app.groundtruth import read_jsonl
 from estimator.skeleton import DEFAULT_POSTURE_JOINTS
 from estimator.synth.scenario import cross_fade_frames, load_scenario
 
@@ -43,12 +42,7 @@ def main() -> None:
         if scenario.motion.bvh is None:
             raise SystemExit(f"{folder}: not a recorded (BVH) performance; cross-fades are the recorded suite's")
         fades = cross_fade_frames(scenario.motion.bvh, scenario.stage.fps)
-        # The evaluated frames: the scheduled ones before the first estimate, then the estimated ones.
-        used = [r["frame"] for r in read_jsonl(folder / name) if r.get("posture_estimated") and r.get("joints")]
-        first = used[0] if used else res.frames * args.every
-        frames = np.array(list(range(0, first, args.every)) + used)
-        if frames.size != res.frames:
-            raise SystemExit(f"{folder}: {frames.size} evaluated frames, but the evaluation counted {res.frames}")
+        frames = res.evaluated_frames
         inside = np.zeros(frames.size, dtype=bool)
         inside[frames < fades.size] = fades[frames[frames < fades.size]]
         fail = res.max_error_m > args.threshold

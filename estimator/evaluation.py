@@ -32,6 +32,9 @@ class SequenceResult:
     failures: int
     mpjpe_m: float
     max_error_m: np.ndarray  # (frames,) per evaluated frame, inf where no estimate
+    #: (frames,) frame numbers of the evaluated frames: those scheduled before the first
+    #: estimate, then the estimated ones
+    evaluated_frames: np.ndarray
 
     @property
     def error_percent(self) -> float:
@@ -74,6 +77,7 @@ def evaluate_sequence(
         failures=runs,
         mpjpe_m=float(err.mean()) if err.size else float("nan"),
         max_error_m=max_err,
+        evaluated_frames=np.concatenate([np.arange(0, first, posture_every), frames]).astype(np.int64),
     )
 
 

@@ -18,6 +18,8 @@ def test_failures_are_runs_of_failure_frames() -> None:
     assert r.frames == frames.size + 2
     assert r.failure_frames == 2 + 1 + 2
     assert r.failures == 3
+    np.testing.assert_array_equal(r.evaluated_frames, np.arange(0, F, 4))  # the scheduled 0 and 4, then the estimated
+    assert r.evaluated_frames.size == r.max_error_m.size
     rows = table_rows({"A": [r], "B": [r]})
     assert rows[-1].scenario == "Total" and rows[-1].frames == 2 * r.frames
     assert "Failure frames" in format_table(rows)

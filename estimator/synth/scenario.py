@@ -281,18 +281,16 @@ def cross_fade_frames(cfg: BvhMotionConfig, fps: float) -> np.ndarray:
     the segments' time ranges as `motion_for` cuts them, so every segment's `end_s` must lie
     within its recording (`motion_for` clips it otherwise)."""
     nb = round(cfg.blend_s * fps)
-    length, fades = 0, []
+    inside: list[bool] = []
     for k, seg in enumerate(cfg.segments):
         if seg.end_s is None:
             raise ValueError(f"BVH segment {seg.path} has no end_s: its length needs the recording")
         n = round(seg.end_s * fps) - round(seg.start_s * fps)
-        overlap = min(nb, length - 1, n - 1) if k and nb > 0 else 0
-        fades.append((length - overlap, length))
-        length += n - overlap
-    inside = np.zeros(length, dtype=bool)
-    for a, b in fades:
-        inside[a:b] = True
-    return inside
+        overlap = min(nb, len(inside) - 1, n - 1) if k and nb > 0 else 0
+        # The previous part's last `overlap` frames become the cross-fade; the rest of this part follows.
+        inside[len(inside) - overlap :] = [True] * overlap
+        inside += [False] * (n - overlap)
+    return np.array(inside, dtype=bool)
 
 
 def motion_for(scenario: Scenario, skeleton: Skeleton, hb: float, base_dir: Path) -> Motion:
