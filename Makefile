@@ -37,7 +37,7 @@ lint: install
 
 typecheck: install
 	$(BIN)/mypy
-	$(BIN)/mypy bench/run.py bench/oracle.py bench/stream.py bench/calibration.py bench/diagnose.py bench/video.py bench/depth_errors.py bench/crossfades.py
+	$(BIN)/mypy bench/run.py bench/oracle.py bench/pose_stream.py bench/calibration.py bench/diagnose.py bench/video.py bench/depth_errors.py bench/crossfades.py
 
 pytest: install
 	$(BIN)/pytest -q
@@ -53,7 +53,7 @@ bench: install
 
 # The pose stream's figures (issue 5): 20 websocket clients at 100 Hz, and the demo show's latency.
 bench-stream: install
-	$(BIN)/python bench/stream.py
+	$(BIN)/python bench/pose_stream.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

@@ -24,6 +24,7 @@ import cv2
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from app.video import VIDEO_SUFFIXES
 from estimator.calibration.board import BoardDetection, BoardDetector, BoardSpec
 from estimator.calibration.extrinsics import Extrinsics, calibrate_extrinsics
 from estimator.calibration.intrinsics import CalibrationError, Intrinsics, calibrate_intrinsics
@@ -32,7 +33,6 @@ from estimator.camera import Camera, CameraSet
 log = logging.getLogger(__name__)
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
-VIDEO_SUFFIXES = (".mkv", ".mp4", ".avi", ".mov", ".webm")
 
 
 class BoardSession(BaseModel):

@@ -22,13 +22,13 @@ from typing import TYPE_CHECKING, Annotated, cast
 import typer
 from tqdm import tqdm
 
-from app.settings import Settings, get_settings
+from app.console.settings import Settings, get_settings
 from estimator.body import Body
 from estimator.dictionary import PostureDictionary
 from estimator.frames import Estimate
 
 if TYPE_CHECKING:
-    from app.console import Console
+    from app.console.console import Console
 
 log = logging.getLogger(__name__)
 
@@ -73,7 +73,7 @@ def body_build(
     as_json: Annotated[bool, typer.Option("--json", help="print a JSON summary")] = False,
 ) -> None:
     """Build the MakeHuman body (cmu_mb rig) for a phenotype; cached by phenotype."""
-    from app.assets import cached_body
+    from app.cache import cached_body
     from estimator.body import Phenotype
 
     t0 = time.perf_counter()
@@ -156,7 +156,7 @@ def dictionary_build(
     if not files:
         raise _fail("no BVH files found in the given --bvh paths")
     if body is None:
-        from app.assets import cached_body
+        from app.cache import cached_body
         from estimator.body import Phenotype
 
         b, _ = cached_body(get_settings().cache_dir, Phenotype())
@@ -214,7 +214,7 @@ def dictionary_build(
 
 
 def _synth(scenario_path: Path, out: Path, body_path: Path | None, quiet: bool) -> dict:
-    from app.assets import cached_body
+    from app.cache import cached_body
     from app.synth import render_scenario
     from estimator.bvh import BvhError
     from estimator.synth.scenario import ScenarioError, load_scenario
@@ -296,14 +296,11 @@ def estimate(
     as_json: Annotated[bool, typer.Option("--json", help="print a JSON summary")] = False,
 ) -> None:
     """Estimate position and posture on recorded footage (paper sections 3-4, 6.1)."""
-    from app.estimate import (
-        ObserveMode,
-        estimate_record,
-        read_frames,
-        run_estimation,
-        video_frame_count,
-        write_smoothed_bvh,
-    )
+    from app.cache import cached_index
+    from app.estimate import run_estimation, write_smoothed_bvh
+    from app.records import estimate_record
+    from app.schedule import ObserveMode
+    from app.video import background_clip, read_frames, video_frame_count
     from estimator.camera import CameraSet, CameraSetError
     from estimator.config import ConfigError, load_config
 
@@ -332,7 +329,7 @@ def estimate(
     bg_paths: dict[str, Path] = {}
     for n, v in by_cam.items():
         given = [p for p in (background or []) if p.stem in (n, f"background_{n}")]
-        found = given[0] if given else next(iter(sorted(v.parent.glob(f"background_{n}.*"))), None)
+        found = given[0] if given else background_clip(v, n)
         if found is None:
             raise _fail(f"no empty-stage video for camera {n}: pass --background background_{n}.mkv")
         bg_paths[n] = found
@@ -354,7 +351,10 @@ def estimate(
 
         try:
             where = cast("ObserveMode | None", observe)  # checked above
-            result = run_estimation(b, d, cams, cfg, by_cam, backgrounds, on_estimate, lambda n: _tick(bar), where)
+            index = cached_index(b, d, cfg, dictionary)  # beside the dictionary: built once
+            result = run_estimation(
+                b, d, cams, cfg, by_cam, backgrounds, on_estimate, lambda n: _tick(bar), where, index
+            )
         except ValueError as exc:
             raise _fail(str(exc)) from None
         finally:
@@ -522,7 +522,7 @@ def _urls(settings: Settings, viewer_port: int | None) -> list[str]:
 
 
 def _serve(settings: Settings, viewer: bool, demo: bool, t0: float) -> None:
-    from app.server import check_exposure, serve
+    from app.console.server import check_exposure, serve
 
     try:
         check_exposure(settings)
@@ -530,8 +530,8 @@ def _serve(settings: Settings, viewer: bool, demo: bool, t0: float) -> None:
         raise _fail(str(exc)) from None
     spec = None
     if demo:
-        from app.demo import prepare_demo
-        from app.store import Store
+        from app.console.demo import prepare_demo
+        from app.console.store import Store
 
         store = Store(settings.db_path)
         bar: tqdm | None = None
@@ -653,7 +653,7 @@ def listen_cmd(
     seconds: Annotated[float | None, typer.Option(help="stop after this long (default: until Ctrl-C)")] = None,
 ) -> None:
     """Reference client of /ws/pose: prints the skeleton, then rate and latency (token from VFS_TOKEN)."""
-    from app.stream_client import listen
+    from app.pose_listener import listen
 
     try:
         listen(url, get_settings().token, seconds, typer.echo)
@@ -670,6 +670,9 @@ def demo() -> None:
 
 
 def main() -> None:
+    from app.schedule import passive_openmp_threads
+
+    passive_openmp_threads()
     try:
         app()
     except KeyboardInterrupt:

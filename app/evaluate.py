@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from app.groundtruth import read_jsonl
+from app.records import read_jsonl
 from estimator.evaluation import SequenceResult, evaluate_sequence
 
 

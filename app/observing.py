@@ -3,8 +3,8 @@ tracking; `estimator.observer.CameraObserver`) runs in a child process while thi
 fits and finishes the frames before it.
 
 Why a process and not a thread: both halves run Python between their compiled and OpenCV
-calls, and two threads take turns at the GIL for it; beside each other each half ran
-about a fifth slower than alone (`make bench`, row d, which also runs both plans against
+calls, and two threads take turns at the GIL for it; beside each other each half runs
+slower than alone (`make bench`, row d, which also runs both plans against
 each other). In its own process the observing half has its own interpreter.
 
 How the frames travel: through shared memory, a ring of `slots` frame sets. Each slot
@@ -133,7 +133,7 @@ def _serve(
             shm.close()
 
 
-def _check_shared_memory(size: int, folder: str = "/dev/shm") -> None:
+def check_shared_memory(size: int, folder: str = "/dev/shm") -> None:
     """A clear error where the shared memory would not hold `size` bytes (a container's
     /dev/shm is 64 MB unless it is given more): past its end, writing would kill this
     process (SIGBUS) instead of raising."""
@@ -181,7 +181,7 @@ class ObservingProcess:
         self.slots = slots
         self._layout = _Layout.of(cameras, config)
         size = self._layout.slot_bytes * slots
-        _check_shared_memory(size)
+        check_shared_memory(size)
         self._shm = shared_memory.SharedMemory(create=True, size=size)
         self._views = self._layout.views(self._shm.buf, slots)
         ctx = mp.get_context("spawn")  # not fork: this process has threads (numba, OpenCV)
@@ -204,6 +204,16 @@ class ObservingProcess:
             raise
         self._sent: deque[FrameSet] = deque()
         self._submitted = 0
+
+    @property
+    def pid(self) -> int | None:
+        """The child's process id (None before it started)."""
+        return self._proc.pid
+
+    @property
+    def alive(self) -> bool:
+        """Whether the child runs."""
+        return self._proc.is_alive()
 
     def _ended(self, cause: BaseException) -> RuntimeError:
         self._proc.join(1.0)

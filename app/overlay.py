@@ -7,11 +7,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from app.groundtruth import records_by_frame
+from app.records import records_by_frame
 from app.synth import load_footage
 from estimator.body import Body, skin
 from estimator.camera import Camera
-from estimator.render.raster import RasterRenderer
+from estimator.posture.render.raster import RasterRenderer
 from estimator.skeleton import matrix_from_quat_wxyz
 
 

@@ -7,8 +7,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from app.groundtruth import records_by_frame
-from app.synth import VIDEO_EXT, load_footage
+from app.records import records_by_frame
+from app.synth import load_footage
+from app.video import VIDEO_EXT
 
 
 def draw_poses(footage_dir: Path, frames: list[int], out_dir: Path, records_path: Path | None = None) -> list[Path]:

@@ -233,7 +233,7 @@ def _one_numba_thread() -> None:
 def _render_one(args: tuple[dict, str, str]) -> str:
     scenario_json, out_dir, cache_dir = args
     _one_numba_thread()
-    from app.assets import cached_body
+    from app.cache import cached_body
     from app.synth import render_scenario
 
     sc = Scenario.model_validate(scenario_json)
@@ -258,7 +258,9 @@ def _write(f: Any, record: dict[str, Any]) -> None:
 def _estimate_one(args: tuple[str, str, str, str, int, float, dict[str, Any]]) -> dict[str, Any]:
     foot, body_path, dict_path, out_path, every, start_heading_deg, estimator = args
     _one_numba_thread()
-    from app.estimate import estimate_record, read_frames, run_estimation
+    from app.estimate import run_estimation
+    from app.records import estimate_record
+    from app.video import read_frames
     from estimator.body import Body
     from estimator.camera import CameraSet
     from estimator.dictionary import PostureDictionary
@@ -391,7 +393,7 @@ def run_suite(
     and initial_heading_deg are replaced by the interval and each sequence's start heading.
     Raises WorkFolderBusyError when another run holds `work`."""
     with work_folder_lock(work):
-        from app.assets import cached_body
+        from app.cache import cached_body
         from app.evaluate import evaluate_files
         from estimator.body import Body
         from estimator.dictionary import build_dictionary

@@ -1,10 +1,10 @@
 """`vfs synth`: render a scenario to a folder of footage with ground truth.
 
 Output folder:
-  cameras.json            camera set (DESIGN.md schema)
+  cameras.json            camera set (docs/formats.md)
   <cam>.mkv               grey FFV1 video per camera (lossless; OpenCV reads it back exactly)
   background_<cam>.mkv    the empty stage, same camera
-  ground_truth.jsonl      one record per frame (DESIGN.md schema)
+  ground_truth.jsonl      one record per frame (docs/formats.md)
   scenario.yaml           the scenario as run
   synth.json              what was rendered, and how long it took
 """
@@ -17,12 +17,11 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-import cv2
 import numpy as np
 import yaml
 
-from app.groundtruth import pose_records, write_jsonl
-from app.video import grey, open_video
+from app.records import pose_records, write_jsonl
+from app.video import VIDEO_EXT, open_writer, read_frames
 from estimator.body import Body
 from estimator.camera import CameraSet
 from estimator.synth.render import RENDER_VERSION, SyntheticStage
@@ -31,37 +30,11 @@ from estimator.synth.stage import build_rig
 
 log = logging.getLogger(__name__)
 
-VIDEO_FOURCC = "FFV1"
-VIDEO_EXT = ".mkv"
-
-
-def open_writer(path: Path, fps: float, size_wh: tuple[int, int]) -> cv2.VideoWriter:
-    fourcc = cv2.VideoWriter.fourcc(*VIDEO_FOURCC)
-    w = cv2.VideoWriter(str(path), fourcc, fps, size_wh, False)
-    if not w.isOpened():
-        raise RuntimeError(f"OpenCV cannot write {VIDEO_FOURCC} video to {path}; is its FFmpeg backend present?")
-    return w
-
-
-def read_grey_video(path: str | Path) -> list[np.ndarray]:
-    """All frames of a video as (H, W) uint8 grey images."""
-    cap = open_video(path)
-    if not cap.isOpened():
-        raise ValueError(f"cannot open video {path}")
-    frames = []
-    while True:
-        ok, img = cap.read()
-        if not ok:
-            break
-        frames.append(grey(img))
-    cap.release()
-    return frames
-
 
 def load_footage(folder: Path) -> tuple[CameraSet, dict[str, list[np.ndarray]]]:
     """The camera set and every camera's frames of a folder written by `vfs synth`."""
     cameras = CameraSet.load(folder / "cameras.json")
-    return cameras, {c.name: read_grey_video(folder / f"{c.name}{VIDEO_EXT}") for c in cameras.cameras}
+    return cameras, {c.name: read_frames(folder / f"{c.name}{VIDEO_EXT}") for c in cameras.cameras}
 
 
 def render_scenario(

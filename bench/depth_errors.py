@@ -23,9 +23,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from app.estimate import read_frames
-from app.groundtruth import read_jsonl
-from app.video import grey, open_video
+from app.records import read_jsonl
+from app.video import grey, open_video, read_frames
 from estimator.camera import CameraSet
 from estimator.config import SilhouetteConfig
 from estimator.silhouette import BackgroundModel

@@ -45,21 +45,23 @@ from typing import Any
 
 import numpy as np
 
-from app.assets import cached_body
-from app.estimate import read_frames
-from app.groundtruth import read_jsonl
-from app.settings import get_settings
-from app.synth import read_grey_video
+from app.cache import cached_body
+from app.console.settings import get_settings
+from app.records import read_jsonl
+from app.schedule import passive_openmp_threads
+from app.video import read_frames
 from estimator.body import skin
-from estimator.camera import Area, CameraSet
+from estimator.camera import CameraSet
 from estimator.config import ConfigError, EstimatorConfig, load_config
 from estimator.dictionary import PostureDictionary
 from estimator.evaluation import errors_at_heading
 from estimator.frames import FrameSet
 from estimator.heading import root_heading, turn_root
-from estimator.limbs import limb_chains
-from estimator.pipeline import Pipeline, PostureFit
-from estimator.skeleton import DEFAULT_POSTURE_JOINTS, matrix_from_quat_wxyz, wrap_angle
+from estimator.pipeline import Pipeline
+from estimator.posture.fit import PostureFitter
+from estimator.posture.limbs import limb_chains
+from estimator.posture.scoring import FrameScorer, PostureFit
+from estimator.skeleton import DEFAULT_POSTURE_JOINTS, Skeleton, matrix_from_quat_wxyz, wrap_angle
 from estimator.synth.scenario import load_scenario
 
 CAUSES = ("position", "dictionary", "similarity", "selection", "search")
@@ -69,33 +71,34 @@ SWAPS = ("arms", "torso", "legs", "root", "position")
 LEG_ROOTS = ("LeftUpLeg", "RightUpLeg")
 
 
-class DiagnosingPipeline(Pipeline):
-    """The default pipeline, which also scores the oracle prototype with each winner.
-    Set `truth` (the frame's ground-truth record) before each `update`."""
+class DiagnosingFitter:
+    """The default posture fit, which also scores the oracle prototype (and her true
+    posture, and the swaps) with each winner. Set `truth` (the frame's ground-truth record)
+    before each `Pipeline.update`; each posture frame appends a record to `records`."""
 
     truth: dict[str, Any]
-    records: list[dict[str, Any]]
 
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
-        names = list(self.dictionary.joint_names)
+    def __init__(self, config: EstimatorConfig, skeleton: Skeleton, dictionary: PostureDictionary) -> None:
+        self.inner = PostureFitter(config)
+        self.skeleton = skeleton
+        self.dictionary = dictionary
+        names = list(dictionary.joint_names)
         self._pj = [names.index(n) for n in DEFAULT_POSTURE_JOINTS]
         self._names = names
-        self._rel = self.dictionary.joints_body[:, self._pj] - self.dictionary.joints_body[:, :1]
-        self._heading = root_heading(matrix_from_quat_wxyz(self.dictionary.rotations[:, 0]))
-        self._scored: set[int] = set()
-        self._leg_chains = limb_chains(self.body.skeleton, LEG_ROOTS)
-        self.records = []
+        self._rel = dictionary.joints_body[:, self._pj] - dictionary.joints_body[:, :1]
+        self._heading = root_heading(matrix_from_quat_wxyz(dictionary.rotations[:, 0]))
+        self._leg_chains = limb_chains(skeleton, LEG_ROOTS)
+        self.records: list[dict[str, Any]] = []
 
-    def _scorer(self, g, area, masks, protos, yaws, mesh=None, vertices=None):
-        if vertices is None:  # arm recombinations are no prototype's whole posture
-            self._scored.update(int(p) for p in protos)
-        return super()._scorer(g, area, masks, protos, yaws, mesh, vertices)
+    def reset(self) -> None:
+        self.inner.reset()
 
-    def _estimate_posture(self, g: np.ndarray, area: Area, masks: dict[str, np.ndarray]) -> PostureFit:
-        self._scored = set()
-        fit = super()._estimate_posture(g, area, masks)
-        scored = self._scored
+    def estimate(self, scorer: FrameScorer, previous: PostureFit | None, now: float) -> PostureFit:
+        scored: set[int] = set()
+        scorer.scored = scored  # every prototype the fit scores as itself
+        fit = self.inner.estimate(scorer, previous, now)
+        scorer.scored = None
+        g = scorer.g
         joints = np.array([self.truth["joints"][self._names[j]] for j in self._pj])
         joints -= np.array(self.truth["joints"][self._names[0]])
         h = float(root_heading(matrix_from_quat_wxyz(np.array(self.truth["rotations"][self._names[0]]))))
@@ -111,9 +114,9 @@ class DiagnosingPipeline(Pipeline):
         # And the two halves swapped: the estimate with her arms (her local rotations from
         # each shoulder down), and her torso and legs, where she truly is, with the
         # estimate's arms.
-        estimate = self._fit_rotations(fit)
+        estimate = scorer.rotations_of(fit)
         her_arms, her_torso = estimate.copy(), truth_q.copy()
-        for chain in self._arm_chains:
+        for chain in scorer.index.arm_chains:
             her_arms[chain] = truth_q[chain]
             her_torso[chain] = estimate[chain]
         # And the estimate with her legs (her local rotations from each hip down).
@@ -138,13 +141,14 @@ class DiagnosingPipeline(Pipeline):
             "her_position": (at_her_root, truth_root, 0.0),
         }
         rotations, roots, yaws = (np.stack(column) for column in zip(*variants.values(), strict=True))
-        posed = skin(self._match_mesh, self.body.skeleton, matrix_from_quat_wxyz(rotations), roots)
+        posed = skin(scorer.index.match_mesh, self.skeleton, matrix_from_quat_wxyz(rotations), roots)
         # The oracle is a prototype: its own vertices, at its heading, second in the set.
-        verts = np.concatenate([posed[:1], self.proto_vertices[oracle][None], posed[1:]]).astype(np.float32)
+        proto_vertices = scorer.index.mesh.proto_vertices
+        verts = np.concatenate([posed[:1], proto_vertices[oracle][None], posed[1:]]).astype(np.float32)
         names_in_set = ["winner", "oracle", *list(variants)[1:]]
         protos = np.full(len(names_in_set), fit.prototype)
         protos[1] = oracle
-        score, _ = super()._scorer(g, area, masks, protos, np.insert(yaws, 1, yaw), vertices=verts)
+        score, _ = scorer.score_set(protos, np.insert(yaws, 1, yaw), vertices=verts)
         scores = dict(zip(names_in_set, score(np.arange(len(names_in_set))).tolist(), strict=True))
         self.records.append(
             {
@@ -174,9 +178,10 @@ def diagnose(
     root = matrix_from_quat_wxyz(np.array(truth[0]["rotations"][body.skeleton.names[0]]))
     start = float(np.degrees(root_heading(root)))
     bgs = {c.name: read_frames(folder / f"background_{c.name}.mkv", 30) for c in cams.cameras}
-    videos = {c.name: read_grey_video(folder / f"{c.name}.mkv") for c in cams.cameras}
+    videos = {c.name: read_frames(folder / f"{c.name}.mkv") for c in cams.cameras}
     config = base.model_copy(update={"posture_every": every, "initial_heading_deg": start})
-    pipe = DiagnosingPipeline(body, d, cams, config, bgs)
+    fitter = DiagnosingFitter(config, body.skeleton, d)
+    pipe = Pipeline(body, d, cams, config, bgs, fitter=fitter)
     names = list(body.skeleton.names)
     pj = [names.index(n) for n in DEFAULT_POSTURE_JOINTS]
     causes: Counter[str] = Counter()
@@ -185,13 +190,13 @@ def diagnose(
     truth_higher: Counter[str] = Counter()
     fps = cams.cameras[0].fps
     for f in range(min(len(v) for v in videos.values())):
-        pipe.truth = truth[f]
-        before = len(pipe.records)
+        fitter.truth = truth[f]
+        before = len(fitter.records)
         e = pipe.update(FrameSet(f, f / fps, {n: v[f] for n, v in videos.items()}))
-        if not e.posture_estimated or e.joints is None or len(pipe.records) == before:
+        if not e.posture_estimated or e.joints is None or len(fitter.records) == before:
             continue
         frames += 1
-        rec = pipe.records[-1]
+        rec = fitter.records[-1]
         gt = np.array([truth[f]["joints"][n] for n in DEFAULT_POSTURE_JOINTS])
         est = e.joints[pj]
         error = np.linalg.norm(est - gt, axis=1)
@@ -218,6 +223,7 @@ def diagnose(
 
 
 def main() -> None:
+    passive_openmp_threads()
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--work", type=Path, required=True, help="the suite's work folder (vfs evaluate-suite --work)")
     ap.add_argument("--every", type=int, default=4, help="posture interval (frames)")

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from app.groundtruth import read_jsonl
+from app.records import read_jsonl
 from estimator.dictionary import PostureDictionary
 from estimator.evaluation import errors_at_heading
 from estimator.heading import root_heading

@@ -9,12 +9,12 @@ Prints the machine (CPU, cores, load before and after) and one table:
      what the contour term (search.contour_weight) does to the views per second;
   b. posture estimation per frame (p50/p95/p99 ms), 2 cameras, n = 60, t = 3, k = 3,
      +-4 px, posture on every frame; baseline: the same with the unfused renderer path;
-     and configs/estimator_arms.yaml's arm recombination and configs/estimator_blend.yaml's
-     blending against configs/estimator_outlines.yaml;
+     and configs/ablations/arms.yaml's arm recombination and the best profile's blending
+     (configs/profiles/best.yaml) against configs/ablations/outlines.yaml;
   c. tracking per camera-frame and foreground per frame (ms);
   d. end to end: real-time factor (frames processed per second / 100, frames preloaded)
      with posture every 4th frame and every frame, as `vfs estimate` runs it
-     (`app.estimate.thread_plan`), with each of its plans: one update() after the other,
+     (`app.schedule.thread_plan`), with each of its plans: one update() after the other,
      the frames after the one being fitted observed in a thread, or in a second process
      (`app/observing.py`); the median of 3 interleaved rounds with their range; the mean
      time per frame of each half (beside each other, and one after the other); and,
@@ -47,21 +47,24 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from app.assets import cached_body
-from app.settings import get_settings
+from app.cache import cached_body
+from app.console.settings import get_settings
+from app.schedule import passive_openmp_threads
 from estimator.body import Body, Phenotype, decimate, skin
 from estimator.camera import Area, Camera, CameraSet, look_at
 from estimator.config import EstimatorConfig, load_config
-from estimator.contour import observed_contour_distance
 from estimator.dictionary import PostureDictionary, build_dictionary
 from estimator.frames import FrameSet
 from estimator.pipeline import Pipeline
-from estimator.render.fill import fill_bits
-from estimator.render.fused import FusedScorer, FusedViews, _match, project_into
-from estimator.render.gl import PyrenderRenderer
-from estimator.render.raster import RasterRenderer
+from estimator.posture.contour import observed_contour_distance
+from estimator.posture.fit import PostureFitter
+from estimator.posture.render.fill import fill_bits
+from estimator.posture.render.fused import FusedScorer, FusedViews, match_shifts, project_into
+from estimator.posture.render.gl import PyrenderRenderer
+from estimator.posture.render.raster import RasterRenderer
+from estimator.posture.scoring import PostureFit
+from estimator.posture.similarity import best_shift_scores
 from estimator.retarget import Motion
-from estimator.similarity import best_shift_scores
 from estimator.skeleton import DEFAULT_POSTURE_JOINTS
 from estimator.synth.scenario import GaitConfig, ProceduralConfig, Scenario, StepConfig, motion_for
 
@@ -149,12 +152,11 @@ def assets(cache: Path) -> tuple[Body, Path, PostureDictionary]:
 
 
 def clip_frames(clip: Path) -> tuple[CameraSet, dict[str, list[np.ndarray]], dict[str, list[np.ndarray]]]:
-    from app.estimate import read_frames
-    from app.synth import read_grey_video
+    from app.video import read_frames
 
     cams = CameraSet.load(clip / "cameras.json")
     bgs = {c.name: read_frames(clip / f"background_{c.name}.mkv", 30) for c in cams.cameras}
-    videos = {c.name: read_grey_video(clip / f"{c.name}.mkv") for c in cams.cameras}
+    videos = {c.name: read_frames(clip / f"{c.name}.mkv") for c in cams.cameras}
     return cams, bgs, videos
 
 
@@ -187,7 +189,7 @@ def timed_halves(pipe: Pipeline) -> Iterator[dict[str, float]]:
     """Inside the block, the seconds `pipe` spends in `observe`, `fit` and `finish` are
     summed into the dict yielded, and under "finished by fitter" the number of frames
     finished on the thread that fits (instance attributes shadow the methods, so `update`
-    and `app.estimate.pipelined` are timed alike)."""
+    and `app.schedule.pipelined` are timed alike)."""
     halves = ("observe", "fit", "finish")
     busy = dict.fromkeys((*halves, "finished by fitter"), 0.0)
     fitter: list[threading.Thread] = []
@@ -218,8 +220,8 @@ def timed_halves(pipe: Pipeline) -> Iterator[dict[str, float]]:
 
 
 def run_clip_pipelined(pipe: Pipeline, videos: dict[str, list[np.ndarray]], fps: float, observer: Any) -> float:
-    """Frames per second of `app.estimate.pipelined` over the preloaded clip."""
-    from app.estimate import pipelined
+    """Frames per second of `app.schedule.pipelined` over the preloaded clip."""
+    from app.schedule import pipelined
 
     pipe.reset()
     n = len(next(iter(videos.values())))
@@ -378,7 +380,7 @@ def project_per_vertex(
 
 @njit(cache=True, nogil=True)
 def fill_triangles(px: np.ndarray, faces: np.ndarray, bits: np.ndarray, width: int) -> None:
-    """The fill `estimator/render/fill.py` replaced (commit d47c708's `fill_bits`), kept as
+    """The fill `estimator/posture/render/fill.py` replaced (commit d47c708's `fill_bits`), kept as
     row a's baseline for it: every front-facing triangle on its own, each pixel centre of
     its box tested against its three edges without a branch, a row within one word
     gathered in a register. `px` (2, V) as `fill_bits` reads it."""
@@ -462,7 +464,7 @@ def _view_stages(
                 fill_bits(px, faces, edges[0], edges[1], edges[2], bits, W)
             total += float(bits[H // 2, 0] & np.uint64(1))
             if stages == 3:
-                total += _match(bits, obs_shifted, obs_total, float(W * H), s, 0)[0]
+                total += match_shifts(bits, obs_shifted, obs_total, float(W * H), s, 0)[0]
     return total
 
 
@@ -490,7 +492,7 @@ def view_stage_us(
 
 
 def bench_throughput(body: Body, dictionary: PostureDictionary, quick: bool) -> None:
-    from estimator.pipeline import prototype_vertices
+    from estimator.posture.index import prototype_vertices
     from estimator.synth.stage import StageSpec, build_rig
 
     cam = build_rig(StageSpec(pairs=(0,))).camera("cam0")
@@ -604,9 +606,9 @@ def _bench_pipeline(
     # Beyond the paper: the outlines' settings, and those with arm recombination and blending, against them.
     repo = Path(__file__).resolve().parents[1]
     files = {
-        "outlines": "estimator_outlines.yaml",
-        "with arm recombination": "estimator_arms.yaml",
-        "with blending and arm recombination": "estimator_blend.yaml",
+        "outlines": "ablations/outlines.yaml",
+        "with arm recombination": "ablations/arms.yaml",
+        "with blending and arm recombination (the best profile)": "profiles/best.yaml",
     }
     beyond = {}
     for label, file in files.items():
@@ -624,8 +626,8 @@ def _bench_pipeline(
     row("c", "foreground per frame (2 cameras)", pct([x["foreground"] for x in t]))
     row("c", "position per frame", pct([x["position"] for x in t]))
     row("c", "smoothing per frame", pct([x["smoothing"] for x in t]))
-    from app.estimate import numba_threads, thread_plan
     from app.observing import ObservingProcess
+    from app.schedule import numba_threads, thread_plan
 
     cpus = os.cpu_count() or 1
     for every in (4, 1):
@@ -704,8 +706,9 @@ def posture_cost(body: Body, dictionary: PostureDictionary, cameras: list[Camera
     g = np.array([1.5, body.hb, 1.5])
     cs = CameraSet(tuple(cameras), (Area("ring", tuple(c.name for c in cameras), (0.0, 3.0), (0.0, 3.0)),))
     bg = {c.name: np.zeros((480, 640), np.uint8) for c in cameras}
-    cfg = EstimatorConfig.model_validate({"search": {"n_candidates": n, "global_every_s": 0.0}})
+    cfg = EstimatorConfig.model_validate({"search": {"n_candidates": n}, "global_pass": {"every_s": 0.0}})
     pipe = Pipeline(body, dictionary, cs, cfg, bg)
+    fitter = PostureFitter(cfg)
     raster = RasterRenderer(body.match.faces)
     from estimator.skeleton import matrix_from_quat_wxyz
 
@@ -716,10 +719,9 @@ def posture_cost(body: Body, dictionary: PostureDictionary, cameras: list[Camera
         R = matrix_from_quat_wxyz(dictionary.rotations[p])[None]
         verts = skin(body.match, body.skeleton, R, np.array([[g[0], dictionary.root_height[p], g[2]]]))
         masks = {c.name: raster.render(verts, c, 1.0, (0, 0, 640, 480))[0].astype(bool) for c in cameras}
-        pipe.posture = p
-        pipe._now = 0.0
+        previous = PostureFit(prototype=p, yaw=0.0, score=0.0, camera_scores={}, shifts_px={})
         t = time.perf_counter()
-        pipe._estimate_posture(g, cs.areas[0], masks)
+        fitter.estimate(pipe.frame_scorer(g, cs.areas[0], masks), previous, 0.0)
         times.append((time.perf_counter() - t) * 1e3)
     return float(np.median(times))
 
@@ -802,7 +804,7 @@ def bench_selection(body: Body) -> None:
     forward kinematics of one posture (the pose stream's smoothed joints, every frame)."""
     import timeit
 
-    from estimator.search import near_postures
+    from estimator.posture.search import near_postures
     from estimator.skeleton import d1, forward_kinematics, matrix_from_quat_wxyz
 
     v = np.random.default_rng(0).uniform(-np.pi, np.pi, (3000, 63)) * 0.3
@@ -843,6 +845,7 @@ def bench_selection(body: Body) -> None:
 
 
 def main() -> None:
+    passive_openmp_threads()
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="fewer repetitions (a smoke run)")
     ap.add_argument("--json", type=Path, help="also write the rows as JSON")

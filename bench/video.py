@@ -22,7 +22,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from app.settings import get_settings
+from app.console.settings import get_settings
 from app.video import grey, open_video
 
 

@@ -6,7 +6,7 @@ silhouettes), both with skin weights. Body frame: metres, Y up, the body faces +
 is +X, feet on the floor y = 0 in the rest posture, the hips above the origin.
 
 `build_body` needs the MakeHuman data shipped in the `anny` wheel and the `body-models`
-package; where that data comes from is the caller's business (see `app.assets`).
+package; where that data comes from is the caller's business (see `app.cache`).
 """
 
 from __future__ import annotations
@@ -184,9 +184,9 @@ def skin(mesh: SkinnedMesh, skeleton: Skeleton, local_rotations: np.ndarray, roo
     """
     A, b = skinning_transforms(skeleton, local_rotations, root_positions)
     B, J = A.shape[:2]
-    # Blend the 3x4 joint matrices per vertex, then apply. Both as matmuls (BLAS): about
-    # seven times faster than the same sums as einsums (bench row g), which matters for the
-    # postures beyond the dictionary (estimator/limbs.py, blend.py), skinned on every
+    # Blend the 3x4 joint matrices per vertex, then apply. Both as matmuls (BLAS): much
+    # faster than the same sums as einsums (bench row g), which matters for the
+    # postures beyond the dictionary (estimator/posture/limbs.py, blend.py), skinned on every
     # posture frame.
     M = np.concatenate([A, b[..., None]], axis=-1).reshape(B, J, 12)
     Mv = np.matmul(mesh.weights, M).reshape(B, -1, 3, 4)

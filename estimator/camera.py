@@ -1,7 +1,7 @@
 """Calibrated cameras: the camera-set file, projection with OpenCV distortion, rays, areas.
 
 Convention: OpenCV pinhole, x_cam = R @ X_world + t, +Z forward, +Y down in the image.
-World: metres, Y up, the floor is the XZ plane. The JSON layout is in DESIGN.md.
+World: metres, Y up, the floor is the XZ plane. The JSON layout is in docs/formats.md.
 """
 
 from __future__ import annotations

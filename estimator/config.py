@@ -6,10 +6,10 @@ Angles in degrees and lengths in metres or pixels here, at the edge; the stages 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from estimator.fileformat import describe_validation_error
 
@@ -54,17 +54,31 @@ class TrackingConfig(_Frozen):
         0,
         ge=0,
         description="KLT on the points' box grown by this many pixels instead of the whole frame (0: whole frame; "
-        "the crop builds smaller pyramids, but the every-frame suite came out 2.5-3.7 points worse in two runs, "
-        "docs/performance.md)",
+        "the crop builds smaller pyramids, so tracking costs less, but it was measured less accurate, "
+        "docs/experiments.md)",
     )
     lost_after: int = Field(5, ge=1, description="frames without enough points or foreground before a camera is lost")
     min_silhouette_px: int = Field(1500, ge=1, description="foreground area that starts tracking (paper 4.3)")
     offset_gain: float = Field(0.5, ge=0, le=1, description="how fast the silhouette fit corrects the KLT mean")
 
 
+def _faces_keep_a_body(v: int) -> int:
+    if 0 < v < 100:
+        raise ValueError("must be 0 (the matching mesh) or >= 100 faces (fewer do not keep a body shape)")
+    return v
+
+
+#: A face count a mesh is decimated to: 0 (not decimated) or at least 100.
+FaceCount = Annotated[int, AfterValidator(_faces_keep_a_body)]
+
+
 class SearchConfig(_Frozen):
+    """The local search and the silhouette matching (paper 4, 4.1, 4.2)."""
+
     d1_max_deg: float = Field(60.0, gt=0, le=180, description="candidates within this d1 of the last estimate")
-    n_candidates: int = Field(60, ge=1, description="n: candidates kept after sorting by d2")
+    n_candidates: int = Field(
+        60, ge=1, description="n: candidates kept after sorting by d2 (more: a wider search, each one a silhouette)"
+    )
     tree_step: int = Field(3, ge=1, description="t: every t-th candidate forms the first level")
     tree_top: int = Field(3, ge=1, description="k: first-level postures whose subtrees are searched")
     shift_px: int = Field(4, ge=0, description="shifts D = [-s, s]^2 at the matching resolution")
@@ -72,23 +86,25 @@ class SearchConfig(_Frozen):
         0.3,
         ge=0,
         description="beyond the paper: also try the postures that followed the last one in the recordings "
-        "within this many seconds (0: off)",
+        "within this many seconds, so fast changes are reached in one posture frame (0: off)",
     )
     max_successors: int = Field(30, ge=0, description="at most this many such postures (the most frequent)")
-    matching_scale: float = Field(0.5, gt=0, le=1, description="matching resolution / camera resolution")
+    matching_scale: float = Field(
+        0.5, gt=0, le=1, description="matching resolution / camera resolution (higher: finer limbs, costlier views)"
+    )
     similarity: Literal["paper", "iou"] = Field(
         "paper",
         description="silhouette similarity: paper (eq. 4-5, rho_in - rho_out) or iou (intersection over union of "
-        "the candidate's and the observed silhouette in R; beyond the paper, fewer failure frames on the recorded "
-        "suite, docs/estimation.md)",
+        "the candidate's and the observed silhouette in R; beyond the paper: it weighs a missing limb and an "
+        "extra one alike, where eq. 5 lets a missing one cost less; docs/estimation.md)",
     )
     contour_weight: float = Field(
         0.0,
         ge=0,
         lt=1,
         description="beyond the paper: w in (1 - w) * similarity + w * contour term, the truncated chamfer "
-        "agreement of the candidate's and the observed outline at the chosen shift (estimator/contour.py; 0: off, "
-        "the paper)",
+        "agreement of the candidate's and the observed outline at the chosen shift (estimator/posture/contour.py; "
+        "thin limbs count for more; each view costs more; 0: off, the paper)",
     )
     contour_px: int = Field(4, ge=1, le=16, description="the contour term's truncation tau, matching pixels")
     exhaustive: bool = Field(False, description="score every candidate (for tests and studies)")
@@ -97,92 +113,114 @@ class SearchConfig(_Frozen):
         description="with the raster renderer, render and score in one compiled call (false: draw masks, then "
         "match them; the same numbers, slower; the benchmark's baseline)",
     )
-    heading: Literal["free", "recorded"] = Field(
-        "free",
-        description="beyond the paper: free = postures are matched at whatever heading she has (each candidate "
-        "turned to face where she faced); recorded = only at the headings of the recordings (the paper)",
+    matching_faces: FaceCount = Field(
+        0,
+        ge=0,
+        description="candidate silhouettes are drawn with the body's matching mesh decimated further to about "
+        "this many faces (0: the matching mesh as built, about 2000 faces as in the paper); fewer faces cost less "
+        "a view and lose limb detail (docs/experiments.md)",
     )
-    heading_step_deg: float = Field(
+
+
+class HeadingConfig(_Frozen):
+    """Beyond the paper: matching postures at whatever heading she has (estimator/heading.py)."""
+
+    mode: Literal["free", "recorded"] = Field(
+        "free",
+        description="free = postures are matched at whatever heading she has (each candidate turned to face "
+        "where she faced); recorded = only at the headings of the recordings (the paper)",
+    )
+    step_deg: float = Field(
         5.0, ge=0, le=45, description="free heading: the winner is also tried this many degrees apart (0: off)"
     )
-    heading_steps: int = Field(
+    steps: int = Field(
         2,
         ge=1,
         le=6,
-        description="free heading: the winner is tried at +-1 .. +-heading_steps steps (2: up to 10 degrees a "
-        "posture frame, turns of 250 deg/s at every 4th frame of 100 fps)",
+        description="free heading: the winner is tried at +-1 .. +-steps steps (more: faster turns followed, more "
+        "views a posture frame)",
     )
     initial_headings: int = Field(9, ge=1, le=361, description="free heading: headings tried at the start")
-    initial_heading_range_deg: float = Field(
+    initial_range_deg: float = Field(
         60.0,
         ge=0,
         le=180,
         description="free heading: they span the standing posture's recorded heading +- this (front and back "
         "look alike in silhouettes, so the show's start heading is the prior, as in paper 4.3)",
     )
-    global_every_s: float = Field(
-        0.1,
-        ge=0,
-        description="beyond the paper: this often, also search the whole dictionary coarsely (one representative "
-        "per cluster, then the members of the best clusters), so that a lost track recovers (0: never)",
-    )
-    global_clusters: int = Field(
-        96,
-        ge=1,
-        description="clusters of the whole-dictionary search (at most one per prototype); 96 of a 2,000-prototype "
-        "dictionary keep a pose that covers a small part of the silhouette (an arm held out) in a cluster of "
-        "its own, whose representative then scores near the top (32 mixed it with standing)",
-    )
-    global_cluster_min: int = Field(
-        4,
-        ge=1,
-        description="a smaller dictionary gets fewer clusters, at least this many prototypes each on average "
-        "(130 prototypes: 32 clusters), so that scoring the representatives stays a fraction of the dictionary",
-    )
-    global_top: int = Field(3, ge=1, description="best-scoring clusters whose members are searched")
-    global_members: int = Field(
-        31,
-        ge=1,
-        description="members searched per best cluster: the ones nearest to its representative by d2 (all when "
-        "the cluster is smaller); 31 is about one and a half clusters of a 2,000-prototype dictionary in 96",
-    )
-    matching_faces: int = Field(
-        0,
-        ge=0,
-        description="candidate silhouettes are drawn with the body's matching mesh decimated further to about "
-        "this many faces (0: the matching mesh as built, about 2000 faces as in the paper); 1000 cost a third less "
-        "a view, but the every-frame suite came out 1.5 points worse in one run (docs/performance.md)",
-    )
-    global_rep_faces: int = Field(
-        500,
-        ge=0,
-        description="the cluster representatives are scored with the matching mesh decimated to about this many "
-        "faces (they are only ranked among themselves, and a quarter of the faces costs about a quarter of the "
-        "time); 0: with the matching mesh itself",
-    )
-    global_initial: bool = Field(
-        True,
-        description="on the first posture frame, run the whole-dictionary pass at once (unsplit), so that a "
-        "performer who is not in the standing posture when tracking starts is found without waiting a pass",
-    )
-    global_split: bool = Field(
-        True,
-        description="score the cluster representatives on one posture frame and search the best clusters' members "
-        "(and the heading sweep) on the next, so that no frame pays for the whole pass (p99 latency)",
-    )
-    heading_sweep_deg: float = Field(
+    sweep_deg: float = Field(
         60.0,
         ge=0,
         le=180,
         description="free heading: with each whole-dictionary pass the winner is also tried turned by +-1/2 and +-1 "
-        "times this; kept only when better by the margin (0: off)",
+        "times this, kept only when better by global_pass.margin, so that a heading that drifted is put right "
+        "(0: off)",
     )
+
+
+class GlobalPassConfig(_Frozen):
+    """Beyond the paper: a coarse search of the whole dictionary now and then, so a lost track recovers."""
+
+    every_s: float = Field(
+        0.1,
+        ge=0,
+        description="this often, also search the whole dictionary coarsely (one representative per cluster, then "
+        "the members of the best clusters); more often: faster recovery, more views a second (0: never)",
+    )
+    clusters: int = Field(
+        96,
+        ge=1,
+        description="clusters of the whole-dictionary search (at most one per prototype); more clusters keep a "
+        "pose that covers a small part of the silhouette (an arm held out) in a cluster of its own, at the cost "
+        "of more representatives to score",
+    )
+    cluster_min: int = Field(
+        4,
+        ge=1,
+        description="a smaller dictionary gets fewer clusters, at least this many prototypes each on average, so "
+        "that scoring the representatives stays a fraction of the dictionary",
+    )
+    top: int = Field(3, ge=1, description="best-scoring clusters whose members are searched")
+    members: int = Field(
+        31,
+        ge=1,
+        description="members searched per best cluster: the ones nearest to its representative by d2 (all when "
+        "the cluster is smaller)",
+    )
+    rep_faces: FaceCount = Field(
+        500,
+        ge=0,
+        description="the cluster representatives are scored with the matching mesh decimated to about this many "
+        "faces (they are only ranked among themselves, and fewer faces cost proportionally less); 0: with the "
+        "matching mesh itself",
+    )
+    initial: bool = Field(
+        True,
+        description="on the first posture frame, run the whole-dictionary pass at once (unsplit), so that a "
+        "performer who is not in the standing posture when tracking starts is found without waiting a pass",
+    )
+    split: bool = Field(
+        True,
+        description="score the cluster representatives on one posture frame and search the best clusters' members "
+        "(and the heading sweep) on the next, so that no frame pays for the whole pass (p99 latency)",
+    )
+    margin: float = Field(
+        0.03,
+        ge=0,
+        description="the whole-dictionary winner replaces the local one only when its summed score is higher by "
+        "this much (silhouettes are ambiguous; the local search carries her continuity)",
+    )
+
+
+class BeyondConfig(_Frozen):
+    """Beyond the paper: postures between and across the dictionary's (estimator/posture/beyond.py)."""
+
     blend_candidates: int = Field(
         0,
         ge=0,
-        description="beyond the paper: after the search, the winner's posture is blended (every joint's rotation "
-        "slerped, heading included) towards each of this many best-scoring other local candidates by each of "
-        "blend_fractions, and the best-scoring blend kept (0: off; estimator/blend.py)",
+        description="after the search, the winner's posture is blended (every joint's rotation slerped, heading "
+        "included) towards each of this many best-scoring other local candidates by each of blend_fractions, and "
+        "the best-scoring blend kept (each candidate costs len(blend_fractions) views; 0: off)",
     )
     blend_fractions: tuple[float, ...] = Field(
         (0.25, 0.5, 0.75),
@@ -192,32 +230,25 @@ class SearchConfig(_Frozen):
     arm_donors: int = Field(
         0,
         ge=0,
-        description="beyond the paper: after the search, each arm of the winner is tried with the same arm of "
-        "this many of the best-scoring other local candidates, and the best variant kept (0: off; "
-        "estimator/limbs.py)",
+        description="after the search, each arm of the winner is tried with the same arm of this many of the "
+        "best-scoring other local candidates, and the best variant kept (two views per donor; 0: off)",
     )
     arm_bases: int = Field(
         1,
         ge=1,
-        description="beyond the paper: with arm_donors, the arms of the winner and of this many - 1 best other "
-        "local candidates are recombined, and the best result kept (1: the winner's alone)",
+        description="with arm_donors, the arms of the winner and of this many - 1 best other local candidates "
+        "are recombined, and the best result kept (1: the winner's alone; each base costs the donors again)",
     )
     refine_steps_deg: tuple[float, ...] = Field(
         (),
-        description="beyond the paper: after the search (and arm recombination), each of refine_joints is turned by "
-        "+- each of these angles in turn about its three local axes, and the turns that raise the summed score "
-        "kept (empty: off; estimator/limbs.py)",
+        description="after the search (and arm recombination), each of refine_joints is turned by +- each of "
+        "these angles in turn about its three local axes, and the turns that raise the summed score kept (empty: "
+        "off)",
     )
     refine_joints: tuple[str, ...] = Field(
         ("LeftArm", "LeftForeArm", "RightArm", "RightForeArm"),
         min_length=1,
         description="the joints refine_steps_deg turns (names of the body's rig)",
-    )
-    global_margin: float = Field(
-        0.03,
-        ge=0,
-        description="the whole-dictionary winner replaces the local one only when its summed score is higher by "
-        "this much (silhouettes are ambiguous; the local search carries her continuity)",
     )
 
     @field_validator("refine_steps_deg")
@@ -236,12 +267,32 @@ class SearchConfig(_Frozen):
             )
         return v
 
-    @field_validator("global_rep_faces", "matching_faces")
-    @classmethod
-    def _faces_keep_a_body(cls, v: int) -> int:
-        if 0 < v < 100:
-            raise ValueError("must be 0 (the matching mesh) or >= 100 faces (fewer do not keep a body shape)")
-        return v
+
+#: Where the fields that `search` held before it was split went (old name -> new path), so
+#: that an older config file gets an error that says what to write instead.
+MOVED_SEARCH_FIELDS: dict[str, str] = {
+    "heading": "heading.mode",
+    "heading_step_deg": "heading.step_deg",
+    "heading_steps": "heading.steps",
+    "initial_headings": "heading.initial_headings",
+    "initial_heading_range_deg": "heading.initial_range_deg",
+    "heading_sweep_deg": "heading.sweep_deg",
+    "global_every_s": "global_pass.every_s",
+    "global_clusters": "global_pass.clusters",
+    "global_cluster_min": "global_pass.cluster_min",
+    "global_top": "global_pass.top",
+    "global_members": "global_pass.members",
+    "global_rep_faces": "global_pass.rep_faces",
+    "global_initial": "global_pass.initial",
+    "global_split": "global_pass.split",
+    "global_margin": "global_pass.margin",
+    "blend_candidates": "beyond.blend_candidates",
+    "blend_fractions": "beyond.blend_fractions",
+    "arm_donors": "beyond.arm_donors",
+    "arm_bases": "beyond.arm_bases",
+    "refine_steps_deg": "beyond.refine_steps_deg",
+    "refine_joints": "beyond.refine_joints",
+}
 
 
 class SmoothingConfig(_Frozen):
@@ -271,7 +322,20 @@ class EstimatorConfig(_Frozen):
     silhouette: SilhouetteConfig = SilhouetteConfig()
     tracking: TrackingConfig = TrackingConfig()
     search: SearchConfig = SearchConfig()
+    heading: HeadingConfig = HeadingConfig()
+    global_pass: GlobalPassConfig = GlobalPassConfig()
+    beyond: BeyondConfig = BeyondConfig()
     smoothing: SmoothingConfig = SmoothingConfig()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _moved_fields(cls, data: Any) -> Any:
+        search = data.get("search") if isinstance(data, dict) else None
+        if isinstance(search, dict):
+            moved = [f"search.{k} is now {MOVED_SEARCH_FIELDS[k]}" for k in search if k in MOVED_SEARCH_FIELDS]
+            if moved:
+                raise ValueError("settings moved out of search: " + "; ".join(moved))
+        return data
 
 
 class ConfigError(ValueError):
@@ -279,7 +343,9 @@ class ConfigError(ValueError):
 
 
 def load_config(path: str | Path | None = None, **overrides: object) -> EstimatorConfig:
-    """Read an estimator config (YAML); None gives the defaults. Top-level overrides win."""
+    """Read an estimator config (YAML); None gives the defaults. Top-level overrides win. A
+    `profile:` block (a profile file's name, version and description, app/profiles.py) is
+    not a setting and is left out."""
     data: dict = {}
     if path is not None:
         p = Path(path)
@@ -289,6 +355,9 @@ def load_config(path: str | Path | None = None, **overrides: object) -> Estimato
             data = yaml.safe_load(p.read_text()) or {}
         except yaml.YAMLError as exc:
             raise ConfigError(f"{p}: not valid YAML: {exc}") from None
+        if not isinstance(data, dict):
+            raise ConfigError(f"{p}: an estimator config is a mapping of settings, got {type(data).__name__}")
+        data.pop("profile", None)
     data.update({k: v for k, v in overrides.items() if v is not None})
     try:
         return EstimatorConfig.model_validate(data)

@@ -35,7 +35,7 @@ def turn_about_vertical(points: np.ndarray, yaw: np.ndarray) -> np.ndarray:
     """Points (P, N, 3) turned about +Y, row p by `yaw[p]` (P,) radians; (P, N, 3).
 
     The same numbers as `yaw_matrices(yaw) @ point` for every point (the zero terms add
-    nothing), written out because numpy's einsum for it cost ten times as much."""
+    nothing), written out because numpy's einsum for it costs far more."""
     yaw = np.asarray(yaw, dtype=np.float64)
     if points.ndim != 3 or points.shape[2] != 3 or yaw.shape != points.shape[:1]:
         raise ValueError(f"turn_about_vertical needs points (P, N, 3) and yaw (P,); got {points.shape}, {yaw.shape}")

@@ -1,10 +1,10 @@
 """Foreground silhouettes by background subtraction (paper Fig. 3a), with shadow suppression.
 
-A static background model (absdiff + threshold + morphology costs ~0.1 ms; MOG2 6-11 ms, see
-DESIGN.md). Per frame: a global gain (sensor flicker) is divided out, pixels that differ
-from the background are foreground unless they look like a cast shadow -- the floor seen
-darker by a roughly constant ratio with its texture intact -- and the background adapts
-slowly where nobody stands.
+A static background model (absdiff + threshold + morphology: a small fraction of what
+OpenCV's MOG2 costs a frame; docs/performance.md). Per frame: a global gain (sensor
+flicker) is divided out, pixels that differ from the background are foreground unless
+they look like a cast shadow -- the floor seen darker by a roughly constant ratio with its
+texture intact -- and the background adapts slowly where nobody stands.
 """
 
 from __future__ import annotations

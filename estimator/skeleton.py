@@ -1,6 +1,6 @@
 """Kinematic tree, forward kinematics, posture vectors and the paper's posture distance d1.
 
-Conventions (see DESIGN.md): metres and radians; world Y up. A joint's *local rotation* is
+Conventions (docs/formats.md): metres and radians; world Y up. A joint's *local rotation* is
 relative to its rest orientation, and every rest orientation of the body's rig is the
 identity (world-aligned), so the rest posture is "all local rotations = identity". BVH
 skeletons use the same recursion with their own rest frames (see `estimator.bvh`).

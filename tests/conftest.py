@@ -7,7 +7,10 @@ from pathlib import Path
 
 import pytest
 
+from app.schedule import passive_openmp_threads
+
 os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+passive_openmp_threads()  # as `vfs` runs: numba's OpenMP threads sleep between loops
 
 REPO = Path(__file__).resolve().parent.parent
 SHARED_MOCAP = REPO.parent / "shared" / "data" / "mocap"
@@ -35,8 +38,8 @@ needs_gl = pytest.mark.skipif(not _osmesa_available(), reason="libOSMesa not ins
 @pytest.fixture(scope="session")
 def body():
     """The default body, built once per machine (downloads the anny wheel's data once)."""
-    from app.assets import cached_body
-    from app.settings import get_settings
+    from app.cache import cached_body
+    from app.console.settings import get_settings
     from estimator.body import Phenotype
 
     b, _ = cached_body(get_settings().cache_dir, Phenotype())

@@ -13,9 +13,10 @@ from pathlib import Path
 
 import httpx
 
-from app.demo import DEMO_SCENARIO, demo_dictionary
-from app.store import Store
-from app.synth import VIDEO_EXT, render_scenario
+from app.console.demo import DEMO_SCENARIO, demo_dictionary
+from app.console.store import Store
+from app.synth import render_scenario
+from app.video import VIDEO_EXT
 from estimator.body import Body
 from estimator.camera import CameraSet
 from estimator.synth.scenario import load_scenario

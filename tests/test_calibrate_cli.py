@@ -100,7 +100,7 @@ def test_unreadable_image(session: Path, tmp_path: Path) -> None:
 
 def test_a_video_per_camera(session: Path, tmp_path: Path) -> None:
     """Synchronised videos instead of image folders: every video_step-th frame is a view."""
-    from app.synth import open_writer
+    from app.video import open_writer
 
     folder = tmp_path / "videos"
     folder.mkdir()

@@ -14,9 +14,9 @@ from fastapi.testclient import TestClient
 from typer.testing import CliRunner
 
 from app.cli import app
-from app.console import Console
-from app.server import create_app
-from app.settings import Settings
+from app.console.console import Console
+from app.console.server import create_app
+from app.console.settings import Settings
 
 
 @pytest.fixture(scope="module")

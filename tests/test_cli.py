@@ -70,49 +70,66 @@ def test_config_errors_name_the_field(tmp_path: Path) -> None:
         raise AssertionError("invalid config accepted")
     assert "search.n_candidates" in msg and "search.shift_px" in msg and "renderer" in msg
     assert load_config(None, posture_every=1).posture_every == 1
-    p.write_text("search: {global_rep_faces: 50}\n")
-    with pytest.raises(ConfigError, match=r"search.global_rep_faces.*>= 100 faces"):
+    p.write_text("global_pass: {rep_faces: 50}\n")
+    with pytest.raises(ConfigError, match=r"global_pass.rep_faces.*>= 100 faces"):
         load_config(p)
-    p.write_text("search: {global_rep_faces: 0}\n")
-    assert load_config(p).search.global_rep_faces == 0
+    p.write_text("global_pass: {rep_faces: 0}\n")
+    assert load_config(p).global_pass.rep_faces == 0
 
 
-def test_the_shipped_config_shows_the_defaults() -> None:
+def test_a_config_of_the_flat_search_layout_says_where_each_setting_went(tmp_path: Path) -> None:
+    """The settings `search` held before it was split into search, heading, global_pass and
+    beyond are refused with their new names, not silently ignored."""
+    p = tmp_path / "old.yaml"
+    p.write_text("search: {similarity: iou, blend_candidates: 5, global_margin: 0.05, heading: free}\n")
+    with pytest.raises(ConfigError) as err:
+        load_config(p)
+    msg = str(err.value)
+    for old, new in [
+        ("blend_candidates", "beyond.blend_candidates"),
+        ("global_margin", "global_pass.margin"),
+        ("heading", "heading.mode"),
+    ]:
+        assert f"search.{old} is now {new}" in msg
+    assert "search.similarity" not in msg
+
+
+def test_the_paper_profile_shows_the_defaults() -> None:
     from estimator.config import EstimatorConfig
     from tests.conftest import REPO
 
-    assert load_config(REPO / "configs" / "estimator.yaml") == EstimatorConfig()
+    assert load_config(REPO / "configs" / "profiles" / "paper.yaml") == EstimatorConfig()
 
 
-def test_the_shipped_outline_config_changes_only_the_similarity() -> None:
-    """configs/estimator_outlines.yaml (the contour term's best measured settings) loads and
+def test_the_outlines_ablation_changes_only_the_similarity() -> None:
+    """configs/ablations/outlines.yaml (the contour term's best measured settings) loads and
     differs from the defaults in the three similarity settings alone."""
     from estimator.config import EstimatorConfig
     from tests.conftest import REPO
 
-    got = load_config(REPO / "configs" / "estimator_outlines.yaml")
+    got = load_config(REPO / "configs" / "ablations" / "outlines.yaml")
     search = {"similarity": "iou", "contour_weight": 0.5, "contour_px": 8}
     default = EstimatorConfig()
     assert got == default.model_copy(update={"search": default.search.model_copy(update=search)})
 
 
-def test_the_shipped_arms_config_adds_only_arm_recombination() -> None:
-    """configs/estimator_arms.yaml is the outlines' config plus `search.arm_donors` alone."""
+def test_the_arms_ablation_adds_only_arm_recombination() -> None:
+    """configs/ablations/arms.yaml is the outlines' config plus `beyond.arm_donors` alone."""
     from tests.conftest import REPO
 
-    outlines = load_config(REPO / "configs" / "estimator_outlines.yaml")
-    got = load_config(REPO / "configs" / "estimator_arms.yaml")
-    assert got == outlines.model_copy(update={"search": outlines.search.model_copy(update={"arm_donors": 30})})
+    outlines = load_config(REPO / "configs" / "ablations" / "outlines.yaml")
+    got = load_config(REPO / "configs" / "ablations" / "arms.yaml")
+    assert got == outlines.model_copy(update={"beyond": outlines.beyond.model_copy(update={"arm_donors": 30})})
 
 
-def test_the_shipped_blend_config_adds_only_blending_to_the_arms_config() -> None:
-    """configs/estimator_blend.yaml (the suite's best measured settings) is
-    configs/estimator_arms.yaml plus `search.blend_candidates` 5 alone."""
+def test_the_best_profile_adds_only_blending_to_the_arms_ablation() -> None:
+    """configs/profiles/best.yaml (the suite's best measured settings) is
+    configs/ablations/arms.yaml plus `beyond.blend_candidates` 5 alone."""
     from tests.conftest import REPO
 
-    arms = load_config(REPO / "configs" / "estimator_arms.yaml")
-    got = load_config(REPO / "configs" / "estimator_blend.yaml")
-    assert got == arms.model_copy(update={"search": arms.search.model_copy(update={"blend_candidates": 5})})
+    arms = load_config(REPO / "configs" / "ablations" / "arms.yaml")
+    got = load_config(REPO / "configs" / "profiles" / "best.yaml")
+    assert got == arms.model_copy(update={"beyond": arms.beyond.model_copy(update={"blend_candidates": 5})})
 
 
 def test_evaluate_suite_checks_its_estimator_config_before_any_work(tmp_path: Path) -> None:

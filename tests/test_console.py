@@ -10,9 +10,9 @@ from pathlib import Path
 import pytest
 from fastapi.testclient import TestClient
 
-from app.console import Console
-from app.server import check_exposure, create_app
-from app.settings import Settings
+from app.console.console import Console
+from app.console.server import check_exposure, create_app
+from app.console.settings import Settings
 from estimator.bvh import read_bvh
 from tests.conftest import needs_gl
 from tests.console_env import Stage, build_stage
@@ -137,7 +137,7 @@ def test_bad_requests_are_answered_with_reasons(tmp_path: Path, stage: Stage) ->
 
 def test_dictionary_from_uploaded_bvh(tmp_path: Path, stage: Stage, body) -> None:
     """A BVH recording of the rig (as a show exports it) uploaded, built into a dictionary."""
-    from app.demo import DEMO_SCENARIO, rehearsals
+    from app.console.demo import DEMO_SCENARIO, rehearsals
     from estimator.bvh import motion_from_rotations, write_bvh
     from estimator.synth.scenario import load_scenario, motion_for
 
@@ -196,14 +196,14 @@ def test_a_bumped_camera_is_flagged_and_recovered(tmp_path: Path, stage: Stage) 
     import cv2
     import numpy as np
 
-    from app.synth import open_writer, read_grey_video
+    from app.video import open_writer, read_frames
 
     folder = tmp_path / "bumped"
     shutil.copytree(stage.footage, folder)
     cam = stage.cameras.camera("cam1")
     R_turn = cv2.Rodrigues(np.radians([0.0, 0.8, 0.0]))[0]
     H = cam.K @ R_turn @ np.linalg.inv(cam.K)
-    frames = read_grey_video(folder / "cam1.mkv")
+    frames = read_frames(folder / "cam1.mkv")
     w = open_writer(folder / "cam1.mkv", cam.fps, cam.size_wh)
     for f in frames:
         w.write(cv2.warpPerspective(f, H, cam.size_wh, borderMode=cv2.BORDER_REPLICATE))

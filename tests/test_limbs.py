@@ -1,7 +1,7 @@
-"""Postures beyond the dictionary's (estimator/limbs.py, estimator/blend.py): the arm
-chains, the recombined, turned and blended rotations, the scorer's vertex rows, and the
-pipeline steps that pick an arm (`search.arm_donors`, `search.arm_bases`), a turn
-(`search.refine_steps_deg`) or a blend (`search.blend_candidates`)."""
+"""Postures beyond the dictionary's (estimator/posture/limbs.py, blend.py, beyond.py): the
+arm chains, the recombined, turned and blended rotations, the scorer's vertex rows, and the
+steps that pick an arm (`beyond.arm_donors`, `beyond.arm_bases`), a turn
+(`beyond.refine_steps_deg`) or a blend (`beyond.blend_candidates`)."""
 
 from __future__ import annotations
 
@@ -11,15 +11,17 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from estimator.blend import blended_postures
 from estimator.body import skin
 from estimator.config import EstimatorConfig
 from estimator.dictionary import build_dictionary
 from estimator.heading import turn_root
-from estimator.limbs import best_turns, limb_chains, turned_joints, with_limb
-from estimator.pipeline import FrameSearch, Pipeline, PostureFit
-from estimator.render.raster import RasterRenderer
-from estimator.search import SearchResult
+from estimator.pipeline import Pipeline
+from estimator.posture.beyond import blend, recombine_arms, recombine_bases, refine_turns
+from estimator.posture.blend import blended_postures
+from estimator.posture.limbs import best_turns, limb_chains, turned_joints, with_limb
+from estimator.posture.render.raster import RasterRenderer
+from estimator.posture.scoring import FrameScorer, FrameSearch, PostureFit
+from estimator.posture.search import SearchResult
 from estimator.skeleton import DEFAULT_POSTURE_JOINTS, matrix_from_quat_wxyz
 from estimator.synth.choreography import default_runway, generate
 from estimator.synth.stage import StageSpec, build_rig
@@ -54,14 +56,14 @@ def staged(body):
     motion = generate(default_runway(), body.skeleton, body.hb, 30.0)
     d = build_dictionary(body.skeleton, [motion], DEFAULT_POSTURE_JOINTS, math.radians(7))
     rig = build_rig(StageSpec(pairs=(0,)))
-    config = EstimatorConfig.model_validate({"search": {"arm_donors": 8}})
+    config = EstimatorConfig.model_validate({"beyond": {"arm_donors": 8}})
     bgs = {c.name: np.zeros((c.size_wh[1], c.size_wh[0]), np.uint8) for c in rig.cameras}
     return Pipeline(body, d, rig, config, bgs), rig, bgs
 
 
 def _two_different_left_arms(pipe: Pipeline) -> tuple[int, int]:
     """Two prototypes whose left arms' local rotations differ the most."""
-    q = pipe.dictionary.rotations[:, pipe._arm_chains[0]]  # (P, n, 4)
+    q = pipe.dictionary.rotations[:, pipe.index.arm_chains[0]]  # (P, n, 4)
     apart = (1.0 - np.abs(np.einsum("anq,bnq->abn", q, q))).sum(axis=-1)
     a, b = np.unravel_index(np.argmax(apart), apart.shape)
     return int(a), int(b)
@@ -69,9 +71,15 @@ def _two_different_left_arms(pipe: Pipeline) -> tuple[int, int]:
 
 def _observed(pipe: Pipeline, rig, rotations: np.ndarray, root: np.ndarray) -> dict[str, np.ndarray]:
     """Full-resolution masks of the matching mesh in `rotations` (J, 4) with its root at `root`."""
-    verts = skin(pipe._match_mesh, pipe.body.skeleton, matrix_from_quat_wxyz(rotations)[None], root[None])
-    raster = RasterRenderer(pipe._match_mesh.faces)
+    mesh = pipe.index.match_mesh
+    verts = skin(mesh, pipe.body.skeleton, matrix_from_quat_wxyz(rotations)[None], root[None])
+    raster = RasterRenderer(mesh.faces)
     return {c.name: raster.render(verts, c, 1.0, (0, 0, *c.size_wh))[0] for c in rig.cameras}
+
+
+def _scorer(pipe: Pipeline, g: np.ndarray, area, masks: dict[str, np.ndarray]) -> FrameScorer:
+    """The pipeline's scorer of one frame at G with the given full-resolution masks."""
+    return pipe.frame_scorer(g, area, masks)
 
 
 def test_recombination_takes_the_observed_arm_and_keeps_a_right_one(staged) -> None:
@@ -80,18 +88,20 @@ def test_recombination_takes_the_observed_arm_and_keeps_a_right_one(staged) -> N
     area = rig.areas[0]
     g = np.array([float(np.mean(area.x_range)), pipe.body.hb, float(np.mean(area.z_range))])
     root = np.array([g[0], pipe.dictionary.root_height[a], g[2]])
-    left, _ = pipe._arm_chains
+    left, _ = pipe.index.arm_chains
     hybrid = with_limb(pipe.dictionary.rotations[a], pipe.dictionary.rotations[[b]], left)[0]
     others = np.array([p for p in range(pipe.dictionary.num_prototypes) if p not in (a, b)][:5])
     donors = np.concatenate([others[:2], [b], others[2:]])
     start = PostureFit(prototype=a, yaw=0.0, score=0.0, camera_scores={}, shifts_px={})
 
-    fit = pipe._recombine_arms(g, area, _observed(pipe, rig, hybrid, root), start, donors)
+    fit = recombine_arms(_scorer(pipe, g, area, _observed(pipe, rig, hybrid, root)), start, donors)
     assert fit.prototype == a and fit.rotations is not None
     np.testing.assert_array_equal(fit.rotations, hybrid)
     assert set(fit.camera_scores) == set(area.cameras) and min(fit.camera_scores.values()) > 0.9
 
-    kept = pipe._recombine_arms(g, area, _observed(pipe, rig, pipe.dictionary.rotations[a], root), start, donors)
+    kept = recombine_arms(
+        _scorer(pipe, g, area, _observed(pipe, rig, pipe.dictionary.rotations[a], root)), start, donors
+    )
     assert kept.rotations is None
 
 
@@ -105,16 +115,20 @@ def test_scoring_vertex_rows_equals_scoring_their_prototypes(staged) -> None:
     masks = _observed(pipe, rig, pipe.dictionary.rotations[a], np.array([g[0], pipe.dictionary.root_height[a], g[2]]))
     protos = np.arange(0, pipe.dictionary.num_prototypes, max(1, pipe.dictionary.num_prototypes // 12))
     yaws = np.linspace(-0.3, 0.3, protos.size)
-    by_index, _ = pipe._scorer(g, area, masks, protos, yaws)
-    by_rows, _ = pipe._scorer(g, area, masks, protos, yaws, vertices=pipe.proto_vertices[protos])
+    scorer = _scorer(pipe, g, area, masks)
+    verts = pipe.index.mesh.proto_vertices
+    by_index, _ = scorer.score_set(protos, yaws)
+    by_rows, _ = scorer.score_set(protos, yaws, vertices=verts[protos])
     positions = np.arange(protos.size)
     np.testing.assert_allclose(by_rows(positions), by_index(positions), atol=1e-12)
     unfused = EstimatorConfig.model_validate({"search": {"fused": False}})
     pipe_u = Pipeline(pipe.body, pipe.dictionary, rig, unfused, bgs)
-    rows_u, _ = pipe_u._scorer(g, area, masks, protos, yaws, vertices=pipe_u.proto_vertices[protos])
+    rows_u, _ = _scorer(pipe_u, g, area, masks).score_set(
+        protos, yaws, vertices=pipe_u.index.mesh.proto_vertices[protos]
+    )
     np.testing.assert_allclose(rows_u(positions), by_index(positions), atol=1e-9)
     with pytest.raises(ValueError, match="vertices must be"):
-        pipe.mesh.fused.posed_as(pipe.proto_vertices[protos, :10])  # type: ignore[union-attr]
+        pipe.index.mesh.fused.posed_as(verts[protos, :10])  # type: ignore[union-attr]
 
 
 def test_turned_joints_turn_one_joint_about_each_local_axis_both_ways() -> None:
@@ -150,30 +164,32 @@ def test_refinement_finds_a_turned_forearm(staged) -> None:
     """The observed posture is a prototype with its left forearm turned by 16 degrees about
     its local x axis: the refinement with one 16-degree step finds exactly that turn."""
     pipe, rig, bgs = staged
-    config = EstimatorConfig.model_validate({"search": {"refine_steps_deg": [16.0], "refine_joints": ["LeftForeArm"]}})
+    config = EstimatorConfig.model_validate({"beyond": {"refine_steps_deg": [16.0], "refine_joints": ["LeftForeArm"]}})
     pipe = Pipeline(pipe.body, pipe.dictionary, rig, config, bgs)
     area = rig.areas[0]
     g = np.array([float(np.mean(area.x_range)), pipe.body.hb, float(np.mean(area.z_range))])
     a = int(
         np.argmax(np.linalg.norm(pipe.dictionary.joints_body[:, pipe.body.skeleton.index("LeftHand"), [0, 2]], axis=1))
     )
-    truth = turned_joints(pipe.dictionary.rotations[a], pipe._refine_joints, math.radians(16))[0]
+    truth = turned_joints(pipe.dictionary.rotations[a], pipe.index.refine_joints, math.radians(16))[0]
     root = np.array([g[0], pipe.dictionary.root_height[a], g[2]])
     start = PostureFit(prototype=a, yaw=0.0, score=0.0, camera_scores={}, shifts_px={})
-    fit = pipe._refine_turns(g, area, _observed(pipe, rig, truth, root), start)
+    fit = refine_turns(_scorer(pipe, g, area, _observed(pipe, rig, truth, root)), start, (16.0,))
     assert fit.rotations is not None
     np.testing.assert_array_equal(fit.rotations, truth)
-    kept = pipe._refine_turns(g, area, _observed(pipe, rig, pipe.dictionary.rotations[a], root), start)
+    kept = refine_turns(
+        _scorer(pipe, g, area, _observed(pipe, rig, pipe.dictionary.rotations[a], root)), start, (16.0,)
+    )
     assert kept.rotations is None
 
 
 def test_refinement_joints_must_be_the_rigs(staged) -> None:
     pipe, rig, bgs = staged
-    config = EstimatorConfig.model_validate({"search": {"refine_joints": ["LeftElbow"]}})
+    config = EstimatorConfig.model_validate({"beyond": {"refine_joints": ["LeftElbow"]}})
     with pytest.raises(ValueError, match="LeftElbow"):
         Pipeline(pipe.body, pipe.dictionary, rig, config, bgs)
     with pytest.raises(ValueError, match="90"):
-        EstimatorConfig.model_validate({"search": {"refine_steps_deg": [120.0]}})
+        EstimatorConfig.model_validate({"beyond": {"refine_steps_deg": [120.0]}})
 
 
 def test_recombining_a_runner_up_can_beat_the_winner(staged) -> None:
@@ -181,13 +197,13 @@ def test_recombining_a_runner_up_can_beat_the_winner(staged) -> None:
     the runner-up's torso with a third candidate's left arm, so the recombined runner-up
     beats the recombined winner; with 1 the winner's torso stays."""
 
-    pipe, rig, bgs = staged
+    pipe, rig, _ = staged
     b, c = _two_different_left_arms(pipe)
     joints = pipe.dictionary.joints_body
     a = int(np.argmax(np.linalg.norm(joints - joints[b], axis=-1).max(axis=1)))  # far from b's posture
     area = rig.areas[0]
     g = np.array([float(np.mean(area.x_range)), pipe.body.hb, float(np.mean(area.z_range))])
-    observed = with_limb(pipe.dictionary.rotations[b], pipe.dictionary.rotations[[c]], pipe._arm_chains[0])[0]
+    observed = with_limb(pipe.dictionary.rotations[b], pipe.dictionary.rotations[[c]], pipe.index.arm_chains[0])[0]
     masks = _observed(pipe, rig, observed, np.array([g[0], pipe.dictionary.root_height[b], g[2]]))
     cands = np.array([a, b, c])
     fsr = FrameSearch(cands, np.zeros(3), np.zeros((3, 3)), lambda idx: np.zeros(len(idx)), {}, 0.5)
@@ -195,10 +211,7 @@ def test_recombining_a_runner_up_can_beat_the_winner(staged) -> None:
     winner = PostureFit(prototype=a, yaw=0.0, score=3.0, camera_scores={}, shifts_px={})
     fits = {}
     for bases in (1, 2):
-        cfg = EstimatorConfig.model_validate({"search": {"arm_donors": 2, "arm_bases": bases}})
-        fits[bases] = Pipeline(pipe.body, pipe.dictionary, rig, cfg, bgs)._recombine_bases(
-            g, area, masks, winner, (fsr, result)
-        )
+        fits[bases] = recombine_bases(_scorer(pipe, g, area, masks), winner, (fsr, result), 2, bases)
     assert fits[1].prototype == a
     assert fits[2].prototype == b and fits[2].rotations is not None
     np.testing.assert_array_equal(fits[2].rotations, observed)
@@ -231,9 +244,7 @@ def test_blending_finds_a_posture_between_two_candidates(staged) -> None:
     """Observed is halfway between the winner (at yaw 0) and the runner-up turned by 0.2
     rad: the blend towards the runner-up at 0.5 is kept, exactly; a winner that is what
     she does stays."""
-    pipe, rig, bgs = staged
-    cfg = EstimatorConfig.model_validate({"search": {"blend_candidates": 1, "blend_fractions": [0.25, 0.5, 0.75]}})
-    pipe = Pipeline(pipe.body, pipe.dictionary, rig, cfg, bgs)
+    pipe, rig, _ = staged
     a, b = 0, pipe.dictionary.num_prototypes // 2
     area = rig.areas[0]
     g = np.array([float(np.mean(area.x_range)), pipe.body.hb, float(np.mean(area.z_range))])
@@ -243,11 +254,15 @@ def test_blending_finds_a_posture_between_two_candidates(staged) -> None:
     fsr = FrameSearch(np.array([a, b]), np.array([0.0, 0.2]), np.zeros((2, 2)), lambda idx: np.zeros(len(idx)), {}, 0.5)
     result = SearchResult(best=0, scores={0: 3.0, 1: 2.9})
     winner = PostureFit(prototype=a, yaw=0.0, score=3.0, camera_scores={}, shifts_px={})
-    fit = pipe._blend(g, area, _observed(pipe, rig, halfway, root), winner, (fsr, result))
+    fit = blend(
+        _scorer(pipe, g, area, _observed(pipe, rig, halfway, root)), winner, (fsr, result), 1, (0.25, 0.5, 0.75)
+    )
     assert fit.prototype == a and fit.rotations is not None
     np.testing.assert_allclose(fit.rotations, halfway, atol=1e-12)
     assert min(fit.camera_scores.values()) > 0.9
-    kept = pipe._blend(g, area, _observed(pipe, rig, rot[a], root), winner, (fsr, result))
+    kept = blend(
+        _scorer(pipe, g, area, _observed(pipe, rig, rot[a], root)), winner, (fsr, result), 1, (0.25, 0.5, 0.75)
+    )
     assert kept is winner
     with pytest.raises(ValueError, match=r"\(0, 1\)"):
-        EstimatorConfig.model_validate({"search": {"blend_fractions": [0.5, 1.0]}})
+        EstimatorConfig.model_validate({"beyond": {"blend_fractions": [0.5, 1.0]}})

@@ -3,24 +3,32 @@
 from __future__ import annotations
 
 import math
+import os
+import signal
+import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from app.estimate import ThreadPlan, pipelined, read_frames, run_estimation, thread_plan
-from app.groundtruth import read_jsonl
+from app.estimate import run_estimation
 from app.observing import ObservingProcess, observed_elsewhere
-from app.synth import read_grey_video, render_scenario
+from app.records import read_jsonl
+from app.schedule import RunOnce, ThreadPlan, pipelined, thread_plan
+from app.synth import render_scenario
+from app.video import read_frames
 from estimator.body import skin
 from estimator.camera import CameraSet
 from estimator.config import EstimatorConfig, load_config
 from estimator.dictionary import build_dictionary
 from estimator.frames import FrameSet
 from estimator.pipeline import Pipeline
-from estimator.render.raster import RasterRenderer
-from estimator.search import exhaustive_search
+from estimator.posture import fit as posture_fit
+from estimator.posture.fit import PostureFitter, local_candidates, tree_search
+from estimator.posture.render.raster import RasterRenderer
+from estimator.posture.scoring import FrameScorer, PostureFit
+from estimator.posture.search import exhaustive_search
 from estimator.skeleton import DEFAULT_POSTURE_JOINTS, forward_kinematics, matrix_from_quat_wxyz
 from estimator.synth.scenario import GaitConfig, ProceduralConfig, Scenario, StepConfig, motion_for
 from tests.conftest import REPO, needs_gl
@@ -65,24 +73,31 @@ def clip(body, tmp_path_factory):
     return out, d
 
 
-class RecordingPipeline(Pipeline):
-    """Also runs the exhaustive search over the same candidates, for comparison."""
+class ComparingFitter:
+    """The default posture fit, which also runs the exhaustive search over the same local
+    candidates on every posture frame after the first, for comparison."""
 
-    agree: list[bool]
+    def __init__(self, config: EstimatorConfig) -> None:
+        self.inner = PostureFitter(config)
+        self.agree: list[bool] = []
 
-    def _search(self, fsr, exhaustive, stage="local"):  # type: ignore[no-untyped-def]
-        tree = super()._search(fsr, exhaustive, stage)
-        if not exhaustive and stage == "local":
+    def reset(self) -> None:
+        self.inner.reset()
+
+    def estimate(self, scorer: FrameScorer, previous: PostureFit | None, now: float) -> PostureFit:
+        if previous is not None:
+            fsr = local_candidates(scorer, previous)
+            tree = tree_search(fsr, scorer.config)
             self.agree.append(tree.best == exhaustive_search(len(fsr.candidates), fsr.score).best)
-        return tree
+        return self.inner.estimate(scorer, previous, now)
 
 
-def _run(body, d, folder: Path, every: int) -> tuple[list, RecordingPipeline]:
+def _run(body, d, folder: Path, every: int) -> tuple[list, Pipeline]:
     cams = CameraSet.load(folder / "cameras.json")
     bgs = {c.name: read_frames(folder / f"background_{c.name}.mkv", 30) for c in cams.cameras}
-    pipe = RecordingPipeline(body, d, cams, EstimatorConfig(posture_every=every), bgs)
-    pipe.agree = []
-    videos = {c.name: read_grey_video(folder / f"{c.name}.mkv") for c in cams.cameras}
+    config = EstimatorConfig(posture_every=every)
+    pipe = Pipeline(body, d, cams, config, bgs, fitter=ComparingFitter(config))
+    videos = {c.name: read_frames(folder / f"{c.name}.mkv") for c in cams.cameras}
     ests = [
         pipe.update(FrameSet(f, f / 100.0, {n: v[f] for n, v in videos.items()})) for f in range(len(videos["cam0"]))
     ]
@@ -108,7 +123,8 @@ def test_walk_in_initialisation_search_and_accuracy(body, clip) -> None:
     assert started - entered <= 50, (entered, started)
 
     # The two-level search finds the exhaustive optimum over the same candidates.
-    assert np.mean(pipe.agree) >= 0.95, np.mean(pipe.agree)
+    agree = pipe.fitter.agree  # type: ignore[attr-defined]
+    assert np.mean(agree) >= 0.95, np.mean(agree)
 
     # And the estimates are right: after the first second in view, joints within 15 cm.
     share = _failure_share(body, gt, ests, started + 100)
@@ -120,16 +136,16 @@ def test_walk_in_initialisation_search_and_accuracy(body, clip) -> None:
 
 @needs_gl
 def test_the_blend_config_gives_postures_beyond_the_dictionary_whose_joints_are_theirs(body, clip) -> None:
-    """With configs/estimator_blend.yaml's settings, estimates carry postures that are no
+    """With the best profile (configs/profiles/best.yaml)'s settings, estimates carry postures that are no
     prototype's (blends, recombined arms), each estimate's joints are the forward
     kinematics of its rotations, and the estimates stay right."""
     folder, d = clip
     gt = read_jsonl(folder / "ground_truth.jsonl")
     cams = CameraSet.load(folder / "cameras.json")
     bgs = {c.name: read_frames(folder / f"background_{c.name}.mkv", 30) for c in cams.cameras}
-    config = load_config(REPO / "configs" / "estimator_blend.yaml").model_copy(update={"posture_every": 4})
+    config = load_config(REPO / "configs" / "profiles" / "best.yaml").model_copy(update={"posture_every": 4})
     pipe = Pipeline(body, d, cams, config, bgs)
-    videos = {c.name: read_grey_video(folder / f"{c.name}.mkv") for c in cams.cameras}
+    videos = {c.name: read_frames(folder / f"{c.name}.mkv") for c in cams.cameras}
     frames = range(len(videos["cam0"]))
     ests = [pipe.update(FrameSet(f, f / 100.0, {n: v[f] for n, v in videos.items()})) for f in frames]
     posed = [e for e in ests if e.posture_estimated and e.rotations is not None and e.joints is not None]
@@ -164,10 +180,8 @@ def _failure_share(body, gt: list, ests: list, after: int) -> float:
 def test_first_free_runs_once_and_hands_on_errors() -> None:
     """The pipelined loop's finish step runs exactly once however many threads ask for it,
     and its error reaches the thread that asks for the result."""
-    from app.estimate import _FirstFree
-
     calls = []
-    job = _FirstFree(lambda x: calls.append(x) or x, 7)
+    job = RunOnce(lambda x: calls.append(x) or x, 7)
     with ThreadPoolExecutor(max_workers=4) as pool:
         list(pool.map(lambda _: job.run(), range(16)))
     assert job.result() == 7 and calls == [7]
@@ -175,7 +189,7 @@ def test_first_free_runs_once_and_hands_on_errors() -> None:
     def fail(_: object) -> None:
         raise RuntimeError("finish failed")
 
-    broken = _FirstFree(fail, None)
+    broken = RunOnce(fail, None)
     broken.run()
     with pytest.raises(RuntimeError, match="finish failed"):
         broken.result()
@@ -188,7 +202,7 @@ def test_pipelined_estimates_equal_one_update_after_the_other(body, clip) -> Non
     changes no estimate."""
     folder, d = clip
     ests, pipe = _run(body, d, folder, every=1)
-    videos = {c.name: read_grey_video(folder / f"{c.name}.mkv") for c in pipe.cameras.cameras}
+    videos = {c.name: read_frames(folder / f"{c.name}.mkv") for c in pipe.cameras.cameras}
     pipe.reset()
     sets = (FrameSet(f, f / 100.0, {n: v[f] for n, v in videos.items()}) for f in range(len(videos["cam0"])))
     with ThreadPoolExecutor(max_workers=1) as observer:
@@ -213,7 +227,7 @@ def _assert_same_estimates(ests: list, again: list) -> None:
 
 
 def _clip_frame_sets(folder: Path, cams: CameraSet) -> list[FrameSet]:
-    videos = {c.name: read_grey_video(folder / f"{c.name}.mkv") for c in cams.cameras}
+    videos = {c.name: read_frames(folder / f"{c.name}.mkv") for c in cams.cameras}
     return [FrameSet(f, f / 100.0, {n: v[f] for n, v in videos.items()}) for f in range(len(videos["cam0"]))]
 
 
@@ -265,8 +279,9 @@ def test_observing_process_reports_bad_frames_and_errors_of_the_child(tmp_path: 
         ObservingProcess(cams, config, {"cam0": np.zeros(5, np.uint8)})
     assert "in the observing process, setting up" in "".join(getattr(err.value, "__notes__", []))
     with ObservingProcess(cams, config, {"cam0": [grey]}) as observing:
-        observing._proc.kill()
-        observing._proc.join()
+        os.kill(observing.pid, signal.SIGKILL)
+        while observing.alive:
+            time.sleep(0.01)
         with pytest.raises(RuntimeError, match=r"observing process ended unexpectedly \(exit code -9\)"):
             observing.submit(FrameSet(8, 0.08, {"cam0": grey}))
 
@@ -310,26 +325,28 @@ def test_thread_plan_gives_each_half_of_a_frame_a_core_on_two_cores() -> None:
 
 @needs_gl
 @pytest.mark.parametrize("initial", [True, False])
-def test_first_posture_frame_runs_the_whole_dictionary_pass_at_once(body, clip, initial: bool) -> None:
-    """With `search.global_initial` the first posture frame scores the representatives and
+def test_first_posture_frame_runs_the_whole_dictionary_pass_at_once(body, clip, initial: bool, monkeypatch) -> None:
+    """With `global_pass.initial` the first posture frame scores the representatives and
     searches the best clusters' members; without it the members wait for the next one."""
     folder, d = clip
     cams = CameraSet.load(folder / "cameras.json")
     bgs = {c.name: read_frames(folder / f"background_{c.name}.mkv", 30) for c in cams.cameras}
-    config = EstimatorConfig.model_validate({"posture_every": 4, "search": {"global_initial": initial}})
+    config = EstimatorConfig.model_validate({"posture_every": 4, "global_pass": {"initial": initial}})
     calls: list[str] = []
+    representatives, members = posture_fit.best_representatives, posture_fit.search_clusters
 
-    class Watched(Pipeline):
-        def _best_representatives(self, *args):  # type: ignore[no-untyped-def]
-            calls.append("representatives")
-            return super()._best_representatives(*args)
+    def watched_representatives(*args):  # type: ignore[no-untyped-def]
+        calls.append("representatives")
+        return representatives(*args)
 
-        def _search_clusters(self, *args):  # type: ignore[no-untyped-def]
-            calls.append("members")
-            return super()._search_clusters(*args)
+    def watched_members(*args):  # type: ignore[no-untyped-def]
+        calls.append("members")
+        return members(*args)
 
-    pipe = Watched(body, d, cams, config, bgs)
-    videos = {c.name: read_grey_video(folder / f"{c.name}.mkv") for c in cams.cameras}
+    monkeypatch.setattr(posture_fit, "best_representatives", watched_representatives)
+    monkeypatch.setattr(posture_fit, "search_clusters", watched_members)
+    pipe = Pipeline(body, d, cams, config, bgs)
+    videos = {c.name: read_frames(folder / f"{c.name}.mkv") for c in cams.cameras}
     for f in range(len(videos["cam0"])):
         if pipe.update(FrameSet(f, f / 100.0, {n: v[f] for n, v in videos.items()})).posture_estimated:
             break
@@ -337,8 +354,37 @@ def test_first_posture_frame_runs_the_whole_dictionary_pass_at_once(body, clip, 
 
 
 def test_observing_process_says_when_the_shared_memory_is_too_small(tmp_path: Path) -> None:
-    from app.observing import _check_shared_memory
+    from app.observing import check_shared_memory
 
-    _check_shared_memory(1024, str(tmp_path))
+    check_shared_memory(1024, str(tmp_path))
     with pytest.raises(RuntimeError, match=r"needs .* MB of shared memory, .* free: give the container more"):
-        _check_shared_memory(1 << 60, str(tmp_path))
+        check_shared_memory(1 << 60, str(tmp_path))
+
+
+@needs_gl
+def test_a_saved_search_index_gives_the_estimates_of_one_built_here(body, clip, tmp_path: Path) -> None:
+    """The search index saved beside the dictionary and read back (`app.cache.cached_index`,
+    as `vfs estimate` uses it) changes no estimate; one built from other settings or
+    another dictionary is refused."""
+    from app.cache import cached_index, index_path
+    from estimator.posture.index import SearchIndex, index_fingerprint
+
+    folder, d = clip
+    ests, _ = _run(body, d, folder, every=2)
+    config = EstimatorConfig(posture_every=2)
+    dpath = tmp_path / "d.npz"
+    d.save(dpath)
+    built = cached_index(body, d, config, dpath)
+    saved = index_path(dpath, index_fingerprint(body, d, config))
+    assert saved.is_file() and built.fingerprint == index_fingerprint(body, d, config)
+    loaded = cached_index(body, d, config, dpath)
+    for name in ("proto_radius", "proto_y_range", "proto_heading", "cluster_reps", "cluster_labels"):
+        assert np.array_equal(getattr(loaded, name), getattr(built, name)), name
+    cams = CameraSet.load(folder / "cameras.json")
+    bgs = {c.name: read_frames(folder / f"background_{c.name}.mkv", 30) for c in cams.cameras}
+    pipe = Pipeline(body, d, cams, config, bgs, index=loaded)
+    again = [pipe.update(fs) for fs in _clip_frame_sets(folder, cams)]
+    _assert_same_estimates(ests, again)
+    other = config.model_copy(update={"global_pass": config.global_pass.model_copy(update={"clusters": 12})})
+    with pytest.raises(ValueError, match="built from another body, dictionary or settings"):
+        SearchIndex.load(saved, body, d, other)

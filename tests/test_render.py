@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from estimator.body import skin
-from estimator.render.fill import MeshEdges, fill_bits
-from estimator.render.fused import pack_observed
-from estimator.render.raster import RasterRenderer
+from estimator.posture.render.fill import MeshEdges, fill_bits
+from estimator.posture.render.fused import pack_observed
+from estimator.posture.render.raster import RasterRenderer
 from estimator.synth.choreography import default_runway, generate
 from estimator.synth.stage import StageSpec, build_rig
 from tests.conftest import needs_gl
@@ -17,7 +17,7 @@ from tests.conftest import needs_gl
 @needs_gl
 def test_raster_matches_pyrender_on_200_postures(body) -> None:
     """Mean IoU >= 0.98 between the numba rasteriser and pyrender (OSMesa) at 640x480."""
-    from estimator.render.gl import PyrenderRenderer
+    from estimator.posture.render.gl import PyrenderRenderer
 
     motion = generate(default_runway(), body.skeleton, body.hb, 30.0)
     rng = np.random.default_rng(0)
@@ -66,8 +66,8 @@ def test_compiled_projection_equals_opencv() -> None:
     """The fused scorer's projection (SIMD loop over coordinate rows) gives OpenCV's pixels
     (`project_scaled`: projectPoints, distortion, the matching scale's pixel centres) to
     float32 precision, and NaN behind the camera."""
-    from estimator.render.fused import pack_camera, project_points
-    from estimator.render.projection import project_scaled
+    from estimator.posture.render.fused import pack_camera, project_points
+    from estimator.posture.render.projection import project_scaled
 
     cam = build_rig(StageSpec(pairs=(0,))).camera("cam0")
     cam = dataclasses.replace(cam, dist=np.array([-0.12, 0.03, 0.001, -0.002, 0.004]))
@@ -88,9 +88,9 @@ def test_fused_scorer_equals_render_then_match(body, similarity: str, contour_we
     shifts of RasterRenderer masks scored by best_shift_scores, with either measure, and
     with the contour term (bit-packed bands against the distance transforms of
     `contour_similarity_reference`; shifts past a word, too)."""
-    from estimator.contour import observed_contour_distance
-    from estimator.render.fused import FusedScorer
-    from estimator.similarity import best_shift_scores
+    from estimator.posture.contour import observed_contour_distance
+    from estimator.posture.render.fused import FusedScorer
+    from estimator.posture.similarity import best_shift_scores
 
     rig = build_rig(StageSpec(pairs=(0,)))
     cams = [rig.camera("cam0"), rig.camera("cam1")]
@@ -128,7 +128,7 @@ def test_fused_scorer_equals_render_then_match(body, similarity: str, contour_we
 def test_fused_scorer_turns_and_places_prototypes(body) -> None:
     """Yaw and offset applied inside the kernel match turning and moving the mesh first."""
     from estimator.heading import yaw_matrices
-    from estimator.render.fused import FusedScorer
+    from estimator.posture.render.fused import FusedScorer
 
     rig = build_rig(StageSpec(pairs=(0,)))
     cam = rig.camera("cam0")
@@ -193,7 +193,7 @@ def _fill(px: np.ndarray, faces: np.ndarray, H: int, W: int) -> np.ndarray:
 
 
 def test_outline_fill_equals_testing_every_pixel_of_every_triangle() -> None:
-    """The outline fill (estimator/render/fill.py) against the per-triangle rule on a
+    """The outline fill (estimator/posture/render/fill.py) against the per-triangle rule on a
     triangle soup: overlapping, wound both ways, non-manifold (edges with many faces),
     degenerate, one vertex behind the camera. Off the pixel grid it is the same pixel for
     pixel; with vertices on the grid, pixel centres lie exactly on edges, and only those
@@ -218,7 +218,7 @@ def test_outline_fill_equals_the_triangle_rule_on_the_body(body) -> None:
     """On 40 dictionary postures of the body at 320x240 the outline fill sets exactly the
     pixels the per-triangle rule sets (no pixel centre lies exactly on an edge there), and
     the body's edges cancel: every edge is used once each way (a closed surface)."""
-    from estimator.render.fused import pack_camera, project_batch
+    from estimator.posture.render.fused import pack_camera, project_batch
 
     edges = MeshEdges.of(body.match.faces)
     assert np.all(edges.signs.sum(axis=1) == 0) and np.count_nonzero(edges.signs) == 3 * body.match.num_faces

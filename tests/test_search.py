@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from estimator.search import near_postures
+from estimator.posture.search import near_postures
 from estimator.skeleton import d1
 
 

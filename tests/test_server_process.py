@@ -13,7 +13,7 @@ import httpx
 import pytest
 from websockets.sync.client import connect
 
-from app.store import Store
+from app.console.store import Store
 from tests.conftest import needs_gl
 from tests.console_env import ServerProcess, Stage, build_stage
 

@@ -7,8 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from estimator.contour import contour_similarity_reference, observed_contour_distance, outline
-from estimator.similarity import best_shift_scores, similarity_reference
+from estimator.posture.contour import contour_similarity_reference, observed_contour_distance, outline
+from estimator.posture.similarity import best_shift_scores, similarity_reference
 
 
 @settings(max_examples=40, deadline=None)

@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-from app.sources import (
+from app.console.sources import (
     CaptureThread,
     FrameSetAssembler,
     ImageFolderSource,
@@ -17,7 +17,7 @@ from app.sources import (
     VideoSource,
     open_recorded,
 )
-from app.synth import open_writer
+from app.video import open_writer
 
 
 def _numbered_video(path: Path, n: int, fps: float = 100.0) -> Path:
@@ -149,7 +149,7 @@ def test_assembler_pairs_by_time_and_skips_unmatched(tmp_path: Path) -> None:
 
 def test_live_source_opens_a_url_and_stamps_arrival_times(tmp_path: Path) -> None:
     # OpenCV opens files and stream URLs (rtsp://, http://) the same way; a file stands in here.
-    from app.sources import LiveSource
+    from app.console.sources import LiveSource
 
     video = _numbered_video(tmp_path / "a.mkv", 6)
     before = time.time()

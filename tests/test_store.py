@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from app.store import Store
+from app.console.store import Store
 
 
 def test_shows_and_motion_round_trip(tmp_path: Path) -> None:

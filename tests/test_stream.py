@@ -7,7 +7,7 @@ import json
 
 import numpy as np
 
-from app.stream import LatestHub, frame_body, hello_message, message_prefix, with_send_ts
+from app.console.pose_hub import LatestHub, frame_body, hello_message, message_prefix, with_send_ts
 from estimator.frames import Estimate
 from estimator.skeleton import Skeleton
 

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.synth import open_writer, read_grey_video
+from app.video import open_writer, read_frames
 from estimator.skeleton import forward_kinematics
 from estimator.synth.scenario import Scenario, ScenarioError, load_scenario, motion_for
 from tests.conftest import REPO, needs_gl, needs_shared
@@ -22,7 +22,7 @@ def test_video_round_trip_is_lossless(tmp_path: Path) -> None:
     for f in frames:
         w.write(f)
     w.release()
-    back = read_grey_video(p)
+    back = read_frames(p)
     assert len(back) == 4
     for a, b in zip(frames, back, strict=True):
         np.testing.assert_array_equal(a, b)
@@ -41,8 +41,8 @@ def test_scenario_errors_name_the_field(tmp_path: Path) -> None:
 
 
 def _skeleton():
-    from app.assets import cached_body
-    from app.settings import get_settings
+    from app.cache import cached_body
+    from app.console.settings import get_settings
     from estimator.body import Phenotype
 
     return cached_body(get_settings().cache_dir, Phenotype())[0].skeleton
@@ -99,9 +99,9 @@ def test_render_scenario_writes_everything(body, tmp_path: Path) -> None:
     summary = render_scenario(short, base, body, tmp_path)
     assert summary["frames"] == 30
     for cam in ("cam0", "cam1"):
-        frames = read_grey_video(tmp_path / f"{cam}.mkv")
+        frames = read_frames(tmp_path / f"{cam}.mkv")
         assert len(frames) == 30 and frames[0].shape == (480, 640)
-        assert len(read_grey_video(tmp_path / f"background_{cam}.mkv")) == 5
+        assert len(read_frames(tmp_path / f"background_{cam}.mkv")) == 5
         assert summary["foreground_fraction"][cam] > 0.005
     rows = [json.loads(line) for line in (tmp_path / "ground_truth.jsonl").read_text().splitlines()]
     assert len(rows) == 30

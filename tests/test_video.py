@@ -7,8 +7,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from app.synth import open_writer
-from app.video import grey, open_video
+from app.video import grey, open_video, open_writer
 
 
 def _frames(n: int) -> list[np.ndarray]:

@@ -5,6 +5,7 @@
 let shows = [];
 let currentId = null;
 let cameraNames = [];
+let cameraTiles = new Map(); // camera name -> its tile (names are never put into selectors)
 const cameraBusy = {};
 
 function fmt(v, digits = 1) {
@@ -59,19 +60,21 @@ function renderStatus(show) {
 
 function renderCameras(cams) {
   const names = cams.map((c) => c.name);
-  if (names.join() !== cameraNames.join()) {
+  if (names.join("\u0000") !== cameraNames.join("\u0000")) {
     cameraNames = names;
+    cameraTiles = new Map();
     $("cameras").replaceChildren(...cams.map((c) => {
-      const tile = document.createElement("figure");
-      tile.className = "camera";
+      const caption = el("figcaption", { className: "caption" },
+        el("span", { className: "name" }, c.name), el("span", { className: "state" }), el("span", { className: "stats" }));
+      const tile = el("figure", { className: "camera" },
+        el("img", { alt: `camera ${c.name} with the estimated silhouette` }), caption);
       tile.dataset.camera = c.name;
-      tile.innerHTML = `<img alt="camera ${c.name} with the estimated silhouette"><figcaption class="caption">` +
-        `<span class="name">${c.name}</span><span class="state"></span><span class="stats"></span></figcaption>`;
+      cameraTiles.set(c.name, tile);
       return tile;
     }));
   }
   for (const c of cams) {
-    const tile = $("cameras").querySelector(`[data-camera="${c.name}"]`);
+    const tile = cameraTiles.get(c.name);
     const st = tile.querySelector(".state");
     st.textContent = c.state;
     st.className = `state state-${c.state}`;
@@ -101,7 +104,8 @@ async function refreshImages() {
     if (cameraBusy[name]) continue;
     cameraBusy[name] = true;
     api(`/api/cameras/${encodeURIComponent(name)}/frame.jpg`).then((r) => r.blob()).then((blob) => {
-      const img = $("cameras").querySelector(`[data-camera="${name}"] img`);
+      const tile = cameraTiles.get(name);
+      const img = tile && tile.querySelector("img");
       if (!img) return;
       const old = img.src;
       img.src = URL.createObjectURL(blob);

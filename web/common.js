@@ -2,6 +2,14 @@
 "use strict";
 
 const $ = (id) => document.getElementById(id);
+
+// The one way server strings reach a page: as text (textContent), never parsed as HTML.
+// el("span", { className: "name" }, "cam0") builds <span class="name">cam0</span>.
+function el(tag, props = {}, ...children) {
+  const node = Object.assign(document.createElement(tag), props);
+  node.append(...children);
+  return node;
+}
 let token = localStorage.getItem("vfs-token") || "";
 
 function authHeaders() {

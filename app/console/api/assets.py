@@ -1,0 +1,65 @@
+"""/api/bodies, /api/dictionaries (list; build from uploaded BVH files) and /api/jobs."""
+
+from __future__ import annotations
+
+import re
+import tempfile
+from pathlib import Path
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, File, Form, UploadFile
+
+from app.console.api.deps import ConsoleDep, require_token
+from app.console.api.models import Asset, JobStatus
+from app.console.console import ConsoleError
+
+router = APIRouter(tags=["assets"], dependencies=[Depends(require_token)])
+
+NAME = re.compile(r"^[A-Za-z0-9_.-]{1,80}$")
+MAX_UPLOAD_BYTES = 200 * 1024 * 1024
+
+
+@router.get("/api/bodies", response_model=list[Asset])
+def list_bodies(console: ConsoleDep) -> list[dict]:
+    return console.store.assets("body")
+
+
+@router.get("/api/dictionaries", response_model=list[Asset])
+def list_dictionaries(console: ConsoleDep) -> list[dict]:
+    return console.store.assets("dictionary")
+
+
+@router.post("/api/dictionaries", response_model=JobStatus, status_code=202)
+async def build_dictionary(
+    name: Annotated[str, Form(description="name of the new dictionary (letters, digits, _ . -)")],
+    body: Annotated[str, Form(description="the body whose rig the recordings are retargeted onto")],
+    files: Annotated[list[UploadFile], File(description="BVH recordings")],
+    console: ConsoleDep,
+    threshold_deg: Annotated[float, Form(gt=0, le=180, description="d1 clustering threshold (paper: 7)")] = 7.0,
+    fps: Annotated[float, Form(gt=0, le=1000, description="common rate the recordings are resampled to")] = 60.0,
+) -> dict:
+    """Start a background job building a dictionary; poll GET /api/jobs/{id} for progress."""
+    if not NAME.match(name):
+        raise ConsoleError(422, f"dictionary name {name!r}: use 1-80 letters, digits, '_', '.' or '-'")
+    tmp = Path(tempfile.mkdtemp(prefix="vfs-bvh-"))
+    paths = []
+    for i, f in enumerate(files):
+        data = await f.read()
+        fname = f.filename or f"upload{i}.bvh"
+        if len(data) > MAX_UPLOAD_BYTES:
+            raise ConsoleError(413, f"{fname} is larger than {MAX_UPLOAD_BYTES // 2**20} MB")
+        if not fname.lower().endswith(".bvh"):
+            raise ConsoleError(422, f"{fname}: only BVH files (.bvh) can build a dictionary")
+        p = tmp / f"{i:03d}_{Path(fname).name}"
+        p.write_bytes(data)
+        paths.append(p)
+    job = console.build_dictionary_job(name, body, paths, threshold_deg, fps)
+    return vars(job)
+
+
+@router.get("/api/jobs/{job_id}", response_model=JobStatus)
+def job_status(job_id: str, console: ConsoleDep) -> dict:
+    job = console.jobs.get(job_id)
+    if job is None:
+        raise ConsoleError(404, f"no job {job_id!r}")
+    return vars(job)

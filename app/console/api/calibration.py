@@ -1,0 +1,63 @@
+"""/api/calibrations: upload board images (zip), calibrate as a job, look at the detections."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Annotated
+
+import cv2
+from fastapi import APIRouter, Depends, File, Form, Response, UploadFile
+
+from app.console.api.deps import ConsoleDep, require_token
+from app.console.api.models import JobStatus
+from app.console.console import ConsoleError
+
+router = APIRouter(prefix="/api/calibrations", tags=["calibration"], dependencies=[Depends(require_token)])
+NAME = re.compile(r"^[A-Za-z0-9_.-]{1,80}$")
+MAX_ARCHIVE_BYTES = 1024 * 2**20
+
+
+@router.post("", response_model=JobStatus, status_code=202)
+async def start_calibration(
+    camera_set: Annotated[str, Form(description="camera set to write (its areas are kept)")],
+    archive: Annotated[UploadFile, File(description="zip: board.json and one folder of images per camera")],
+    console: ConsoleDep,
+) -> dict:
+    """Start calibrating; poll GET /api/jobs/{id}: its result holds the report (per camera:
+    views used, rejected views with reasons, coverage, errors; the share graph)."""
+    if not NAME.match(camera_set):
+        raise ConsoleError(422, f"camera set name {camera_set!r}: use 1-80 letters, digits, '_', '.' or '-'")
+    data = await archive.read()
+    if len(data) > MAX_ARCHIVE_BYTES:
+        raise ConsoleError(413, f"the archive is larger than {MAX_ARCHIVE_BYTES // 2**20} MB")
+    return vars(console.calibration_job(camera_set, data))
+
+
+@router.get("/{job_id}/detections/{camera}/{view}.jpg", responses={200: {"content": {"image/jpeg": {}}}})
+def detection_image(job_id: str, camera: str, view: str, console: ConsoleDep) -> Response:
+    """A board image with the corners found drawn (green), or the reason it was rejected (red)."""
+    from app.calibrate import load_session
+    from estimator.calibration.board import BoardDetector
+
+    job = console.jobs.get(job_id)
+    if job is None or job.kind != "calibration" or "folder" not in job.result:
+        raise ConsoleError(404, f"no calibration {job_id!r}")
+    session, files = load_session(Path(job.result["folder"]))
+    path = files.get(camera, {}).get(view)
+    if path is None:
+        raise ConsoleError(404, f"calibration {job_id} has no image {camera}/{view}")
+    grey = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if grey is None:
+        raise ConsoleError(422, f"{camera}/{view} cannot be read as an image")
+    det = BoardDetector(session.board).detect(grey)
+    img = cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR)
+    if det.ok:
+        for x, y in det.corners:
+            cv2.circle(img, (round(x), round(y)), 3, (0, 220, 0), -1, cv2.LINE_AA)
+    else:
+        cv2.putText(img, (det.reason or "")[:70], (8, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 255), 1, cv2.LINE_AA)
+    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 85])
+    if not ok:
+        raise ConsoleError(500, "could not encode the image")
+    return Response(buf.tobytes(), media_type="image/jpeg")

@@ -1,0 +1,335 @@
+"""The console's state, independent of HTTP: the database, the assets, the one show that runs
+on the stage at a time, the pose stream hub, the 3D view and background jobs.
+
+The REST routers (app/console/api/) are thin: they validate, call a method here and translate
+`ConsoleError` into a 4xx answer.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from app.console.pose_hub import LatestHub
+from app.console.settings import Settings
+from app.console.show import ShowFrame, ShowRunner, ShowSpec
+from app.console.sources import SourceError
+from app.console.store import Store
+from estimator.body import Body
+from estimator.camera import CameraSet, CameraSetError
+from estimator.dictionary import PostureDictionary
+
+log = logging.getLogger(__name__)
+
+
+class ConsoleError(Exception):
+    """A request the console cannot carry out. status: the HTTP status to answer with."""
+
+    def __init__(self, status: int, message: str) -> None:
+        super().__init__(message)
+        self.status = status
+        self.message = message
+
+
+@dataclass
+class Job:
+    """A background job (dictionary build) with progress in [0, 1]."""
+
+    id: str
+    kind: str
+    state: str = "running"  # running, done, failed
+    progress: float = 0.0
+    message: str = ""
+    result: dict[str, Any] = field(default_factory=dict)
+    started_at: float = field(default_factory=time.time)
+
+
+class Console:
+    """Owns the store, the assets cache, the running show and the stream hub."""
+
+    def __init__(self, settings: Settings, viewer_port: int | None = None) -> None:
+        self.settings = settings
+        settings.data_dir.mkdir(parents=True, exist_ok=True)
+        self.store = Store(settings.db_path)
+        self.hub = LatestHub()
+        self.runner: ShowRunner | None = None
+        self.jobs: dict[str, Job] = {}
+        self._lock = threading.RLock()
+        self._loaded: dict[tuple[str, str, str], Any] = {}
+        self.viewer: Any = None
+        if viewer_port is not None:
+            from app.console.viewer import StageView
+
+            self.viewer = StageView(settings.host, viewer_port)
+
+    def close(self) -> None:
+        if self.runner is not None:
+            self.runner.stop()
+        if self.viewer is not None:
+            self.viewer.stop()
+        self.store.close()
+
+    # ----------------------------------------------------------------- assets
+
+    def _asset(self, kind: str, name: str, load: Callable[[str], Any]) -> Any:
+        """A registered file, read once and kept (the loaded objects are immutable)."""
+        rec = self.store.asset(kind, name)
+        if rec is None:
+            known = [a["name"] for a in self.store.assets(kind)]
+            raise ConsoleError(404, f"no {kind} named {name!r}; known: {known}")
+        key = (kind, name, rec["path"])
+        if key not in self._loaded:
+            try:
+                self._loaded[key] = load(rec["path"])
+            except (ValueError, OSError) as exc:
+                raise ConsoleError(422, f"{kind} {name!r} ({rec['path']}) cannot be read: {exc}") from None
+        return self._loaded[key]
+
+    def body(self, name: str) -> Body:
+        body: Body = self._asset("body", name, Body.load)
+        return body
+
+    def dictionary(self, name: str) -> PostureDictionary:
+        d: PostureDictionary = self._asset("dictionary", name, PostureDictionary.load)
+        return d
+
+    def camera_set(self, name: str) -> CameraSet:
+        data = self.store.camera_set(name)
+        if data is None:
+            raise ConsoleError(404, f"no camera set named {name!r}; known: {self.store.camera_sets()}")
+        return CameraSet.from_dict(data, where=f"camera set {name!r}")
+
+    def put_camera_set(self, name: str, data: dict[str, Any]) -> CameraSet:
+        """Validate (schema, areas naming known cameras, at least two cameras per area) and save."""
+        try:
+            cams = CameraSet.from_dict(data, where=f"camera set {name!r}")
+        except CameraSetError as exc:
+            raise ConsoleError(422, str(exc)) from None
+        runner = self.runner
+        if runner is not None and runner.running and runner.spec.camera_set == name:
+            raise ConsoleError(
+                409, f"camera set {name!r} is in use by the running show {runner.show_id}; stop it first"
+            )
+        self.store.put_camera_set(name, cams.to_dict())
+        return cams
+
+    def area_problems(
+        self, name: str, data: dict[str, Any], stage: tuple[tuple[float, float], tuple[float, float]] | None
+    ) -> list[str]:
+        """Schema errors (422 at once), else what estimator.areas finds wrong with the areas."""
+        from estimator.areas import area_problems
+
+        try:
+            cams = CameraSet.from_dict(data, where=f"camera set {name!r}")
+        except CameraSetError as exc:
+            raise ConsoleError(422, str(exc)) from None
+        return area_problems(cams, stage)
+
+    # ----------------------------------------------------------------- shows
+
+    def create_show(self, spec: ShowSpec) -> dict[str, Any]:
+        body = self.body(spec.body)
+        d = self.dictionary(spec.dictionary)
+        if tuple(d.joint_names) != tuple(body.skeleton.names):
+            raise ConsoleError(
+                422, f"dictionary {spec.dictionary!r} was built for another rig than body {spec.body!r}; rebuild it"
+            )
+        cams = self.camera_set(spec.camera_set)
+        names = set(spec.source.paths if spec.source.kind == "recorded" else spec.source.devices)
+        if names != set(cams.names):
+            raise ConsoleError(
+                422,
+                f"source names cameras {sorted(names)} but camera set {spec.camera_set!r} has {sorted(cams.names)}",
+            )
+        if spec.source.kind == "recorded":
+            missing = [f"{c}: {p}" for c, p in spec.source.paths.items() if not Path(p).exists()]
+            if missing:
+                raise ConsoleError(422, f"footage not found: {', '.join(missing)}")
+        return self.show(self.store.create_show(spec.name, spec.model_dump()))
+
+    def show(self, show_id: int) -> dict[str, Any]:
+        rec = self.store.show(show_id)
+        if rec is None:
+            raise ConsoleError(404, f"no show {show_id}")
+        runner = self.runner
+        if runner is not None and runner.show_id == show_id:
+            rec["live"] = runner.status()
+            rec["state"] = runner.state if runner.running else rec["state"]
+        return rec
+
+    def start_show(self, show_id: int) -> dict[str, Any]:
+        with self._lock:
+            rec = self.show(show_id)
+            if self.runner is not None and self.runner.running:
+                raise ConsoleError(409, f"show {self.runner.show_id} is running; stop it before starting another")
+            if rec["state"] != "created":
+                raise ConsoleError(409, f"show {show_id} is {rec['state']}; create a new show to run again")
+            spec = ShowSpec.model_validate(rec["config"])
+            body = self.body(spec.body)
+            cams = self.camera_set(spec.camera_set)
+            try:
+                runner = ShowRunner(
+                    show_id, spec, body, self.dictionary(spec.dictionary), cams, self.store, self.hub, self._on_frame
+                )
+            except SourceError as exc:
+                self.store.update_show(show_id, state="failed", error=str(exc))
+                raise ConsoleError(422, f"show {show_id} cannot start: {exc}") from None
+            if self.viewer is not None:
+                self.viewer.set_stage(cams)
+                self.viewer.set_body(body)
+            self.runner = runner
+            runner.start()
+            return self.show(show_id)
+
+    def stop_show(self, show_id: int) -> dict[str, Any]:
+        runner = self.runner
+        if runner is None or runner.show_id != show_id or not runner.running:
+            rec = self.show(show_id)
+            raise ConsoleError(409, f"show {show_id} is not running (state {rec['state']})")
+        runner.stop()
+        return self.show(show_id)
+
+    def recover_camera(self, name: str) -> dict[str, Any]:
+        import cv2
+        import numpy as np
+
+        runner = self.runner
+        if runner is None or name not in runner.cameras.names:
+            raise ConsoleError(404, f"no camera {name!r} in the current show")
+        bump = runner.bumps.get(name)
+        if bump is None or not bump.bumped:
+            moved = "no check yet" if bump is None else f"{bump.displacement_px:.2f} px"
+            raise ConsoleError(409, f"camera {name} is not bumped (static features moved {moved}); nothing to recover")
+        data = self.store.camera_set(runner.spec.camera_set)
+        if data is None:
+            raise ConsoleError(404, f"camera set {runner.spec.camera_set!r} is gone")
+        cam = runner.cameras.camera(name)
+        R = bump.R_delta @ cam.R
+        t = -R @ cam.center_world  # a turn about the optical centre: the centre stays
+        for c in data["cameras"]:
+            if c["name"] == name:
+                c["R"], c["t"] = R.tolist(), t.tolist()
+        self.store.put_camera_set(runner.spec.camera_set, data)
+        turn = float(np.degrees(np.linalg.norm(cv2.Rodrigues(bump.R_delta)[0])))
+        return {
+            "camera": name,
+            "camera_set": runner.spec.camera_set,
+            "turn_deg": round(turn, 3),
+            "note": "saved; start a new show to use the recovered pose",
+        }
+
+    def _on_frame(self, frame: ShowFrame) -> None:
+        if self.viewer is not None:
+            try:
+                self.viewer.update(frame)
+            except Exception:  # the 3D view must never stop a show
+                log.exception("3D view update failed")
+
+    # ----------------------------------------------------------------- jobs
+
+    def build_dictionary_job(
+        self, name: str, body_name: str, bvh_files: list[Path], threshold_deg: float, fps: float
+    ) -> Job:
+        """Retarget uploaded BVH files onto the body and cluster them, on a thread."""
+        from estimator.bvh import BvhError, read_bvh
+        from estimator.dictionary import build_dictionary
+        from estimator.retarget import retarget
+        from estimator.skeleton import DEFAULT_POSTURE_JOINTS
+
+        body = self.body(body_name)
+        if self.store.asset("dictionary", name) is not None:
+            raise ConsoleError(409, f"a dictionary named {name!r} exists; choose another name")
+        motions = []
+        for f in bvh_files:  # parse before accepting the job, so a bad file is a 422 now
+            try:
+                motions.append(retarget(read_bvh(f), body.skeleton).resample(fps))
+            except (BvhError, ValueError) as exc:
+                raise ConsoleError(422, f"{f.name}: {exc}") from None
+        job = Job(id=uuid.uuid4().hex[:12], kind="dictionary")
+        self.jobs[job.id] = job
+        total = sum(m.num_frames for m in motions)
+        out = self.settings.data_dir / "dictionaries" / f"{name}.npz"
+
+        def run() -> None:
+            try:
+                d = build_dictionary(
+                    body.skeleton,
+                    motions,
+                    DEFAULT_POSTURE_JOINTS,
+                    math.radians(threshold_deg),
+                    lambda i: setattr(job, "progress", i / max(total, 1)),
+                )
+                out.parent.mkdir(parents=True, exist_ok=True)
+                d.save(out)
+                meta = {"prototypes": d.num_prototypes, "input_poses": total, "body": body_name}
+                self.store.put_asset("dictionary", name, out, meta)
+                job.result, job.progress, job.state = {"name": name, **meta}, 1.0, "done"
+            except Exception as exc:
+                log.exception("dictionary job %s failed", job.id)
+                job.state, job.message = "failed", f"{type(exc).__name__}: {exc}"
+
+        threading.Thread(target=run, name=f"job-{job.id}", daemon=True).start()
+        return job
+
+    def calibration_job(self, camera_set: str, archive: bytes) -> Job:
+        """Unpack a zip of board images (the `vfs synth-board` layout: board.json and one
+        folder per camera), calibrate on a thread, save the camera set (keeping its areas when
+        the cameras are the same) and keep the report in the job."""
+        import io
+        import zipfile
+
+        from app.calibrate import calibrate_folder, load_session
+        from estimator.calibration.intrinsics import CalibrationError
+
+        job = Job(id=uuid.uuid4().hex[:12], kind="calibration")
+        folder = self.settings.data_dir / "calibrations" / job.id
+        try:
+            with zipfile.ZipFile(io.BytesIO(archive)) as zf:
+                bad = [n for n in zf.namelist() if n.startswith("/") or ".." in Path(n).parts]
+                if bad:
+                    raise ConsoleError(422, f"the archive holds unsafe paths such as {bad[0]!r}")
+                zf.extractall(folder)
+        except zipfile.BadZipFile:
+            raise ConsoleError(422, "the upload is not a zip archive (zip the folder of board images)") from None
+        roots = list(folder.rglob("board.json"))
+        if not roots:
+            raise ConsoleError(422, "the archive has no board.json (it names the board and the floor views)")
+        root = roots[0].parent
+        try:
+            load_session(root)
+        except CalibrationError as exc:
+            raise ConsoleError(422, str(exc)) from None
+        job.result = {"folder": str(root)}
+        self.jobs[job.id] = job
+
+        def progress(i: int, n: int) -> None:
+            job.progress = 0.8 * i / max(n, 1)  # detection; the solve takes the rest
+
+        def seen(camera: str, view: str, det: Any) -> None:  # the page shows the newest detection live
+            job.result = job.result | {"latest": {"camera": camera, "view": view, "corners": len(det.ids)}}
+
+        def run() -> None:
+            try:
+                report = calibrate_folder(root, progress, seen)
+                data = report.cameras.to_dict()
+                old = self.store.camera_set(camera_set)
+                if old is not None and {c["name"] for c in old["cameras"]} == {c["name"] for c in data["cameras"]}:
+                    data["areas"] = old["areas"]
+                self.put_camera_set(camera_set, data)
+                job.result = {"camera_set": camera_set, "folder": str(root), **report.summary()}
+                job.progress, job.state = 1.0, "done"
+            except (CalibrationError, ConsoleError) as exc:
+                job.state, job.message = "failed", str(exc)
+            except Exception as exc:
+                log.exception("calibration job %s failed", job.id)
+                job.state, job.message = "failed", f"{type(exc).__name__}: {exc}"
+
+        threading.Thread(target=run, name=f"job-{job.id}", daemon=True).start()
+        return job

@@ -1,0 +1,112 @@
+"""`vfs serve`: the FastAPI application (REST API, /ws/pose, the dashboard in web/) and the
+viser 3D view on its own port."""
+
+from __future__ import annotations
+
+import asyncio
+import ipaddress
+import logging
+from collections.abc import AsyncIterator, Callable
+from contextlib import asynccontextmanager
+from pathlib import Path
+
+from fastapi import FastAPI, Request
+from fastapi.responses import FileResponse, JSONResponse
+from fastapi.staticfiles import StaticFiles
+
+from app.console.api import assets, calibration, cameras, pose_socket, shows
+from app.console.api.models import Health
+from app.console.console import Console, ConsoleError
+from app.console.settings import Settings
+
+log = logging.getLogger(__name__)
+
+WEB_DIR = Path(__file__).resolve().parents[2] / "web"
+VERSION = "0.1.0"
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def check_exposure(settings: Settings) -> None:
+    """Without a token the console only listens on loopback (anyone reaching it could run shows)."""
+    if not settings.token and not is_loopback(settings.host):
+        raise ValueError(
+            f"refusing to listen on {settings.host} without a token: set VFS_TOKEN=<secret> (clients then send "
+            "'Authorization: Bearer <secret>'), or listen on 127.0.0.1"
+        )
+
+
+def create_app(console: Console, on_start: Callable[[Console], None] | None = None) -> FastAPI:
+    """The application over a console; `on_start` runs once the event loop is up (e.g. to
+    start the demo show)."""
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        console.hub.bind(asyncio.get_running_loop())
+        if on_start is not None:
+            await asyncio.get_running_loop().run_in_executor(None, on_start, console)
+        yield
+        console.close()
+
+    app = FastAPI(
+        title="Virtual fashion show console",
+        version=VERSION,
+        description="Runs shows (tracking and posture estimation), streams joint angles on /ws/pose "
+        "(docs/stream.md), and serves the operator dashboard.",
+        lifespan=lifespan,
+    )
+    app.state.console = console
+
+    @app.exception_handler(ConsoleError)
+    async def _console_error(_: Request, exc: ConsoleError) -> JSONResponse:
+        return JSONResponse({"detail": exc.message}, status_code=exc.status)
+
+    @app.get("/api/health", response_model=Health, tags=["health"])
+    def health() -> Health:
+        runner = console.runner
+        viewer = console.viewer
+        return Health(
+            version=VERSION,
+            show_running=runner.show_id if runner is not None and runner.running else None,
+            stream_clients=console.hub.clients,
+            viewer_port=None if viewer is None else viewer.port,
+        )
+
+    for r in (shows.router, cameras.router, assets.router, calibration.router, pose_socket.router):
+        app.include_router(r)
+    app.mount("/static", StaticFiles(directory=WEB_DIR), name="static")
+
+    @app.get("/", include_in_schema=False)
+    def index() -> FileResponse:
+        return FileResponse(WEB_DIR / "index.html")
+
+    @app.get("/calibration", include_in_schema=False)
+    def calibration_page() -> FileResponse:
+        return FileResponse(WEB_DIR / "calibration.html")
+
+    @app.get("/areas", include_in_schema=False)
+    def areas_page() -> FileResponse:
+        return FileResponse(WEB_DIR / "areas.html")
+
+    return app
+
+
+def serve(settings: Settings, with_viewer: bool = True, on_start: Callable[[Console], None] | None = None) -> None:
+    """Run the console until interrupted."""
+    import faulthandler
+    import signal
+
+    import uvicorn
+
+    check_exposure(settings)
+    faulthandler.register(signal.SIGUSR1)  # `kill -USR1 <pid>` prints every thread's stack
+    console = Console(settings, viewer_port=settings.viewer_port if with_viewer else None)
+    app = create_app(console, on_start)
+    uvicorn.run(app, host=settings.host, port=settings.port, log_level="warning", ws_ping_interval=20)

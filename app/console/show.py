@@ -1,0 +1,410 @@
+"""A running show: capture threads -> frame sets -> the estimator's Pipeline -> stream,
+database, overlays and 3D view.
+
+One pipeline thread owns all estimator state. It is the only writer of the
+show's motion, in transactions at most `flush_s` apart.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import cv2
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from app.console.pose_hub import LatestHub, frame_body, hello_message, message_prefix
+from app.console.sources import (
+    AssembledSet,
+    CaptureThread,
+    FrameSetAssembler,
+    FrameSource,
+    LiveSource,
+    PreloadedSource,
+    SourceError,
+    open_recorded,
+)
+from app.console.store import Store
+from app.records import estimate_record
+from app.video import background_clip
+from estimator.body import Body
+from estimator.bump import BumpDetector, BumpState
+from estimator.camera import CameraSet
+from estimator.config import EstimatorConfig
+from estimator.dictionary import PostureDictionary
+from estimator.frames import Estimate
+from estimator.pipeline import Pipeline
+
+log = logging.getLogger(__name__)
+
+BACKGROUND_FRAMES = 30
+BUMP_CHECK_S = 1.0  # how often each camera's static background features are checked
+BUMP_THRESHOLD_PX = 1.5
+
+
+class RecordedSourceSpec(BaseModel):
+    """Recorded footage: per camera a video file or an image folder."""
+
+    model_config = ConfigDict(extra="forbid")
+    kind: Literal["recorded"] = "recorded"
+    paths: dict[str, str] = Field(description="camera name -> video file or image folder")
+    loop: bool = Field(True, description="start again at the end (a looping show)")
+    preload: bool = Field(
+        True,
+        description="decode the footage into memory before the show starts (up to 4 GB), so that playback "
+        "costs no decoding; false streams from disk (decoding costs milliseconds a frame, docs/performance.md)",
+    )
+    backgrounds: dict[str, str] = Field(
+        default_factory=dict,
+        description="camera name -> empty-stage clip; default: background_<cam>.* beside the footage, "
+        "else the first frames",
+    )
+
+
+class LiveSourceSpec(BaseModel):
+    """Live cameras: per camera an OpenCV device index ("0") or a URL (rtsp://...)."""
+
+    model_config = ConfigDict(extra="forbid")
+    kind: Literal["live"] = "live"
+    devices: dict[str, str]
+
+
+class ShowSpec(BaseModel):
+    """What a show runs: names of a body, a dictionary and a camera set, and the source."""
+
+    model_config = ConfigDict(extra="forbid")
+    name: str = Field("show", min_length=1, max_length=100)
+    body: str = Field(description="body name (GET /api/bodies)")
+    dictionary: str = Field(description="dictionary name (GET /api/dictionaries)")
+    camera_set: str = Field(description="camera set name (GET /api/camera-sets)")
+    source: RecordedSourceSpec | LiveSourceSpec = Field(discriminator="kind")
+    posture_every: int = Field(4, ge=1, le=100, description="estimate posture every n-th frame (paper: 4)")
+    start_heading_deg: float | None = Field(
+        None,
+        ge=-360,
+        le=360,
+        description="where she faces as she enters (degrees about +Y, 0 = facing +Z); "
+        "default: as the dictionary's standing posture",
+    )
+
+
+@dataclass(frozen=True)
+class ShowFrame:
+    """The newest processed frame set, for overlays and the 3D view."""
+
+    images: dict[str, np.ndarray]
+    estimate: Estimate
+    record: dict[str, Any]
+    capture_ts: float
+
+
+def _first_frames(source: FrameSource, n: int, what: str) -> list[np.ndarray]:
+    frames = []
+    for _ in range(n):
+        img = source.read()
+        if img is None:
+            break
+        frames.append(img)
+    if not frames:
+        raise SourceError(f"{what} gives no frames for a background model")
+    return frames
+
+
+def open_sources(
+    spec: RecordedSourceSpec | LiveSourceSpec, cameras: CameraSet
+) -> tuple[dict[str, FrameSource], dict[str, list[np.ndarray]]]:
+    """The show's sources and each camera's empty-stage frames; SourceError names what is wrong."""
+    names = set(cameras.names)
+    given = set(spec.paths if isinstance(spec, RecordedSourceSpec) else spec.devices)
+    if given != names:
+        raise SourceError(f"the source must name exactly the camera set's cameras {sorted(names)}; got {sorted(given)}")
+    sources: dict[str, FrameSource] = {}
+    backgrounds: dict[str, list[np.ndarray]] = {}
+    try:
+        for cam in cameras.cameras:
+            if isinstance(spec, RecordedSourceSpec):
+                path = Path(spec.paths[cam.name])
+                if not path.exists():
+                    raise SourceError(f"camera {cam.name}: footage {path} does not exist")
+                src = open_recorded(path, cam.fps)
+                bg_path = Path(spec.backgrounds[cam.name]) if cam.name in spec.backgrounds else None
+                bg_path = bg_path or background_clip(path, cam.name)
+                if bg_path is not None:
+                    backgrounds[cam.name] = _first_frames(
+                        open_recorded(bg_path, cam.fps), BACKGROUND_FRAMES, str(bg_path)
+                    )
+                else:  # the stage must be empty at the start of the footage
+                    backgrounds[cam.name] = _first_frames(src, BACKGROUND_FRAMES, str(path))
+                    src.rewind()
+                if spec.preload:
+                    src = PreloadedSource(src, str(path))
+            else:
+                src = LiveSource(spec.devices[cam.name], cam.fps)
+                backgrounds[cam.name] = _first_frames(src, BACKGROUND_FRAMES, f"live camera {cam.name}")
+            first = backgrounds[cam.name][0]
+            if (first.shape[1], first.shape[0]) != tuple(cam.size_wh):
+                raise SourceError(
+                    f"camera {cam.name}: images are {first.shape[1]}x{first.shape[0]}, the camera set says "
+                    f"{cam.size_wh[0]}x{cam.size_wh[1]}"
+                )
+            sources[cam.name] = src
+    except Exception:
+        for s in sources.values():
+            s.close()
+        raise
+    return sources, backgrounds
+
+
+class ShowRunner:
+    """Runs one show on its own thread until stopped or its footage ends."""
+
+    def __init__(
+        self,
+        show_id: int,
+        spec: ShowSpec,
+        body: Body,
+        dictionary: PostureDictionary,
+        cameras: CameraSet,
+        store: Store,
+        hub: LatestHub,
+        on_frame: Callable[[ShowFrame], None] | None = None,
+        flush_s: float = 0.2,
+        queue_size: int = 3,
+    ) -> None:
+        self.show_id = show_id
+        self.spec = spec
+        self.body = body
+        self.dictionary = dictionary
+        self.cameras = cameras
+        self.store = store
+        self.hub = hub
+        self.on_frame = on_frame
+        self.flush_s = flush_s
+        self.config = EstimatorConfig(posture_every=spec.posture_every, initial_heading_deg=spec.start_heading_deg)
+        self.sources, self.backgrounds = open_sources(spec.source, cameras)
+        self.state: str = "created"
+        self.error: str | None = None
+        self.latest: ShowFrame | None = None
+        self.frames = 0
+        self.started_at: float | None = None
+        self._queue_size = queue_size
+        self._threads: dict[str, CaptureThread] = {}
+        self._assembler: FrameSetAssembler | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=f"show-{show_id}", daemon=True)
+        self._done_ts: collections.deque[float] = collections.deque(maxlen=200)
+        self._latency: collections.deque[float] = collections.deque(maxlen=2000)
+        self._posture_ms: collections.deque[float] = collections.deque(maxlen=500)
+        # Camera health: timestamp skew against the others, and bumps against the background.
+        self._skew: dict[str, collections.deque[float]] = {n: collections.deque(maxlen=200) for n in cameras.names}
+        self.bumps: dict[str, BumpState] = {}
+        self._bump_detectors = {
+            c.name: BumpDetector(self.backgrounds[c.name][0], c.K, BUMP_THRESHOLD_PX) for c in cameras.cameras
+        }
+        self._last_bump_check = 0.0
+
+    # ----------------------------------------------------------------- control
+
+    def start(self) -> None:
+        self.state = "starting"
+        self.started_at = time.time()
+        self.hub.hello = hello_message(self.body.skeleton, self.show_id, self.cameras.cameras[0].fps)
+        self.store.update_show(self.show_id, state="running", started_at=self.started_at)
+        self._thread.start()
+
+    def stop(self, timeout_s: float = 120.0) -> None:
+        """Ask the show to stop and wait until it has (at most `timeout_s`). The show sees
+        the request between frame sets; one still building its pipeline, or compiling
+        numba's kernels on its first frames with an empty cache (a fresh checkout, tens of
+        seconds on a busy two-core machine), sees it only after that, and until then its
+        camera set is still in use."""
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout_s)
+
+    @property
+    def running(self) -> bool:
+        return self._thread.is_alive()
+
+    # ----------------------------------------------------------------- status
+
+    def status(self) -> dict[str, Any]:
+        ts = self._done_ts
+        fps = (len(ts) - 1) / (ts[-1] - ts[0]) if len(ts) > 1 and ts[-1] > ts[0] else 0.0
+        lat = np.array(self._latency) * 1000 if self._latency else np.zeros(0)
+        send = np.array(self.hub.capture_to_send) * 1000 if self.hub.capture_to_send else np.zeros(0)
+        est = self.latest.estimate if self.latest is not None else None
+        cams = []
+        for name, th in self._threads.items():
+            tracked = est is not None and est.tracking.get(name) is not None
+            if th.stats.error:
+                state = "error"
+            elif name in self.bumps and self.bumps[name].bumped:
+                state = "bumped"
+            elif th.stats.ended:
+                state = "ended"
+            elif th.stats.captured == 0:
+                state = "waiting"
+            else:
+                state = "tracking" if tracked else "searching"
+            cams.append(
+                {
+                    "name": name,
+                    "state": state,
+                    "fps": round(th.stats.fps(), 2),
+                    "captured": th.stats.captured,
+                    "dropped": th.stats.dropped,
+                    "unmatched": self._assembler.unmatched[name] if self._assembler else 0,
+                    "score": None if est is None else est.camera_scores.get(name),
+                    "error": th.stats.error,
+                    "late": th.stats.late,
+                    "skew_ms": round(float(np.mean(np.abs(self._skew[name]))) * 1000, 3) if self._skew[name] else None,
+                    "bumped": bool(self.bumps[name].bumped) if name in self.bumps else False,
+                    "bump_px": round(self.bumps[name].displacement_px, 2) if name in self.bumps else None,
+                }
+            )
+
+        def pct(a: np.ndarray, q: float) -> float | None:
+            return round(float(np.percentile(a, q)), 2) if a.size else None
+
+        return {
+            "id": self.show_id,
+            "state": self.state,
+            "error": self.error,
+            "frames": self.frames,
+            "fps": round(fps, 2),
+            "posture_every": self.spec.posture_every,
+            "latency_ms": {"p50": pct(lat, 50), "p99": pct(lat, 99)},
+            "capture_to_send_ms": {"p50": pct(send, 50), "p99": pct(send, 99)},
+            "posture_ms_p50": pct(np.array(self._posture_ms), 50) if self._posture_ms else None,
+            "stream_clients": self.hub.clients,
+            "position": None if est is None or est.position is None else np.round(est.position, 3).tolist(),
+            "area": None if est is None else est.area,
+            "cameras": cams,
+        }
+
+    # ----------------------------------------------------------------- the loop
+
+    def _run(self) -> None:
+        pending: list[dict[str, Any]] = []
+        last_flush = time.time()
+        names = self.body.skeleton.names
+        try:
+            for src in self.sources.values():
+                if isinstance(src, PreloadedSource):
+                    src.load()
+            start_ts = time.time() + 0.1
+            self._threads = {
+                n: CaptureThread(
+                    n,
+                    s,
+                    loop=isinstance(self.spec.source, RecordedSourceSpec) and self.spec.source.loop,
+                    start_ts=start_ts,
+                    queue_size=self._queue_size,
+                )
+                for n, s in self.sources.items()
+            }
+            period = 1.0 / self.cameras.cameras[0].fps
+            self._assembler = FrameSetAssembler(self._threads, tolerance_s=0.5 * period)
+            take = 0
+            with ThreadPoolExecutor(max_workers=len(self._threads), thread_name_prefix="camera") as pool:
+                # The pipeline is built (a second or two) before capture starts, so that a
+                # recording is not half over when the first frame set is estimated.
+                pipe = Pipeline(self.body, self.dictionary, self.cameras, self.config, self.backgrounds, pool.map)
+                start_ts = time.time() + 0.05
+                for th in self._threads.values():
+                    th.start_ts = start_ts
+                    th.start()
+                self.state = "running"
+                while not self._stop.is_set():
+                    got = self._assembler.next(timeout_s=0.5)
+                    if got is None:
+                        if self._assembler.ended():
+                            errors = [f"{n}: {t.stats.error}" for n, t in self._threads.items() if t.stats.error]
+                            if errors:
+                                raise SourceError("; ".join(errors))
+                            break
+                        continue
+                    if got.take != take:  # the footage looped: a new performance
+                        take = got.take
+                        pipe.reset()
+                    est = pipe.update(got.frame_set)
+                    done = time.time()
+                    self._health(got, done)
+                    self._done_ts.append(done)
+                    self._latency.append(done - got.capture_ts)
+                    if est.posture_estimated and "posture" in est.timings_ms:
+                        self._posture_ms.append(est.timings_ms["posture"])
+                    body = frame_body(est, self.show_id, got.capture_ts, done)
+                    self.hub.publish(message_prefix(body), got.capture_ts)
+                    record = estimate_record(est, names) | {"capture_ts": round(got.capture_ts, 6), "take": take}
+                    pending.append(record)
+                    self.frames += 1
+                    self.latest = ShowFrame(got.frame_set.images, est, record, got.capture_ts)
+                    if self.on_frame is not None:
+                        self.on_frame(self.latest)
+                    if done - last_flush >= self.flush_s:
+                        self.store.append_motion(self.show_id, pending)
+                        pending, last_flush = [], done
+            self.state = "stopped"
+        except Exception as exc:
+            log.exception("show %d failed", self.show_id)
+            self.state, self.error = "failed", f"{type(exc).__name__}: {exc}"
+        finally:
+            for th in self._threads.values():
+                th.stop()
+            for th in self._threads.values():
+                th.join(2.0)
+            self.store.append_motion(self.show_id, pending)
+            final = self.status()
+            stats = {k: v for k, v in final.items() if k not in ("cameras", "position")}
+            stats["cameras"] = [
+                {k: c[k] for k in ("name", "captured", "dropped", "unmatched")} for c in final["cameras"]
+            ]
+            self.store.update_show(
+                self.show_id, state=self.state, stopped_at=time.time(), stats=stats, error=self.error
+            )
+
+    def _health(self, got: AssembledSet, now: float) -> None:
+        mid = float(np.median(list(got.camera_ts.values())))
+        for name, ts in got.camera_ts.items():
+            self._skew[name].append(ts - mid)
+        if now - self._last_bump_check >= BUMP_CHECK_S:
+            self._last_bump_check = now
+            for name, img in got.frame_set.images.items():
+                self.bumps[name] = self._bump_detectors[name].update(img)
+
+    # ----------------------------------------------------------------- overlays
+
+    def overlay_jpeg(self, camera: str, quality: int = 80) -> bytes | None:
+        """The newest image of `camera` with the estimated silhouette contour (white), the
+        smoothed posture's (yellow) and the tracked target (red cross), as JPEG."""
+        from app.overlay import silhouette
+
+        latest = self.latest
+        if latest is None or camera not in latest.images:
+            return None
+        cam = self.cameras.camera(camera)
+        img = cv2.cvtColor(latest.images[camera], cv2.COLOR_GRAY2BGR)
+        for key, colour in (("smoothed", (0, 220, 255)), ("", (255, 255, 255))):
+            mask = silhouette(self.body, latest.record, cam, key)
+            if mask is not None:
+                contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+                cv2.drawContours(img, contours, -1, colour, 2, cv2.LINE_AA)
+        target = latest.estimate.tracking.get(camera)
+        if target is not None:
+            x, y = (round(float(v)) for v in target)
+            cv2.drawMarker(img, (x, y), (0, 0, 255), cv2.MARKER_CROSS, 16, 2)
+        score = latest.estimate.camera_scores.get(camera)
+        label = f"{camera} frame {latest.estimate.frame}" + (f" score {score:.2f}" if score is not None else "")
+        cv2.putText(img, label, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 255, 255), 1, cv2.LINE_AA)
+        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, quality])
+        return buf.tobytes() if ok else None

@@ -1,0 +1,390 @@
+"""Frame sources for a live show: recorded footage or live cameras, one capture thread each.
+
+A `FrameSource` yields grey images of one camera. `CaptureThread` reads it (paced at the
+footage's fps for recordings; as fast as the device delivers for live cameras), stamps each
+image with its capture time (seconds, `time.time()` clock, so it compares across processes on
+one machine) and puts it into a bounded queue; when the queue is full the oldest frame is
+dropped and counted, so a slow pipeline loses frames instead of gathering latency.
+`FrameSetAssembler` pairs the cameras' frames by timestamp into `FrameSet`s.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+import cv2
+import numpy as np
+
+from app.video import VIDEO_SUFFIXES, grey, open_video
+from estimator.frames import FrameSet
+
+log = logging.getLogger(__name__)
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm")
+
+
+class SourceError(ValueError):
+    """A frame source that cannot be opened or read; the message says what to fix."""
+
+
+class FrameSource(Protocol):
+    """One camera's images. `read()` returns (H, W) uint8 grey, or None at the end."""
+
+    fps: float
+    live: bool  # live cameras are not paced: they deliver at their own rate
+
+    def read(self) -> np.ndarray | None: ...
+
+    def skip(self) -> bool:
+        """Pass over one frame without decoding it fully; False at the end."""
+        ...
+
+    def rewind(self) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class _CaptureSource:
+    """Frames from an OpenCV VideoCapture (`self._cap`, opened by the subclass)."""
+
+    live: bool
+    fps: float
+    _cap: cv2.VideoCapture
+
+    def read(self) -> np.ndarray | None:
+        ok, img = self._cap.read()
+        return grey(img) if ok else None
+
+    def skip(self) -> bool:
+        return bool(self._cap.grab())
+
+    def rewind(self) -> None:
+        pass
+
+    def close(self) -> None:
+        self._cap.release()
+
+
+class VideoSource(_CaptureSource):
+    """A video file (any format OpenCV's FFmpeg backend reads), at `fps` or its own rate."""
+
+    live = False
+
+    def __init__(self, path: Path, fps: float | None = None) -> None:
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise SourceError(f"video {self.path} does not exist")
+        self._cap = open_video(self.path)
+        if not self._cap.isOpened():
+            raise SourceError(f"cannot open video {self.path}: is it a video OpenCV can read?")
+        own = float(self._cap.get(cv2.CAP_PROP_FPS) or 0.0)
+        self.fps = float(fps or own or 0.0)
+        if self.fps <= 0:
+            raise SourceError(f"video {self.path} gives no frame rate; set the camera's fps in the camera set")
+
+    def rewind(self) -> None:
+        self._cap.release()
+        self._cap = open_video(self.path)
+
+
+class _IndexedSource:
+    """Frames by index over a list (files or decoded images); subclasses say how to get one."""
+
+    live = False
+    fps: float
+
+    def __init__(self) -> None:
+        self._i = 0
+
+    def _count(self) -> int:
+        raise NotImplementedError
+
+    def _frame(self, i: int) -> np.ndarray:
+        raise NotImplementedError
+
+    def read(self) -> np.ndarray | None:
+        if self._i >= self._count():
+            return None
+        self._i += 1
+        return self._frame(self._i - 1)
+
+    def skip(self) -> bool:
+        self._i += 1
+        return self._i <= self._count()
+
+    def rewind(self) -> None:
+        self._i = 0
+
+    def close(self) -> None:
+        pass
+
+
+class ImageFolderSource(_IndexedSource):
+    """A folder of numbered images (sorted by name), played at `fps`."""
+
+    def __init__(self, folder: Path, fps: float) -> None:
+        super().__init__()
+        self.folder = Path(folder)
+        if not self.folder.is_dir():
+            raise SourceError(f"image folder {self.folder} does not exist")
+        self._files = sorted(p for p in self.folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        if not self._files:
+            raise SourceError(f"image folder {self.folder} holds no images ({', '.join(IMAGE_SUFFIXES)})")
+        if fps <= 0:
+            raise SourceError(f"image folder {self.folder}: fps must be positive, got {fps}")
+        self.fps = float(fps)
+
+    def _count(self) -> int:
+        return len(self._files)
+
+    def _frame(self, i: int) -> np.ndarray:
+        img = cv2.imread(str(self._files[i]), cv2.IMREAD_GRAYSCALE)
+        if img is None:
+            raise SourceError(f"cannot read image {self._files[i]}")
+        return img
+
+
+class LiveSource(_CaptureSource):
+    """A live camera: an OpenCV device index ("0") or a stream URL (rtsp://, http://, a file)."""
+
+    live = True
+
+    def __init__(self, spec: str, fps: float) -> None:
+        self.spec = spec
+        target: int | str = int(spec) if spec.isdigit() else spec
+        self._cap = cv2.VideoCapture(target)
+        if not self._cap.isOpened():
+            raise SourceError(
+                f"cannot open live camera {spec!r}: check the device index or URL and that it is reachable"
+            )
+        self.fps = float(self._cap.get(cv2.CAP_PROP_FPS) or fps)
+
+
+class PreloadedSource(_IndexedSource):
+    """Another recorded source decoded into memory once (`load`), then played from there:
+    looping footage costs no decoding (decoding FFV1 at 640x480 costs milliseconds a frame, more
+    than a 2-core machine can spare at 100 fps beside the estimator)."""
+
+    MAX_BYTES = 4 * 2**30
+
+    def __init__(self, inner: FrameSource, what: str) -> None:
+        super().__init__()
+        self.inner = inner
+        self.what = what
+        self.fps = inner.fps
+        self._frames: list[np.ndarray] = []
+
+    def load(self) -> None:
+        size = 0
+        while (img := self.inner.read()) is not None:
+            self._frames.append(img)
+            size += img.nbytes
+            if size > self.MAX_BYTES:
+                raise SourceError(
+                    f"{self.what}: more than {self.MAX_BYTES // 2**30} GB decoded; play it without preload"
+                )
+        self.inner.close()
+        if not self._frames:
+            raise SourceError(f"{self.what} holds no frames")
+
+    def _count(self) -> int:
+        return len(self._frames)
+
+    def _frame(self, i: int) -> np.ndarray:
+        return self._frames[i]
+
+
+def open_recorded(path: Path, fps: float) -> FrameSource:
+    """A video file or an image folder, whichever `path` is."""
+    path = Path(path)
+    if path.is_dir():
+        return ImageFolderSource(path, fps)
+    if path.suffix.lower() in VIDEO_SUFFIXES or path.is_file():
+        return VideoSource(path, fps)
+    raise SourceError(f"recorded source {path} is neither a video file nor an image folder")
+
+
+@dataclass(frozen=True)
+class CapturedFrame:
+    """One image as captured. capture_ts: seconds, time.time() clock; take: loop count."""
+
+    camera: str
+    index: int
+    capture_ts: float
+    take: int
+    image: np.ndarray
+
+
+@dataclass
+class CaptureStats:
+    captured: int = 0
+    dropped: int = 0  # overwritten in the queue because the pipeline was behind
+    late: int = 0  # recorded frames skipped because reading them fell behind their time
+    ended: bool = False
+    error: str | None = None
+    last_ts: float | None = None
+    recent_ts: collections.deque = field(default_factory=lambda: collections.deque(maxlen=100))
+
+    def fps(self) -> float:
+        ts = self.recent_ts
+        return (len(ts) - 1) / (ts[-1] - ts[0]) if len(ts) > 1 and ts[-1] > ts[0] else 0.0
+
+
+class CaptureThread(threading.Thread):
+    """Reads one source into a bounded queue (newest kept), stamping capture times.
+
+    Recorded sources are paced at their fps from `start_ts` (all cameras of a show share it,
+    so frame i of every camera carries the same timestamp) and loop when `loop` is set. A
+    reader that falls more than a frame behind skips frames (counted as `late`), as a live
+    camera would lose them; otherwise one slow reader would never again have a frame of the
+    same time as the others.
+    """
+
+    def __init__(self, camera: str, source: FrameSource, *, loop: bool, start_ts: float, queue_size: int = 8) -> None:
+        super().__init__(name=f"capture-{camera}", daemon=True)
+        self.camera = camera
+        self.source = source
+        self.loop = loop
+        self.start_ts = start_ts
+        self.stats = CaptureStats()
+        self._queue: collections.deque[CapturedFrame] = collections.deque()
+        self._size = queue_size
+        self._cond = threading.Condition()
+        self._halt = threading.Event()
+
+    def run(self) -> None:
+        index, take, period = 0, 0, 1.0 / self.source.fps
+        try:
+            while not self._halt.is_set():
+                ended = False
+                if not self.source.live:
+                    behind = int((time.time() - self.start_ts) / period) - index
+                    while behind > 1:
+                        if not self.source.skip():
+                            ended = True  # no frame there to skip: the recording ended
+                            break
+                        index += 1
+                        behind -= 1
+                        self.stats.late += 1
+                    due = self.start_ts + index * period
+                    wait = due - time.time()
+                    if wait > 0 and self._halt.wait(wait):
+                        break
+                img = None if ended else self.source.read()
+                if img is None:
+                    if self.source.live:
+                        raise SourceError(f"camera {self.camera}: the live source stopped delivering frames")
+                    if not self.loop:
+                        break
+                    self.source.rewind()
+                    take += 1
+                    img = self.source.read()
+                    if img is None:
+                        raise SourceError(f"camera {self.camera}: the source gives no frames after rewinding")
+                ts = self.start_ts + index * period if not self.source.live else time.time()
+                self._put(CapturedFrame(self.camera, index, ts, take, img))
+                index += 1
+        except Exception as exc:
+            log.exception("capture thread of %s failed", self.camera)
+            self.stats.error = str(exc)
+        finally:
+            self.source.close()
+            with self._cond:
+                self.stats.ended = True
+                self._cond.notify_all()
+
+    def _put(self, frame: CapturedFrame) -> None:
+        with self._cond:
+            if len(self._queue) >= self._size:
+                self._queue.popleft()
+                self.stats.dropped += 1
+            self._queue.append(frame)
+            self.stats.captured += 1
+            self.stats.last_ts = frame.capture_ts
+            self.stats.recent_ts.append(frame.capture_ts)
+            self._cond.notify_all()
+
+    def peek(self) -> CapturedFrame | None:
+        with self._cond:
+            return self._queue[0] if self._queue else None
+
+    def pop(self) -> CapturedFrame | None:
+        with self._cond:
+            return self._queue.popleft() if self._queue else None
+
+    def wait_for_frame(self, timeout: float) -> bool:
+        with self._cond:
+            if not self._queue and not self.stats.ended:
+                self._cond.wait(timeout)
+            return bool(self._queue)
+
+    def stop(self) -> None:
+        self._halt.set()
+        with self._cond:
+            self._cond.notify_all()
+
+
+@dataclass(frozen=True)
+class AssembledSet:
+    """A frame set plus what the show needs beyond the estimator's input."""
+
+    frame_set: FrameSet
+    capture_ts: float  # seconds, time.time(): the latest capture time among the cameras
+    take: int
+    camera_ts: dict[str, float]  # each camera's own capture time of its frame in the set
+
+
+class FrameSetAssembler:
+    """Pairs the cameras' frames by capture time: a set is formed when every camera has a
+    frame within `tolerance_s` of the oldest head; older frames that have no partner are
+    dropped and counted per camera (`unmatched`)."""
+
+    def __init__(self, threads: dict[str, CaptureThread], tolerance_s: float) -> None:
+        if not threads:
+            raise SourceError("a show needs at least one camera source")
+        self.threads = threads
+        self.tolerance_s = tolerance_s
+        self.unmatched = dict.fromkeys(threads, 0)
+        self._t0: float | None = None
+        self._frame = 0
+
+    def ended(self) -> bool:
+        return any(t.stats.ended and t.peek() is None for t in self.threads.values())
+
+    def next(self, timeout_s: float = 0.5) -> AssembledSet | None:
+        """The next complete frame set, or None when none formed within the timeout."""
+        deadline = time.time() + timeout_s
+        while time.time() < deadline:
+            heads = {}
+            for name, th in self.threads.items():
+                if not th.wait_for_frame(max(0.0, deadline - time.time())):
+                    break
+                head = th.peek()
+                if head is not None:
+                    heads[name] = head
+            if len(heads) < len(self.threads):
+                if self.ended():
+                    return None
+                continue
+            newest = max(h.capture_ts for h in heads.values())
+            stale = [n for n, h in heads.items() if h.capture_ts < newest - self.tolerance_s]
+            if stale:
+                for n in stale:  # no partner can come for these any more
+                    self.threads[n].pop()
+                    self.unmatched[n] += 1
+                continue
+            frames = {n: self.threads[n].pop() for n in heads}
+            images = {n: f.image for n, f in frames.items() if f is not None}
+            take = max(f.take for f in frames.values() if f is not None)
+            if self._t0 is None:
+                self._t0 = newest
+            fs = FrameSet(self._frame, newest - self._t0, images)
+            self._frame += 1
+            return AssembledSet(fs, newest, take, {n: f.capture_ts for n, f in frames.items() if f is not None})
+        return None

@@ -1,0 +1,211 @@
+"""Where the two halves of every frame run, for `vfs estimate` and for a live show alike.
+
+A frame's per-camera half (foreground, tracking: `Pipeline.observe`) and its fitting half
+(position and posture: `Pipeline.fit`, then `Pipeline.finish`) can run one after the other
+("inline"), overlapped in a second thread of this process ("thread": `pipelined`) or in a
+second process over shared memory ("process": app/observing.py). `thread_plan` chooses for
+the machine's cores; `planned_pipeline` builds the pipeline, the threads and the process
+a plan needs and runs frame sets through them. Every plan gives the same estimates.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
+from contextlib import ExitStack, contextmanager
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numba
+import numpy as np
+
+from app.observing import ObservingProcess, observed_elsewhere
+from estimator.body import Body
+from estimator.camera import CameraSet
+from estimator.config import EstimatorConfig
+from estimator.dictionary import PostureDictionary
+from estimator.frames import Estimate, FrameSet
+from estimator.pipeline import Pipeline
+from estimator.posture.index import SearchIndex
+
+
+class RunOnce:
+    """A call that runs once, on whichever thread asks for it first (`run`); `result`
+    runs it if nobody has, else waits for it."""
+
+    def __init__(self, fn: Callable[[Any], Estimate], arg: Any) -> None:
+        self._fn, self._arg = fn, arg
+        self._lock = threading.Lock()
+        self._claimed = False
+        self._done = threading.Event()
+        self._value: Estimate | None = None
+        self._error: BaseException | None = None
+
+    def run(self) -> None:
+        with self._lock:
+            if self._claimed:
+                return
+            self._claimed = True
+        try:
+            self._value = self._fn(self._arg)
+        except BaseException as e:  # handed to the thread that asks for the result
+            self._error = e
+        finally:
+            self._done.set()
+
+    def result(self) -> Estimate:
+        self.run()
+        self._done.wait()
+        if self._error is not None:
+            raise self._error
+        assert self._value is not None
+        return self._value
+
+
+def pipelined(pipe: Pipeline, frame_sets: Iterable[FrameSet], observer: ThreadPoolExecutor) -> Iterator[Estimate]:
+    """The estimates of `frame_sets`, in order, the same as `pipe.update` of each.
+
+    The calling thread fits (position, posture search) frame t while `observer` (one
+    worker) observes frame t+1 (foreground, tracking); OpenCV and the compiled kernels
+    release the GIL, so the two halves share the cores instead of taking turns. Frame
+    t-1 is finished (smooth motion, joints) by whichever of the two is done with its half
+    first, so that the shorter half takes it whichever that is (posture on every frame or
+    not, a heavy frame or a light one). An estimate is yielded once the next frame is
+    fitted (one frame of latency)."""
+    it = iter(frame_sets)
+    first = next(it, None)
+    if first is None:
+        return
+    observed: Future[Any] = observer.submit(pipe.observe, first)
+    finishing: RunOnce | None = None
+    for fs in it:
+        obs = observed.result()
+        last = finishing
+
+        def observe_then_finish(frame_set: FrameSet = fs, pending: RunOnce | None = last) -> Any:
+            out = pipe.observe(frame_set)
+            if pending is not None:
+                pending.run()
+            return out
+
+        observed = observer.submit(observe_then_finish)
+        fit = pipe.fit(obs)
+        if last is not None:
+            yield last.result()
+        finishing = RunOnce(pipe.finish, fit)
+    fit = pipe.fit(observed.result())
+    if finishing is not None:
+        yield finishing.result()
+    yield pipe.finish(fit)
+
+
+#: How the per-camera half of each frame runs beside the fitting half: "inline" (one
+#: `update` after the other), "thread" (`pipelined`) or "process" (`app.observing`).
+ObserveMode = Literal["inline", "thread", "process"]
+
+
+@dataclass(frozen=True)
+class ThreadPlan:
+    """How a run uses the cores: threads for the cameras' foreground and
+    tracking, numba threads of the fitting thread, and where the per-camera half of the
+    frames after the one being fitted runs (`ObserveMode`)."""
+
+    camera_threads: int
+    numba_threads: int
+    observe: ObserveMode
+
+    @property
+    def pipelined(self) -> bool:
+        return self.observe != "inline"
+
+
+def thread_plan(cpus: int, cameras: int, observe: ObserveMode | None = None) -> ThreadPlan:
+    """The plan for a machine with `cpus` cores (`make bench` row d measures the plans of
+    two cores against each other); `observe` forces where the per-camera half runs.
+
+    With two cores or more, a second process observes the frame sets ahead while this one
+    fits and finishes: in a thread of this process instead, the two halves' Python takes
+    turns at the GIL, and on two cores row d puts the process ahead of the thread and of
+    one frame after the other, with posture on every frame and on every 4th. On two cores
+    each half gets one (the cameras one after the other, numba on one thread); with more,
+    the cameras get threads of their own in the observing process and numba the cores
+    left over (measured on two cores only). One core: one frame after the other."""
+    cpus = max(cpus, 1)
+    if observe is None:
+        observe = "inline" if cpus == 1 else "process"
+    if observe == "inline":
+        return ThreadPlan(min(cameras, cpus), cpus, "inline")
+    if cpus <= 2:
+        return ThreadPlan(1, 1, observe)
+    return ThreadPlan(min(cameras, cpus - 1), cpus - 1, observe)
+
+
+@contextmanager
+def numba_threads(n: int) -> Iterator[None]:
+    """numba's parallel loops called from this thread use at most `n` threads inside the
+    block (numba's setting is the calling thread's own)."""
+    before = numba.get_num_threads()
+    numba.set_num_threads(max(1, min(n, before)))
+    try:
+        yield
+    finally:
+        numba.set_num_threads(before)
+
+
+def passive_openmp_threads() -> None:
+    """Let numba's OpenMP threads sleep between parallel loops (`OMP_WAIT_POLICY=PASSIVE`,
+    unless the environment sets it): libgomp keeps them spinning by default, which on two
+    cores steals the CPU from the cameras' OpenCV threads that run between the posture
+    searches (`OMP_WAIT_POLICY=ACTIVE make bench` against `make bench`, row d). Call before
+    the first parallel kernel runs; child processes inherit it."""
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+
+@dataclass
+class PlannedPipeline:
+    """A pipeline with the threads (and the observing process) of its plan:
+    `estimates(frame_sets)` runs frame sets through it, in order, as the plan says."""
+
+    pipeline: Pipeline
+    plan: ThreadPlan
+    observer: ThreadPoolExecutor
+    observing: ObservingProcess | None
+
+    def estimates(self, frame_sets: Iterable[FrameSet]) -> Iterator[Estimate]:
+        """The estimates of `frame_sets`, the same as `pipeline.update` of each."""
+        if self.observing is not None:
+            return observed_elsewhere(self.pipeline, frame_sets, self.observing)
+        if self.plan.observe == "thread":
+            return pipelined(self.pipeline, frame_sets, self.observer)
+        return map(self.pipeline.update, frame_sets)
+
+
+@contextmanager
+def planned_pipeline(
+    body: Body,
+    dictionary: PostureDictionary,
+    cameras: CameraSet,
+    config: EstimatorConfig,
+    backgrounds: Mapping[str, np.ndarray | Sequence[np.ndarray]],
+    plan: ThreadPlan,
+    index: SearchIndex | None = None,
+) -> Iterator[PlannedPipeline]:
+    """The pipeline (arguments as `Pipeline`'s) with what `plan` needs: numba's threads set
+    for this thread, a pool for the cameras, a thread or a second process that observes the
+    frame sets ahead; all of it stopped and given back on leaving the block."""
+    with (
+        numba_threads(plan.numba_threads),
+        ThreadPoolExecutor(max_workers=plan.camera_threads, thread_name_prefix="camera") as pool,
+        ThreadPoolExecutor(max_workers=1, thread_name_prefix="observe") as observer,
+        ExitStack() as stack,
+    ):
+        in_thread = plan.observe != "process" and plan.camera_threads > 1
+        pipe = Pipeline(body, dictionary, cameras, config, backgrounds, pool.map if in_thread else map, index)
+        observing = None
+        if plan.observe == "process":
+            observing = stack.enter_context(
+                ObservingProcess(cameras, config, backgrounds, camera_threads=plan.camera_threads)
+            )
+        yield PlannedPipeline(pipe, plan, observer, observing)

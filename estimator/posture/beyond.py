@@ -1,0 +1,132 @@
+"""Beyond the dictionary: the steps after the search that change the winner's posture
+(beyond the paper; each off by default, `beyond.*` settings).
+
+* `blend`: the winner slerped towards the best other local candidates (estimator/posture/blend.py);
+* `recombine_bases`: the winner's arms (and those of the best runners-up) swapped for
+  other candidates' (`recombine_arms`, estimator/posture/limbs.py);
+* `refine_turns`: single joints turned while the score rises (estimator/posture/limbs.py).
+
+Each takes the frame's `FrameScorer` and the fit so far, and returns a fit that scores at
+least as high as the one it was given, in the same set.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from estimator.heading import turn_root
+from estimator.posture.blend import blended_postures
+from estimator.posture.limbs import best_turns, turned_joints, with_limb
+from estimator.posture.scoring import FrameScorer, FrameSearch, LocalSearch, PostureFit, by_score
+from estimator.posture.search import SearchResult
+
+
+def _repeated(fit: PostureFit, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(n,) copies of the fit's prototype and yaw."""
+    return np.full(n, fit.prototype), np.full(n, fit.yaw)
+
+
+def blend(
+    scorer: FrameScorer, fit: PostureFit, local: LocalSearch, candidates: int, fractions: tuple[float, ...]
+) -> PostureFit:
+    """`fit` blended towards each of the `candidates` best-scoring other local candidates
+    (each at its own yaw) by each of `fractions`, if a blend scores higher than `fit`
+    itself."""
+    fsr, result = local
+    others = [pos for pos in by_score(result) if int(fsr.candidates[pos]) != fit.prototype][:candidates]
+    if not others:
+        return fit
+    rotations = scorer.dictionary.rotations
+    # The others turned into the winner's frame (its yaw applied on scoring): a
+    # candidate's heading relative to the winner's is blended like any joint.
+    towards = np.stack(
+        [turn_root(rotations[int(fsr.candidates[pos])], float(fsr.yaws[pos]) - fit.yaw) for pos in others]
+    )
+    current = scorer.rotations_of(fit)
+    rows = np.concatenate([current[None], blended_postures(current, towards, np.array(fractions))])
+    scores, per_cam = scorer.score_postures(rows, *_repeated(fit, len(rows)))
+    best = int(np.argmax(scores))  # the first of equals: the winner stays on a tie
+    if best == 0:
+        return fit
+    return scorer.refit(fit, rows[best], float(scores[best]), per_cam[best])
+
+
+def arm_donors(fsr: FrameSearch, result: SearchResult, winner: int, count: int) -> np.ndarray:
+    """The `count` best-scoring prototypes of the local search other than `winner`."""
+    protos = [int(fsr.candidates[pos]) for pos in by_score(result)]
+    return np.array([p for p in dict.fromkeys(protos) if p != winner][:count], np.int64)
+
+
+def recombine_arms(scorer: FrameScorer, fit: PostureFit, donors: np.ndarray) -> PostureFit:
+    """`fit` with each arm in turn (`SearchIndex.arm_chains`) replaced by the donor's that
+    scores best, if any scores higher than keeping it."""
+    if donors.size == 0:
+        return fit
+    current = scorer.rotations_of(fit)
+    donor_rotations = scorer.dictionary.rotations[donors]
+    for chain in scorer.index.arm_chains:
+        rows = np.concatenate([current[None], with_limb(current, donor_rotations, chain)])
+        scores, per_cam = scorer.score_postures(rows, *_repeated(fit, len(rows)))
+        best = int(np.argmax(scores))  # the first of equals: the current arm stays on a tie
+        current = rows[best]
+    return scorer.refit(fit, current, float(scores[best]), per_cam[best])
+
+
+def recombine_bases(scorer: FrameScorer, fit: PostureFit, local: LocalSearch, donors: int, bases: int) -> PostureFit:
+    """Arm recombination of the winner and of the `bases` - 1 best other local candidates
+    (each at its own yaw, each with its `donors` best other candidates' arms), and the best
+    of them, scored as one set: a runner-up with the right torso and a wrong arm may beat
+    the winner once its arm is put right."""
+    fsr, result = local
+    winner_donors = arm_donors(fsr, result, fit.prototype, donors)
+    fits = [recombine_arms(scorer, fit, winner_donors)]
+    others = winner_donors[: bases - 1].tolist()
+    if not others:
+        return fits[0]
+    yaw_of = {int(fsr.candidates[pos]): float(fsr.yaws[pos]) for pos in result.scores}
+    for p in others:
+        base = PostureFit(prototype=p, yaw=yaw_of[p], score=0.0, camera_scores={}, shifts_px={})
+        fits.append(recombine_arms(scorer, base, arm_donors(fsr, result, p, donors)))
+    rows = np.stack([scorer.rotations_of(f) for f in fits])
+    protos = np.array([f.prototype for f in fits])
+    scores, per_cam = scorer.score_postures(rows, protos, np.array([f.yaw for f in fits]))
+    best = int(np.argmax(scores))  # the winner's on a tie
+    return scorer.refit(fits[best], rows[best], float(scores[best]), per_cam[best])
+
+
+def refine_turns(scorer: FrameScorer, fit: PostureFit, steps_deg: tuple[float, ...]) -> PostureFit:
+    """`fit` with the joints of `SearchIndex.refine_joints` turned, step by step of
+    `steps_deg`, wherever that raises the summed score."""
+    joints = scorer.index.refine_joints
+    current = scorer.rotations_of(fit)
+    result = fit
+    for step in steps_deg:
+        turned = turned_joints(current, joints, math.radians(step))
+        scores, per_cam = scorer.score_postures(
+            np.concatenate([current[None], turned]), *_repeated(fit, 1 + len(turned))
+        )
+        gains = scores[1:] - scores[0]
+        if not (gains > 0).any():
+            result = scorer.refit(fit, current, float(scores[0]), per_cam[0])
+            continue
+        # Every joint's best turn at once, against the single best turn and no turn.
+        rows = np.stack([current, turned[int(np.argmax(gains))], best_turns(current, turned, gains, joints)])
+        scores, per_cam = scorer.score_postures(rows, *_repeated(fit, len(rows)))
+        best = int(np.argmax(scores))
+        current = rows[best]
+        result = scorer.refit(fit, current, float(scores[best]), per_cam[best])
+    return result
+
+
+def beyond_dictionary(scorer: FrameScorer, fit: PostureFit, local: LocalSearch) -> PostureFit:
+    """The steps `beyond.*` turns on, in order: blending, arm recombination, refinement."""
+    cfg = scorer.config.beyond
+    if cfg.blend_candidates > 0:
+        fit = blend(scorer, fit, local, cfg.blend_candidates, cfg.blend_fractions)
+    if cfg.arm_donors > 0:
+        fit = recombine_bases(scorer, fit, local, cfg.arm_donors, cfg.arm_bases)
+    if cfg.refine_steps_deg:
+        fit = refine_turns(scorer, fit, cfg.refine_steps_deg)
+    return fit
