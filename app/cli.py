@@ -282,7 +282,13 @@ def estimate(
     background_frames: Annotated[
         int | None, typer.Option(min=1, help="frames of the empty stage averaged (default: the config's)")
     ] = None,
-    config: Annotated[Path | None, typer.Option(help="estimator config YAML (default: paper values)")] = None,
+    config: Annotated[
+        Path | None, typer.Option(help="a YAML file of estimator settings (a profile of your own)")
+    ] = None,
+    profile: Annotated[
+        str | None,
+        typer.Option(help="estimator profile: paper (the default), best, or a YAML file (app/profiles.py)"),
+    ] = None,
     posture_every: Annotated[int | None, typer.Option(min=1, help="posture on every n-th frame (paper: 4)")] = None,
     renderer: Annotated[str | None, typer.Option(help="raster | pyrender")] = None,
     bvh: Annotated[Path | None, typer.Option(help="also write the smoothed motion as BVH")] = None,
@@ -298,11 +304,12 @@ def estimate(
     """Estimate position and posture on recorded footage (paper sections 3-4, 6.1)."""
     from app.cache import cached_index
     from app.estimate import run_estimation, write_smoothed_bvh
+    from app.profiles import ProfileError, chosen_profile
     from app.records import estimate_record
     from app.schedule import ObserveMode
     from app.video import background_clip, read_frames, video_frame_count
     from estimator.camera import CameraSet, CameraSetError
-    from estimator.config import ConfigError, load_config
+    from estimator.config import EstimatorConfig
 
     if observe not in (None, "process", "thread", "inline"):
         raise _fail(f"--observe {observe}: choose process, thread or inline")
@@ -310,8 +317,11 @@ def estimate(
     d = _load_dictionary(dictionary)
     try:
         cams = CameraSet.load(cameras)
-        cfg = load_config(config, posture_every=posture_every, renderer=renderer)
-    except (CameraSetError, ConfigError, FileNotFoundError) as exc:
+        chosen = chosen_profile(profile, config)
+        asked = {"posture_every": posture_every, "renderer": renderer}
+        overrides = {k: v for k, v in asked.items() if v is not None}
+        cfg = EstimatorConfig.model_validate(chosen.config.model_dump() | overrides)
+    except (CameraSetError, ProfileError, FileNotFoundError, ValueError) as exc:
         raise _fail(str(exc)) from None
     by_cam: dict[str, Path] = {}
     for v in videos:
@@ -363,14 +373,15 @@ def estimate(
     summary["realtime_factor"] = result["fps"] / cams.cameras[0].fps
     if bvh is not None:
         summary["bvh_frames"] = write_smoothed_bvh(b, estimates, 1.0 / cams.cameras[0].fps, bvh)
-    summary |= {"out": str(out), "posture_every": cfg.posture_every}
+    summary |= {"out": str(out), "posture_every": cfg.posture_every, "profile": chosen.summary()}
     if as_json:
         typer.echo(json.dumps(summary))
     else:
         typer.echo(
             f"{result['frames']} frame sets in {result['pipeline_seconds']:.1f} s of pipeline time: "
             f"{result['fps']:.1f} fps ({result['fps'] / cams.cameras[0].fps:.2f} x real time at "
-            f"{cams.cameras[0].fps:g} fps), posture every {cfg.posture_every} -> {out} "
+            f"{cams.cameras[0].fps:g} fps), profile {chosen.name} v{chosen.version}, posture every "
+            f"{cfg.posture_every} -> {out} "
             f"(decoding the videos took {result['decoding_seconds']:.1f} s more)"
         )
 
@@ -414,9 +425,12 @@ def evaluate_suite(
     config: Annotated[
         Path | None,
         typer.Option(
-            help="estimator config YAML for every sequence (default: configs/estimator.yaml's values); "
+            help="a YAML file of estimator settings for every sequence (a profile of your own); "
             "posture_every and initial_heading_deg are set by the suite"
         ),
+    ] = None,
+    profile: Annotated[
+        str | None, typer.Option(help="estimator profile for every sequence: paper (the default), best, or a YAML file")
     ] = None,
     two_cameras: Annotated[
         bool,
@@ -437,13 +451,13 @@ def evaluate_suite(
     """Render (cached), estimate and tabulate the benchmark suite (paper Table 1). With the
     shared motion capture present, the performances are real recordings (configs/suite.yaml,
     `recorded`); otherwise, or with --procedural, the built-in choreography."""
+    from app.profiles import chosen_profile
     from app.suite import WorkFolderBusyError, load_suite, run_suite
-    from estimator.config import ConfigError, load_config
 
     try:
         cfg = load_suite(suite)
-        estimator_cfg = load_config(config)
-    except (ValueError, FileNotFoundError, ConfigError) as exc:
+        chosen = chosen_profile(profile, config)
+    except (ValueError, FileNotFoundError) as exc:
         raise _fail(str(exc)) from None
     if two_cameras:
         cfg = cfg.model_copy(update={"stage": cfg.stage.model_copy(update={"facing_pairs": False})})
@@ -463,7 +477,8 @@ def evaluate_suite(
             workers,
             typer.echo,
             procedural,
-            estimator_cfg,
+            chosen.config,
+            f"{chosen.name} v{chosen.version}",
         )
     except (FileNotFoundError, WorkFolderBusyError) as exc:
         raise _fail(str(exc)) from None
@@ -521,7 +536,7 @@ def _urls(settings: Settings, viewer_port: int | None) -> list[str]:
     return urls
 
 
-def _serve(settings: Settings, viewer: bool, demo: bool, t0: float) -> None:
+def _serve(settings: Settings, viewer: bool, demo: bool, t0: float, cameras: int = 2) -> None:
     from app.console.server import check_exposure, serve
 
     try:
@@ -542,7 +557,10 @@ def _serve(settings: Settings, viewer: bool, demo: bool, t0: float) -> None:
                 bar = tqdm(total=n, desc="render demo footage", unit="frame")
             bar.update(i - bar.n)
 
-        spec = prepare_demo(settings, store, typer.echo, progress)
+        try:
+            spec = prepare_demo(settings, store, typer.echo, progress, cameras)
+        except ValueError as exc:
+            raise _fail(str(exc)) from None
         if bar is not None:
             bar.close()
         store.close()
@@ -553,7 +571,8 @@ def _serve(settings: Settings, viewer: bool, demo: bool, t0: float) -> None:
         show = console.create_show(spec)
         console.start_show(show["id"])
         typer.echo(
-            f"demo show {show['id']} running, looping the synthetic stage ({time.time() - t0:.1f} s after start)"
+            f"demo show {show['id']} running ({cameras} cameras, profile {show['config']['profile']}), looping the "
+            f"synthetic stage ({time.time() - t0:.1f} s after start)"
         )
 
     typer.echo("\n".join(_urls(settings, viewer)))
@@ -564,10 +583,11 @@ def _serve(settings: Settings, viewer: bool, demo: bool, t0: float) -> None:
 def serve_cmd(
     demo: Annotated[bool, typer.Option(help="prepare (cached) and start the looping demo show")] = False,
     viewer: Annotated[bool, typer.Option(help="run the viser 3D view on VFS_VIEWER_PORT")] = True,
+    cameras: Annotated[int, typer.Option(help="with --demo: the demo stage's cameras, 2 or 4")] = 2,
 ) -> None:
     """The operator console: REST API, /ws/pose, dashboard and 3D view (settings from VFS_* environment
     variables: VFS_HOST, VFS_PORT, VFS_VIEWER_PORT, VFS_DATA_DIR, VFS_DATABASE, VFS_TOKEN, VFS_CACHE_DIR)."""
-    _serve(get_settings(), viewer, demo, time.time())
+    _serve(get_settings(), viewer, demo, time.time(), cameras)
 
 
 @app.command("synth-board")
@@ -664,9 +684,14 @@ def listen_cmd(
 
 
 @app.command("demo")
-def demo() -> None:
+def demo(
+    cameras: Annotated[
+        int,
+        typer.Option(help="2: the area's pair (the show's rig); 4: with the pair facing it (the paper's experiments)"),
+    ] = 2,
+) -> None:
     """Prepare the demo once (default body, footage, dictionary; cached) and serve the looping show."""
-    _serve(get_settings(), True, True, time.time())
+    _serve(get_settings(), True, True, time.time(), cameras)
 
 
 def main() -> None:

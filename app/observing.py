@@ -311,17 +311,19 @@ class ObservingProcess:
 
 
 def observed_elsewhere(
-    pipe: Pipeline, frame_sets: Iterable[FrameSet], observing: ObservingProcess
+    pipe: Pipeline, frame_sets: Iterable[FrameSet], observing: ObservingProcess, ahead: int | None = None
 ) -> Iterator[Estimate]:
     """The estimates of `frame_sets`, in order, the same as `pipe.update` of each after
     `pipe.reset()`, with the observing half in `observing`'s process: this process fits
-    and finishes frame t while the child observes the frame sets after it (as many as its
-    slots allow). Both start over (`reset`): the child's per-camera state and the
-    pipeline's own are two copies that must begin together."""
+    and finishes frame t while the child observes the frame sets after it (`ahead` of them,
+    at most its slots - 1, the default). A frame set is taken from `frame_sets` only when
+    there is room for it, so a live feed hands over the newest one it has then. Both start
+    over (`reset`): the child's per-camera state and the pipeline's own are two copies that
+    must begin together."""
     pipe.reset()
     observing.reset()
     frames = iter(frame_sets)
-    ahead = observing.slots - 1
+    ahead = observing.slots - 1 if ahead is None else max(1, min(ahead, observing.slots - 1))
     waiting = 0
     for fs in islice(frames, ahead):
         observing.submit(fs)

@@ -15,8 +15,8 @@ import threading
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import ExitStack, contextmanager
-from dataclasses import dataclass
-from typing import Any, Literal
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, Literal
 
 import numba
 import numpy as np
@@ -154,6 +154,97 @@ def numba_threads(n: int) -> Iterator[None]:
         numba.set_num_threads(before)
 
 
+@dataclass
+class PostureRate:
+    """The posture interval a live show runs at: its target (the show's `posture_every`),
+    raised to the next of `LEVELS` when the fit cannot keep up with the cameras, lowered
+    again when there is room. The position (tracking) runs on every frame set at every
+    level; only when even the highest level cannot keep up are frame sets skipped.
+
+    Per frame the show reports how long its fitting half took (`busy_s`: fit and finish in
+    this process), whether it was a posture frame, how long the per-camera half took
+    (`observe_s`, in the other process where the plan has one) and how far behind the
+    cameras the frame set is (`behind_s`). The rate predicts each level's cost per frame
+    from running means of posture and carried frames.
+
+    Args:
+        target: the interval asked for (1: posture on every frame).
+        period_s: seconds between frame sets (1 / fps).
+        ceiling: the highest interval it may go to.
+        overlapped: whether the two halves run beside each other (a second process or
+            thread): a frame then costs the longer half, else their sum.
+        headroom: a level is taken only when its predicted cost is at most this share of
+            the period (so that a lower level is not taken and left again at once).
+        behind_limit_s: a frame set this far behind the cameras moves up a level at once.
+    """
+
+    target: int
+    period_s: float
+    ceiling: int = 4
+    overlapped: bool = True
+    headroom: float = 0.8
+    behind_limit_s: float = 0.05
+    #: Frames between two changes of level, so that the means settle at the new one.
+    settle_frames: int = 50
+    every: int = field(init=False)
+    changes: int = field(default=0, init=False)
+
+    #: The levels, lowest first (every frame, every 2nd, every 4th: the paper's).
+    LEVELS: ClassVar[tuple[int, ...]] = (1, 2, 4)
+
+    def __post_init__(self) -> None:
+        if self.target < 1 or self.period_s <= 0:
+            raise ValueError(f"PostureRate needs target >= 1 and period_s > 0, got {self.target}, {self.period_s}")
+        self.levels = tuple(sorted({self.target} | {n for n in self.LEVELS if self.target < n <= self.ceiling}))
+        self.every = self.target
+        self._posture_s: float | None = None
+        self._carry_s: float | None = None
+        self._observe_s: float | None = None
+        self._since_change = 0
+
+    @staticmethod
+    def _mean(old: float | None, new: float, weight: float = 0.1) -> float:
+        return new if old is None else old + weight * (new - old)
+
+    def cost_s(self, every: int) -> float | None:
+        """Predicted seconds per frame set at interval `every` (None until both kinds of
+        frame were seen)."""
+        if self._posture_s is None:
+            return None
+        carry = self._carry_s if self._carry_s is not None else 0.0
+        fit = (self._posture_s + (every - 1) * carry) / every
+        observe = self._observe_s or 0.0
+        return max(fit, observe) if self.overlapped else fit + observe
+
+    def update(self, busy_s: float, posture: bool, observe_s: float, behind_s: float) -> int:
+        """Record one frame set; returns the interval for the next ones."""
+        if posture:
+            self._posture_s = self._mean(self._posture_s, busy_s)
+        else:
+            self._carry_s = self._mean(self._carry_s, busy_s)
+        self._observe_s = self._mean(self._observe_s, observe_s)
+        self._since_change += 1
+        at = self.levels.index(self.every)
+        now = self.cost_s(self.every)
+        too_slow = behind_s > self.behind_limit_s or (now is not None and now > self.period_s)
+        if (
+            too_slow
+            and at + 1 < len(self.levels)
+            and (self._since_change >= self.settle_frames or behind_s > self.behind_limit_s)
+        ):
+            self._set(self.levels[at + 1])
+        elif at > 0 and self._since_change >= self.settle_frames:
+            lower = self.cost_s(self.levels[at - 1])
+            if lower is not None and lower <= self.headroom * self.period_s and behind_s <= self.behind_limit_s / 2:
+                self._set(self.levels[at - 1])
+        return self.every
+
+    def _set(self, every: int) -> None:
+        self.every = every
+        self.changes += 1
+        self._since_change = 0
+
+
 def passive_openmp_threads() -> None:
     """Let numba's OpenMP threads sleep between parallel loops (`OMP_WAIT_POLICY=PASSIVE`,
     unless the environment sets it): libgomp keeps them spinning by default, which on two
@@ -173,10 +264,13 @@ class PlannedPipeline:
     observer: ThreadPoolExecutor
     observing: ObservingProcess | None
 
-    def estimates(self, frame_sets: Iterable[FrameSet]) -> Iterator[Estimate]:
-        """The estimates of `frame_sets`, the same as `pipeline.update` of each."""
+    def estimates(self, frame_sets: Iterable[FrameSet], ahead: int | None = None) -> Iterator[Estimate]:
+        """The estimates of `frame_sets`, the same as `pipeline.update` of each (after a
+        reset, where the plan has an observing process). `ahead`: at most this many frame
+        sets observed ahead of the one being fitted (a live show keeps it small, so that
+        the frame set it takes next is the newest; default: as many as the process holds)."""
         if self.observing is not None:
-            return observed_elsewhere(self.pipeline, frame_sets, self.observing)
+            return observed_elsewhere(self.pipeline, frame_sets, self.observing, ahead)
         if self.plan.observe == "thread":
             return pipelined(self.pipeline, frame_sets, self.observer)
         return map(self.pipeline.update, frame_sets)

@@ -386,11 +386,13 @@ def run_suite(
     echo: Callable[[str], None] = print,
     procedural: bool = False,
     estimator: EstimatorConfig | None = None,
+    profile: str = "paper v1",
 ) -> dict[int, list[Any]]:
     """Render, build dictionaries, estimate; returns per interval the table rows. Recorded
     performances when the suite has them and their folder exists (unless `procedural`).
     `estimator`: the parameters of every run (default: the defaults); its posture_every
-    and initial_heading_deg are replaced by the interval and each sequence's start heading.
+    and initial_heading_deg are replaced by the interval and each sequence's start heading;
+    `profile` names them in the tables' titles.
     Raises WorkFolderBusyError when another run holds `work`."""
     with work_folder_lock(work):
         from app.cache import cached_body
@@ -503,7 +505,10 @@ def run_suite(
                 results.setdefault(f"{subj}-{sc}", []).append(res)
             rows = table_rows(results)
             tables[every] = rows
-            echo(f"\nposture every {every} frame(s) at 100 fps input (pipeline fps, median {np.median(fps):.1f})")
+            echo(
+                f"\nprofile {profile}, posture every {every} frame(s) at 100 fps input "
+                f"(pipeline fps, median {np.median(fps):.1f})"
+            )
             echo(format_table(rows))
             (work / f"table_every{every}.json").write_text(json.dumps([r.__dict__ for r in rows], indent=2) + "\n")
         return tables

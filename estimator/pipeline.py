@@ -90,6 +90,9 @@ class Pipeline:
         self.dictionary = dictionary
         self.cameras = cameras
         self.config = config
+        #: The posture interval in force (`config.posture_every` at first); a live show
+        #: raises it when the fit cannot keep up with the cameras (app/schedule.py).
+        self.posture_every = config.posture_every
         self.index = SearchIndex.build(body, dictionary, config) if index is None else index
         if self.index.num_prototypes != dictionary.num_prototypes:
             raise ValueError(
@@ -158,7 +161,7 @@ class Pipeline:
 
         estimated = False
         if g is not None and area is not None:
-            if self.posture is None or self._since_init % self.config.posture_every == 0:
+            if self.posture is None or self._since_init % self.posture_every == 0:
                 scorer = self.frame_scorer(g, area, obs.masks, obs.matching_masks)
                 self.posture = self.fitter.estimate(scorer, self.posture, fs.t)
                 g = self._refine(g, area, states, self.posture.shifts_px)

@@ -59,7 +59,8 @@ def test_a_show_runs_streams_and_exports(tmp_path: Path, stage: Stage) -> None:
             frames = [first]
             while len(frames) < 40:
                 frames.append(json.loads(ws.receive_text()))
-        assert all(b["frame"] > a["frame"] for a, b in itertools.pairwise(frames))
+        # In order: a looping recording's frame numbers start again with each take.
+        assert all((b["take"], b["frame"]) > (a["take"], a["frame"]) for a, b in itertools.pairwise(frames))
         assert any(f["rotations"] is not None for f in frames), "the pose never arrived"
 
         status = client.get(f"/api/shows/{show['id']}").json()["live"]

@@ -55,11 +55,10 @@ def test_kill_9_loses_at_most_the_last_second(tmp_path: Path, stage: Stage) -> N
         rec = httpx.get(f"{server.url}/api/shows/{show['id']}").json()
         assert rec["state"] == "interrupted"
         lines = httpx.get(f"{server.url}/api/shows/{show['id']}/motion.jsonl").text.splitlines()
-        frames = [json.loads(line)["frame"] for line in lines]
-        assert frames == list(range(len(frames))), "stored motion has gaps"
-        # Frame numbers count processed frame sets; capture times say how much motion is lost.
+        seqs = [json.loads(line)["seq"] for line in lines]
+        assert seqs == list(range(len(seqs))), "stored motion has gaps"
+        # `seq` counts processed frame sets; capture times say how much motion is lost.
         last = json.loads(lines[-1])
-        assert frames[-1] <= last_frame
         lost_s = last_capture - last["capture_ts"]
         assert 0.0 <= lost_s <= 1.0, f"lost {lost_s:.2f} s of motion ({last_frame - frames[-1]} frames)"
         assert httpx.get(f"{server.url}/api/shows/{show['id']}/motion.bvh").status_code == 200

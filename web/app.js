@@ -21,10 +21,21 @@ function fillSelect(select, items, selected) {
   }));
 }
 
+let profiles = [];
+
+function describeProfile() {
+  const p = profiles.find((x) => x.name === $("ns-profile").value);
+  $("ns-profile-about").textContent = p ? `${p.name} v${p.version}: ${p.description}` : "";
+}
+
 async function loadLists() {
-  const [bodies, dicts, sets] = await Promise.all(
-    ["/api/bodies", "/api/dictionaries", "/api/camera-sets"].map((p) => api(p).then((r) => r.json())));
+  const [bodies, dicts, sets, profs] = await Promise.all(
+    ["/api/bodies", "/api/dictionaries", "/api/camera-sets", "/api/profiles"].map((p) => api(p).then((r) => r.json())));
+  profiles = profs;
   const last = shows[0] ? shows[0].config : null;
+  const lastProfile = last && profiles.some((p) => p.name === last.profile) ? last.profile : "best";
+  fillSelect($("ns-profile"), profiles.map((p) => p.name), lastProfile);
+  describeProfile();
   fillSelect($("ns-body"), bodies.map((a) => a.name), last && last.body);
   fillSelect($("ns-dictionary"), dicts.map((a) => a.name), last && last.dictionary);
   fillSelect($("ns-camera-set"), sets, last && last.camera_set);
@@ -46,7 +57,12 @@ function renderStatus(show) {
   $("st-state").textContent = show.state + (show.error ? ` — ${show.error}` : "");
   $("st-frames").textContent = live ? live.frames : show.frames;
   $("st-fps").textContent = live ? fmt(live.fps) : "–";
-  $("st-every").textContent = show.config.posture_every;
+  $("st-every").textContent = live
+    ? `${live.posture_every}` + (live.posture_every !== live.posture_every_target ? ` (asked ${live.posture_every_target}: behind)` : "")
+    : show.config.posture_every;
+  const prof = show.config.profile + (show.config.profile_version ? ` v${show.config.profile_version}` : "");
+  $("st-profile").textContent = prof;
+  $("st-skipped").textContent = live ? `${live.skipped}` : "–";
   $("st-latency").textContent = live ? `${fmt(live.latency_ms.p50)} / ${fmt(live.latency_ms.p99)} ms (p50/p99)` : "–";
   $("st-send").textContent = live ? `${fmt(live.capture_to_send_ms.p50)} / ${fmt(live.capture_to_send_ms.p99)} ms` : "–";
   $("st-position").textContent = live && live.position ? live.position.map((v) => v.toFixed(2)).join(", ") : "–";
@@ -147,7 +163,8 @@ async function createShow() {
   try { source = JSON.parse($("ns-source").value); } catch (e) { say(`source is not JSON: ${e.message}`, true); return; }
   const spec = {
     name: $("ns-name").value, body: $("ns-body").value, dictionary: $("ns-dictionary").value,
-    camera_set: $("ns-camera-set").value, posture_every: Number($("ns-every").value), source,
+    camera_set: $("ns-camera-set").value, profile: $("ns-profile").value,
+    posture_every: Number($("ns-every").value), max_posture_every: Number($("ns-max-every").value), source,
   };
   try {
     const show = await (await api("/api/shows", {
@@ -198,6 +215,7 @@ $("start").onclick = () => control("start");
 $("stop").onclick = () => control("stop");
 $("show-select").onchange = (e) => { currentId = Number(e.target.value); refreshStatus(); };
 $("ns-create").onclick = createShow;
+$("ns-profile").onchange = describeProfile;
 $("new-show").ontoggle = () => loadLists().catch((e) => say(e.message, true));
 bindToken(refreshStatus);
 

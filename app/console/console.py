@@ -22,6 +22,7 @@ from app.console.settings import Settings
 from app.console.show import ShowFrame, ShowRunner, ShowSpec
 from app.console.sources import SourceError
 from app.console.store import Store
+from app.profiles import CUSTOM, Profile, ProfileError, list_profiles, load_profile
 from estimator.body import Body
 from estimator.camera import CameraSet, CameraSetError
 from estimator.dictionary import PostureDictionary
@@ -92,6 +93,12 @@ class Console:
                 raise ConsoleError(422, f"{kind} {name!r} ({rec['path']}) cannot be read: {exc}") from None
         return self._loaded[key]
 
+    def asset_path(self, kind: str, name: str) -> Path:
+        rec = self.store.asset(kind, name)
+        if rec is None:
+            raise ConsoleError(404, f"no {kind} named {name!r}")
+        return Path(rec["path"])
+
     def body(self, name: str) -> Body:
         body: Body = self._asset("body", name, Body.load)
         return body
@@ -134,7 +141,35 @@ class Console:
 
     # ----------------------------------------------------------------- shows
 
+    # ----------------------------------------------------------------- profiles
+
+    @property
+    def profiles_dir(self) -> Path:
+        """The operator's own profiles (beside the built-in ones of configs/profiles/)."""
+        return self.settings.data_dir / "profiles"
+
+    def profiles(self) -> list[Profile]:
+        try:
+            return list_profiles(self.profiles_dir)
+        except ProfileError as exc:
+            raise ConsoleError(422, f"a profile file is invalid: {exc}") from None
+
+    def resolve_profile(self, spec: ShowSpec) -> ShowSpec:
+        """`spec` with the settings of its profile filled in (and the profile's version), or
+        with its config body as given (profile name kept, no version): what is stored with
+        the show, so that it runs with the settings it was created with."""
+        if spec.config is not None:
+            if "profile" in spec.model_fields_set:
+                raise ConsoleError(422, "profile and config: give a profile's name or a config body, not both")
+            return spec.model_copy(update={"profile": CUSTOM, "profile_version": None})
+        try:
+            profile = load_profile(spec.profile, self.profiles_dir)
+        except ProfileError as exc:
+            raise ConsoleError(422, f"profile: {exc}") from None
+        return spec.model_copy(update={"config": profile.config, "profile_version": profile.version})
+
     def create_show(self, spec: ShowSpec) -> dict[str, Any]:
+        spec = self.resolve_profile(spec)
         body = self.body(spec.body)
         d = self.dictionary(spec.dictionary)
         if tuple(d.joint_names) != tuple(body.skeleton.names):
@@ -152,7 +187,7 @@ class Console:
             missing = [f"{c}: {p}" for c, p in spec.source.paths.items() if not Path(p).exists()]
             if missing:
                 raise ConsoleError(422, f"footage not found: {', '.join(missing)}")
-        return self.show(self.store.create_show(spec.name, spec.model_dump()))
+        return self.show(self.store.create_show(spec.name, spec.model_dump(mode="json")))
 
     def show(self, show_id: int) -> dict[str, Any]:
         rec = self.store.show(show_id)
@@ -176,7 +211,15 @@ class Console:
             cams = self.camera_set(spec.camera_set)
             try:
                 runner = ShowRunner(
-                    show_id, spec, body, self.dictionary(spec.dictionary), cams, self.store, self.hub, self._on_frame
+                    show_id,
+                    spec,
+                    body,
+                    self.dictionary(spec.dictionary),
+                    cams,
+                    self.store,
+                    self.hub,
+                    self._on_frame,
+                    dictionary_path=self.asset_path("dictionary", spec.dictionary),
                 )
             except SourceError as exc:
                 self.store.update_show(show_id, state="failed", error=str(exc))

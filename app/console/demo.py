@@ -32,6 +32,8 @@ log = logging.getLogger(__name__)
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 DEMO_SCENARIO = REPO_ROOT / "configs" / "scenarios" / "pair0_short.yaml"
+#: The demo stages by number of cameras: the area's pair, or the pair and the one facing it.
+DEMO_SCENARIOS = {2: DEMO_SCENARIO, 4: REPO_ROOT / "configs" / "scenarios" / "pair0_short_4cams.yaml"}
 DEMO_DICTIONARY_VERSION = 1
 # Rehearsals: (speed m/s, stride s, arm swing deg, pose gain, pose jitter deg, seed).
 REHEARSALS = [(1.0, 1.1, 13.0, 0.9, 3.0, 101), (1.2, 0.95, 19.0, 1.1, 3.0, 102), (1.1, 1.0, 16.0, 1.0, 4.0, 103)]
@@ -59,9 +61,9 @@ def rehearsals(scenario: Scenario) -> list[Scenario]:
 
 
 def demo_dictionary(body: Body, scenario: Scenario, base_dir: Path, path: Path) -> Path:
-    key = hashlib.sha256(
-        json.dumps([scenario.model_dump(mode="json"), REHEARSALS, DEMO_DICTIONARY_VERSION]).encode()
-    ).hexdigest()
+    # The rehearsals depend on the choreography and the body, not on the cameras that watch it.
+    what = [scenario.motion.model_dump(mode="json"), scenario.body.model_dump(mode="json")]
+    key = hashlib.sha256(json.dumps([what, REHEARSALS, DEMO_DICTIONARY_VERSION]).encode()).hexdigest()
     stamp = path.with_suffix(".key")
     if path.is_file() and stamp.is_file() and stamp.read_text() == key:
         return path
@@ -75,10 +77,18 @@ def demo_dictionary(body: Body, scenario: Scenario, base_dir: Path, path: Path) 
 
 
 def prepare_demo(
-    settings: Settings, store: Store, echo: Callable[[str], None], progress: Callable[[int, int], None] | None = None
+    settings: Settings,
+    store: Store,
+    echo: Callable[[str], None],
+    progress: Callable[[int, int], None] | None = None,
+    cameras: int = 2,
 ) -> ShowSpec:
-    """Build or read from the cache everything the demo show needs; register it; return its spec."""
-    scenario, base_dir = load_scenario(DEMO_SCENARIO)
+    """Build or read from the cache everything the demo show needs (its stage of 2 or 4
+    cameras); register it; return its spec: the best profile, posture on every frame,
+    degrading to every 4th when the fit cannot keep up."""
+    if cameras not in DEMO_SCENARIOS:
+        raise ValueError(f"the demo stage has {' or '.join(map(str, DEMO_SCENARIOS))} cameras, not {cameras}")
+    scenario, base_dir = load_scenario(DEMO_SCENARIOS[cameras])
     phenotype = scenario.body.phenotype()
     if not (settings.cache_dir / "bodies" / (body_cache_key(phenotype, scenario.body.match_faces) + ".npz")).is_file():
         echo("building the default body once (MakeHuman data from the anny wheel on PyPI; about 40 s) ...")
@@ -88,16 +98,20 @@ def prepare_demo(
     if not (footage / "synth.json").is_file():
         echo(f"rendering the demo footage once into {footage} (about 2 minutes on 2 cores) ...")
         render_scenario(scenario, base_dir, body, footage, progress)
+    # The same choreography on either stage: one dictionary serves both.
     dict_path = demo_dictionary(body, scenario, base_dir, settings.cache_dir / "demo" / "dictionary_demo.npz")
     store.put_asset("dictionary", "demo", dict_path, {"from": "rehearsals of " + scenario.name})
     cams = CameraSet.load(footage / "cameras.json")
-    store.put_camera_set("demo", cams.to_dict())
+    stage = "demo" if cameras == 2 else f"demo-{cameras}cams"
+    store.put_camera_set(stage, cams.to_dict())
     paths = {c.name: str(footage / f"{c.name}{VIDEO_EXT}") for c in cams.cameras}
     return ShowSpec(
-        name="demo",
+        name=stage,
         body="demo",
         dictionary="demo",
-        camera_set="demo",
+        camera_set=stage,
         source=RecordedSourceSpec(paths=paths, loop=True, preload=True),
-        posture_every=4,
+        profile="best",
+        posture_every=1,
+        max_posture_every=4,
     )

@@ -14,7 +14,7 @@ from fastapi import FastAPI, Request
 from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
-from app.console.api import assets, calibration, cameras, pose_socket, shows
+from app.console.api import assets, calibration, cameras, pose_socket, profiles, shows
 from app.console.api.models import Health
 from app.console.console import Console, ConsoleError
 from app.console.settings import Settings
@@ -79,7 +79,7 @@ def create_app(console: Console, on_start: Callable[[Console], None] | None = No
             viewer_port=None if viewer is None else viewer.port,
         )
 
-    for r in (shows.router, cameras.router, assets.router, calibration.router, pose_socket.router):
+    for r in (shows.router, profiles.router, cameras.router, assets.router, calibration.router, pose_socket.router):
         app.include_router(r)
     app.mount("/static", StaticFiles(directory=WEB_DIR), name="static")
 

@@ -1,18 +1,27 @@
 """A running show: capture threads -> frame sets -> the estimator's Pipeline -> stream,
 database, overlays and 3D view.
 
-One pipeline thread owns all estimator state. It is the only writer of the
-show's motion, in transactions at most `flush_s` apart.
+The show runs the estimator as `vfs estimate` does: its profile's settings, and the plan
+of app/schedule.py (on two cores or more the cameras' foreground and tracking in a second
+process over shared memory, the fit here). Its latency rule: it takes frame sets in order
+while they are recent, and skips to the newest when it falls further behind than
+`MAX_BACKLOG_S` (skipped sets are counted and shown). Before it skips, it lowers its
+posture rate (`PostureRate`: every frame -> every 2nd -> every 4th) and raises it again
+when there is room; the position is estimated on every frame set it takes.
+
+One show thread owns all estimator state. It is the only writer of the show's motion, in
+transactions at most `flush_s` apart.
 """
 
 from __future__ import annotations
 
 import collections
 import logging
+import math
+import os
 import threading
 import time
-from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -21,6 +30,7 @@ import cv2
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from app.cache import cached_index
 from app.console.pose_hub import LatestHub, frame_body, hello_message, message_prefix
 from app.console.sources import (
     AssembledSet,
@@ -34,14 +44,14 @@ from app.console.sources import (
 )
 from app.console.store import Store
 from app.records import estimate_record
+from app.schedule import PostureRate, ThreadPlan, planned_pipeline, thread_plan
 from app.video import background_clip
 from estimator.body import Body
 from estimator.bump import BumpDetector, BumpState
 from estimator.camera import CameraSet
 from estimator.config import EstimatorConfig
 from estimator.dictionary import PostureDictionary
-from estimator.frames import Estimate
-from estimator.pipeline import Pipeline
+from estimator.frames import Estimate, FrameSet
 
 log = logging.getLogger(__name__)
 
@@ -67,6 +77,12 @@ class RecordedSourceSpec(BaseModel):
         description="camera name -> empty-stage clip; default: background_<cam>.* beside the footage, "
         "else the first frames",
     )
+    lossless: bool = Field(
+        False,
+        description="estimate every frame, however long that takes (not paced at the recording's rate; no frame "
+        "set skipped, the posture rate held): a replay whose estimates equal `vfs estimate`'s on the footage; "
+        "latencies then measure nothing",
+    )
 
 
 class LiveSourceSpec(BaseModel):
@@ -78,7 +94,8 @@ class LiveSourceSpec(BaseModel):
 
 
 class ShowSpec(BaseModel):
-    """What a show runs: names of a body, a dictionary and a camera set, and the source."""
+    """What a show runs: names of a body, a dictionary and a camera set, the source, and the
+    estimator profile (or a config body of settings)."""
 
     model_config = ConfigDict(extra="forbid")
     name: str = Field("show", min_length=1, max_length=100)
@@ -86,7 +103,30 @@ class ShowSpec(BaseModel):
     dictionary: str = Field(description="dictionary name (GET /api/dictionaries)")
     camera_set: str = Field(description="camera set name (GET /api/camera-sets)")
     source: RecordedSourceSpec | LiveSourceSpec = Field(discriminator="kind")
-    posture_every: int = Field(4, ge=1, le=100, description="estimate posture every n-th frame (paper: 4)")
+    profile: str = Field(
+        "best",
+        min_length=1,
+        max_length=200,
+        description="estimator profile (GET /api/profiles); with `config`, the name it is stored under",
+    )
+    config: EstimatorConfig | None = Field(
+        None,
+        description="estimator settings instead of a profile's (every field of estimator/config.py; the unnamed "
+        "at their defaults); the show is stored with the settings it ran with either way",
+    )
+    profile_version: int | None = Field(
+        None, description="set by the console when the show is created: the version of the profile it runs"
+    )
+    posture_every: int = Field(
+        1,
+        ge=1,
+        le=100,
+        description="posture on every n-th frame set (1: every frame; the paper: 4); the show raises it up to "
+        "max_posture_every when the fit cannot keep up",
+    )
+    max_posture_every: int = Field(
+        4, ge=1, le=100, description="the highest posture interval the show may degrade to before it skips frame sets"
+    )
     start_heading_deg: float | None = Field(
         None,
         ge=-360,
@@ -94,6 +134,21 @@ class ShowSpec(BaseModel):
         description="where she faces as she enters (degrees about +Y, 0 = facing +Z); "
         "default: as the dictionary's standing posture",
     )
+
+    def estimator_config(self) -> EstimatorConfig:
+        """The settings the show runs with: its `config` (the profile's, once the console
+        has resolved it), with its posture interval and start heading."""
+        base = self.config if self.config is not None else EstimatorConfig()
+        return base.model_copy(
+            update={"posture_every": self.posture_every, "initial_heading_deg": self.start_heading_deg}
+        )
+
+
+#: The latency rule: frame sets further behind the newest than this are skipped.
+MAX_BACKLOG_S = 0.05
+
+#: Frame sets observed ahead of the one being fitted (the newest is taken for each).
+LIVE_AHEAD = 1
 
 
 @dataclass(frozen=True)
@@ -163,6 +218,52 @@ def open_sources(
     return sources, backgrounds
 
 
+class TakeFeed:
+    """The frame sets of one take, for `PlannedPipeline.estimates`: the assembler's sets (in
+    order within the latency rule's backlog), until the footage loops (`next_take` goes
+    on with the new one), ends, or the show is asked to stop (`ended`). The assembled set
+    of each frame waits in `assembled` for the show to take it with its estimate."""
+
+    def __init__(self, assembler: FrameSetAssembler, stop: threading.Event) -> None:
+        self.assembler = assembler
+        self.stop = stop
+        self.assembled: dict[int, AssembledSet] = {}
+        #: frame -> seconds (time.time()) when the set was handed to the pipeline.
+        self.taken_at: dict[int, float] = {}
+        self.ended = False
+        self.error: str | None = None
+        self.take: int | None = None
+        self._held: AssembledSet | None = None
+
+    def __iter__(self) -> Iterator[FrameSet]:
+        while not self.stop.is_set():
+            got, self._held = self._held, None
+            if got is None:
+                got = self.assembler.next(timeout_s=0.5)
+            if got is None:
+                if self.assembler.ended():
+                    errors = [f"{n}: {t.stats.error}" for n, t in self.assembler.threads.items() if t.stats.error]
+                    self.error = "; ".join(errors) or None
+                    self.ended = True
+                    return
+                continue
+            if self.take is None:
+                self.take = got.take
+            if got.take != self.take:
+                self._held = got  # the first set of the next take
+                return
+            self.assembled[got.frame_set.frame] = got
+            self.taken_at[got.frame_set.frame] = time.time()
+            yield got.frame_set
+        self.ended = True
+
+    def next_take(self) -> None:
+        """Go on with the take that began (its first set was held back)."""
+        self.take = None if self._held is None else self._held.take
+        self.assembled.clear()
+        self.taken_at.clear()
+
+
 class ShowRunner:
     """Runs one show on its own thread until stopped or its footage ends."""
 
@@ -177,7 +278,8 @@ class ShowRunner:
         hub: LatestHub,
         on_frame: Callable[[ShowFrame], None] | None = None,
         flush_s: float = 0.2,
-        queue_size: int = 3,
+        dictionary_path: Path | None = None,
+        plan: ThreadPlan | None = None,
     ) -> None:
         self.show_id = show_id
         self.spec = spec
@@ -188,14 +290,25 @@ class ShowRunner:
         self.hub = hub
         self.on_frame = on_frame
         self.flush_s = flush_s
-        self.config = EstimatorConfig(posture_every=spec.posture_every, initial_heading_deg=spec.start_heading_deg)
+        self.config = spec.estimator_config()
+        self.dictionary_path = dictionary_path
+        self.plan = plan or thread_plan(os.cpu_count() or 1, len(cameras.cameras))
+        self.lossless = isinstance(spec.source, RecordedSourceSpec) and spec.source.lossless
+        period = 1.0 / cameras.cameras[0].fps
+        self.rate = PostureRate(
+            spec.posture_every,
+            period,
+            ceiling=spec.posture_every if self.lossless else max(spec.max_posture_every, spec.posture_every),
+            overlapped=self.plan.pipelined,
+        )
         self.sources, self.backgrounds = open_sources(spec.source, cameras)
         self.state: str = "created"
         self.error: str | None = None
         self.latest: ShowFrame | None = None
         self.frames = 0
         self.started_at: float | None = None
-        self._queue_size = queue_size
+        # Room for the backlog the latency rule allows, and a frame more.
+        self._queue_size = max(3, math.ceil(MAX_BACKLOG_S / period) + 2)
         self._threads: dict[str, CaptureThread] = {}
         self._assembler: FrameSetAssembler | None = None
         self._stop = threading.Event()
@@ -281,7 +394,12 @@ class ShowRunner:
             "error": self.error,
             "frames": self.frames,
             "fps": round(fps, 2),
-            "posture_every": self.spec.posture_every,
+            "profile": {"name": self.spec.profile, "version": self.spec.profile_version},
+            "posture_every": self.rate.every,
+            "posture_every_target": self.spec.posture_every,
+            "posture_rate_changes": self.rate.changes,
+            "plan": self.plan.observe,
+            "skipped": self._assembler.skipped if self._assembler else 0,
             "latency_ms": {"p50": pct(lat, 50), "p99": pct(lat, 99)},
             "capture_to_send_ms": {"p50": pct(send, 50), "p99": pct(send, 99)},
             "posture_ms_p50": pct(np.array(self._posture_ms), 50) if self._posture_ms else None,
@@ -301,59 +419,80 @@ class ShowRunner:
             for src in self.sources.values():
                 if isinstance(src, PreloadedSource):
                     src.load()
-            start_ts = time.time() + 0.1
+            # What the fit derives from body and dictionary, kept beside the dictionary
+            # (built once), before capture starts, so that a recording is not half over
+            # when the first frame set is estimated.
+            index = (
+                cached_index(self.body, self.dictionary, self.config, self.dictionary_path)
+                if self.dictionary_path is not None
+                else None
+            )
+            recorded = isinstance(self.spec.source, RecordedSourceSpec)
+            fps = self.cameras.cameras[0].fps
             self._threads = {
                 n: CaptureThread(
                     n,
                     s,
-                    loop=isinstance(self.spec.source, RecordedSourceSpec) and self.spec.source.loop,
-                    start_ts=start_ts,
+                    loop=recorded and self.spec.source.loop,  # type: ignore[union-attr]
+                    start_ts=time.time() + 0.1,
                     queue_size=self._queue_size,
+                    lossless=self.lossless,
                 )
                 for n, s in self.sources.items()
             }
-            period = 1.0 / self.cameras.cameras[0].fps
-            self._assembler = FrameSetAssembler(self._threads, tolerance_s=0.5 * period)
-            take = 0
-            with ThreadPoolExecutor(max_workers=len(self._threads), thread_name_prefix="camera") as pool:
-                # The pipeline is built (a second or two) before capture starts, so that a
-                # recording is not half over when the first frame set is estimated.
-                pipe = Pipeline(self.body, self.dictionary, self.cameras, self.config, self.backgrounds, pool.map)
+            self._assembler = FrameSetAssembler(
+                self._threads,
+                tolerance_s=0.5 / fps,
+                max_backlog_s=None if self.lossless else MAX_BACKLOG_S,
+                recorded_fps=fps if recorded else None,
+            )
+            with planned_pipeline(
+                self.body, self.dictionary, self.cameras, self.config, self.backgrounds, self.plan, index
+            ) as run:
                 start_ts = time.time() + 0.05
                 for th in self._threads.values():
                     th.start_ts = start_ts
                     th.start()
                 self.state = "running"
-                while not self._stop.is_set():
-                    got = self._assembler.next(timeout_s=0.5)
-                    if got is None:
-                        if self._assembler.ended():
-                            errors = [f"{n}: {t.stats.error}" for n, t in self._threads.items() if t.stats.error]
-                            if errors:
-                                raise SourceError("; ".join(errors))
-                            break
-                        continue
-                    if got.take != take:  # the footage looped: a new performance
-                        take = got.take
-                        pipe.reset()
-                    est = pipe.update(got.frame_set)
-                    done = time.time()
-                    self._health(got, done)
-                    self._done_ts.append(done)
-                    self._latency.append(done - got.capture_ts)
-                    if est.posture_estimated and "posture" in est.timings_ms:
-                        self._posture_ms.append(est.timings_ms["posture"])
-                    body = frame_body(est, self.show_id, got.capture_ts, done)
-                    self.hub.publish(message_prefix(body), got.capture_ts)
-                    record = estimate_record(est, names) | {"capture_ts": round(got.capture_ts, 6), "take": take}
-                    pending.append(record)
-                    self.frames += 1
-                    self.latest = ShowFrame(got.frame_set.images, est, record, got.capture_ts)
-                    if self.on_frame is not None:
-                        self.on_frame(self.latest)
-                    if done - last_flush >= self.flush_s:
-                        self.store.append_motion(self.show_id, pending)
-                        pending, last_flush = [], done
+                feed = TakeFeed(self._assembler, self._stop)
+                while not feed.ended:
+                    for est in run.estimates(feed, LIVE_AHEAD):
+                        got = feed.assembled.pop(est.frame)
+                        waited = feed.taken_at.pop(est.frame) - got.capture_ts  # behind the cameras
+                        done = time.time()
+                        self._health(got, done)
+                        self._done_ts.append(done)
+                        self._latency.append(done - got.capture_ts)
+                        t = est.timings_ms
+                        observe_ms = t.get("foreground", 0.0) + t.get("tracking", 0.0)
+                        if est.posture_estimated and "posture" in t:
+                            self._posture_ms.append(t["posture"])
+                        if not self.lossless:
+                            busy_s = (t.get("total", 0.0) - observe_ms) / 1e3
+                            every = self.rate.update(busy_s, est.posture_estimated, observe_ms / 1e3, waited)
+                            run.pipeline.posture_every = every
+                        body = frame_body(est, self.show_id, got.capture_ts, done) | {
+                            "take": got.take,
+                            "posture_every": run.pipeline.posture_every,
+                        }
+                        self.hub.publish(message_prefix(body), got.capture_ts)
+                        record = estimate_record(est, names) | {
+                            "seq": self.frames,
+                            "capture_ts": round(got.capture_ts, 6),
+                            "take": got.take,
+                            "posture_every": run.pipeline.posture_every,
+                        }
+                        pending.append(record)
+                        self.frames += 1
+                        self.latest = ShowFrame(got.frame_set.images, est, record, got.capture_ts)
+                        if self.on_frame is not None:
+                            self.on_frame(self.latest)
+                        if done - last_flush >= self.flush_s:
+                            self.store.append_motion(self.show_id, pending)
+                            pending, last_flush = [], done
+                    feed.next_take()  # the footage looped: a new performance, both halves reset
+                if feed.error is not None:
+                    raise SourceError(feed.error)
             self.state = "stopped"
         except Exception as exc:
             log.exception("show %d failed", self.show_id)

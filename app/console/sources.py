@@ -212,13 +212,17 @@ def open_recorded(path: Path, fps: float) -> FrameSource:
 
 @dataclass(frozen=True)
 class CapturedFrame:
-    """One image as captured. capture_ts: seconds, time.time() clock; take: loop count."""
+    """One image as captured. index: frames read since the start (skipped ones included);
+    frame: its frame in the take (a recording's own frame number; a live camera's index);
+    capture_ts: seconds, time.time() clock (a lossless replay's: the recording's times
+    from the start); take: loop count."""
 
     camera: str
     index: int
     capture_ts: float
     take: int
     image: np.ndarray
+    frame: int = 0
 
 
 @dataclass
@@ -243,14 +247,27 @@ class CaptureThread(threading.Thread):
     so frame i of every camera carries the same timestamp) and loop when `loop` is set. A
     reader that falls more than a frame behind skips frames (counted as `late`), as a live
     camera would lose them; otherwise one slow reader would never again have a frame of the
-    same time as the others.
+    same time as the others. A `lossless` replay is not paced: it hands every frame over,
+    waiting while the queue is full, stamped with the recording's own times from
+    `start_ts`, so that every frame is estimated however long it takes (a replay to
+    compare, or a re-run after the show).
     """
 
-    def __init__(self, camera: str, source: FrameSource, *, loop: bool, start_ts: float, queue_size: int = 8) -> None:
+    def __init__(
+        self,
+        camera: str,
+        source: FrameSource,
+        *,
+        loop: bool,
+        start_ts: float,
+        queue_size: int = 8,
+        lossless: bool = False,
+    ) -> None:
         super().__init__(name=f"capture-{camera}", daemon=True)
         self.camera = camera
         self.source = source
         self.loop = loop
+        self.lossless = lossless and not source.live
         self.start_ts = start_ts
         self.stats = CaptureStats()
         self._queue: collections.deque[CapturedFrame] = collections.deque()
@@ -259,11 +276,11 @@ class CaptureThread(threading.Thread):
         self._halt = threading.Event()
 
     def run(self) -> None:
-        index, take, period = 0, 0, 1.0 / self.source.fps
+        index, take, take_start, period = 0, 0, 0, 1.0 / self.source.fps
         try:
             while not self._halt.is_set():
                 ended = False
-                if not self.source.live:
+                if not self.source.live and not self.lossless:
                     behind = int((time.time() - self.start_ts) / period) - index
                     while behind > 1:
                         if not self.source.skip():
@@ -284,11 +301,12 @@ class CaptureThread(threading.Thread):
                         break
                     self.source.rewind()
                     take += 1
+                    take_start = index
                     img = self.source.read()
                     if img is None:
                         raise SourceError(f"camera {self.camera}: the source gives no frames after rewinding")
                 ts = self.start_ts + index * period if not self.source.live else time.time()
-                self._put(CapturedFrame(self.camera, index, ts, take, img))
+                self._put(CapturedFrame(self.camera, index, ts, take, img, index - take_start))
                 index += 1
         except Exception as exc:
             log.exception("capture thread of %s failed", self.camera)
@@ -301,6 +319,8 @@ class CaptureThread(threading.Thread):
 
     def _put(self, frame: CapturedFrame) -> None:
         with self._cond:
+            while self.lossless and len(self._queue) >= self._size and not self._halt.is_set():
+                self._cond.wait(0.1)  # a lossless replay waits for the show to take a frame
             if len(self._queue) >= self._size:
                 self._queue.popleft()
                 self.stats.dropped += 1
@@ -316,7 +336,14 @@ class CaptureThread(threading.Thread):
 
     def pop(self) -> CapturedFrame | None:
         with self._cond:
-            return self._queue.popleft() if self._queue else None
+            frame = self._queue.popleft() if self._queue else None
+            self._cond.notify_all()
+            return frame
+
+    def newest_ts(self) -> float | None:
+        """Capture time of the newest frame waiting in the queue."""
+        with self._cond:
+            return self._queue[-1].capture_ts if self._queue else None
 
     def wait_for_frame(self, timeout: float) -> bool:
         with self._cond:
@@ -343,14 +370,34 @@ class AssembledSet:
 class FrameSetAssembler:
     """Pairs the cameras' frames by capture time: a set is formed when every camera has a
     frame within `tolerance_s` of the oldest head; older frames that have no partner are
-    dropped and counted per camera (`unmatched`)."""
+    dropped and counted per camera (`unmatched`).
 
-    def __init__(self, threads: dict[str, CaptureThread], tolerance_s: float) -> None:
+    The latency rule of a live show (`max_backlog_s`): a complete set older than the newest
+    complete one by more than this is skipped (counted in `skipped`), so that the show works
+    on recent frame sets; within the backlog every set is handed over in order (the tracker
+    sees every frame while the fit catches up). None: every set, in order (a lossless
+    replay).
+
+    Frame numbers and times: a recorded source's own (frame f of the take at f / fps, as
+    `vfs estimate` numbers them), or, for live cameras, a running count and the seconds
+    since the first set.
+    """
+
+    def __init__(
+        self,
+        threads: dict[str, CaptureThread],
+        tolerance_s: float,
+        max_backlog_s: float | None = None,
+        recorded_fps: float | None = None,
+    ) -> None:
         if not threads:
             raise SourceError("a show needs at least one camera source")
         self.threads = threads
         self.tolerance_s = tolerance_s
+        self.max_backlog_s = max_backlog_s
+        self.recorded_fps = recorded_fps
         self.unmatched = dict.fromkeys(threads, 0)
+        self.skipped = 0
         self._t0: float | None = None
         self._frame = 0
 
@@ -380,11 +427,28 @@ class FrameSetAssembler:
                     self.unmatched[n] += 1
                 continue
             frames = {n: self.threads[n].pop() for n in heads}
-            images = {n: f.image for n, f in frames.items() if f is not None}
-            take = max(f.take for f in frames.values() if f is not None)
+            got = {n: f for n, f in frames.items() if f is not None}
+            if self.max_backlog_s is not None and self._newer_than(newest + self.max_backlog_s):
+                self.skipped += 1  # a complete set this much newer waits: skip to it
+                continue
+            images = {n: f.image for n, f in got.items()}
+            take = max(f.take for f in got.values())
             if self._t0 is None:
                 self._t0 = newest
-            fs = FrameSet(self._frame, newest - self._t0, images)
+            if self.recorded_fps is not None:
+                frame = max(f.frame for f in got.values())
+                fs = FrameSet(frame, frame / self.recorded_fps, images)
+            else:
+                fs = FrameSet(self._frame, newest - self._t0, images)
             self._frame += 1
-            return AssembledSet(fs, newest, take, {n: f.capture_ts for n, f in frames.items() if f is not None})
+            return AssembledSet(fs, newest, take, {n: f.capture_ts for n, f in got.items()})
         return None
+
+    def _newer_than(self, ts: float) -> bool:
+        """Whether every camera holds a frame captured after `ts` (a complete set newer
+        than it can be formed)."""
+        for th in self.threads.values():
+            newest = th.newest_ts()
+            if newest is None or newest <= ts:
+                return False
+        return True

@@ -1,7 +1,9 @@
 """The console's database: SQLite in WAL mode.
 
 Tables: `shows` (configuration, start/stop times, statistics), `motion` (one row per
-estimated frame of a show: the estimate record of docs/formats.md, zlib-compressed JSON),
+estimated frame set of a show, keyed by its `seq`, the show's running count of frame sets,
+since a looping recording's frame numbers start again with every take: the estimate record
+of docs/formats.md, zlib-compressed JSON),
 `camera_sets` (the camera set JSON, areas included) and `assets` (bodies and dictionaries:
 files on disk referenced by name). A show's motion is written by its pipeline thread in
 small transactions (at most `flush_s` apart), so a killed server loses at most that much.
@@ -127,14 +129,14 @@ class Store:
         """One transaction for a batch of estimate records (docs/formats.md schema)."""
         if not records:
             return
-        rows = [(show_id, r["frame"], r["t"], zlib.compress(json.dumps(r).encode(), 1)) for r in records]
+        rows = [(show_id, r.get("seq", r["frame"]), r["t"], zlib.compress(json.dumps(r).encode(), 1)) for r in records]
         with self._lock:
             self._db.execute("BEGIN")
             self._db.executemany("INSERT OR REPLACE INTO motion (show_id, frame, t, record) VALUES (?, ?, ?, ?)", rows)
             self._db.execute("COMMIT")
 
     def motion(self, show_id: int) -> Iterator[dict[str, Any]]:
-        """The show's records in frame order."""
+        """The show's records in the order they were estimated."""
         with self._lock:
             rows = self._db.execute("SELECT record FROM motion WHERE show_id=? ORDER BY frame", (show_id,)).fetchall()
         for (blob,) in rows:

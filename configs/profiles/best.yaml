@@ -7,6 +7,9 @@
 # times the paper profile's.
 #   vfs estimate ... --profile best
 # Everything not named here keeps its default (configs/profiles/paper.yaml).
+profile:
+  version: 1
+  description: "fewest failure frames measured: IoU with the contour term, blending and arm recombination"
 search:
   similarity: iou
   contour_weight: 0.5

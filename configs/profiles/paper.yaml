@@ -3,6 +3,9 @@
 # "beyond the paper" there are our additions; those that change the method are off here.
 #   vfs estimate ... --profile paper
 # tests/test_cli.py checks that this file equals the defaults.
+profile:
+  version: 1
+  description: "the paper's method and values: eq. 4-5 silhouettes, nothing beyond the dictionary"
 posture_every: 4
 initial_heading_deg: null
 initial_posture: first

@@ -36,7 +36,12 @@ class ShowStatus(BaseModel):
     error: str | None = None
     frames: int
     fps: float
-    posture_every: int
+    profile: dict[str, Any] = Field(description="the estimator profile the show runs: name and version")
+    plan: str = Field(description="where the cameras' half runs beside the fit: process, thread or inline")
+    posture_every: int = Field(description="the posture interval in force (frame sets per posture estimate)")
+    posture_every_target: int = Field(description="the interval asked for; the show degrades from it when behind")
+    posture_rate_changes: int = Field(0, description="how often the interval in force changed")
+    skipped: int = Field(0, description="frame sets skipped because the show fell behind the latency rule")
     latency_ms: dict[str, float | None] = Field(description="capture to estimate, p50 and p99")
     capture_to_send_ms: dict[str, float | None] = Field(description="capture to websocket send, p50 and p99")
     posture_ms_p50: float | None = None
@@ -74,3 +79,10 @@ class JobStatus(BaseModel):
     progress: float
     message: str
     result: dict[str, Any]
+
+
+class ProfileSummary(BaseModel):
+    name: str
+    version: int
+    description: str = Field(description="one line: what the profile is for")
+    settings: dict[str, Any] = Field(description="every estimator setting of the profile (estimator/config.py)")

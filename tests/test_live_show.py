@@ -1,0 +1,198 @@
+"""The live show runs the estimator that was measured: its profile, the scheduler of
+`vfs estimate`, the latency rule and the posture rate that degrades before frame sets are
+skipped (app/console/show.py, app/schedule.py, app/profiles.py)."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from app.console.console import Console
+from app.console.server import create_app
+from app.console.settings import Settings
+from app.profiles import load_profile, profile_names
+from app.schedule import PostureRate
+from estimator.posture.fit import PostureFitter
+from tests.conftest import needs_gl
+from tests.console_env import Stage, build_stage
+
+
+def test_posture_rate_degrades_when_the_fit_is_slow_and_recovers() -> None:
+    """At 100 fps, posture frames of 25 ms and carried frames of 3 ms do not fit on every
+    frame (28 ms) nor every 2nd (14 ms), but every 4th (8.5 ms): the rate climbs to 4 and
+    stays; when posture frames cost 5 ms again it comes down to every frame."""
+    rate = PostureRate(target=1, period_s=0.01, settle_frames=20)
+    seen = []
+    for i in range(400):
+        every = rate.every
+        posture = i % every == 0
+        seen.append(rate.update(0.025 if posture else 0.003, posture, 0.004, 0.02))
+    assert rate.every == 4 and 2 in seen and rate.changes == 2
+    for i in range(400):
+        every = rate.every
+        rate.update(0.005 if i % every == 0 else 0.003, i % every == 0, 0.004, 0.015)
+    assert rate.every == 1 and rate.changes == 4
+    # A frame set far behind the cameras moves up at once; the ceiling holds.
+    held = PostureRate(target=2, period_s=0.01, ceiling=2)
+    assert held.levels == (2,) and held.update(0.05, True, 0.0, 0.5) == 2
+    assert PostureRate(target=1, period_s=0.01).update(0.001, True, 0.0, 0.2) == 2
+    with pytest.raises(ValueError, match="target >= 1"):
+        PostureRate(target=0, period_s=0.01)
+
+
+def test_the_shipped_profiles_are_listed_and_load() -> None:
+    assert {"paper", "best"} <= set(profile_names())
+    best = load_profile("best")
+    assert best.version >= 1 and best.description and best.config.beyond.blend_candidates > 0
+    assert load_profile("paper").config.beyond.blend_candidates == 0
+
+
+@pytest.fixture(scope="module")
+def stage(body, tmp_path_factory) -> Stage:
+    return build_stage(body, tmp_path_factory.mktemp("live_stage"))
+
+
+def _client(tmp_path: Path, stage: Stage) -> tuple[TestClient, Console]:
+    console = Console(Settings(data_dir=tmp_path / "data"))
+    stage.register(console.store)
+    return TestClient(create_app(console)), console
+
+
+def _wait(pred, timeout_s: float = 60.0, what: str = "condition") -> None:  # type: ignore[no-untyped-def]
+    deadline = time.time() + timeout_s
+    while time.time() < deadline:
+        if pred():
+            return
+        time.sleep(0.1)
+    raise AssertionError(f"{what} not reached within {timeout_s} s")
+
+
+@needs_gl
+@pytest.mark.parametrize("profile", ["paper", "best"])
+def test_a_show_runs_the_profile_it_was_given_and_says_so(tmp_path: Path, stage: Stage, profile: str) -> None:
+    client, _ = _client(tmp_path, stage)
+    with client:
+        assert {p["name"] for p in client.get("/api/profiles").json()} >= {"paper", "best"}
+        spec = stage.show_spec(loop=True, every=4) | {"profile": profile}
+        show = client.post("/api/shows", json=spec).json()
+        expected = load_profile(profile)
+        assert show["config"]["profile"] == profile and show["config"]["profile_version"] == expected.version
+        assert show["config"]["config"] == expected.config.model_dump(mode="json")  # stored with its settings
+        client.post(f"/api/shows/{show['id']}/start")
+        _wait(lambda: client.get(f"/api/shows/{show['id']}").json()["frames"] > 60, what="60 estimated frames")
+        live = client.get(f"/api/shows/{show['id']}").json()["live"]
+        assert live["profile"] == {"name": profile, "version": expected.version}
+        assert live["posture_every_target"] == 4 and live["plan"] in ("process", "thread", "inline")
+        client.post(f"/api/shows/{show['id']}/stop")
+        lines = client.get(f"/api/shows/{show['id']}/motion.jsonl").text.splitlines()
+        records = [json.loads(line) for line in lines]
+        assert all(r["posture_every"] >= 4 for r in records)
+        # The best profile's estimates carry postures beyond the dictionary's; the paper's never.
+        beyond = [r for r in records if r["posture_estimated"] and r["rotations"]]
+        assert beyond, "no posture was estimated"
+
+
+@needs_gl
+def test_bad_profiles_and_configs_are_refused_naming_the_field_and_nothing_is_stored(
+    tmp_path: Path, stage: Stage
+) -> None:
+    client, _ = _client(tmp_path, stage)
+    with client:
+        spec = stage.show_spec()
+        r = client.post("/api/shows", json=spec | {"profile": "fastest"})
+        assert r.status_code == 422 and r.json()["detail"].startswith("profile: no profile named 'fastest'")
+        r = client.post("/api/shows", json=spec | {"config": {"search": {"n_candidates": 0}}})
+        assert r.status_code == 422
+        assert ["body", "config", "search", "n_candidates"] in [e["loc"] for e in r.json()["detail"]]
+        r = client.post("/api/shows", json=spec | {"config": {"search": {"blend_candidates": 5}}})
+        assert r.status_code == 422 and "beyond.blend_candidates" in json.dumps(r.json())
+        r = client.post("/api/shows", json=spec | {"profile": "paper", "config": {}})
+        assert r.status_code == 422 and "not both" in r.json()["detail"]
+        assert client.get("/api/shows").json() == []  # nothing stored, nothing started
+        # A config body runs as the "custom" profile, stored with its settings.
+        show = client.post("/api/shows", json=spec | {"config": {"search": {"similarity": "iou"}}}).json()
+        assert show["config"]["profile"] == "custom" and show["config"]["config"]["search"]["similarity"] == "iou"
+
+
+@needs_gl
+def test_a_lossless_replay_gives_the_estimates_of_vfs_estimate(tmp_path: Path, stage: Stage, body) -> None:
+    """The footage replayed through the console (every frame, `lossless`, the best profile,
+    posture every 2nd frame) gives the records `vfs estimate` writes for the same footage,
+    profile and interval, frame for frame."""
+    from typer.testing import CliRunner
+
+    from app.cli import app
+
+    out = tmp_path / "estimate.jsonl"
+    videos = [str(stage.footage / f"{c.name}.mkv") for c in stage.cameras.cameras]
+    args = ["estimate", "--body", str(stage.body_path), "--dictionary", str(stage.dictionary_path)]
+    args += ["--cameras", str(stage.footage / "cameras.json"), "--out", str(out), "--profile", "best"]
+    args += ["--posture-every", "2", *[x for v in videos for x in ("--videos", v)]]
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 0, r.output
+    expected = [json.loads(line) for line in out.read_text().splitlines()]
+
+    client, _ = _client(tmp_path, stage)
+    with client:
+        spec = stage.show_spec(loop=False, every=2) | {"profile": "best", "max_posture_every": 2}
+        spec["source"]["lossless"] = True
+        show = client.post("/api/shows", json=spec).json()
+        client.post(f"/api/shows/{show['id']}/start")
+        _wait(lambda: client.get(f"/api/shows/{show['id']}").json()["state"] == "stopped", 300, "the end of the replay")
+        got = [json.loads(line) for line in client.get(f"/api/shows/{show['id']}/motion.jsonl").text.splitlines()]
+    assert len(got) == len(expected) > 100
+    for a, b in zip(expected, got, strict=True):
+        assert {k: v for k, v in a.items() if k != "timings_ms"} == {k: b[k] for k in a if k != "timings_ms"}
+
+
+@needs_gl
+def test_a_slowed_fit_lowers_the_posture_rate_tracking_goes_on_and_the_rate_comes_back(
+    tmp_path: Path, stage: Stage, monkeypatch
+) -> None:
+    """The stage's cameras at 25 fps (40 ms a frame set, so that any machine keeps up
+    unslowed). While every posture frame's fit is slowed by 100 ms, the show (asked for
+    posture on every frame) raises its interval, to every 2nd and then every 4th frame,
+    where it keeps up, and goes on estimating the position of the frame sets; once the
+    slowdown ends the interval comes back down to 1. (How many frame sets a show keeps up
+    with at the stage's real rate depends on the machine: `make bench-live` measures it.)"""
+    slow = {"on": False}
+    estimate = PostureFitter.estimate
+
+    def slowed(self, scorer, previous, now):  # type: ignore[no-untyped-def]
+        if slow["on"]:
+            time.sleep(0.1)
+        return estimate(self, scorer, previous, now)
+
+    monkeypatch.setattr(PostureFitter, "estimate", slowed)
+    client, console = _client(tmp_path, stage)
+    slower = stage.cameras.to_dict()
+    for c in slower["cameras"]:
+        c["fps"] = 25.0
+    console.store.put_camera_set("slow", slower)
+    with client:
+        spec = stage.show_spec(loop=True, every=1) | {"profile": "paper", "max_posture_every": 4, "camera_set": "slow"}
+        show = client.post("/api/shows", json=spec).json()
+        client.post(f"/api/shows/{show['id']}/start")
+
+        def live() -> dict:
+            return client.get(f"/api/shows/{show['id']}").json().get("live") or {}
+
+        _wait(lambda: live().get("frames", 0) > 50, what="50 frames")
+        slow["on"] = True
+        _wait(lambda: live().get("posture_every") == 4, 30, "the posture interval raised to 4")
+        frames_then = live()["frames"]
+        time.sleep(1.0)
+        assert live()["posture_every"] == 4 and live()["frames"] > frames_then, "frame sets must go on"
+        slow["on"] = False
+        _wait(lambda: live().get("posture_every") == 1, 30, "the posture interval back to 1")
+        client.post(f"/api/shows/{show['id']}/stop")
+        records = [json.loads(x) for x in client.get(f"/api/shows/{show['id']}/motion.jsonl").text.splitlines()]
+    rates = [r["posture_every"] for r in records]
+    assert rates[-1] == 1 and rates.index(2) < rates.index(4), "every 2nd before every 4th"
+    slowed_part = [r for r in records if r["posture_every"] == 4]
+    assert np.mean([r["position"] is not None for r in slowed_part]) > 0.9
