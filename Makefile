@@ -10,7 +10,7 @@ STAMP := $(VENV)/.installed
 DEBIAN_PACKAGES := libosmesa6 libgl1 chromium
 export PYOPENGL_PLATFORM ?= osmesa
 
-.PHONY: install system-deps test lint typecheck pytest demo bench bench-stream clean
+.PHONY: install system-deps test lint typecheck pytest demo bench bench-stream bench-live clean
 
 system-deps:
 	@if ! ldconfig -p | grep -q libOSMesa || ! command -v chromium >/dev/null; then \
@@ -37,7 +37,7 @@ lint: install
 
 typecheck: install
 	$(BIN)/mypy
-	$(BIN)/mypy bench/run.py bench/oracle.py bench/pose_stream.py bench/calibration.py bench/diagnose.py bench/video.py bench/depth_errors.py bench/crossfades.py
+	$(BIN)/mypy bench/run.py bench/oracle.py bench/pose_stream.py bench/live.py bench/calibration.py bench/diagnose.py bench/video.py bench/depth_errors.py bench/crossfades.py
 
 pytest: install
 	$(BIN)/pytest -q
@@ -54,6 +54,11 @@ bench: install
 # The pose stream's figures (issue 5): 20 websocket clients at 100 Hz, and the demo show's latency.
 bench-stream: install
 	$(BIN)/python bench/pose_stream.py
+
+# The live show's figures (issue 26): 2 and 4 cameras x paper and best x two dictionary sizes,
+# each beside the same show run one update after the other; prepares the demo stages once.
+bench-live: install
+	$(BIN)/python bench/live.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

@@ -11,6 +11,7 @@ a plan needs and runs frame sets through them. Every plan gives the same estimat
 from __future__ import annotations
 
 import os
+import sys
 import threading
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -243,6 +244,62 @@ class PostureRate:
         self.every = every
         self.changes += 1
         self._since_change = 0
+
+
+def compiled_runtime() -> dict[str, Any]:
+    """What the compiled kernels run with, for a benchmark's host line: numba's version,
+    the threading layer in use (once a parallel kernel has run) and its threads, the CPU
+    LLVM compiles for and its vector features, the settings that change them
+    (`NUMBA_*`, `OMP_*`), and how many of the estimator's kernels came from numba's cache
+    (hits) or were compiled in this process (misses)."""
+    import pkgutil
+
+    import llvmlite.binding as ll
+    import numba
+    from numba.core import config
+
+    numba_config: Any = config  # its settings are set at import time, unknown to the type checker
+
+    layer: str
+    try:
+        layer = numba.threading_layer()
+    except ValueError:  # no parallel kernel has run yet
+        layer = f"not started (asked: {numba_config.THREADING_LAYER})"
+    features = ll.get_host_cpu_features()
+    vector = [f for f in ("sse4.2", "avx", "avx2", "fma", "avx512f", "avx512bw", "avx512vl") if features.get(f)]
+    hits = misses = 0
+    import estimator
+
+    for info in pkgutil.walk_packages(estimator.__path__, "estimator."):
+        module = sys.modules.get(info.name)
+        if module is None:
+            continue
+        for obj in vars(module).values():
+            stats = getattr(obj, "stats", None)
+            if stats is not None and hasattr(stats, "cache_hits"):
+                hits += sum(stats.cache_hits.values())
+                misses += sum(stats.cache_misses.values())
+    env = {k: v for k, v in os.environ.items() if k.startswith(("NUMBA_", "OMP_", "KMP_", "MKL_"))}
+    return {
+        "numba": numba.__version__,
+        "threading_layer": layer,
+        "threads": numba.get_num_threads(),
+        "cpu_name": numba_config.CPU_NAME or ll.get_host_cpu_name(),
+        "cpu_features": numba_config.CPU_FEATURES or " ".join(vector),
+        "kernels_from_cache": hits,
+        "kernels_compiled": misses,
+        "environment": env,
+    }
+
+
+def describe_runtime(runtime: dict[str, Any]) -> str:
+    """`compiled_runtime()` in one line."""
+    r = runtime
+    return (
+        f"numba {r['numba']}, threading layer {r['threading_layer']}, {r['threads']} threads, LLVM CPU "
+        f"{r['cpu_name']} ({r['cpu_features']}), kernels {r['kernels_from_cache']} from the cache and "
+        f"{r['kernels_compiled']} compiled here, environment {r['environment'] or 'none'}"
+    )
 
 
 def passive_openmp_threads() -> None:

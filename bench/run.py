@@ -49,7 +49,7 @@ from numba import njit
 
 from app.cache import cached_body
 from app.console.settings import get_settings
-from app.schedule import passive_openmp_threads
+from app.schedule import compiled_runtime, describe_runtime, passive_openmp_threads
 from estimator.body import Body, Phenotype, decimate, skin
 from estimator.camera import Area, Camera, CameraSet, look_at
 from estimator.config import EstimatorConfig, load_config
@@ -871,13 +871,15 @@ def main() -> None:
         bench_dictionary(body)
     if "g" in args.rows:
         bench_selection(body)
+    runtime = compiled_runtime()
     print(f"machine: {before}")
     print(f"after:   load {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print(f"compiled: {describe_runtime(runtime)}")
     w = [max(len(r[i]) for r in ROWS) for i in range(4)]
     for r in ROWS:
         print(f"{r[0]:<{w[0]}}  {r[1]:<{w[1]}}  {r[2]:<{w[2]}}  {r[3]}")
     if args.json:
-        args.json.write_text(json.dumps({"machine": before, "rows": ROWS}, indent=2) + "\n")
+        args.json.write_text(json.dumps({"machine": before, "compiled": runtime, "rows": ROWS}, indent=2) + "\n")
 
 
 if __name__ == "__main__":

@@ -250,6 +250,14 @@ class BeyondConfig(_Frozen):
         min_length=1,
         description="the joints refine_steps_deg turns (names of the body's rig)",
     )
+    clear_score: float = Field(
+        1.0,
+        ge=-1,
+        le=1,
+        description="a winner whose mean per-camera score is at least this is kept as it is, and the steps above "
+        "are skipped for the frame: where the silhouettes already agree they rarely find a better posture, and "
+        "they cost most of a posture frame; lower: cheaper, and the steps help on fewer frames (1: never skip)",
+    )
 
     @field_validator("refine_steps_deg")
     @classmethod

@@ -60,7 +60,7 @@ def test_kill_9_loses_at_most_the_last_second(tmp_path: Path, stage: Stage) -> N
         # `seq` counts processed frame sets; capture times say how much motion is lost.
         last = json.loads(lines[-1])
         lost_s = last_capture - last["capture_ts"]
-        assert 0.0 <= lost_s <= 1.0, f"lost {lost_s:.2f} s of motion ({last_frame - frames[-1]} frames)"
+        assert 0.0 <= lost_s <= 1.0, f"lost {lost_s:.2f} s of motion (the last stored frame set is seq {seqs[-1]})"
         assert httpx.get(f"{server.url}/api/shows/{show['id']}/motion.bvh").status_code == 200
     finally:
         server.stop()

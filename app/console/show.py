@@ -44,7 +44,7 @@ from app.console.sources import (
 )
 from app.console.store import Store
 from app.records import estimate_record
-from app.schedule import PostureRate, ThreadPlan, planned_pipeline, thread_plan
+from app.schedule import PostureRate, planned_pipeline, thread_plan
 from app.video import background_clip
 from estimator.body import Body
 from estimator.bump import BumpDetector, BumpState
@@ -123,6 +123,12 @@ class ShowSpec(BaseModel):
         le=100,
         description="posture on every n-th frame set (1: every frame; the paper: 4); the show raises it up to "
         "max_posture_every when the fit cannot keep up",
+    )
+    plan: Literal["auto", "process", "thread", "inline"] = Field(
+        "auto",
+        description="where the cameras' foreground and tracking run beside the fit: auto (as `vfs estimate` "
+        "chooses for the cores: a second process on two or more), process, thread, or inline (one frame set "
+        "after the other)",
     )
     max_posture_every: int = Field(
         4, ge=1, le=100, description="the highest posture interval the show may degrade to before it skips frame sets"
@@ -279,7 +285,6 @@ class ShowRunner:
         on_frame: Callable[[ShowFrame], None] | None = None,
         flush_s: float = 0.2,
         dictionary_path: Path | None = None,
-        plan: ThreadPlan | None = None,
     ) -> None:
         self.show_id = show_id
         self.spec = spec
@@ -292,7 +297,8 @@ class ShowRunner:
         self.flush_s = flush_s
         self.config = spec.estimator_config()
         self.dictionary_path = dictionary_path
-        self.plan = plan or thread_plan(os.cpu_count() or 1, len(cameras.cameras))
+        asked = None if spec.plan == "auto" else spec.plan
+        self.plan = thread_plan(os.cpu_count() or 1, len(cameras.cameras), asked)
         self.lossless = isinstance(spec.source, RecordedSourceSpec) and spec.source.lossless
         period = 1.0 / cameras.cameras[0].fps
         self.rate = PostureRate(

@@ -74,6 +74,7 @@ beyond:  # beyond the paper: postures between and across the dictionary's (all o
   arm_bases: 1
   refine_steps_deg: []
   refine_joints: [LeftArm, LeftForeArm, RightArm, RightForeArm]
+  clear_score: 1.0
 smoothing:
   start_d1_deg: 25.0
   window_s: 1.0

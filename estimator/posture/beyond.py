@@ -120,9 +120,20 @@ def refine_turns(scorer: FrameScorer, fit: PostureFit, steps_deg: tuple[float, .
     return result
 
 
+def in_doubt(fit: PostureFit, clear_score: float) -> bool:
+    """Whether a fit's silhouettes disagree enough with hers (mean per-camera score below
+    `clear_score`) for the steps beyond the dictionary to be worth their cost."""
+    if clear_score >= 1.0 or not fit.camera_scores:
+        return True
+    return fit.score / len(fit.camera_scores) < clear_score
+
+
 def beyond_dictionary(scorer: FrameScorer, fit: PostureFit, local: LocalSearch) -> PostureFit:
-    """The steps `beyond.*` turns on, in order: blending, arm recombination, refinement."""
+    """The steps `beyond.*` turns on, in order: blending, arm recombination, refinement;
+    none where the winner is clear (`beyond.clear_score`)."""
     cfg = scorer.config.beyond
+    if not in_doubt(fit, cfg.clear_score):
+        return fit
     if cfg.blend_candidates > 0:
         fit = blend(scorer, fit, local, cfg.blend_candidates, cfg.blend_fractions)
     if cfg.arm_donors > 0:
