@@ -12,11 +12,9 @@ from typer.testing import CliRunner
 
 from app.cli import app
 from tests.console_env import ServerProcess
-from tests.test_server_process import CHROMIUM, SCREENSHOTS
+from tests.test_server_process import ARGS, CHROMIUM, SCREENSHOTS
 
 pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="Debian chromium is not installed (make test installs it)")
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-        "--disable-background-networking", "--disable-component-update", "--disable-sync"]  # fmt: skip
 
 
 @pytest.fixture(scope="module")

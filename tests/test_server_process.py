@@ -20,6 +20,8 @@ from tests.console_env import ServerProcess, Stage, build_stage
 pytestmark = needs_gl
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 SCREENSHOTS = Path(os.environ.get("VFS_SCREENSHOT_DIR", "/tmp/vfs-screenshots"))
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+        "--disable-background-networking", "--disable-component-update", "--disable-sync"]  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -77,19 +79,9 @@ def test_dashboard_in_headless_chromium(tmp_path: Path, stage: Stage) -> None:
     store.close()
     SCREENSHOTS.mkdir(parents=True, exist_ok=True)
     server = ServerProcess(data, viewer=True).start()
-    args = [
-        "--headless",
-        "--no-sandbox",
-        "--disable-gpu",
-        "--disable-quic",
-        "--no-first-run",
-        "--disable-background-networking",
-        "--disable-component-update",
-        "--disable-sync",
-    ]
     try:
         with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=CHROMIUM, args=args)
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
             page = browser.new_page(viewport={"width": 1400, "height": 1000})
             page.goto(server.url + "/")
             page.wait_for_function(f"document.querySelector('#show-select').value === '{show_id}'", timeout=15000)
@@ -118,5 +110,42 @@ def test_dashboard_in_headless_chromium(tmp_path: Path, stage: Stage) -> None:
             browser.close()
         show = httpx.get(f"{server.url}/api/shows/{show_id}").json()
         assert show["state"] == "stopped" and show["frames"] > 20
+    finally:
+        server.stop()
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="Debian chromium is not installed (make test installs it as root)")
+def test_a_camera_named_with_html_shows_as_text_and_runs_nothing(tmp_path: Path, stage: Stage) -> None:
+    """Server strings reach the dashboard as text: a camera named `<img src=x onerror=...>`
+    is shown with its name as written, and its markup never runs."""
+    from playwright.sync_api import sync_playwright
+
+    name = '<img src=x onerror="window.__xss = 1">'
+    data = tmp_path / "data"
+    store = Store(data / "vfs.sqlite")
+    stage.register(store)
+    cams = stage.cameras.to_dict()
+    cams["cameras"][0]["name"] = name
+    for area in cams["areas"]:
+        area["cameras"] = [name if c == "cam0" else c for c in area["cameras"]]
+    store.put_camera_set("html", cams)
+    spec = stage.show_spec(loop=True) | {"camera_set": "html", "profile": "paper"}
+    spec["source"]["paths"] = {name if k == "cam0" else k: v for k, v in spec["source"]["paths"].items()}
+    show_id = store.create_show("html", spec)
+    store.close()
+    server = ServerProcess(data).start()
+    try:
+        assert httpx.post(f"{server.url}/api/shows/{show_id}/start").status_code == 200
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+            page = browser.new_page(viewport={"width": 1400, "height": 1000})
+            page.goto(server.url + "/")
+            page.wait_for_function("document.querySelectorAll('#cameras figure').length === 2", timeout=30000)
+            page.wait_for_timeout(1500)  # images and status refresh a few times
+            names = page.locator("#cameras .name").all_text_contents()
+            assert name in names
+            assert page.evaluate("window.__xss") is None, "the camera's name ran as markup"
+            assert page.locator("#cameras figure img").count() == 2  # no image but the two overlays
+            browser.close()
     finally:
         server.stop()

@@ -60,8 +60,8 @@ function renderStatus(show) {
   $("st-every").textContent = live
     ? `${live.posture_every}` + (live.posture_every !== live.posture_every_target ? ` (asked ${live.posture_every_target}: behind)` : "")
     : show.config.posture_every;
-  const prof = show.config.profile + (show.config.profile_version ? ` v${show.config.profile_version}` : "");
-  $("st-profile").textContent = prof;
+  const prof = live ? live.profile : { name: show.config.profile, version: show.config.profile_version };
+  $("st-profile").textContent = prof.name ? prof.name + (prof.version ? ` v${prof.version}` : "") : "–";
   $("st-skipped").textContent = live ? `${live.skipped}` : "–";
   $("st-latency").textContent = live ? `${fmt(live.latency_ms.p50)} / ${fmt(live.latency_ms.p99)} ms (p50/p99)` : "–";
   $("st-send").textContent = live ? `${fmt(live.capture_to_send_ms.p50)} / ${fmt(live.capture_to_send_ms.p99)} ms` : "–";

@@ -207,6 +207,8 @@ class Console:
             if rec["state"] != "created":
                 raise ConsoleError(409, f"show {show_id} is {rec['state']}; create a new show to run again")
             spec = ShowSpec.model_validate(rec["config"])
+            if spec.config is None:  # stored by an earlier version, or straight into the database
+                spec = self.resolve_profile(spec)
             body = self.body(spec.body)
             cams = self.camera_set(spec.camera_set)
             try:

@@ -96,7 +96,7 @@ def prepare_demo(
     store.put_asset("body", "demo", body_path, {"phenotype": scenario.body.model_dump()})
     footage = settings.cache_dir / "demo" / scenario.name
     if not (footage / "synth.json").is_file():
-        echo(f"rendering the demo footage once into {footage} (about 2 minutes on 2 cores) ...")
+        echo(f"rendering the demo footage once into {footage} (about a minute per camera on 2 cores) ...")
         render_scenario(scenario, base_dir, body, footage, progress)
     # The same choreography on either stage: one dictionary serves both.
     dict_path = demo_dictionary(body, scenario, base_dir, settings.cache_dir / "demo" / "dictionary_demo.npz")

@@ -143,9 +143,11 @@ class ShowSpec(BaseModel):
 
     def estimator_config(self) -> EstimatorConfig:
         """The settings the show runs with: its `config` (the profile's, once the console
-        has resolved it), with its posture interval and start heading."""
-        base = self.config if self.config is not None else EstimatorConfig()
-        return base.model_copy(
+        has resolved it, `Console.resolve_profile`), with its posture interval and start
+        heading."""
+        if self.config is None:
+            raise ValueError(f"show spec {self.name!r}: its profile {self.profile!r} was not resolved to settings")
+        return self.config.model_copy(
             update={"posture_every": self.posture_every, "initial_heading_deg": self.start_heading_deg}
         )
 
