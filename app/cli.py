@@ -29,6 +29,7 @@ from estimator.frames import Estimate
 
 if TYPE_CHECKING:
     from app.console.console import Console
+    from app.console.outputs import OutputTarget
 
 log = logging.getLogger(__name__)
 
@@ -536,7 +537,9 @@ def _urls(settings: Settings, viewer_port: int | None) -> list[str]:
     return urls
 
 
-def _serve(settings: Settings, viewer: bool, demo: bool, t0: float, cameras: int = 2) -> None:
+def _serve(
+    settings: Settings, viewer: bool, demo: bool, t0: float, cameras: int = 2, outputs: list[OutputTarget] | None = None
+) -> None:
     from app.console.server import check_exposure, serve
 
     try:
@@ -575,8 +578,24 @@ def _serve(settings: Settings, viewer: bool, demo: bool, t0: float, cameras: int
             f"synthetic stage ({time.time() - t0:.1f} s after start)"
         )
 
-    typer.echo("\n".join(_urls(settings, viewer)))
-    serve(settings, with_viewer=viewer, on_start=start_demo)
+    typer.echo("\n".join(_urls(settings, settings.viewer_port if viewer else None)))
+    for target in outputs or []:
+        typer.echo(f"pose out:    {target.protocol} udp://{target.host}:{target.port} (every show)")
+    serve(settings, with_viewer=viewer, on_start=start_demo, outputs=outputs)
+
+
+def _targets(vmc: list[str] | None, livelink: list[str] | None) -> list[OutputTarget]:
+    """`--vmc` / `--livelink` HOST:PORT options as targets; a bad one stops with its reason."""
+    from app.console.outputs import OutputTarget
+
+    out = []
+    for protocol, values in (("vmc", vmc or []), ("livelink", livelink or [])):
+        for v in values:
+            try:
+                out.append(OutputTarget.parse(protocol, v))  # type: ignore[arg-type]
+            except ValueError as exc:
+                raise _fail(f"--{protocol} {v}: {exc}") from None
+    return out
 
 
 @app.command("serve")
@@ -584,10 +603,18 @@ def serve_cmd(
     demo: Annotated[bool, typer.Option(help="prepare (cached) and start the looping demo show")] = False,
     viewer: Annotated[bool, typer.Option(help="run the viser 3D view on VFS_VIEWER_PORT")] = True,
     cameras: Annotated[int, typer.Option(help="with --demo: the demo stage's cameras, 2 or 4")] = 2,
+    vmc: Annotated[
+        list[str] | None,
+        typer.Option(help="also send every show's pose to this VMC receiver, HOST:PORT (repeatable; port 39539)"),
+    ] = None,
+    livelink: Annotated[
+        list[str] | None,
+        typer.Option(help="also send every show's pose as Live Link JSON to HOST:PORT (repeatable; port 54321)"),
+    ] = None,
 ) -> None:
     """The operator console: REST API, /ws/pose, dashboard and 3D view (settings from VFS_* environment
     variables: VFS_HOST, VFS_PORT, VFS_VIEWER_PORT, VFS_DATA_DIR, VFS_DATABASE, VFS_TOKEN, VFS_CACHE_DIR)."""
-    _serve(get_settings(), viewer, demo, time.time(), cameras)
+    _serve(get_settings(), viewer, demo, time.time(), cameras, _targets(vmc, livelink))
 
 
 @app.command("synth-board")
@@ -671,10 +698,29 @@ def calibrate_cmd(
 def listen_cmd(
     url: Annotated[str, typer.Option(help="the console's pose stream")] = "ws://127.0.0.1:8000/ws/pose",
     seconds: Annotated[float | None, typer.Option(help="stop after this long (default: until Ctrl-C)")] = None,
+    vmc: Annotated[
+        str | None, typer.Option(help="instead: receive VMC (OSC) on UDP [HOST:]PORT, as Unity's receivers do")
+    ] = None,
+    livelink: Annotated[
+        str | None, typer.Option(help="instead: receive Live Link JSON on UDP [HOST:]PORT, as Unreal's plugin does")
+    ] = None,
 ) -> None:
-    """Reference client of /ws/pose: prints the skeleton, then rate and latency (token from VFS_TOKEN)."""
-    from app.pose_listener import listen
+    """Reference client of the pose outputs: /ws/pose (the skeleton, then rate and latency; token
+    from VFS_TOKEN), or with --vmc / --livelink a UDP receiver that rebuilds the joints' world
+    positions from the bones it receives."""
+    from app.pose_listener import listen, listen_livelink, listen_vmc
 
+    if vmc and livelink:
+        raise _fail("give --vmc or --livelink, not both (run two listeners)")
+    if vmc or livelink:
+        option, bind = ("--vmc", vmc) if vmc else ("--livelink", livelink)
+        try:
+            (listen_vmc if vmc else listen_livelink)(str(bind), seconds, typer.echo)
+        except ValueError as exc:
+            raise _fail(f"{option} {bind}: {exc}") from None
+        except OSError as exc:
+            raise _fail(f"{option} {bind}: cannot listen there: {exc} (is another receiver on that port?)") from None
+        return
     try:
         listen(url, get_settings().token, seconds, typer.echo)
     except (OSError, TimeoutError) as exc:

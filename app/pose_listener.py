@@ -65,3 +65,124 @@ def _figures(n: int, seconds: float, lat_send: list[float], lat_recv: list[float
         "send_to_receive_ms_p50": float(np.percentile(r, 50)),
         "send_to_receive_ms_p99": float(np.percentile(r, 99)),
     }
+
+
+def _bind(text: str, default_port: int) -> tuple[str, int]:
+    """`[HOST:]PORT` -> (host, port); the host defaults to every interface's."""
+    host, sep, port = text.rpartition(":")
+    if not sep:
+        host, port = "0.0.0.0", text
+    if not port.isdigit() or not 1 <= int(port) <= 65535:
+        raise ValueError(f"{text!r}: give [HOST:]PORT with a port in 1..65535 (default {default_port})")
+    return host or "0.0.0.0", int(port)
+
+
+def _report(protocol: str, n: int, seconds: float, joints: dict[str, np.ndarray], echo: Callable[[str], None]) -> dict:
+    head = joints.get("Head")
+    where = "" if head is None else f", Head at {np.round(head, 3).tolist()} m (our frame)"
+    echo(f"{protocol}: {n / seconds:.1f} frames/s, {len(joints)} bones rebuilt{where}")
+    return {"frames": n, "rate_hz": n / seconds if seconds > 0 else 0.0, "bones": len(joints)}
+
+
+def listen_vmc(
+    bind: str,
+    seconds: float | None,
+    echo: Callable[[str], None],
+    on_frame: Callable[[float, dict[str, np.ndarray]], None] | None = None,
+    every_s: float = 2.0,
+) -> dict:
+    """A VMC receiver (the Marionette role) on UDP `[HOST:]PORT` with python-osc: every
+    bundle's `/VMC/Ext/Bone/Pos` are chained into world positions (our frame), handed to
+    `on_frame(t, bone -> (3,) metres)` when its `/VMC/Ext/T` arrives. Returns the figures."""
+    from pythonosc.dispatcher import Dispatcher
+    from pythonosc.osc_server import BlockingOSCUDPServer
+
+    from estimator.humanoid import UNITY, received_world_positions
+
+    bones: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    counts = {"n": 0}
+    latest: dict[str, np.ndarray] = {}
+
+    def bone(_: str, name: str, px: float, py: float, pz: float, qx: float, qy: float, qz: float, qw: float) -> None:
+        bones[name] = (np.array([px, py, pz]), np.array([qw, qx, qy, qz]))
+
+    def frame_time(_: str, t: float) -> None:
+        joints = received_world_positions(bones, UNITY)
+        counts["n"] += 1
+        latest.clear()
+        latest.update(joints)
+        if on_frame is not None:
+            on_frame(float(t), joints)
+
+    dispatcher = Dispatcher()
+    dispatcher.map("/VMC/Ext/Bone/Pos", bone)
+    dispatcher.map("/VMC/Ext/T", frame_time)
+    server = BlockingOSCUDPServer(_bind(bind, 39539), dispatcher)
+    server.timeout = 0.5
+    return _receive_until(server.handle_request, server.server_close, "vmc", seconds, counts, latest, echo, every_s)
+
+
+def listen_livelink(
+    bind: str,
+    seconds: float | None,
+    echo: Callable[[str], None],
+    on_frame: Callable[[float, dict[str, np.ndarray]], None] | None = None,
+    every_s: float = 2.0,
+) -> dict:
+    """A Live Link JSON receiver on UDP `[HOST:]PORT`: each datagram's subjects' bones are
+    chained into world positions (our frame) and handed to `on_frame(t, bone -> (3,)
+    metres)`, t the subject's `Time` (seconds; NaN where a sender gives none). Returns the
+    figures."""
+    import socket
+
+    from estimator.humanoid import UNREAL, received_world_positions
+
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(_bind(bind, 54321))
+    sock.settimeout(0.5)
+    counts = {"n": 0}
+    latest: dict[str, np.ndarray] = {}
+
+    def one() -> None:
+        try:
+            data, _ = sock.recvfrom(1 << 16)
+        except TimeoutError:
+            return
+        for body in json.loads(data).values():
+            bones = {
+                b["Name"]: (np.array(b["Location"], float), np.array([b["Rotation"][3], *b["Rotation"][:3]], float))
+                for b in body.get("Bone", [])
+            }
+            joints = received_world_positions(bones, UNREAL)
+            counts["n"] += 1
+            latest.clear()
+            latest.update(joints)
+            if on_frame is not None:
+                on_frame(float(body.get("Time", float("nan"))), joints)
+
+    return _receive_until(one, sock.close, "livelink", seconds, counts, latest, echo, every_s)
+
+
+def _receive_until(
+    handle: Callable[[], None],
+    close: Callable[[], None],
+    protocol: str,
+    seconds: float | None,
+    counts: dict[str, int],
+    latest: dict[str, np.ndarray],
+    echo: Callable[[str], None],
+    every_s: float,
+) -> dict:
+    t0 = last = time.time()
+    reported = 0
+    summary: dict = {}
+    try:
+        while seconds is None or time.time() - t0 < seconds:
+            handle()
+            now = time.time()
+            if now - last >= every_s:
+                summary = _report(protocol, counts["n"] - reported, now - last, latest, echo)
+                reported, last = counts["n"], now
+    finally:
+        close()
+    return summary | {"total_frames": counts["n"]}

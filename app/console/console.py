@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from app.console.outputs import OutputTarget
 from app.console.pose_hub import LatestHub
 from app.console.settings import Settings
 from app.console.show import ShowFrame, ShowRunner, ShowSpec
@@ -55,8 +56,12 @@ class Job:
 class Console:
     """Owns the store, the assets cache, the running show and the stream hub."""
 
-    def __init__(self, settings: Settings, viewer_port: int | None = None) -> None:
+    def __init__(
+        self, settings: Settings, viewer_port: int | None = None, outputs: list[OutputTarget] | None = None
+    ) -> None:
         self.settings = settings
+        #: Pose receivers every show sends to (`vfs serve --vmc/--livelink`), besides its own.
+        self.outputs = list(outputs or [])
         settings.data_dir.mkdir(parents=True, exist_ok=True)
         self.store = Store(settings.db_path)
         self.hub = LatestHub()
@@ -222,6 +227,7 @@ class Console:
                     self.hub,
                     self._on_frame,
                     dictionary_path=self.asset_path("dictionary", spec.dictionary),
+                    extra_outputs=self.outputs,
                 )
             except SourceError as exc:
                 self.store.update_show(show_id, state="failed", error=str(exc))

@@ -17,6 +17,7 @@ from fastapi.staticfiles import StaticFiles
 from app.console.api import assets, calibration, cameras, pose_socket, profiles, shows
 from app.console.api.models import Health
 from app.console.console import Console, ConsoleError
+from app.console.outputs import OutputTarget
 from app.console.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -98,7 +99,12 @@ def create_app(console: Console, on_start: Callable[[Console], None] | None = No
     return app
 
 
-def serve(settings: Settings, with_viewer: bool = True, on_start: Callable[[Console], None] | None = None) -> None:
+def serve(
+    settings: Settings,
+    with_viewer: bool = True,
+    on_start: Callable[[Console], None] | None = None,
+    outputs: list[OutputTarget] | None = None,
+) -> None:
     """Run the console until interrupted."""
     import faulthandler
     import signal
@@ -107,6 +113,6 @@ def serve(settings: Settings, with_viewer: bool = True, on_start: Callable[[Cons
 
     check_exposure(settings)
     faulthandler.register(signal.SIGUSR1)  # `kill -USR1 <pid>` prints every thread's stack
-    console = Console(settings, viewer_port=settings.viewer_port if with_viewer else None)
+    console = Console(settings, viewer_port=settings.viewer_port if with_viewer else None, outputs=outputs)
     app = create_app(console, on_start)
     uvicorn.run(app, host=settings.host, port=settings.port, log_level="warning", ws_ping_interval=20)

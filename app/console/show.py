@@ -31,6 +31,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from app.cache import cached_index
+from app.console.outputs import OutputTarget, PoseSender
 from app.console.pose_hub import LatestHub, frame_body, hello_message, message_prefix
 from app.console.sources import (
     AssembledSet,
@@ -132,6 +133,12 @@ class ShowSpec(BaseModel):
     )
     max_posture_every: int = Field(
         4, ge=1, le=100, description="the highest posture interval the show may degrade to before it skips frame sets"
+    )
+    outputs: list[OutputTarget] = Field(
+        default_factory=list,
+        max_length=16,
+        description="UDP receivers of the smoothed pose besides /ws/pose: VMC (Unity, Unreal, Blender receivers) "
+        "or Live Link JSON (Unreal); the console's --vmc/--livelink targets are added to every show",
     )
     start_heading_deg: float | None = Field(
         None,
@@ -287,6 +294,7 @@ class ShowRunner:
         on_frame: Callable[[ShowFrame], None] | None = None,
         flush_s: float = 0.2,
         dictionary_path: Path | None = None,
+        extra_outputs: list[OutputTarget] | None = None,
     ) -> None:
         self.show_id = show_id
         self.spec = spec
@@ -298,6 +306,8 @@ class ShowRunner:
         self.on_frame = on_frame
         self.flush_s = flush_s
         self.config = spec.estimator_config()
+        self.outputs = list(dict.fromkeys([*spec.outputs, *(extra_outputs or [])]))
+        self.sender: PoseSender | None = None
         self.dictionary_path = dictionary_path
         asked = None if spec.plan == "auto" else spec.plan
         self.plan = thread_plan(os.cpu_count() or 1, len(cameras.cameras), asked)
@@ -408,6 +418,11 @@ class ShowRunner:
             "posture_rate_changes": self.rate.changes,
             "plan": self.plan.observe,
             "skipped": self._assembler.skipped if self._assembler else 0,
+            "outputs": [
+                t.model_dump()
+                | ({} if self.sender is None else {"sent": self.sender.stats.sent, "errors": self.sender.stats.errors})
+                for t in self.outputs
+            ],
             "latency_ms": {"p50": pct(lat, 50), "p99": pct(lat, 99)},
             "capture_to_send_ms": {"p50": pct(send, 50), "p99": pct(send, 99)},
             "posture_ms_p50": pct(np.array(self._posture_ms), 50) if self._posture_ms else None,
@@ -421,6 +436,7 @@ class ShowRunner:
 
     def _run(self) -> None:
         pending: list[dict[str, Any]] = []
+        ended = "failed"  # unless the loop ends as it should
         last_flush = time.time()
         names = self.body.skeleton.names
         try:
@@ -437,6 +453,8 @@ class ShowRunner:
             )
             recorded = isinstance(self.spec.source, RecordedSourceSpec)
             fps = self.cameras.cameras[0].fps
+            if self.outputs:
+                self.sender = PoseSender(self.outputs, self.body.skeleton, subject=f"vfs-show{self.show_id}")
             self._threads = {
                 n: CaptureThread(
                     n,
@@ -484,6 +502,8 @@ class ShowRunner:
                             "posture_every": run.pipeline.posture_every,
                         }
                         self.hub.publish(message_prefix(body), got.capture_ts)
+                        if self.sender is not None:
+                            self.sender.offer(est, got.capture_ts - start_ts)
                         record = estimate_record(est, names) | {
                             "seq": self.frames,
                             "capture_ts": round(got.capture_ts, 6),
@@ -501,16 +521,20 @@ class ShowRunner:
                     feed.next_take()  # the footage looped: a new performance, both halves reset
                 if feed.error is not None:
                     raise SourceError(feed.error)
-            self.state = "stopped"
+            ended = "stopped"
         except Exception as exc:
             log.exception("show %d failed", self.show_id)
-            self.state, self.error = "failed", f"{type(exc).__name__}: {exc}"
+            ended, self.error = "failed", f"{type(exc).__name__}: {exc}"
         finally:
+            if self.sender is not None:
+                self.sender.close()
             for th in self._threads.values():
                 th.stop()
             for th in self._threads.values():
                 th.join(2.0)
             self.store.append_motion(self.show_id, pending)
+            # Only now, with every estimate stored, does the show say it has ended.
+            self.state = ended
             final = self.status()
             stats = {k: v for k, v in final.items() if k not in ("cameras", "position")}
             stats["cameras"] = [

@@ -42,6 +42,9 @@ class ShowStatus(BaseModel):
     posture_every_target: int = Field(description="the interval asked for; the show degrades from it when behind")
     posture_rate_changes: int = Field(0, description="how often the interval in force changed")
     skipped: int = Field(0, description="frame sets skipped because the show fell behind the latency rule")
+    outputs: list[dict[str, Any]] = Field(
+        default_factory=list, description="UDP pose receivers: protocol, host, port, frames sent, send errors"
+    )
     latency_ms: dict[str, float | None] = Field(description="capture to estimate, p50 and p99")
     capture_to_send_ms: dict[str, float | None] = Field(description="capture to websocket send, p50 and p99")
     posture_ms_p50: float | None = None
