@@ -10,7 +10,7 @@ STAMP := $(VENV)/.installed
 DEBIAN_PACKAGES := libosmesa6 libgl1 chromium
 export PYOPENGL_PLATFORM ?= osmesa
 
-.PHONY: install system-deps test lint typecheck pytest demo bench bench-stream bench-live clean
+.PHONY: install system-deps js-deps test lint typecheck pytest demo bench bench-stream bench-live clean
 
 system-deps:
 	@if ! ldconfig -p | grep -q libOSMesa || ! command -v chromium >/dev/null; then \
@@ -39,7 +39,16 @@ typecheck: install
 	$(BIN)/mypy
 	$(BIN)/mypy bench/run.py bench/oracle.py bench/pose_stream.py bench/live.py bench/calibration.py bench/diagnose.py bench/video.py bench/depth_errors.py bench/crossfades.py
 
-pytest: install
+# The glTF tests' JavaScript (Khronos validator, three.js), pinned in tests/js/package.json;
+# without node and npm those tests skip and say why.
+js-deps:
+	@if command -v npm >/dev/null; then \
+	  cd tests/js && npm install --no-audit --no-fund --silent; \
+	else \
+	  echo "warning: npm not found: the glTF validator and three.js tests will skip"; \
+	fi
+
+pytest: install js-deps
 	$(BIN)/pytest -q
 
 test: lint typecheck pytest

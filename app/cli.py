@@ -729,6 +729,59 @@ def listen_cmd(
         raise _fail(f"{url}: {exc}") from None
 
 
+@app.command("export")
+def export_cmd(
+    show: Annotated[int, typer.Option(help="the show's id (GET /api/shows, or the dashboard)")],
+    fmt: Annotated[str, typer.Option("--format", help="glb (glTF 2.0), bvh or jsonl")] = "glb",
+    out: Annotated[Path | None, typer.Option(help="file to write (default: show<N>.<format> here)")] = None,
+    take: Annotated[int | None, typer.Option(min=0, help="bvh: which take (default: the first with motion)")] = None,
+    raw: Annotated[bool, typer.Option(help="glb: also the raw estimate, an animation per take")] = False,
+) -> None:
+    """Export a show's stored motion from the console's database (VFS_DATA_DIR): glTF with the
+    skinned body and an animation per take, BVH of one take, or the estimate records."""
+    from app.console.show import ShowSpec
+    from app.console.store import Store
+    from app.show_export import records_bvh, show_glb, takes_from_records
+
+    if fmt not in ("glb", "bvh", "jsonl"):
+        raise _fail(f"--format {fmt}: choose glb, bvh or jsonl")
+    settings = get_settings()
+    if not settings.db_path.is_file():
+        raise _fail(f"no console database at {settings.db_path} (set VFS_DATA_DIR to the console's data folder)")
+    store = Store(settings.db_path)
+    try:
+        rec = store.show(show)
+        if rec is None:
+            raise _fail(f"--show {show}: no such show in {settings.db_path}")
+        target = out or Path(f"show{show}.{fmt}")
+        records = list(store.motion(show))
+        if fmt == "jsonl":
+            with open(target, "w") as f:
+                for r in records:
+                    f.write(json.dumps(r) + "\n")
+        else:
+            spec = ShowSpec.model_validate(rec["config"])
+            asset = store.asset("body", spec.body)
+            if asset is None:
+                raise _fail(f"show {show}'s body {spec.body!r} is no longer registered")
+            b = _load_body(Path(asset["path"]))
+            try:
+                if fmt == "bvh":
+                    data = records_bvh(b, records, take)
+                else:
+                    takes = takes_from_records(records, b.skeleton.names)
+                    takes += takes_from_records(records, b.skeleton.names, "raw") if raw else []
+                    if not takes:
+                        raise ValueError("no estimated frames")
+                    data = show_glb(b, takes, f"show {show}")
+            except ValueError as exc:
+                raise _fail(f"show {show}: {exc}: nothing written") from None
+            target.write_bytes(data)
+    finally:
+        store.close()
+    typer.echo(f"show {show}: {len(records)} records -> {target}")
+
+
 @app.command("demo")
 def demo(
     cameras: Annotated[

@@ -1,20 +1,20 @@
-"""/api/shows: create, start, stop, status, history, motion export."""
+"""/api/shows: create, start, stop, status, history, motion export (JSON Lines, BVH, glTF)."""
 
 from __future__ import annotations
 
 import json
-import tempfile
 from collections.abc import Iterator
-from pathlib import Path
+from typing import Annotated
 
-import numpy as np
-from fastapi import APIRouter, Depends, Response
+from fastapi import APIRouter, Depends, Query, Response
 from fastapi.responses import StreamingResponse
 
 from app.console.api.deps import ConsoleDep, require_token
 from app.console.api.models import Show
 from app.console.console import ConsoleError
 from app.console.show import ShowSpec
+from app.show_export import records_bvh, show_glb, takes_from_records
+from estimator.body import Body
 
 router = APIRouter(prefix="/api/shows", tags=["shows"], dependencies=[Depends(require_token)])
 
@@ -60,24 +60,41 @@ def motion_jsonl(show_id: int, console: ConsoleDep) -> StreamingResponse:
     return StreamingResponse(lines(), media_type="application/x-ndjson", headers=headers)
 
 
-@router.get("/{show_id}/motion.bvh")
-def motion_bvh(show_id: int, console: ConsoleDep) -> Response:
-    """The smoothed motion as BVH (metres, the body's rig, the estimated root position)."""
-    from estimator.bvh import motion_from_rotations, write_bvh
-    from estimator.skeleton import matrix_from_quat_wxyz
-
+def _body_and_records(console: ConsoleDep, show_id: int) -> tuple[Body, list[dict]]:
     rec = console.show(show_id)
-    body = console.body(ShowSpec.model_validate(rec["config"]).body)
-    names = body.skeleton.names
-    rows = [r for r in console.store.motion(show_id) if r["smoothed"]["rotations"] and r["smoothed"]["position"]]
-    if len(rows) < 2:
-        raise ConsoleError(409, f"show {show_id} has {len(rows)} estimated frames: nothing to export as BVH yet")
-    q = np.array([[r["smoothed"]["rotations"][n] for n in names] for r in rows])
-    root = np.array([r["smoothed"]["position"] for r in rows])
-    frame_time = float(np.median(np.diff([r["t"] for r in rows])))
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "motion.bvh"
-        write_bvh(motion_from_rotations(body.skeleton, matrix_from_quat_wxyz(q), root, frame_time), path)
-        data = path.read_bytes()
-    headers = {"Content-Disposition": f'attachment; filename="show{show_id}.bvh"'}
+    return console.body(ShowSpec.model_validate(rec["config"]).body), list(console.store.motion(show_id))
+
+
+@router.get("/{show_id}/motion.bvh")
+def motion_bvh(
+    show_id: int,
+    console: ConsoleDep,
+    take: Annotated[int | None, Query(ge=0, description="which take (default: the first with motion)")] = None,
+) -> Response:
+    """One take's smoothed motion as BVH (metres, the body's rig, the estimated root position)."""
+    body, records = _body_and_records(console, show_id)
+    try:
+        data = records_bvh(body, records, take)
+    except ValueError as exc:
+        raise ConsoleError(409, f"show {show_id}: {exc}: nothing to export as BVH yet") from None
+    suffix = "" if take is None else f"-take{take}"
+    headers = {"Content-Disposition": f'attachment; filename="show{show_id}{suffix}.bvh"'}
     return Response(data, media_type="text/plain", headers=headers)
+
+
+@router.get("/{show_id}/motion.glb")
+def motion_glb(
+    show_id: int,
+    console: ConsoleDep,
+    raw: Annotated[bool, Query(description="also the raw estimate, an animation per take")] = False,
+) -> Response:
+    """The show as glTF 2.0 (binary): the subject's skinned body, and the smoothed motion as
+    one animation per take (docs/formats.md)."""
+    body, records = _body_and_records(console, show_id)
+    takes = takes_from_records(records, body.skeleton.names)
+    if raw:
+        takes += takes_from_records(records, body.skeleton.names, "raw")
+    if not takes:
+        raise ConsoleError(409, f"show {show_id} has no estimated frames: nothing to export as glTF yet")
+    headers = {"Content-Disposition": f'attachment; filename="show{show_id}.glb"'}
+    return Response(show_glb(body, takes, f"show {show_id}"), media_type="model/gltf-binary", headers=headers)
