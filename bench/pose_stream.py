@@ -5,7 +5,10 @@
    process read them; one more client completes the handshake and then never reads. Printed:
    per-client rate, send -> receive latency p50/p99 of the reading clients, and what the
    never-reading client's slot skipped. The baseline in the same run: 1 reading client.
-2. The pipeline: the demo show (prepared and cached as `make demo` does) in a child
+2. The UDP outputs: VMC and Live Link JSON, encoded as the sender process does and sent at
+   100 Hz by a PoseSender to receivers here: bytes, encoding ms, the show thread's hand-over
+   cost, and the rate that arrives (beside the websocket's figures above).
+3. The pipeline: the demo show (prepared and cached as `make demo` does) in a child
    `vfs serve --demo --no-viewer`; one client reads for 15 s. Printed: capture -> send and
    capture -> receive p50/p99, and the message rate.
 """
@@ -185,6 +188,73 @@ def pipeline_latency(seconds: float) -> dict:
         proc.wait(10)
 
 
+def udp_outputs(seconds: float, rate_hz: float) -> dict[str, dict[str, float]]:
+    """VMC and Live Link JSON as a show sends them: per frame, the cost of encoding (in this
+    process, the sender process's work) and of handing the frame over (the show thread's);
+    and a PoseSender at `rate_hz` to receivers on loopback, the rate that arrives."""
+    from app.cache import cached_body
+    from app.console.outputs import OutputTarget, PoseSender, livelink_json, vmc_bundle
+    from app.console.settings import get_settings
+    from app.pose_listener import listen_livelink, listen_vmc
+    from estimator.body import Phenotype
+    from estimator.frames import Estimate
+    from estimator.humanoid import HumanoidRig
+    from estimator.skeleton import forward_kinematics, matrix_from_quat_wxyz
+
+    body, _ = cached_body(get_settings().cache_dir, Phenotype())
+    sk = body.skeleton
+    rig = HumanoidRig.of(sk)
+    rng = np.random.default_rng(3)
+    q = rng.normal(size=(sk.num_joints, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    root = np.array([1.0, 0.9, 2.0])
+    _, joints = forward_kinematics(sk, matrix_from_quat_wxyz(q)[None], root[None])
+    est = Estimate(0, 0.0, root, 0, True, 1.0, {}, q, joints[0], q, joints[0], 0.0, "a")
+    out: dict[str, dict[str, float]] = {}
+    for protocol, encode in (
+        ("vmc", lambda: vmc_bundle(rig, sk, q, root, 0.0)),
+        ("livelink", lambda: livelink_json(rig, sk, q, root, "vfs", 0.0)),
+    ):
+        encode()
+        t = time.perf_counter()
+        n = 200
+        for _ in range(n):
+            size = len(encode())
+        encode_ms = (time.perf_counter() - t) / n * 1e3
+        port = _free_port()
+        got: list[float] = []
+        listen = listen_vmc if protocol == "vmc" else listen_livelink
+        receiver = threading.Thread(
+            target=listen,
+            args=(f"127.0.0.1:{port}", seconds + 2.0, lambda _: None, lambda t_, j, seen=got: seen.append(time.time())),
+            daemon=True,
+        )
+        receiver.start()
+        time.sleep(0.5)
+        sender = PoseSender([OutputTarget(protocol=protocol, host="127.0.0.1", port=port)], sk)
+        handed = []
+        start = time.time()
+        for k in range(int(seconds * rate_hz)):
+            due = start + k / rate_hz
+            time.sleep(max(0.0, due - time.time()))
+            a = time.perf_counter()
+            sender.offer(est, k / rate_hz)
+            handed.append(time.perf_counter() - a)
+        time.sleep(0.5)
+        sender.close()
+        receiver.join()
+        arrived = [x for x in got if start <= x]
+        span = (arrived[-1] - arrived[0]) if len(arrived) > 1 else float("nan")
+        out[protocol] = {
+            "bytes": float(size),
+            "encode_ms": encode_ms,
+            "offer_us_p50": float(np.percentile(handed, 50)) * 1e6,
+            "offer_us_p99": float(np.percentile(handed, 99)) * 1e6,
+            "received_hz": (len(arrived) - 1) / span if len(arrived) > 1 else 0.0,
+        }
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--clients", type=int, default=20)
@@ -202,6 +272,14 @@ def main() -> None:
             f"{label:>28} | {r['rate_hz_min']:7.1f} / {r['rate_hz_mean']:6.1f} | "
             f"{r['send_to_receive_ms_p50']:10.2f} / {r['send_to_receive_ms_p99']:6.2f} | "
             f"{r['publish_to_receive_ms_p50']:13.2f} / {r['publish_to_receive_ms_p99']:6.2f}"
+        )
+    udp = udp_outputs(args.seconds, args.rate)
+    print(f"\nUDP pose outputs at {args.rate:g} Hz for {args.seconds:g} s (a PoseSender process, receivers here)")
+    print(f"{'protocol':>10} | bytes | encode ms (sender) | hand-over us p50 / p99 (show thread) | received Hz")
+    for protocol, r in udp.items():
+        print(
+            f"{protocol:>10} | {r['bytes']:5.0f} | {r['encode_ms']:18.3f} | {r['offer_us_p50']:14.1f} / "
+            f"{r['offer_us_p99']:6.1f} | {r['received_hz']:6.1f}"
         )
     if not args.skip_pipeline:
         p = pipeline_latency(20.0)
