@@ -63,6 +63,10 @@ function renderStatus(show) {
   const prof = live ? live.profile : { name: show.config.profile, version: show.config.profile_version };
   $("st-profile").textContent = prof.name ? prof.name + (prof.version ? ` v${prof.version}` : "") : "–";
   $("st-skipped").textContent = live ? `${live.skipped}` : "–";
+  const outs = live ? live.outputs : (show.config.outputs || []);
+  $("st-outputs").textContent = outs.length
+    ? outs.map((o) => `${o.protocol} ${o.host}:${o.port}` + (o.sent !== undefined ? ` (${o.sent} sent, ${o.errors} errors)` : "")).join(" · ")
+    : "none";
   $("st-latency").textContent = live ? `${fmt(live.latency_ms.p50)} / ${fmt(live.latency_ms.p99)} ms (p50/p99)` : "–";
   $("st-send").textContent = live ? `${fmt(live.capture_to_send_ms.p50)} / ${fmt(live.capture_to_send_ms.p99)} ms` : "–";
   $("st-position").textContent = live && live.position ? live.position.map((v) => v.toFixed(2)).join(", ") : "–";
@@ -158,6 +162,18 @@ async function control(action) {
   } catch (e) { say(e.message, true); }
 }
 
+// "vmc host:port, livelink host:port" -> [{protocol, host, port}]; the server checks each field.
+function parseOutputs(text) {
+  return text.split(",").map((s) => s.trim()).filter((s) => s).map((item) => {
+    const [protocol, address = ""] = item.split(/\s+/, 2);
+    const at = address.lastIndexOf(":");
+    const defaults = { vmc: 39539, livelink: 54321 };
+    return at < 0
+      ? { protocol, host: address, port: defaults[protocol] || 0 }
+      : { protocol, host: address.slice(0, at), port: Number(address.slice(at + 1)) };
+  });
+}
+
 async function createShow() {
   let source;
   try { source = JSON.parse($("ns-source").value); } catch (e) { say(`source is not JSON: ${e.message}`, true); return; }
@@ -165,6 +181,7 @@ async function createShow() {
     name: $("ns-name").value, body: $("ns-body").value, dictionary: $("ns-dictionary").value,
     camera_set: $("ns-camera-set").value, profile: $("ns-profile").value,
     posture_every: Number($("ns-every").value), max_posture_every: Number($("ns-max-every").value), source,
+    outputs: parseOutputs($("ns-outputs").value),
   };
   try {
     const show = await (await api("/api/shows", {
