@@ -739,7 +739,7 @@ def export_cmd(
 ) -> None:
     """Export a show's stored motion from the console's database (VFS_DATA_DIR): glTF with the
     skinned body and an animation per take, BVH of one take, or the estimate records."""
-    from app.console.show import ShowSpec
+    from app.console.show_spec import ShowSpec
     from app.console.store import Store
     from app.show_export import records_bvh, show_glb, takes_from_records
 

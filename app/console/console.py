@@ -20,7 +20,8 @@ from typing import Any
 from app.console.outputs import OutputTarget
 from app.console.pose_hub import LatestHub
 from app.console.settings import Settings
-from app.console.show import ShowFrame, ShowRunner, ShowSpec
+from app.console.show import ShowFrame, ShowRunner
+from app.console.show_spec import ShowSpec
 from app.console.sources import SourceError
 from app.console.store import Store
 from app.profiles import CUSTOM, Profile, ProfileError, list_profiles, load_profile

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from app.cache import cached_body
 from app.console.settings import Settings
-from app.console.show import RecordedSourceSpec, ShowSpec
+from app.console.show_spec import RecordedSourceSpec, ShowSpec
 from app.console.store import Store
 from app.synth import render_scenario
 from app.video import VIDEO_EXT

@@ -24,15 +24,15 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import cv2
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
 
 from app.cache import cached_index
 from app.console.outputs import OutputTarget, PoseSender
 from app.console.pose_hub import LatestHub, frame_body, hello_message, message_prefix
+from app.console.show_spec import LiveSourceSpec, RecordedSourceSpec, ShowSpec
 from app.console.sources import (
     AssembledSet,
     CaptureThread,
@@ -50,7 +50,6 @@ from app.video import background_clip
 from estimator.body import Body
 from estimator.bump import BumpDetector, BumpState
 from estimator.camera import CameraSet
-from estimator.config import EstimatorConfig
 from estimator.dictionary import PostureDictionary
 from estimator.frames import Estimate, FrameSet
 
@@ -59,104 +58,6 @@ log = logging.getLogger(__name__)
 BACKGROUND_FRAMES = 30
 BUMP_CHECK_S = 1.0  # how often each camera's static background features are checked
 BUMP_THRESHOLD_PX = 1.5
-
-
-class RecordedSourceSpec(BaseModel):
-    """Recorded footage: per camera a video file or an image folder."""
-
-    model_config = ConfigDict(extra="forbid")
-    kind: Literal["recorded"] = "recorded"
-    paths: dict[str, str] = Field(description="camera name -> video file or image folder")
-    loop: bool = Field(True, description="start again at the end (a looping show)")
-    preload: bool = Field(
-        True,
-        description="decode the footage into memory before the show starts (up to 4 GB), so that playback "
-        "costs no decoding; false streams from disk (decoding costs milliseconds a frame, docs/performance.md)",
-    )
-    backgrounds: dict[str, str] = Field(
-        default_factory=dict,
-        description="camera name -> empty-stage clip; default: background_<cam>.* beside the footage, "
-        "else the first frames",
-    )
-    lossless: bool = Field(
-        False,
-        description="estimate every frame, however long that takes (not paced at the recording's rate; no frame "
-        "set skipped, the posture rate held): a replay whose estimates equal `vfs estimate`'s on the footage; "
-        "latencies then measure nothing",
-    )
-
-
-class LiveSourceSpec(BaseModel):
-    """Live cameras: per camera an OpenCV device index ("0") or a URL (rtsp://...)."""
-
-    model_config = ConfigDict(extra="forbid")
-    kind: Literal["live"] = "live"
-    devices: dict[str, str]
-
-
-class ShowSpec(BaseModel):
-    """What a show runs: names of a body, a dictionary and a camera set, the source, and the
-    estimator profile (or a config body of settings)."""
-
-    model_config = ConfigDict(extra="forbid")
-    name: str = Field("show", min_length=1, max_length=100)
-    body: str = Field(description="body name (GET /api/bodies)")
-    dictionary: str = Field(description="dictionary name (GET /api/dictionaries)")
-    camera_set: str = Field(description="camera set name (GET /api/camera-sets)")
-    source: RecordedSourceSpec | LiveSourceSpec = Field(discriminator="kind")
-    profile: str = Field(
-        "best",
-        min_length=1,
-        max_length=200,
-        description="estimator profile (GET /api/profiles); with `config`, the name it is stored under",
-    )
-    config: EstimatorConfig | None = Field(
-        None,
-        description="estimator settings instead of a profile's (every field of estimator/config.py; the unnamed "
-        "at their defaults); the show is stored with the settings it ran with either way",
-    )
-    profile_version: int | None = Field(
-        None, description="set by the console when the show is created: the version of the profile it runs"
-    )
-    posture_every: int = Field(
-        1,
-        ge=1,
-        le=100,
-        description="posture on every n-th frame set (1: every frame; the paper: 4); the show raises it up to "
-        "max_posture_every when the fit cannot keep up",
-    )
-    plan: Literal["auto", "process", "thread", "inline"] = Field(
-        "auto",
-        description="where the cameras' foreground and tracking run beside the fit: auto (as `vfs estimate` "
-        "chooses for the cores: a second process on two or more), process, thread, or inline (one frame set "
-        "after the other)",
-    )
-    max_posture_every: int = Field(
-        4, ge=1, le=100, description="the highest posture interval the show may degrade to before it skips frame sets"
-    )
-    outputs: list[OutputTarget] = Field(
-        default_factory=list,
-        max_length=16,
-        description="UDP receivers of the smoothed pose besides /ws/pose: VMC (Unity, Unreal, Blender receivers) "
-        "or Live Link JSON (Unreal); the console's --vmc/--livelink targets are added to every show",
-    )
-    start_heading_deg: float | None = Field(
-        None,
-        ge=-360,
-        le=360,
-        description="where she faces as she enters (degrees about +Y, 0 = facing +Z); "
-        "default: as the dictionary's standing posture",
-    )
-
-    def estimator_config(self) -> EstimatorConfig:
-        """The settings the show runs with: its `config` (the profile's, once the console
-        has resolved it, `Console.resolve_profile`), with its posture interval and start
-        heading."""
-        if self.config is None:
-            raise ValueError(f"show spec {self.name!r}: its profile {self.profile!r} was not resolved to settings")
-        return self.config.model_copy(
-            update={"posture_every": self.posture_every, "initial_heading_deg": self.start_heading_deg}
-        )
 
 
 #: The latency rule: frame sets further behind the newest than this are skipped.

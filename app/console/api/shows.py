@@ -12,7 +12,7 @@ from fastapi.responses import StreamingResponse
 from app.console.api.deps import ConsoleDep, require_token
 from app.console.api.models import Show
 from app.console.console import ConsoleError
-from app.console.show import ShowSpec
+from app.console.show_spec import ShowSpec
 from app.show_export import records_bvh, show_glb, takes_from_records
 from estimator.body import Body
 
