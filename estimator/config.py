@@ -233,6 +233,14 @@ class BeyondConfig(_Frozen):
         description="after the search, each arm of the winner is tried with the same arm of this many of the "
         "best-scoring other local candidates, and the best variant kept (two views per donor; 0: off)",
     )
+    arm_distinct_deg: float = Field(
+        0.0,
+        ge=0,
+        le=90,
+        description="a donor whose arm is within this angle (the largest over the arm's joints) of the arm tried "
+        "already, or of one tried before it, is left out: neighbouring candidates often hold the same arm, and "
+        "each donor costs two views (0: every donor)",
+    )
     arm_bases: int = Field(
         1,
         ge=1,

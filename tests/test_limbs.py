@@ -266,3 +266,23 @@ def test_blending_finds_a_posture_between_two_candidates(staged) -> None:
     assert kept is winner
     with pytest.raises(ValueError, match=r"\(0, 1\)"):
         EstimatorConfig.model_validate({"beyond": {"blend_fractions": [0.5, 1.0]}})
+
+
+def test_distinct_limbs_leave_out_donors_with_the_same_arm() -> None:
+    """Donors whose chain is within the angle of the current limb or of a donor kept before
+    are left out; the others are kept in order."""
+    from estimator.posture.limbs import distinct_limbs
+
+    current = np.tile([1.0, 0.0, 0.0, 0.0], (4, 1))
+    chain = np.array([1, 2])
+
+    def turned(deg: float, joint: int) -> np.ndarray:
+        out = current.copy()
+        out[joint] = Rotation.from_euler("x", deg, degrees=True).as_quat(scalar_first=True)
+        return out
+
+    donors = np.stack([turned(2, 1), turned(30, 1), turned(31, 1), turned(30, 3), turned(-30, 2)])
+    kept = distinct_limbs(current, donors, chain, math.radians(5))
+    # 2 deg: the current arm; 31: the 30-deg donor's; joint 3 is not of the chain.
+    assert kept.tolist() == [1, 4]
+    assert distinct_limbs(current, donors, chain, 0.0).tolist() == [0, 1, 2, 4]

@@ -71,6 +71,7 @@ beyond:  # beyond the paper: postures between and across the dictionary's (all o
   blend_candidates: 0
   blend_fractions: [0.25, 0.5, 0.75]
   arm_donors: 0
+  arm_distinct_deg: 0.0
   arm_bases: 1
   refine_steps_deg: []
   refine_joints: [LeftArm, LeftForeArm, RightArm, RightForeArm]

@@ -18,7 +18,7 @@ import numpy as np
 
 from estimator.heading import turn_root
 from estimator.posture.blend import blended_postures
-from estimator.posture.limbs import best_turns, turned_joints, with_limb
+from estimator.posture.limbs import best_turns, distinct_limbs, turned_joints, with_limb
 from estimator.posture.scoring import FrameScorer, FrameSearch, LocalSearch, PostureFit, by_score
 from estimator.posture.search import SearchResult
 
@@ -59,36 +59,42 @@ def arm_donors(fsr: FrameSearch, result: SearchResult, winner: int, count: int) 
     return np.array([p for p in dict.fromkeys(protos) if p != winner][:count], np.int64)
 
 
-def recombine_arms(scorer: FrameScorer, fit: PostureFit, donors: np.ndarray) -> PostureFit:
+def recombine_arms(scorer: FrameScorer, fit: PostureFit, donors: np.ndarray, distinct_deg: float = 0.0) -> PostureFit:
     """`fit` with each arm in turn (`SearchIndex.arm_chains`) replaced by the donor's that
-    scores best, if any scores higher than keeping it."""
+    scores best, if any scores higher than keeping it; with `distinct_deg`, only the donors
+    whose arm differs by that much from the arms tried before (`distinct_limbs`)."""
     if donors.size == 0:
         return fit
     current = scorer.rotations_of(fit)
     donor_rotations = scorer.dictionary.rotations[donors]
     for chain in scorer.index.arm_chains:
-        rows = np.concatenate([current[None], with_limb(current, donor_rotations, chain)])
+        arms = donor_rotations
+        if distinct_deg > 0:
+            arms = donor_rotations[distinct_limbs(current, donor_rotations, chain, math.radians(distinct_deg))]
+        rows = np.concatenate([current[None], with_limb(current, arms, chain)])
         scores, per_cam = scorer.score_postures(rows, *_repeated(fit, len(rows)))
         best = int(np.argmax(scores))  # the first of equals: the current arm stays on a tie
         current = rows[best]
     return scorer.refit(fit, current, float(scores[best]), per_cam[best])
 
 
-def recombine_bases(scorer: FrameScorer, fit: PostureFit, local: LocalSearch, donors: int, bases: int) -> PostureFit:
+def recombine_bases(
+    scorer: FrameScorer, fit: PostureFit, local: LocalSearch, donors: int, bases: int, distinct_deg: float = 0.0
+) -> PostureFit:
     """Arm recombination of the winner and of the `bases` - 1 best other local candidates
     (each at its own yaw, each with its `donors` best other candidates' arms), and the best
     of them, scored as one set: a runner-up with the right torso and a wrong arm may beat
     the winner once its arm is put right."""
     fsr, result = local
     winner_donors = arm_donors(fsr, result, fit.prototype, donors)
-    fits = [recombine_arms(scorer, fit, winner_donors)]
+    fits = [recombine_arms(scorer, fit, winner_donors, distinct_deg)]
     others = winner_donors[: bases - 1].tolist()
     if not others:
         return fits[0]
     yaw_of = {int(fsr.candidates[pos]): float(fsr.yaws[pos]) for pos in result.scores}
     for p in others:
         base = PostureFit(prototype=p, yaw=yaw_of[p], score=0.0, camera_scores={}, shifts_px={})
-        fits.append(recombine_arms(scorer, base, arm_donors(fsr, result, p, donors)))
+        fits.append(recombine_arms(scorer, base, arm_donors(fsr, result, p, donors), distinct_deg))
     rows = np.stack([scorer.rotations_of(f) for f in fits])
     protos = np.array([f.prototype for f in fits])
     scores, per_cam = scorer.score_postures(rows, protos, np.array([f.yaw for f in fits]))
@@ -137,7 +143,7 @@ def beyond_dictionary(scorer: FrameScorer, fit: PostureFit, local: LocalSearch) 
     if cfg.blend_candidates > 0:
         fit = blend(scorer, fit, local, cfg.blend_candidates, cfg.blend_fractions)
     if cfg.arm_donors > 0:
-        fit = recombine_bases(scorer, fit, local, cfg.arm_donors, cfg.arm_bases)
+        fit = recombine_bases(scorer, fit, local, cfg.arm_donors, cfg.arm_bases, cfg.arm_distinct_deg)
     if cfg.refine_steps_deg:
         fit = refine_turns(scorer, fit, cfg.refine_steps_deg)
     return fit

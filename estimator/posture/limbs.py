@@ -68,3 +68,20 @@ def best_turns(rotations: np.ndarray, turned: np.ndarray, gains: np.ndarray, joi
         if gains[k] > 0:
             out[j] = turned[k, j]
     return out
+
+
+def distinct_limbs(current: np.ndarray, donors: np.ndarray, chain: np.ndarray, min_angle_rad: float) -> np.ndarray:
+    """Positions (<= K,) of the `donors` (K, J, 4) whose limb `chain` differs from the limb
+    of `current` (J, 4) and from every donor kept before it by more than `min_angle_rad`: the
+    largest angle between the two rotations of a joint of the chain. Order kept."""
+    check_shape("current", current, (None, 4))
+    check_shape("donors", donors, (None, current.shape[0], 4))
+    limbs = np.concatenate([current[None, chain], donors[:, chain]])  # (1 + K, n, 4)
+    kept = [0]
+    cos_half = np.cos(min_angle_rad / 2.0)
+    for k in range(1, len(limbs)):
+        # |q1 . q2| = cos(angle / 2) per joint; the limb differs where some joint's angle is larger.
+        dots = np.abs(np.einsum("anq,nq->an", limbs[kept], limbs[k]))
+        if (dots.min(axis=1) < cos_half).all():
+            kept.append(k)
+    return np.array(kept[1:], dtype=np.int64) - 1
