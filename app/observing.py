@@ -22,11 +22,10 @@ import os
 import shutil
 import traceback
 from collections import deque
-from collections.abc import Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import suppress
 from dataclasses import dataclass
-from itertools import islice
 from multiprocessing import shared_memory
 from multiprocessing.connection import Connection
 from typing import Any
@@ -311,28 +310,44 @@ class ObservingProcess:
 
 
 def observed_elsewhere(
-    pipe: Pipeline, frame_sets: Iterable[FrameSet], observing: ObservingProcess, ahead: int | None = None
+    pipe: Pipeline,
+    frame_sets: Iterable[FrameSet],
+    observing: ObservingProcess,
+    ahead: int | Callable[[], int] | None = None,
 ) -> Iterator[Estimate]:
     """The estimates of `frame_sets`, in order, the same as `pipe.update` of each after
     `pipe.reset()`, with the observing half in `observing`'s process: this process fits
     and finishes frame t while the child observes the frame sets after it (`ahead` of them,
-    at most its slots - 1, the default). A frame set is taken from `frame_sets` only when
-    there is room for it, so a live feed hands over the newest one it has then. Both start
-    over (`reset`): the child's per-camera state and the pipeline's own are two copies that
-    must begin together."""
+    at most its slots - 1, the default; a callable is asked before each fit, so a live show
+    can let the child work further ahead while it is behind). A frame set is taken from
+    `frame_sets` only when there is room for it, so a live feed hands over the newest one it
+    has then. Both start over (`reset`): the child's per-camera state and the pipeline's own
+    are two copies that must begin together."""
     pipe.reset()
     observing.reset()
     frames = iter(frame_sets)
-    ahead = observing.slots - 1 if ahead is None else max(1, min(ahead, observing.slots - 1))
+    most = observing.slots - 1
+
+    def room() -> int:
+        wanted = most if ahead is None else ahead() if callable(ahead) else ahead
+        return max(1, min(int(wanted), most))
+
     waiting = 0
-    for fs in islice(frames, ahead):
-        observing.submit(fs)
-        waiting += 1
+    ended = False
+
+    def fill() -> None:
+        nonlocal waiting, ended
+        while not ended and waiting < room():
+            nxt = next(frames, None)
+            if nxt is None:
+                ended = True
+                return
+            observing.submit(nxt)
+            waiting += 1
+
+    fill()
     while waiting:
         obs = observing.result()
         waiting -= 1
-        nxt = next(frames, None)
-        if nxt is not None:
-            observing.submit(nxt)
-            waiting += 1
+        fill()
         yield pipe.finish(pipe.fit(obs))

@@ -207,6 +207,16 @@ class PostureRate:
     def _mean(old: float | None, new: float, weight: float = 0.1) -> float:
         return new if old is None else old + weight * (new - old)
 
+    @property
+    def ahead(self) -> int:
+        """Frame sets the cameras' half may observe ahead of the fit: one, for the least
+        latency, while the fit keeps up; more at the highest interval while it still does
+        not, so that the cameras' process works on while a long posture frame is fitted
+        (more frame sets estimated, at the cost of latency)."""
+        at_ceiling = self.every == self.levels[-1]
+        now = self.cost_s(self.every)
+        return 3 if at_ceiling and now is not None and now > self.headroom * self.period_s else 1
+
     def cost_s(self, every: int) -> float | None:
         """Predicted seconds per frame set at interval `every` (None until both kinds of
         frame were seen)."""
@@ -321,11 +331,14 @@ class PlannedPipeline:
     observer: ThreadPoolExecutor
     observing: ObservingProcess | None
 
-    def estimates(self, frame_sets: Iterable[FrameSet], ahead: int | None = None) -> Iterator[Estimate]:
+    def estimates(
+        self, frame_sets: Iterable[FrameSet], ahead: int | Callable[[], int] | None = None
+    ) -> Iterator[Estimate]:
         """The estimates of `frame_sets`, the same as `pipeline.update` of each (after a
         reset, where the plan has an observing process). `ahead`: at most this many frame
-        sets observed ahead of the one being fitted (a live show keeps it small, so that
-        the frame set it takes next is the newest; default: as many as the process holds)."""
+        sets observed ahead of the one being fitted, or a callable asked before each fit (a
+        live show keeps it small, so that the frame set it takes next is the newest;
+        default: as many as the process holds)."""
         if self.observing is not None:
             return observed_elsewhere(self.pipeline, frame_sets, self.observing, ahead)
         if self.plan.observe == "thread":

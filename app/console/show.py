@@ -63,9 +63,6 @@ BUMP_THRESHOLD_PX = 1.5
 #: The latency rule: frame sets further behind the newest than this are skipped.
 MAX_BACKLOG_S = 0.05
 
-#: Frame sets observed ahead of the one being fitted (the newest is taken for each).
-LIVE_AHEAD = 1
-
 
 @dataclass(frozen=True)
 class ShowFrame:
@@ -383,7 +380,7 @@ class ShowRunner:
                 self.state = "running"
                 feed = TakeFeed(self._assembler, self._stop)
                 while not feed.ended:
-                    for est in run.estimates(feed, LIVE_AHEAD):
+                    for est in run.estimates(feed, None if self.lossless else (lambda: self.rate.ahead)):
                         got = feed.assembled.pop(est.frame)
                         waited = feed.taken_at.pop(est.frame) - got.capture_ts  # behind the cameras
                         done = time.time()
