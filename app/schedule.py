@@ -215,7 +215,7 @@ class PostureRate:
         (more frame sets estimated, at the cost of latency)."""
         at_ceiling = self.every == self.levels[-1]
         now = self.cost_s(self.every)
-        return 3 if at_ceiling and now is not None and now > self.headroom * self.period_s else 1
+        return 3 if at_ceiling and now is not None and now > self.period_s else 1
 
     def cost_s(self, every: int) -> float | None:
         """Predicted seconds per frame set at interval `every` (None until both kinds of
