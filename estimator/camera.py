@@ -29,10 +29,10 @@ Row3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 
 
 class CameraModel(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    name: str = Field(min_length=1)
-    image_size: Annotated[list[int], Field(min_length=2, max_length=2)]
-    fps: float = Field(gt=0)
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    name: str = Field(min_length=1, max_length=64, pattern=r"^[^\x00-\x1f\x7f]+$")
+    image_size: Annotated[list[Annotated[int, Field(le=16384)]], Field(min_length=2, max_length=2)]
+    fps: float = Field(ge=1, le=1000, description="frames per second, 1 to 1000")
     K: Annotated[list[Row3], Field(min_length=3, max_length=3)]
     dist: Annotated[list[float], Field(min_length=4, max_length=14)] = Field(default_factory=lambda: [0.0] * 5)
     R: Annotated[list[Row3], Field(min_length=3, max_length=3)]
@@ -63,8 +63,8 @@ class CameraModel(BaseModel):
 
 
 class AreaModel(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    name: str = Field(min_length=1)
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    name: str = Field(min_length=1, max_length=64, pattern=r"^[^\x00-\x1f\x7f]+$")
     cameras: Annotated[list[str], Field(min_length=2)]
     x_range: Annotated[list[float], Field(min_length=2, max_length=2)]
     z_range: Annotated[list[float], Field(min_length=2, max_length=2)]
@@ -78,7 +78,7 @@ class AreaModel(BaseModel):
 
 
 class CameraSetModel(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     units: str = "m"
     up: str = "y"
     cameras: Annotated[list[CameraModel], Field(min_length=1)]

@@ -15,7 +15,7 @@ from estimator.fileformat import describe_validation_error
 
 
 class _Frozen(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class SilhouetteConfig(_Frozen):

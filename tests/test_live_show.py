@@ -114,9 +114,15 @@ def test_bad_profiles_and_configs_are_refused_naming_the_field_and_nothing_is_st
         assert r.status_code == 422 and r.json()["detail"].startswith("profile: no profile named 'fastest'")
         r = client.post("/api/shows", json=spec | {"config": {"search": {"n_candidates": 0}}})
         assert r.status_code == 422
-        assert ["body", "config", "search", "n_candidates"] in [e["loc"] for e in r.json()["detail"]]
+        assert r.json()["field"] == "config.search.n_candidates" and r.json()["detail"].startswith("config.search")
         r = client.post("/api/shows", json=spec | {"config": {"search": {"blend_candidates": 5}}})
-        assert r.status_code == 422 and "beyond.blend_candidates" in json.dumps(r.json())
+        assert r.status_code == 422 and "beyond.blend_candidates" in r.json()["detail"]
+        # A value that is not a finite number is named, not echoed (NaN is no JSON).
+        r = client.post("/api/shows", content=json.dumps(spec | {"start_heading_deg": float("nan")}),
+                        headers={"Content-Type": "application/json"})  # fmt: skip
+        assert r.status_code == 422 and r.json()["field"] == "start_heading_deg"
+        r = client.get("/api/shows/99999999999999999999")
+        assert r.status_code == 422 and r.json()["field"] == "show_id"
         r = client.post("/api/shows", json=spec | {"profile": "paper", "config": {}})
         assert r.status_code == 422 and "not both" in r.json()["detail"]
         assert client.get("/api/shows").json() == []  # nothing stored, nothing started

@@ -188,7 +188,7 @@ def test_bad_targets_are_a_422_naming_the_field_and_nothing_is_saved(tmp_path: P
         ):
             r = client.post("/api/shows", json=spec | {"outputs": [target]})
             assert r.status_code == 422, target
-            assert ["body", "outputs", 0, field] in [e["loc"] for e in r.json()["detail"]], r.json()
+            assert r.json()["field"] == f"outputs.0.{field}", r.json()
         assert client.get("/api/shows").json() == []
 
 

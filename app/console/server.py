@@ -6,11 +6,13 @@ from __future__ import annotations
 import asyncio
 import ipaddress
 import logging
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Callable, Sequence
 from contextlib import asynccontextmanager
 from pathlib import Path
+from typing import Any
 
 from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
@@ -44,6 +46,24 @@ def check_exposure(settings: Settings) -> None:
         )
 
 
+def validation_answer(errors: Sequence[Any]) -> dict[str, Any]:
+    """A request that failed validation, in words: `detail` is one sentence naming the first
+    bad field, `field` that field's path (`config.search.n_candidates`, `outputs.0.port`),
+    `errors` every bad field with its message. The values sent are never echoed (a NaN
+    would not even be JSON)."""
+    listed = []
+    for e in errors:
+        where = [str(p) for p in e.get("loc", ())]
+        if where and where[0] in ("body", "query", "path", "header"):
+            where = where[1:]
+        listed.append({"field": ".".join(where) or "(request)", "message": str(e.get("msg", "invalid"))})
+    if not listed:
+        return {"detail": "the request is invalid", "field": None, "errors": []}
+    first = listed[0]
+    more = f" (and {len(listed) - 1} more: see errors)" if len(listed) > 1 else ""
+    return {"detail": f"{first['field']}: {first['message']}{more}", "field": first["field"], "errors": listed}
+
+
 def create_app(console: Console, on_start: Callable[[Console], None] | None = None) -> FastAPI:
     """The application over a console; `on_start` runs once the event loop is up (e.g. to
     start the demo show)."""
@@ -68,6 +88,10 @@ def create_app(console: Console, on_start: Callable[[Console], None] | None = No
     @app.exception_handler(ConsoleError)
     async def _console_error(_: Request, exc: ConsoleError) -> JSONResponse:
         return JSONResponse({"detail": exc.message}, status_code=exc.status)
+
+    @app.exception_handler(RequestValidationError)
+    async def _invalid_request(_: Request, exc: RequestValidationError) -> JSONResponse:
+        return JSONResponse(validation_answer(exc.errors()), status_code=422)
 
     @app.get("/api/health", response_model=Health, tags=["health"])
     def health() -> Health:

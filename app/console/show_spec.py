@@ -15,7 +15,7 @@ from estimator.config import EstimatorConfig
 class RecordedSourceSpec(BaseModel):
     """Recorded footage: per camera a video file or an image folder."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     kind: Literal["recorded"] = "recorded"
     paths: dict[str, str] = Field(description="camera name -> video file or image folder")
     loop: bool = Field(True, description="start again at the end (a looping show)")
@@ -40,7 +40,7 @@ class RecordedSourceSpec(BaseModel):
 class LiveSourceSpec(BaseModel):
     """Live cameras: per camera an OpenCV device index ("0") or a URL (rtsp://...)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     kind: Literal["live"] = "live"
     devices: dict[str, str]
 
@@ -49,7 +49,7 @@ class ShowSpec(BaseModel):
     """What a show runs: names of a body, a dictionary and a camera set, the source, and the
     estimator profile (or a config body of settings)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     name: str = Field("show", min_length=1, max_length=100)
     body: str = Field(description="body name (GET /api/bodies)")
     dictionary: str = Field(description="dictionary name (GET /api/dictionaries)")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import hmac
 from typing import Annotated
 
-from fastapi import Depends, HTTPException, Request, WebSocket, status
+from fastapi import Depends, HTTPException, Path, Request, WebSocket, status
 
 from app.console.console import Console
 
@@ -45,3 +45,7 @@ def websocket_token_ok(ws: WebSocket) -> bool:
 
 
 ConsoleDep = Annotated[Console, Depends(get_console)]
+
+
+#: A show's id in a route: a positive 64-bit integer (larger ones are a 422, not a database error).
+ShowId = Annotated[int, Path(ge=1, le=2**63 - 1, description="the show's id")]

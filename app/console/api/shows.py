@@ -9,7 +9,7 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, Query, Response
 from fastapi.responses import StreamingResponse
 
-from app.console.api.deps import ConsoleDep, require_token
+from app.console.api.deps import ConsoleDep, ShowId, require_token
 from app.console.api.models import Show
 from app.console.console import ConsoleError
 from app.console.show_spec import ShowSpec
@@ -32,23 +32,23 @@ def create_show(spec: ShowSpec, console: ConsoleDep) -> dict:
 
 
 @router.get("/{show_id}", response_model=Show)
-def get_show(show_id: int, console: ConsoleDep) -> dict:
+def get_show(show_id: ShowId, console: ConsoleDep) -> dict:
     """Stored state; while it runs also `live`: fps, latency, per-camera state."""
     return console.show(show_id)
 
 
 @router.post("/{show_id}/start", response_model=Show)
-def start_show(show_id: int, console: ConsoleDep) -> dict:
+def start_show(show_id: ShowId, console: ConsoleDep) -> dict:
     return console.start_show(show_id)
 
 
 @router.post("/{show_id}/stop", response_model=Show)
-def stop_show(show_id: int, console: ConsoleDep) -> dict:
+def stop_show(show_id: ShowId, console: ConsoleDep) -> dict:
     return console.stop_show(show_id)
 
 
 @router.get("/{show_id}/motion.jsonl")
-def motion_jsonl(show_id: int, console: ConsoleDep) -> StreamingResponse:
+def motion_jsonl(show_id: ShowId, console: ConsoleDep) -> StreamingResponse:
     """The estimated and smoothed motion, one estimate record per line (docs/formats.md)."""
     console.show(show_id)
 
@@ -67,7 +67,7 @@ def _body_and_records(console: ConsoleDep, show_id: int) -> tuple[Body, list[dic
 
 @router.get("/{show_id}/motion.bvh")
 def motion_bvh(
-    show_id: int,
+    show_id: ShowId,
     console: ConsoleDep,
     take: Annotated[int | None, Query(ge=0, description="which take (default: the first with motion)")] = None,
 ) -> Response:
@@ -84,7 +84,7 @@ def motion_bvh(
 
 @router.get("/{show_id}/motion.glb")
 def motion_glb(
-    show_id: int,
+    show_id: ShowId,
     console: ConsoleDep,
     raw: Annotated[bool, Query(description="also the raw estimate, an animation per take")] = False,
 ) -> Response:
