@@ -85,7 +85,7 @@ def large_dictionary(body: Body, path: Path) -> Path:
         motions = [retarget(read_bvh(f), body.skeleton).resample(60.0) for f in files]
         log(f"bench live: large dictionary from {len(files)} rehearsal takes")
     else:
-        from bench.run import first_poses, jittered_pool
+        from run import first_poses, jittered_pool
 
         motions = first_poses(jittered_pool(body, 30), 12000)
         log("bench live: large dictionary from jittered procedural rehearsals (no ../shared rehearsals)")
