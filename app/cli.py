@@ -526,24 +526,34 @@ def preview(
 
 
 def _urls(settings: Settings, viewer_port: int | None) -> list[str]:
+    """What `vfs serve` prints: the dashboard URL carries the token (the page keeps it and
+    drops it from the address bar), as Jupyter does."""
     host = settings.host if settings.host not in ("0.0.0.0", "::") else "127.0.0.1"
+    query = f"?token={settings.token}" if settings.token else ""
     urls = [
-        f"dashboard:   http://{host}:{settings.port}/",
+        f"dashboard:   http://{host}:{settings.port}/{query}",
         f"API docs:    http://{host}:{settings.port}/docs",
         f"pose stream: ws://{host}:{settings.port}/ws/pose",
     ]
-    if viewer_port is not None:  # viser moves to the next free port when its own is taken
-        urls.append(f"3D view:     http://{host}:{viewer_port}/")
+    if viewer_port is not None:
+        urls.append(f"3D view:     http://{host}:{settings.port}/viewer/ (from the dashboard's link)")
+    if settings.token:
+        urls.append(
+            "token:       the dashboard URL's; kept in <data_dir>/console-token (or VFS_TOKEN). API clients "
+            "send 'Authorization: Bearer <token>'"
+        )
+    else:
+        urls.append("token:       none (VFS_NO_TOKEN): any local user or program may run shows")
     return urls
 
 
 def _serve(
     settings: Settings, viewer: bool, demo: bool, t0: float, cameras: int = 2, outputs: list[OutputTarget] | None = None
 ) -> None:
-    from app.console.server import check_exposure, serve
+    from app.console.server import resolve_access, serve
 
     try:
-        check_exposure(settings)
+        settings = resolve_access(settings)
     except ValueError as exc:
         raise _fail(str(exc)) from None
     spec = None
@@ -613,7 +623,9 @@ def serve_cmd(
     ] = None,
 ) -> None:
     """The operator console: REST API, /ws/pose, dashboard and 3D view (settings from VFS_* environment
-    variables: VFS_HOST, VFS_PORT, VFS_VIEWER_PORT, VFS_DATA_DIR, VFS_DATABASE, VFS_TOKEN, VFS_CACHE_DIR)."""
+    variables: VFS_HOST, VFS_PORT, VFS_VIEWER_PORT, VFS_DATA_DIR, VFS_DATABASE, VFS_TOKEN, VFS_NO_TOKEN,
+    VFS_ALLOWED_HOSTS, VFS_CACHE_DIR). Without VFS_TOKEN the console uses its own token, generated on the first
+    start into <data_dir>/console-token and printed in the dashboard URL."""
     _serve(get_settings(), viewer, demo, time.time(), cameras, _targets(vmc, livelink))
 
 
@@ -706,8 +718,8 @@ def listen_cmd(
     ] = None,
 ) -> None:
     """Reference client of the pose outputs: /ws/pose (the skeleton, then rate and latency; token
-    from VFS_TOKEN), or with --vmc / --livelink a UDP receiver that rebuilds the joints' world
-    positions from the bones it receives."""
+    from VFS_TOKEN or the console's own <data_dir>/console-token), or with --vmc / --livelink a
+    UDP receiver that rebuilds the joints' world positions from the bones it receives."""
     from app.pose_listener import listen, listen_livelink, listen_vmc
 
     if vmc and livelink:
@@ -722,7 +734,10 @@ def listen_cmd(
             raise _fail(f"{option} {bind}: cannot listen there: {exc} (is another receiver on that port?)") from None
         return
     try:
-        listen(url, get_settings().token, seconds, typer.echo)
+        from app.console.guard import known_token
+
+        settings = get_settings()
+        listen(url, known_token(settings.token, settings.data_dir), seconds, typer.echo)
     except (OSError, TimeoutError) as exc:
         raise _fail(f"cannot connect to {url}: {exc} (is `vfs serve` running?)") from None
     except Exception as exc:  # websockets' handshake errors (401/403) name the status

@@ -221,7 +221,7 @@ def main() -> None:
         settings = get_settings().model_copy(update={"data_dir": Path(tmp), "database": None})
         specs = prepare(settings, args.cameras)
         port = free_port()
-        env = os.environ | {"VFS_DATA_DIR": tmp, "VFS_PORT": str(port), "VFS_HOST": "127.0.0.1"}
+        env = os.environ | {"VFS_DATA_DIR": tmp, "VFS_PORT": str(port), "VFS_HOST": "127.0.0.1", "VFS_NO_TOKEN": "1"}
         cmd = [sys.executable, "-m", "app.cli", "serve", "--no-viewer"]
         server = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
         url = f"http://127.0.0.1:{port}"

@@ -166,7 +166,12 @@ def pipeline_latency(seconds: float) -> dict:
     from app.pose_listener import listen
 
     port, viewer = _free_port(), _free_port()
-    env = os.environ | {"VFS_PORT": str(port), "VFS_VIEWER_PORT": str(viewer), "VFS_HOST": "127.0.0.1"}
+    env = os.environ | {
+        "VFS_PORT": str(port),
+        "VFS_VIEWER_PORT": str(viewer),
+        "VFS_HOST": "127.0.0.1",
+        "VFS_NO_TOKEN": "1",
+    }
     env.setdefault("VFS_DATA_DIR", tempfile.mkdtemp(prefix="vfs-bench-"))
     cmd = [sys.executable, "-m", "app.cli", "serve", "--demo", "--no-viewer"]
     proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)

@@ -12,8 +12,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import httpx
+from fastapi.testclient import TestClient
 
+from app.console.console import Console
 from app.console.demo import DEMO_SCENARIO, demo_dictionary
+from app.console.server import create_app
 from app.console.store import Store
 from app.synth import render_scenario
 from app.video import VIDEO_EXT
@@ -66,9 +69,12 @@ def free_port() -> int:
 
 
 class ServerProcess:
-    """`vfs serve` in a child process on free ports, with its own data folder."""
+    """`vfs serve` in a child process on free ports, with its own data folder. Without
+    `token` the console generates its own, as for an operator; `client` (an httpx client)
+    and `page_url` carry it."""
 
-    def __init__(self, data_dir: Path, token: str | None = None, viewer: bool = False) -> None:
+    def __init__(self, data_dir: Path, token: str | None = None, viewer: bool = False, no_token: bool = False) -> None:
+        self.data_dir = data_dir
         self.port = free_port()
         self.viewer_port = free_port()
         self.env = os.environ | {
@@ -79,9 +85,22 @@ class ServerProcess:
         }
         if token:
             self.env["VFS_TOKEN"] = token
+        self.no_token = no_token
+        if no_token:
+            self.env["VFS_NO_TOKEN"] = "1"
         self.viewer = viewer
         self.proc: subprocess.Popen | None = None
         self.url = f"http://127.0.0.1:{self.port}"
+        self.token = token
+        self.client = httpx.Client(base_url=self.url, timeout=30)
+
+    def page_url(self, path: str = "/") -> str:
+        """A console page's URL as `vfs serve` prints it: with the token, once."""
+        return f"{self.url}{path}?token={self.token}" if self.token else f"{self.url}{path}"
+
+    @property
+    def ws_headers(self) -> dict[str, str]:
+        return {"Authorization": f"Bearer {self.token}"} if self.token else {}
 
     def start(self, timeout_s: float = 60.0) -> ServerProcess:
         args = [sys.executable, "-m", "app.cli", "serve"] + ([] if self.viewer else ["--no-viewer"])
@@ -93,6 +112,10 @@ class ServerProcess:
                 raise RuntimeError(f"vfs serve exited with {self.proc.returncode}:\n{out}")
             try:
                 if httpx.get(f"{self.url}/api/health", timeout=1).status_code == 200:
+                    if self.token is None and not self.no_token:
+                        self.token = (self.data_dir / "console-token").read_text().strip()
+                    if self.token:
+                        self.client.headers["Authorization"] = f"Bearer {self.token}"
                     return self
             except httpx.HTTPError:
                 pass
@@ -111,3 +134,10 @@ class ServerProcess:
                 self.proc.wait(10)
             except subprocess.TimeoutExpired:
                 self.kill()
+
+
+def console_client(console: Console) -> TestClient:
+    """The console's app in-process. TestClient names the host `testserver` (its websockets
+    too), which the console allows here as an operator would allow a DNS name."""
+    console.settings = console.settings.model_copy(update={"allowed_hosts": "testserver"})
+    return TestClient(create_app(console))

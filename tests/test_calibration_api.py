@@ -10,13 +10,12 @@ import zipfile
 from pathlib import Path
 
 import pytest
-from fastapi.testclient import TestClient
 from typer.testing import CliRunner
 
 from app.cli import app
 from app.console.console import Console
-from app.console.server import create_app
 from app.console.settings import Settings
+from tests.console_env import console_client
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +38,7 @@ def _zip(folder: Path, skip: str = "cameras_truth.json", extra: dict[str, bytes]
 
 
 def test_calibration_over_http(tmp_path: Path, session: Path) -> None:
-    client = TestClient(create_app(Console(Settings(data_dir=tmp_path / "data"))))
+    client = console_client(Console(Settings(data_dir=tmp_path / "data")))
     with client:
         post = lambda data: client.post(  # noqa: E731
             "/api/calibrations", data={"camera_set": "stage"}, files={"archive": ("s.zip", data, "application/zip")}

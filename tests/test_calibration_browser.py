@@ -6,7 +6,6 @@ import shutil
 import zipfile
 from pathlib import Path
 
-import httpx
 import pytest
 from typer.testing import CliRunner
 
@@ -40,7 +39,7 @@ def test_calibrate_then_draw_areas(tmp_path: Path, board_zip: Path) -> None:
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
             page = browser.new_page(viewport={"width": 1300, "height": 1000})
-            page.goto(server.url + "/calibration")
+            page.goto(server.page_url("/calibration"))
             page.fill("#cal-set", "stage")
             # A file that is not a zip: refused with the reason, nothing saved.
             bad = tmp_path / "notes.zip"
@@ -49,7 +48,7 @@ def test_calibrate_then_draw_areas(tmp_path: Path, board_zip: Path) -> None:
             page.click("#cal-start")
             page.wait_for_selector("#message.error", timeout=10000)
             assert "not a zip archive" in (page.text_content("#message") or "")
-            assert httpx.get(f"{server.url}/api/camera-sets").json() == []
+            assert server.client.get("/api/camera-sets").json() == []
 
             page.set_input_files("#cal-file", str(board_zip))
             page.click("#cal-start")
@@ -61,7 +60,7 @@ def test_calibrate_then_draw_areas(tmp_path: Path, board_zip: Path) -> None:
             assert "cam0-cam1" in (page.text_content("#cal-graph") or "")
             page.screenshot(path=str(SCREENSHOTS / "calibration.png"), full_page=True)
 
-            page.goto(server.url + "/areas")
+            page.goto(server.page_url("/areas"))
             page.wait_for_function("document.querySelector('#set-select').value === 'stage'", timeout=10000)
             page.fill("#stage-z", "0,2")  # one camera pair: the stage is its 3 m x 2 m
             page.click("#add-area")
@@ -85,14 +84,14 @@ def test_calibrate_then_draw_areas(tmp_path: Path, board_zip: Path) -> None:
             problems = page.locator("#problems li").all_text_contents()
             assert any("does not see" in t for t in problems), problems
             page.screenshot(path=str(SCREENSHOTS / "areas_invalid.png"), full_page=True)
-            assert httpx.get(f"{server.url}/api/camera-sets/stage/areas").json() == []
+            assert server.client.get("/api/camera-sets/stage/areas").json() == []
             # Back to a size both cameras see, and saved.
             page.evaluate("areas[0].x_range = [0, 3]; areas[0].z_range = [0, 2]; renderTable(); draw();")
             page.click("#save")
             page.wait_for_function("document.querySelector('#message').textContent.startsWith('saved')")
             page.screenshot(path=str(SCREENSHOTS / "areas.png"), full_page=True)
             browser.close()
-        saved = httpx.get(f"{server.url}/api/camera-sets/stage/areas").json()
+        saved = server.client.get("/api/camera-sets/stage/areas").json()
         assert saved == [{"name": "area0", "cameras": ["cam0", "cam1"], "x_range": [0.0, 3.0], "z_range": [0.0, 2.0]}]
     finally:
         server.stop()

@@ -9,13 +9,14 @@ from pathlib import Path
 
 import pytest
 from fastapi.testclient import TestClient
+from starlette.websockets import WebSocketDisconnect
 
 from app.console.console import Console
-from app.console.server import check_exposure, create_app
+from app.console.server import resolve_access
 from app.console.settings import Settings
 from estimator.bvh import read_bvh
 from tests.conftest import needs_gl
-from tests.console_env import Stage, build_stage
+from tests.console_env import Stage, build_stage, console_client
 
 pytestmark = needs_gl
 
@@ -28,7 +29,7 @@ def stage(body, tmp_path_factory) -> Stage:
 def _client(tmp_path: Path, stage: Stage, token: str | None = None) -> tuple[TestClient, Console]:
     console = Console(Settings(data_dir=tmp_path / "data", token=token))
     stage.register(console.store)
-    return TestClient(create_app(console)), console
+    return console_client(console), console
 
 
 def _wait(pred, timeout_s: float = 30.0) -> None:  # type: ignore[no-untyped-def]
@@ -169,25 +170,43 @@ def test_dictionary_from_uploaded_bvh(tmp_path: Path, stage: Stage, body) -> Non
         assert r.status_code == 409 and "exists" in r.json()["detail"]
 
 
+TOKEN = "s3cret-s3cret-s3cret"
+
+
 def test_token_guards_control_and_stream(tmp_path: Path, stage: Stage) -> None:
-    client, _ = _client(tmp_path, stage, token="s3cret")
+    client, _ = _client(tmp_path, stage, token=TOKEN)
     with client:
         assert client.get("/api/health").status_code == 200
         assert client.get("/api/shows").status_code == 401
         assert client.get("/api/shows", headers={"Authorization": "Bearer wrong"}).status_code == 401
-        assert client.get("/api/shows", headers={"Authorization": "Bearer s3cret"}).status_code == 200
-        assert client.get("/api/shows?access_token=s3cret").status_code == 200
-        with pytest.raises(Exception), client.websocket_connect("/ws/pose") as ws:  # noqa: B017
-            ws.receive_text()
-        with client.websocket_connect("/ws/pose", headers={"Authorization": "Bearer s3cret"}):
+        assert client.get("/api/shows", headers={"Authorization": f"Bearer {TOKEN}"}).status_code == 200
+        assert client.get(f"/api/shows?access_token={TOKEN}").status_code == 200  # reads: images, downloads
+        spec = stage.show_spec(loop=False)
+        r = client.post(f"/api/shows?access_token={TOKEN}", json=spec)  # a change must carry the header
+        assert r.status_code == 401
+        assert client.get("/api/shows", headers={"Authorization": f"Bearer {TOKEN}"}).json() == []
+        with client.websocket_connect("/ws/pose") as ws:  # accepted, then closed with the policy code
+            with pytest.raises(WebSocketDisconnect) as closed:
+                ws.receive_text()
+            assert closed.value.code == 1008 and "token" in closed.value.reason
+        with client.websocket_connect("/ws/pose", headers={"Authorization": f"Bearer {TOKEN}"}):
             pass
 
 
-def test_no_token_means_loopback_only() -> None:
-    check_exposure(Settings(host="127.0.0.1"))
-    check_exposure(Settings(host="0.0.0.0", token="t"))
-    with pytest.raises(ValueError, match="VFS_TOKEN"):
-        check_exposure(Settings(host="0.0.0.0"))
+def test_access_settings_for_serve(tmp_path: Path) -> None:
+    """A configured token must be long and without spaces; without one the console makes its
+    own, kept for the next start; no token at all only on loopback."""
+    for bad in (" ", "a", "short-token", "has a space in it, long enough"):
+        with pytest.raises(ValueError, match="VFS_TOKEN"):
+            resolve_access(Settings(data_dir=tmp_path, token=bad))
+    assert resolve_access(Settings(data_dir=tmp_path, token=TOKEN)).token == TOKEN
+    first = resolve_access(Settings(data_dir=tmp_path / "a", host="0.0.0.0")).token
+    assert first is not None and len(first) >= 16
+    assert resolve_access(Settings(data_dir=tmp_path / "a")).token == first
+    assert (tmp_path / "a" / "console-token").stat().st_mode & 0o077 == 0
+    assert resolve_access(Settings(data_dir=tmp_path / "b", no_token=True)).token is None
+    with pytest.raises(ValueError, match="without a token"):
+        resolve_access(Settings(data_dir=tmp_path / "b", host="0.0.0.0", no_token=True))
 
 
 def test_a_bumped_camera_is_flagged_and_recovered(tmp_path: Path, stage: Stage) -> None:

@@ -14,16 +14,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fastapi.testclient import TestClient
 from typer.testing import CliRunner
 
 from app.cli import app
 from app.console.console import Console
-from app.console.server import create_app
 from app.console.settings import Settings
 from estimator.bvh import read_bvh
 from tests.conftest import REPO, needs_gl
-from tests.console_env import Stage, build_stage
+from tests.console_env import Stage, build_stage, console_client
 from tests.test_server_process import ARGS, CHROMIUM, SCREENSHOTS
 
 JS = REPO / "tests" / "js"
@@ -43,7 +41,7 @@ def show(body, tmp_path_factory) -> tuple[Path, int, list[dict]]:
     stage: Stage = build_stage(body, root / "stage")
     console = Console(Settings(data_dir=root / "data"))
     stage.register(console.store)
-    with TestClient(create_app(console)) as client:
+    with console_client(console) as client:
         spec = stage.show_spec(loop=False, every=2) | {"profile": "paper"}
         spec["source"]["lossless"] = True
         sid = client.post("/api/shows", json=spec).json()["id"]

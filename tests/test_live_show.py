@@ -13,13 +13,12 @@ import pytest
 from fastapi.testclient import TestClient
 
 from app.console.console import Console
-from app.console.server import create_app
 from app.console.settings import Settings
 from app.profiles import load_profile, profile_names
 from app.schedule import PostureRate
 from estimator.posture.fit import PostureFitter
 from tests.conftest import needs_gl
-from tests.console_env import Stage, build_stage
+from tests.console_env import Stage, build_stage, console_client
 
 
 def test_posture_rate_degrades_when_the_fit_is_slow_and_recovers() -> None:
@@ -66,7 +65,7 @@ def stage(body, tmp_path_factory) -> Stage:
 def _client(tmp_path: Path, stage: Stage) -> tuple[TestClient, Console]:
     console = Console(Settings(data_dir=tmp_path / "data"))
     stage.register(console.store)
-    return TestClient(create_app(console)), console
+    return console_client(console), console
 
 
 def _wait(pred, timeout_s: float = 60.0, what: str = "condition") -> None:  # type: ignore[no-untyped-def]

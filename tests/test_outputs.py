@@ -11,12 +11,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fastapi.testclient import TestClient
 from scipy.spatial.transform import Rotation
 
 from app.console.console import Console
 from app.console.outputs import OutputTarget, livelink_json, vmc_bundle
-from app.console.server import create_app
 from app.console.settings import Settings
 from app.pose_listener import listen_livelink, listen_vmc
 from estimator.humanoid import (
@@ -30,7 +28,7 @@ from estimator.humanoid import (
 )
 from estimator.skeleton import forward_kinematics, matrix_from_quat_wxyz
 from tests.conftest import needs_gl
-from tests.console_env import Stage, build_stage, free_port
+from tests.console_env import Stage, build_stage, console_client, free_port
 
 
 def _pose(skeleton, seed: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -142,7 +140,7 @@ def test_a_show_sends_vmc_and_livelink_that_rebuild_its_joints(tmp_path: Path, s
     time.sleep(0.5)
     console = Console(Settings(data_dir=tmp_path / "data"))
     stage.register(console.store)
-    with TestClient(create_app(console)) as client:
+    with console_client(console) as client:
         spec = stage.show_spec(loop=True, every=4) | {"profile": "paper"}
         spec["source"]["lossless"] = True
         spec["outputs"] = [
@@ -178,7 +176,7 @@ def test_a_show_sends_vmc_and_livelink_that_rebuild_its_joints(tmp_path: Path, s
 def test_bad_targets_are_a_422_naming_the_field_and_nothing_is_saved(tmp_path: Path, stage: Stage) -> None:
     console = Console(Settings(data_dir=tmp_path / "data"))
     stage.register(console.store)
-    with TestClient(create_app(console)) as client:
+    with console_client(console) as client:
         spec = stage.show_spec()
         for target, field in (
             ({"protocol": "vmc", "host": "no such host!", "port": 39539}, "host"),
@@ -203,7 +201,7 @@ def test_a_dead_target_does_not_change_the_show_frame_rate(tmp_path: Path, stage
     for run, dead in enumerate((False, True, False, True)):
         console = Console(Settings(data_dir=tmp_path / f"data{run}"))
         stage.register(console.store)
-        with TestClient(create_app(console)) as client:
+        with console_client(console) as client:
             spec = stage.show_spec(loop=False, every=4) | {"profile": "paper"}
             spec["source"]["lossless"] = True
             if dead:

@@ -9,7 +9,6 @@ import shutil
 import time
 from pathlib import Path
 
-import httpx
 import pytest
 from websockets.sync.client import connect
 
@@ -36,10 +35,10 @@ def test_kill_9_loses_at_most_the_last_second(tmp_path: Path, stage: Stage) -> N
     store.close()
     server = ServerProcess(data).start()
     try:
-        show = httpx.post(f"{server.url}/api/shows", json=stage.show_spec(loop=True)).json()
-        assert httpx.post(f"{server.url}/api/shows/{show['id']}/start").status_code == 200
+        show = server.client.post("/api/shows", json=stage.show_spec(loop=True)).json()
+        assert server.client.post(f"/api/shows/{show['id']}/start").status_code == 200
         last_frame, last_capture = -1, 0.0
-        with connect(f"ws://127.0.0.1:{server.port}/ws/pose") as ws:
+        with connect(f"ws://127.0.0.1:{server.port}/ws/pose", additional_headers=server.ws_headers) as ws:
             deadline = time.time() + 60
             while time.time() < deadline:
                 msg = json.loads(ws.recv(timeout=30))
@@ -54,16 +53,16 @@ def test_kill_9_loses_at_most_the_last_second(tmp_path: Path, stage: Stage) -> N
 
     server = ServerProcess(data).start()
     try:
-        rec = httpx.get(f"{server.url}/api/shows/{show['id']}").json()
+        rec = server.client.get(f"/api/shows/{show['id']}").json()
         assert rec["state"] == "interrupted"
-        lines = httpx.get(f"{server.url}/api/shows/{show['id']}/motion.jsonl").text.splitlines()
+        lines = server.client.get(f"/api/shows/{show['id']}/motion.jsonl").text.splitlines()
         seqs = [json.loads(line)["seq"] for line in lines]
         assert seqs == list(range(len(seqs))), "stored motion has gaps"
         # `seq` counts processed frame sets; capture times say how much motion is lost.
         last = json.loads(lines[-1])
         lost_s = last_capture - last["capture_ts"]
         assert 0.0 <= lost_s <= 1.0, f"lost {lost_s:.2f} s of motion (the last stored frame set is seq {seqs[-1]})"
-        assert httpx.get(f"{server.url}/api/shows/{show['id']}/motion.bvh").status_code == 200
+        assert server.client.get(f"/api/shows/{show['id']}/motion.bvh").status_code == 200
     finally:
         server.stop()
 
@@ -83,7 +82,7 @@ def test_dashboard_in_headless_chromium(tmp_path: Path, stage: Stage) -> None:
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
             page = browser.new_page(viewport={"width": 1400, "height": 1000})
-            page.goto(server.url + "/")
+            page.goto(server.page_url("/"))
             page.wait_for_function(f"document.querySelector('#show-select').value === '{show_id}'", timeout=15000)
             page.click("#start")
             page.wait_for_selector("#cameras img[data-loaded='1']", timeout=30000)
@@ -98,17 +97,19 @@ def test_dashboard_in_headless_chromium(tmp_path: Path, stage: Stage) -> None:
             assert set(states) <= {"tracking", "searching"} and len(states) == 2
             page.screenshot(path=str(SCREENSHOTS / "dashboard.png"), full_page=True)
             viewer = page.get_attribute("#viewer-link", "href")
-            assert viewer == f"http://127.0.0.1:{server.viewer_port}/"
+            assert viewer == f"/viewer/?access_token={server.token}"
             page.click("#stop")
             page.wait_for_function("document.querySelector('#st-state').textContent === 'stopped'", timeout=15000)
             assert page.is_disabled("#start")
 
             view = browser.new_page(viewport={"width": 1200, "height": 800})
-            view.goto(viewer)
-            view.wait_for_timeout(6000)  # the viser client builds its scene
+            view.goto(server.url + viewer)
+            assert view.url == server.url + "/viewer/"  # the token set a cookie and left the address bar
+            view.wait_for_timeout(6000)  # the viser client builds its scene through the console's relay
             view.screenshot(path=str(SCREENSHOTS / "viewer.png"))
+            assert view.locator("canvas").count() >= 1
             browser.close()
-        show = httpx.get(f"{server.url}/api/shows/{show_id}").json()
+        show = server.client.get(f"/api/shows/{show_id}").json()
         assert show["state"] == "stopped" and show["frames"] > 20
     finally:
         server.stop()
@@ -135,11 +136,11 @@ def test_a_camera_named_with_html_shows_as_text_and_runs_nothing(tmp_path: Path,
     store.close()
     server = ServerProcess(data).start()
     try:
-        assert httpx.post(f"{server.url}/api/shows/{show_id}/start").status_code == 200
+        assert server.client.post(f"/api/shows/{show_id}/start").status_code == 200
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
             page = browser.new_page(viewport={"width": 1400, "height": 1000})
-            page.goto(server.url + "/")
+            page.goto(server.page_url("/"))
             page.wait_for_function("document.querySelectorAll('#cameras figure').length === 2", timeout=30000)
             page.wait_for_timeout(1500)  # images and status refresh a few times
             names = page.locator("#cameras .name").all_text_contents()

@@ -141,7 +141,8 @@ async function refreshStatus() {
     $("health").textContent = health.show_running ? `show ${health.show_running} running` : "idle";
     $("health").className = "pill ok";
     if (health.viewer_port) {
-      $("viewer-link").href = `${location.protocol}//${location.hostname}:${health.viewer_port}/`;
+      // Through the console: the token sets the 3D view's cookie once and leaves the URL.
+      $("viewer-link").href = token ? `/viewer/?access_token=${encodeURIComponent(token)}` : "/viewer/";
       $("viewer-link").hidden = false;
     }
     await loadShows();

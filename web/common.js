@@ -10,7 +10,18 @@ function el(tag, props = {}, ...children) {
   node.append(...children);
   return node;
 }
-let token = localStorage.getItem("vfs-token") || "";
+// The token arrives once in the URL that `vfs serve` prints (?token=...): kept in local
+// storage and dropped from the address bar, so it is not bookmarked or shown on screen.
+let token = (() => {
+  const url = new URL(location.href);
+  const given = url.searchParams.get("token");
+  if (given) {
+    localStorage.setItem("vfs-token", given);
+    url.searchParams.delete("token");
+    history.replaceState(null, "", url.pathname + url.search + url.hash);
+  }
+  return localStorage.getItem("vfs-token") || "";
+})();
 
 function authHeaders() {
   return token ? { Authorization: `Bearer ${token}` } : {};

@@ -74,7 +74,7 @@ class Console:
         if viewer_port is not None:
             from app.console.viewer import StageView
 
-            self.viewer = StageView(settings.host, viewer_port)
+            self.viewer = StageView("127.0.0.1", viewer_port)  # reached through the console (/viewer/, token)
 
     def close(self) -> None:
         if self.runner is not None:

@@ -16,9 +16,10 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
-from app.console.api import assets, calibration, cameras, pose_socket, profiles, shows
+from app.console.api import assets, calibration, cameras, pose_socket, profiles, shows, viewer_proxy
 from app.console.api.models import Health
 from app.console.console import Console, ConsoleError
+from app.console.guard import OriginGuard, check_token, console_token
 from app.console.outputs import OutputTarget
 from app.console.settings import Settings
 
@@ -37,13 +38,24 @@ def is_loopback(host: str) -> bool:
         return False
 
 
-def check_exposure(settings: Settings) -> None:
-    """Without a token the console only listens on loopback (anyone reaching it could run shows)."""
-    if not settings.token and not is_loopback(settings.host):
-        raise ValueError(
-            f"refusing to listen on {settings.host} without a token: set VFS_TOKEN=<secret> (clients then send "
-            "'Authorization: Bearer <secret>'), or listen on 127.0.0.1"
-        )
+def resolve_access(settings: Settings) -> Settings:
+    """The settings `vfs serve` runs with: a VFS_TOKEN checked (long enough, no spaces); with
+    none, the console's own token (<data_dir>/console-token, generated on first start);
+    VFS_NO_TOKEN only on loopback (anyone reaching the port could run shows). A ValueError
+    says what to change."""
+    if settings.no_token:
+        if settings.token:
+            raise ValueError("VFS_NO_TOKEN and VFS_TOKEN are both set: unset one of them")
+        if not is_loopback(settings.host):
+            raise ValueError(
+                f"refusing to listen on {settings.host} without a token: unset VFS_NO_TOKEN (the console then "
+                "uses its own token), or listen on 127.0.0.1"
+            )
+        return settings
+    if settings.token is not None:
+        check_token(settings.token)
+        return settings
+    return settings.model_copy(update={"token": console_token(settings.data_dir)})
 
 
 def validation_answer(errors: Sequence[Any]) -> dict[str, Any]:
@@ -84,6 +96,7 @@ def create_app(console: Console, on_start: Callable[[Console], None] | None = No
         lifespan=lifespan,
     )
     app.state.console = console
+    app.add_middleware(OriginGuard, allowed_hosts=console.settings.host_names)
 
     @app.exception_handler(ConsoleError)
     async def _console_error(_: Request, exc: ConsoleError) -> JSONResponse:
@@ -104,7 +117,15 @@ def create_app(console: Console, on_start: Callable[[Console], None] | None = No
             viewer_port=None if viewer is None else viewer.port,
         )
 
-    for r in (shows.router, profiles.router, cameras.router, assets.router, calibration.router, pose_socket.router):
+    for r in (
+        shows.router,
+        profiles.router,
+        cameras.router,
+        assets.router,
+        calibration.router,
+        pose_socket.router,
+        viewer_proxy.router,
+    ):
         app.include_router(r)
     app.mount("/static", StaticFiles(directory=WEB_DIR), name="static")
 
@@ -129,13 +150,12 @@ def serve(
     on_start: Callable[[Console], None] | None = None,
     outputs: list[OutputTarget] | None = None,
 ) -> None:
-    """Run the console until interrupted."""
+    """Run the console until interrupted (`settings` as `resolve_access` returns them)."""
     import faulthandler
     import signal
 
     import uvicorn
 
-    check_exposure(settings)
     faulthandler.register(signal.SIGUSR1)  # `kill -USR1 <pid>` prints every thread's stack
     console = Console(settings, viewer_port=settings.viewer_port if with_viewer else None, outputs=outputs)
     app = create_app(console, on_start)

@@ -12,7 +12,7 @@ class Settings(BaseSettings):
     """Where the product keeps its files and how the service listens.
 
     Environment variables: VFS_CACHE_DIR, VFS_DATA_DIR, VFS_DATABASE, VFS_HOST, VFS_PORT,
-    VFS_VIEWER_PORT, VFS_TOKEN.
+    VFS_VIEWER_PORT, VFS_TOKEN, VFS_NO_TOKEN, VFS_ALLOWED_HOSTS.
     """
 
     model_config = SettingsConfigDict(env_prefix="VFS_")
@@ -23,7 +23,23 @@ class Settings(BaseSettings):
     host: str = Field(default="127.0.0.1", description="address the console listens on")
     port: int = Field(default=8000, ge=1, le=65535, description="REST API, dashboard and /ws/pose")
     viewer_port: int = Field(default=8080, ge=1, le=65535, description="the viser 3D view")
-    token: str | None = Field(default=None, description="bearer token for control endpoints and the stream")
+    token: str | None = Field(
+        default=None,
+        description="bearer token for every route, the stream and the 3D view; unset: `vfs serve` uses the one "
+        "it generated in <data_dir>/console-token",
+    )
+    no_token: bool = Field(
+        default=False, description="run without a token (loopback only): any local user may then run shows"
+    )
+    allowed_hosts: str = Field(
+        default="",
+        description="comma-separated host names the console answers to beside its addresses, localhost and the "
+        "machine's own name (for a reverse proxy or a DNS name)",
+    )
+
+    @property
+    def host_names(self) -> list[str]:
+        return [h.strip() for h in self.allowed_hosts.split(",") if h.strip()]
 
     @property
     def db_path(self) -> Path:

@@ -1,6 +1,7 @@
-"""The 3D view (viser, its own port): stage floor and camera areas, camera frustums with their
-live images, the estimated pose as a skinned body (translucent blue), the smoothed CG playback
-as a second skinned body (the "costume", solid rose) and the position trail.
+"""The 3D view (viser on a loopback port; browsers reach it through the console's /viewer/):
+stage floor and camera areas, camera frustums with their live images, the estimated pose as a
+skinned body (translucent blue), the smoothed CG playback as a second skinned body (the
+"costume", solid rose) and the position trail.
 
 Updates come from the show's pipeline thread (`update`), throttled: bones at `pose_hz`,
 camera images and the trail at `image_hz`, so a browser on a phone keeps up.

@@ -8,6 +8,7 @@ from typing import Annotated
 from fastapi import Depends, HTTPException, Path, Request, WebSocket, status
 
 from app.console.console import Console
+from app.console.guard import SAFE_METHODS
 
 
 def get_console(request: Request) -> Console:
@@ -17,7 +18,8 @@ def get_console(request: Request) -> Console:
 
 def token_ok(expected: str | None, authorization: str | None, query_token: str | None) -> bool:
     """Whether a request carries the configured token: `Authorization: Bearer <token>`, or
-    `access_token=<token>` in the query (browsers cannot set headers on <img> and WebSocket)."""
+    `access_token=<token>` in the query where a browser cannot set headers (pass None for
+    `query_token` where the query may not carry it)."""
     if not expected:
         return True
     given = None
@@ -28,13 +30,15 @@ def token_ok(expected: str | None, authorization: str | None, query_token: str |
 
 
 def require_token(request: Request) -> None:
+    """The token check of every REST route. The query's `access_token` counts on reads only
+    (images, downloads): a URL is logged and shared, a change must carry the header."""
     console = get_console(request)
-    if not token_ok(
-        console.settings.token, request.headers.get("authorization"), request.query_params.get("access_token")
-    ):
+    query = request.query_params.get("access_token") if request.method in SAFE_METHODS else None
+    if not token_ok(console.settings.token, request.headers.get("authorization"), query):
         raise HTTPException(
             status.HTTP_401_UNAUTHORIZED,
-            "this console requires its token: send 'Authorization: Bearer <VFS_TOKEN>'",
+            "this console requires its token: send 'Authorization: Bearer <token>' (the token is printed by "
+            "`vfs serve` in the dashboard URL and kept in <data_dir>/console-token)",
             headers={"WWW-Authenticate": "Bearer"},
         )
 

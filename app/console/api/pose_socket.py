@@ -10,6 +10,7 @@ from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
 from app.console.api.deps import websocket_token_ok
 from app.console.console import Console
+from app.console.guard import POLICY_VIOLATION
 from app.console.pose_hub import ClientSlot, with_send_ts
 
 log = logging.getLogger(__name__)
@@ -36,8 +37,11 @@ async def _write(ws: WebSocket, console: Console, slot: ClientSlot, hello_sent: 
 @router.websocket("/ws/pose")
 async def pose_stream(ws: WebSocket) -> None:
     """Joint angles of every estimated frame. Slow clients get the newest message only."""
-    if not websocket_token_ok(ws):
-        await ws.close(code=1008, reason="this console requires its token (Authorization: Bearer, or ?access_token=)")
+    if not websocket_token_ok(ws):  # accepted, then closed: a browser sees the code and the reason
+        await ws.accept()
+        await ws.close(
+            code=POLICY_VIOLATION, reason="this console requires its token (Authorization: Bearer, or ?access_token=)"
+        )
         return
     await ws.accept()
     console: Console = ws.app.state.console

@@ -1,0 +1,138 @@
+"""Who may control the console: Host and Origin checks, the token on the 3D view, and a
+cross-origin page in real Chromium that can neither stop a show nor read the stream."""
+
+from __future__ import annotations
+
+import http.server
+import shutil
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from starlette.websockets import WebSocketDisconnect
+
+from app.console.console import Console
+from app.console.settings import Settings
+from tests.conftest import needs_gl
+from tests.console_env import ServerProcess, Stage, build_stage, console_client, free_port
+
+pytestmark = needs_gl
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run", "--disable-background-networking"]
+EVIL = "http://evil.example"
+
+
+@pytest.fixture(scope="module")
+def stage(body, tmp_path_factory) -> Stage:
+    return build_stage(body, tmp_path_factory.mktemp("security_stage"))
+
+
+def test_foreign_hosts_and_origins_are_refused(tmp_path: Path, stage: Stage) -> None:
+    """Without a token (the loopback opt-out): a DNS-rebinding name is a 421 everywhere; a
+    state change or a websocket from another origin is refused; the console's own pages and
+    clients that send no Origin (curl, receivers) pass."""
+    console = Console(Settings(data_dir=tmp_path / "data"))
+    stage.register(console.store)
+    with console_client(console) as client:
+        r = client.get("/api/shows", headers={"Host": "rebind.evil.example:8000"})
+        assert r.status_code == 421 and "VFS_ALLOWED_HOSTS" in r.json()["detail"]
+        assert client.get("/api/health", headers={"Host": "127.0.0.1:8000"}).status_code == 200
+        show = client.post("/api/shows", json=stage.show_spec(loop=True)).json()
+        assert client.post(f"/api/shows/{show['id']}/start").status_code == 200
+        for headers in ({"Origin": EVIL}, {"Origin": "null"}, {"Sec-Fetch-Site": "cross-site"}):
+            r = client.post(f"/api/shows/{show['id']}/stop", headers=headers, content=b"x=1")
+            assert r.status_code == 403, headers
+        assert client.get(f"/api/shows/{show['id']}").json()["state"] in ("starting", "running")
+        with client.websocket_connect("/ws/pose", headers={"Origin": EVIL}) as ws:
+            with pytest.raises(WebSocketDisconnect) as closed:
+                ws.receive_text()
+            assert closed.value.code == 1008 and "evil.example" in closed.value.reason
+        with client.websocket_connect("/ws/pose", headers={"Origin": "http://testserver"}) as ws:
+            assert ws.receive_text()  # the hello or a frame: the console's own page may read
+        r = client.post(f"/api/shows/{show['id']}/stop", headers={"Origin": "http://testserver"})
+        assert r.status_code == 200
+
+
+def test_the_3d_view_needs_the_token(tmp_path: Path) -> None:
+    token = "viewer-token-0123456789"
+    console = Console(Settings(data_dir=tmp_path / "data", token=token), viewer_port=free_port())
+    with console_client(console) as client:
+        assert client.get("/viewer/").status_code == 401
+        assert client.get("/viewer/?access_token=wrong-wrong-wrong-wrong").status_code == 401
+        r = client.get(f"/viewer/?access_token={token}", follow_redirects=False)
+        assert r.status_code == 303 and r.headers["location"] == "/viewer/"
+        assert "httponly" in r.headers["set-cookie"].lower() and "samesite=strict" in r.headers["set-cookie"].lower()
+        page = client.get("/viewer/")  # the cookie now
+        assert page.status_code == 200 and "<html" in page.text.lower()
+        client.cookies.clear()
+        with client.websocket_connect("/viewer") as ws:
+            with pytest.raises(WebSocketDisconnect) as closed:
+                ws.receive_bytes()
+            assert closed.value.code == 1008
+    assert console.viewer is not None
+    assert console.viewer.server.get_host() == "127.0.0.1"  # viser itself listens on loopback only
+
+
+class _Page(http.server.BaseHTTPRequestHandler):
+    """Another site's page: on load it POSTs a form to the console's stop route and opens its
+    websocket, recording in the page what came of each."""
+
+    html = b""
+
+    def do_GET(self) -> None:
+        self.send_response(200)
+        self.send_header("Content-Type", "text/html")
+        self.end_headers()
+        self.wfile.write(self.html)
+
+    def log_message(self, *args: object) -> None:
+        pass
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="Debian chromium is not installed (make test installs it as root)")
+def test_a_cross_origin_page_cannot_stop_a_show_or_read_the_stream(tmp_path: Path, stage: Stage) -> None:
+    from playwright.sync_api import sync_playwright
+
+    from app.console.store import Store
+
+    data = tmp_path / "data"
+    store = Store(data / "vfs.sqlite")
+    stage.register(store)
+    show_id = store.create_show("target", stage.show_spec(loop=True))
+    store.close()
+    server = ServerProcess(data, no_token=True).start()  # the riskiest set-up: no token at all
+    evil_port = free_port()
+    _Page.html = f"""<!doctype html><html><body>
+<form id="f" method="POST" action="{server.url}/api/shows/{show_id}/stop" enctype="text/plain" target="sink">
+<input name="x" value="1"></form><iframe name="sink"></iframe>
+<script>
+window.result = {{ws: "pending"}};
+const ws = new WebSocket("ws://127.0.0.1:{server.port}/ws/pose");
+ws.onmessage = (e) => {{ window.result.ws = "read: " + e.data.slice(0, 40); }};
+ws.onclose = (e) => {{ if (window.result.ws === "pending") window.result.ws = "closed " + e.code; }};
+document.getElementById("f").submit();
+</script></body></html>""".encode()
+    httpd = http.server.HTTPServer(("127.0.0.1", evil_port), _Page)
+    threading.Thread(target=httpd.serve_forever, daemon=True).start()
+    try:
+        assert server.client.post(f"/api/shows/{show_id}/start").status_code == 200
+        deadline = time.time() + 90
+        while server.client.get(f"/api/shows/{show_id}").json()["state"] != "running" and time.time() < deadline:
+            time.sleep(0.2)
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+            page = browser.new_page()
+            answers: list[tuple[str, int]] = []
+            page.on("response", lambda r: answers.append((r.url, r.status)))
+            page.goto(f"http://127.0.0.1:{evil_port}/")
+            page.wait_for_function("window.result.ws !== 'pending'", timeout=15000)
+            assert page.evaluate("window.result.ws") == "closed 1008"
+            page.wait_for_timeout(1000)  # the form's POST has been answered by now
+            browser.close()
+        assert (f"{server.url}/api/shows/{show_id}/stop", 403) in answers, answers
+        time.sleep(0.5)
+        assert server.client.get(f"/api/shows/{show_id}").json()["state"] == "running"
+    finally:
+        httpd.shutdown()
+        server.stop()
