@@ -48,7 +48,7 @@ def test_calibration_over_http(tmp_path: Path, session: Path) -> None:
         r = post(_zip(session, skip="board.json"))
         assert r.status_code == 422 and "no board.json" in r.json()["detail"]
         r = post(_zip(session, extra={"../evil.txt": b"x"}))
-        assert r.status_code == 422 and "unsafe paths" in r.json()["detail"]
+        assert r.status_code == 422 and "unsafe path" in r.json()["detail"]
         assert client.get("/api/camera-sets").json() == []
 
         r = post(_zip(session))

@@ -15,7 +15,7 @@ import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 from app.console.outputs import OutputTarget
 from app.console.pose_hub import LatestHub
@@ -330,34 +330,30 @@ class Console:
         threading.Thread(target=run, name=f"job-{job.id}", daemon=True).start()
         return job
 
-    def calibration_job(self, camera_set: str, archive: bytes) -> Job:
+    def calibration_job(self, camera_set: str, archive: BinaryIO) -> Job:
         """Unpack a zip of board images (the `vfs synth-board` layout: board.json and one
-        folder per camera), calibrate on a thread, save the camera set (keeping its areas when
-        the cameras are the same) and keep the report in the job."""
-        import io
-        import zipfile
-
+        folder per camera) within the upload limits, calibrate on a thread, save the camera
+        set (keeping its areas when the cameras are the same) and keep the report in the job.
+        A refused archive leaves nothing on disk. Blocking: call it off the event loop."""
         from app.calibrate import calibrate_folder, load_session
+        from app.console.uploads import UploadError, removed_on_failure, unpack
         from estimator.calibration.intrinsics import CalibrationError
 
         job = Job(id=uuid.uuid4().hex[:12], kind="calibration")
         folder = self.settings.data_dir / "calibrations" / job.id
         try:
-            with zipfile.ZipFile(io.BytesIO(archive)) as zf:
-                bad = [n for n in zf.namelist() if n.startswith("/") or ".." in Path(n).parts]
-                if bad:
-                    raise ConsoleError(422, f"the archive holds unsafe paths such as {bad[0]!r}")
-                zf.extractall(folder)
-        except zipfile.BadZipFile:
-            raise ConsoleError(422, "the upload is not a zip archive (zip the folder of board images)") from None
-        roots = list(folder.rglob("board.json"))
-        if not roots:
-            raise ConsoleError(422, "the archive has no board.json (it names the board and the floor views)")
-        root = roots[0].parent
-        try:
-            load_session(root)
-        except CalibrationError as exc:
-            raise ConsoleError(422, str(exc)) from None
+            with removed_on_failure(folder):
+                unpack(archive, folder / "upload", self.settings.upload_limits)
+                roots = list((folder / "upload").rglob("board.json"))
+                if not roots:
+                    raise ConsoleError(422, "the archive has no board.json (it names the board and the floor views)")
+                root = roots[0].parent
+                try:
+                    load_session(root)
+                except CalibrationError as exc:
+                    raise ConsoleError(422, str(exc)) from None
+        except UploadError as exc:
+            raise ConsoleError(exc.status, exc.message) from None
         job.result = {"folder": str(root)}
         self.jobs[job.id] = job
 

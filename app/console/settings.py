@@ -7,12 +7,15 @@ from pathlib import Path
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from app.console.uploads import UploadLimits
+
 
 class Settings(BaseSettings):
     """Where the product keeps its files and how the service listens.
 
     Environment variables: VFS_CACHE_DIR, VFS_DATA_DIR, VFS_DATABASE, VFS_HOST, VFS_PORT,
-    VFS_VIEWER_PORT, VFS_TOKEN, VFS_NO_TOKEN, VFS_ALLOWED_HOSTS.
+    VFS_VIEWER_PORT, VFS_TOKEN, VFS_NO_TOKEN, VFS_ALLOWED_HOSTS, VFS_UPLOAD_MB,
+    VFS_UPLOAD_UNPACKED_MB, VFS_UPLOAD_FILES.
     """
 
     model_config = SettingsConfigDict(env_prefix="VFS_")
@@ -36,6 +39,14 @@ class Settings(BaseSettings):
         description="comma-separated host names the console answers to beside its addresses, localhost and the "
         "machine's own name (for a reverse proxy or a DNS name)",
     )
+
+    upload_mb: int = Field(default=1024, ge=1, le=1 << 20, description="largest upload (a zip or the BVH files)")
+    upload_unpacked_mb: int = Field(default=4096, ge=1, le=1 << 20, description="largest unpacked zip upload")
+    upload_files: int = Field(default=5000, ge=1, le=10**6, description="most files in one upload")
+
+    @property
+    def upload_limits(self) -> UploadLimits:
+        return UploadLimits(self.upload_mb << 20, self.upload_unpacked_mb << 20, self.upload_files)
 
     @property
     def host_names(self) -> list[str]:

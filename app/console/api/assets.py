@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+import shutil
 import tempfile
 from pathlib import Path
 from typing import Annotated
@@ -12,11 +13,11 @@ from fastapi import APIRouter, Depends, File, Form, UploadFile
 from app.console.api.deps import ConsoleDep, require_token
 from app.console.api.models import Asset, JobStatus
 from app.console.console import ConsoleError
+from app.console.uploads import file_size
 
 router = APIRouter(tags=["assets"], dependencies=[Depends(require_token)])
 
 NAME = re.compile(r"^[A-Za-z0-9_.-]{1,80}$")
-MAX_UPLOAD_BYTES = 200 * 1024 * 1024
 
 
 @router.get("/api/bodies", response_model=list[Asset])
@@ -30,7 +31,7 @@ def list_dictionaries(console: ConsoleDep) -> list[dict]:
 
 
 @router.post("/api/dictionaries", response_model=JobStatus, status_code=202)
-async def build_dictionary(
+def build_dictionary(
     name: Annotated[str, Form(description="name of the new dictionary (letters, digits, _ . -)")],
     body: Annotated[str, Form(description="the body whose rig the recordings are retargeted onto")],
     files: Annotated[list[UploadFile], File(description="BVH recordings")],
@@ -38,22 +39,33 @@ async def build_dictionary(
     threshold_deg: Annotated[float, Form(gt=0, le=180, description="d1 clustering threshold (paper: 7)")] = 7.0,
     fps: Annotated[float, Form(gt=0, le=1000, description="common rate the recordings are resampled to")] = 60.0,
 ) -> dict:
-    """Start a background job building a dictionary; poll GET /api/jobs/{id} for progress."""
+    """Start a background job building a dictionary; poll GET /api/jobs/{id} for progress.
+    The files are parsed on a worker thread, at most VFS_UPLOAD_FILES of them and
+    VFS_UPLOAD_MB in all; nothing of a refused upload stays on disk."""
     if not NAME.match(name):
         raise ConsoleError(422, f"dictionary name {name!r}: use 1-80 letters, digits, '_', '.' or '-'")
-    tmp = Path(tempfile.mkdtemp(prefix="vfs-bvh-"))
-    paths = []
+    limits = console.settings.upload_limits
+    if len(files) > limits.max_files:
+        raise ConsoleError(413, f"{len(files)} files; at most {limits.max_files} are accepted (VFS_UPLOAD_FILES)")
+    total = 0
     for i, f in enumerate(files):
-        data = await f.read()
         fname = f.filename or f"upload{i}.bvh"
-        if len(data) > MAX_UPLOAD_BYTES:
-            raise ConsoleError(413, f"{fname} is larger than {MAX_UPLOAD_BYTES // 2**20} MB")
         if not fname.lower().endswith(".bvh"):
             raise ConsoleError(422, f"{fname}: only BVH files (.bvh) can build a dictionary")
-        p = tmp / f"{i:03d}_{Path(fname).name}"
-        p.write_bytes(data)
-        paths.append(p)
-    job = console.build_dictionary_job(name, body, paths, threshold_deg, fps)
+        total += file_size(f.file)
+    if total > limits.max_bytes:
+        raise ConsoleError(413, f"the files are larger than {limits.max_bytes // 2**20} MB in all (VFS_UPLOAD_MB)")
+    tmp = Path(tempfile.mkdtemp(prefix="vfs-bvh-"))
+    try:
+        paths = []
+        for i, f in enumerate(files):
+            p = tmp / f"{i:03d}_{Path(f.filename or f'upload{i}.bvh').name}"
+            with p.open("wb") as out:
+                shutil.copyfileobj(f.file, out)
+            paths.append(p)
+        job = console.build_dictionary_job(name, body, paths, threshold_deg, fps)  # parses them before it returns
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
     return vars(job)
 
 

@@ -15,23 +15,21 @@ from app.console.console import ConsoleError
 
 router = APIRouter(prefix="/api/calibrations", tags=["calibration"], dependencies=[Depends(require_token)])
 NAME = re.compile(r"^[A-Za-z0-9_.-]{1,80}$")
-MAX_ARCHIVE_BYTES = 1024 * 2**20
 
 
 @router.post("", response_model=JobStatus, status_code=202)
-async def start_calibration(
+def start_calibration(
     camera_set: Annotated[str, Form(description="camera set to write (its areas are kept)")],
     archive: Annotated[UploadFile, File(description="zip: board.json and one folder of images per camera")],
     console: ConsoleDep,
 ) -> dict:
     """Start calibrating; poll GET /api/jobs/{id}: its result holds the report (per camera:
-    views used, rejected views with reasons, coverage, errors; the share graph)."""
+    views used, rejected views with reasons, coverage, errors; the share graph). The archive
+    is unpacked on a worker thread within VFS_UPLOAD_MB, VFS_UPLOAD_UNPACKED_MB and
+    VFS_UPLOAD_FILES; a refused one leaves nothing behind."""
     if not NAME.match(camera_set):
         raise ConsoleError(422, f"camera set name {camera_set!r}: use 1-80 letters, digits, '_', '.' or '-'")
-    data = await archive.read()
-    if len(data) > MAX_ARCHIVE_BYTES:
-        raise ConsoleError(413, f"the archive is larger than {MAX_ARCHIVE_BYTES // 2**20} MB")
-    return vars(console.calibration_job(camera_set, data))
+    return vars(console.calibration_job(camera_set, archive.file))
 
 
 @router.get("/{job_id}/detections/{camera}/{view}.jpg", responses={200: {"content": {"image/jpeg": {}}}})
