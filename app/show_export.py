@@ -190,7 +190,8 @@ def show_glb(body: Body, takes: list[Take], name: str = "vfs show") -> bytes:
 
 
 def records_bvh(body: Body, records: list[dict[str, Any]], take: int | None = None) -> bytes:
-    """The smoothed motion of one take (default: the first with motion) as BVH text:
+    """The smoothed motion of one take (default: the first with two smoothed frames or more,
+    as a show's first loop may hold a single one under load) as BVH text:
     metres, the body's rig, the estimated root position, at the take's median frame gap.
     ValueError when the take has fewer than two smoothed frames."""
     import tempfile
@@ -200,7 +201,8 @@ def records_bvh(body: Body, records: list[dict[str, Any]], take: int | None = No
     from estimator.skeleton import matrix_from_quat_wxyz
 
     takes = {t.name: t for t in takes_from_records(records, body.skeleton.names)}
-    wanted = f"smoothed take {take}" if take is not None else next(iter(takes), None)
+    moving = (name for name, t in takes.items() if len(t.times) >= 2)
+    wanted = f"smoothed take {take}" if take is not None else next(moving, None)
     if wanted not in takes or len(takes[str(wanted)].times) < 2:
         known = sorted(int(n.rsplit(" ", 1)[1]) for n in takes)
         which = "no take" if take is None else f"take {take} is not one"
