@@ -35,6 +35,13 @@ def _osmesa_available() -> bool:
 needs_gl = pytest.mark.skipif(not _osmesa_available(), reason="libOSMesa not installed (apt-get install libosmesa6)")
 
 
+@pytest.fixture(scope="session", autouse=True)
+def test_footage_allowed(tmp_path_factory: pytest.TempPathFactory) -> None:
+    """The tests' stages lie in pytest's temporary folders: allowed as an operator allows a
+    footage folder (VFS_SOURCE_ROOTS), for the console in-process and `vfs serve` children."""
+    os.environ["VFS_SOURCE_ROOTS"] = str(tmp_path_factory.getbasetemp())
+
+
 @pytest.fixture(scope="session")
 def body():
     """The default body, built once per machine (downloads the anny wheel's data once)."""

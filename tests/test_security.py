@@ -136,3 +136,66 @@ document.getElementById("f").submit();
     finally:
         httpd.shutdown()
         server.stop()
+
+
+def test_sources_are_limited_to_what_the_operator_allows(tmp_path: Path, stage: Stage) -> None:
+    console = Console(Settings(data_dir=tmp_path / "data"))
+    stage.register(console.store)
+    spec = stage.show_spec(loop=True)
+    with console_client(console) as client:
+        outside = spec | {"source": spec["source"] | {"paths": dict.fromkeys(spec["source"]["paths"], "/etc/passwd")}}
+        r = client.post("/api/shows", json=outside)
+        assert r.status_code == 422 and "VFS_SOURCE_ROOTS" in r.json()["detail"], r.text
+        for url in ("http://169.254.169.254/latest/meta-data", "file:///etc/passwd", "rtsp://10.0.0.1/cam"):
+            live = spec | {"source": {"kind": "live", "devices": dict.fromkeys(spec["source"]["paths"], url)}}
+            r = client.post("/api/shows", json=live)
+            assert r.status_code == 422 and "VFS_LIVE_SOURCES" in r.json()["detail"], r.text
+        assert client.get("/api/shows").json() == []
+
+
+def test_a_live_camera_that_never_answers_blocks_nothing(tmp_path: Path, stage: Stage) -> None:
+    """A listed stream URL whose server accepts and never answers: the start fails within
+    the open timeout with a 422, and meanwhile the console answers."""
+    import socket
+
+    listener = socket.socket()
+    listener.bind(("127.0.0.1", 0))
+    listener.listen(8)
+    url = f"http://127.0.0.1:{listener.getsockname()[1]}/stream.mjpg"
+    console = Console(Settings(data_dir=tmp_path / "data", live_sources=url))
+    stage.register(console.store)
+    spec = stage.show_spec(loop=True)
+    spec["source"] = {"kind": "live", "devices": dict.fromkeys(spec["source"]["paths"], url)}
+    with console_client(console) as client:
+        show = client.post("/api/shows", json=spec)
+        assert show.status_code == 201, show.text
+        show_id = show.json()["id"]
+        answer: dict[str, object] = {}
+        starter = threading.Thread(target=lambda: answer.update(r=client.post(f"/api/shows/{show_id}/start")))
+        t0 = time.perf_counter()
+        starter.start()
+        time.sleep(0.5)
+        slowest = 0.0
+        while starter.is_alive() and time.perf_counter() - t0 < 30:
+            t1 = time.perf_counter()
+            assert client.get(f"/api/shows/{show_id}").status_code == 200
+            assert client.post(f"/api/shows/{show_id}/start").status_code == 409  # opening: one start at a time
+            slowest = max(slowest, time.perf_counter() - t1)
+            time.sleep(0.2)
+        starter.join()
+        took = time.perf_counter() - t0
+    listener.close()
+    r = answer["r"]
+    assert r.status_code == 422 and "cannot open live camera" in r.json()["detail"], r.text  # type: ignore[attr-defined]
+    print(f"start failed after {took:.1f} s; the slowest answer meanwhile {1000 * slowest:.0f} ms")
+    assert took < 20 and slowest < 1.0
+
+
+def test_answers_do_not_show_the_servers_paths(tmp_path: Path, stage: Stage) -> None:
+    console = Console(Settings(data_dir=tmp_path / "data"))
+    stage.register(console.store)
+    console.store.put_asset("body", "gone", tmp_path / "secret-folder" / "body.npz")
+    with console_client(console) as client:
+        r = client.post("/api/shows", json=stage.show_spec(loop=True) | {"body": "gone"})
+        assert r.status_code == 422 and "cannot be read" in r.json()["detail"], r.text
+        assert "secret-folder" not in r.text and str(tmp_path) not in r.text

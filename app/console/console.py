@@ -22,6 +22,7 @@ from app.console.pose_hub import LatestHub
 from app.console.settings import Settings
 from app.console.show import ShowFrame, ShowRunner
 from app.console.show_spec import ShowSpec
+from app.console.source_policy import SourcePolicyError, check_source
 from app.console.sources import SourceError
 from app.console.store import Store
 from app.profiles import CUSTOM, Profile, ProfileError, list_profiles, load_profile
@@ -69,6 +70,7 @@ class Console:
         self.runner: ShowRunner | None = None
         self.jobs: dict[str, Job] = {}
         self._lock = threading.RLock()
+        self._opening: int | None = None  # a show whose sources are being opened (outside the lock)
         self._loaded: dict[tuple[str, str, str], Any] = {}
         self.viewer: Any = None
         if viewer_port is not None:
@@ -95,8 +97,12 @@ class Console:
         if key not in self._loaded:
             try:
                 self._loaded[key] = load(rec["path"])
-            except (ValueError, OSError) as exc:
-                raise ConsoleError(422, f"{kind} {name!r} ({rec['path']}) cannot be read: {exc}") from None
+            except (ValueError, OSError) as exc:  # the server's paths stay in its log, not in the answer
+                log.warning("%s %r (%s) cannot be read: %s", kind, name, rec["path"], exc)
+                why = exc.strerror if isinstance(exc, OSError) and exc.strerror else type(exc).__name__
+                raise ConsoleError(
+                    422, f"{kind} {name!r} cannot be read ({why}; the console's log names the file): register it again"
+                ) from None
         return self._loaded[key]
 
     def asset_path(self, kind: str, name: str) -> Path:
@@ -189,11 +195,19 @@ class Console:
                 422,
                 f"source names cameras {sorted(names)} but camera set {spec.camera_set!r} has {sorted(cams.names)}",
             )
+        self.check_source(spec)
         if spec.source.kind == "recorded":
             missing = [f"{c}: {p}" for c, p in spec.source.paths.items() if not Path(p).exists()]
             if missing:
                 raise ConsoleError(422, f"footage not found: {', '.join(missing)}")
         return self.show(self.store.create_show(spec.name, spec.model_dump(mode="json")))
+
+    def check_source(self, spec: ShowSpec) -> None:
+        """422 unless the operator allows the show's footage or cameras (app/console/source_policy.py)."""
+        try:
+            check_source(spec.source, self.settings.source_root_paths, self.settings.live_source_list)
+        except SourcePolicyError as exc:
+            raise ConsoleError(422, f"source: {exc}") from None
 
     def show(self, show_id: int) -> dict[str, Any]:
         rec = self.store.show(show_id)
@@ -206,33 +220,44 @@ class Console:
         return rec
 
     def start_show(self, show_id: int) -> dict[str, Any]:
+        """Open the show's sources and start it. The sources are opened outside the console's
+        lock (a live camera may take seconds to answer), with the show marked as starting."""
         with self._lock:
             rec = self.show(show_id)
             if self.runner is not None and self.runner.running:
                 raise ConsoleError(409, f"show {self.runner.show_id} is running; stop it before starting another")
+            if self._opening is not None:
+                raise ConsoleError(409, f"show {self._opening} is opening its sources; wait, then stop it first")
             if rec["state"] != "created":
                 raise ConsoleError(409, f"show {show_id} is {rec['state']}; create a new show to run again")
             spec = ShowSpec.model_validate(rec["config"])
             if spec.config is None:  # stored by an earlier version, or straight into the database
                 spec = self.resolve_profile(spec)
+            self.check_source(spec)
             body = self.body(spec.body)
             cams = self.camera_set(spec.camera_set)
-            try:
-                runner = ShowRunner(
-                    show_id,
-                    spec,
-                    body,
-                    self.dictionary(spec.dictionary),
-                    cams,
-                    self.store,
-                    self.hub,
-                    self._on_frame,
-                    dictionary_path=self.asset_path("dictionary", spec.dictionary),
-                    extra_outputs=self.outputs,
-                )
-            except SourceError as exc:
-                self.store.update_show(show_id, state="failed", error=str(exc))
-                raise ConsoleError(422, f"show {show_id} cannot start: {exc}") from None
+            dictionary = self.dictionary(spec.dictionary)
+            self._opening = show_id
+        try:
+            runner = ShowRunner(
+                show_id,
+                spec,
+                body,
+                dictionary,
+                cams,
+                self.store,
+                self.hub,
+                self._on_frame,
+                dictionary_path=self.asset_path("dictionary", spec.dictionary),
+                extra_outputs=self.outputs,
+            )
+        except SourceError as exc:
+            self.store.update_show(show_id, state="failed", error=str(exc))
+            raise ConsoleError(422, f"show {show_id} cannot start: {exc}") from None
+        finally:
+            with self._lock:
+                self._opening = None
+        with self._lock:
             if self.viewer is not None:
                 self.viewer.set_stage(cams)
                 self.viewer.set_body(body)
@@ -354,7 +379,7 @@ class Console:
                     raise ConsoleError(422, str(exc)) from None
         except UploadError as exc:
             raise ConsoleError(exc.status, exc.message) from None
-        job.result = {"folder": str(root)}
+        job.result = {"folder": root.relative_to(self.settings.data_dir).as_posix()}
         self.jobs[job.id] = job
 
         def progress(i: int, n: int) -> None:
@@ -371,7 +396,7 @@ class Console:
                 if old is not None and {c["name"] for c in old["cameras"]} == {c["name"] for c in data["cameras"]}:
                     data["areas"] = old["areas"]
                 self.put_camera_set(camera_set, data)
-                job.result = {"camera_set": camera_set, "folder": str(root), **report.summary()}
+                job.result = {"camera_set": camera_set, "folder": job.result["folder"], **report.summary()}
                 job.progress, job.state = 1.0, "done"
             except (CalibrationError, ConsoleError) as exc:
                 job.state, job.message = "failed", str(exc)

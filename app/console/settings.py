@@ -14,8 +14,8 @@ class Settings(BaseSettings):
     """Where the product keeps its files and how the service listens.
 
     Environment variables: VFS_CACHE_DIR, VFS_DATA_DIR, VFS_DATABASE, VFS_HOST, VFS_PORT,
-    VFS_VIEWER_PORT, VFS_TOKEN, VFS_NO_TOKEN, VFS_ALLOWED_HOSTS, VFS_UPLOAD_MB,
-    VFS_UPLOAD_UNPACKED_MB, VFS_UPLOAD_FILES.
+    VFS_VIEWER_PORT, VFS_TOKEN, VFS_NO_TOKEN, VFS_ALLOWED_HOSTS, VFS_SOURCE_ROOTS,
+    VFS_LIVE_SOURCES, VFS_UPLOAD_MB, VFS_UPLOAD_UNPACKED_MB, VFS_UPLOAD_FILES.
     """
 
     model_config = SettingsConfigDict(env_prefix="VFS_")
@@ -40,6 +40,15 @@ class Settings(BaseSettings):
         "machine's own name (for a reverse proxy or a DNS name)",
     )
 
+    source_roots: str = Field(
+        default="",
+        description="comma-separated folders a recorded show's footage may lie in, beside the data folder and the "
+        "cache",
+    )
+    live_sources: str = Field(
+        default="",
+        description="comma-separated stream URLs a live show may open beside device indices; * allows any",
+    )
     upload_mb: int = Field(default=1024, ge=1, le=1 << 20, description="largest upload (a zip or the BVH files)")
     upload_unpacked_mb: int = Field(default=4096, ge=1, le=1 << 20, description="largest unpacked zip upload")
     upload_files: int = Field(default=5000, ge=1, le=10**6, description="most files in one upload")
@@ -47,6 +56,15 @@ class Settings(BaseSettings):
     @property
     def upload_limits(self) -> UploadLimits:
         return UploadLimits(self.upload_mb << 20, self.upload_unpacked_mb << 20, self.upload_files)
+
+    @property
+    def source_root_paths(self) -> list[Path]:
+        extra = [Path(p.strip()) for p in self.source_roots.split(",") if p.strip()]
+        return [self.data_dir, self.cache_dir, *extra]
+
+    @property
+    def live_source_list(self) -> list[str]:
+        return [u.strip() for u in self.live_sources.split(",") if u.strip()]
 
     @property
     def host_names(self) -> list[str]:

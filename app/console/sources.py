@@ -150,6 +150,10 @@ class ImageFolderSource(_IndexedSource):
         return img
 
 
+#: How long a live stream may take to open or to give a frame.
+OPEN_TIMEOUT_MS = 5000
+
+
 class LiveSource(_CaptureSource):
     """A live camera: an OpenCV device index ("0") or a stream URL (rtsp://, http://, a file)."""
 
@@ -157,8 +161,12 @@ class LiveSource(_CaptureSource):
 
     def __init__(self, spec: str, fps: float) -> None:
         self.spec = spec
-        target: int | str = int(spec) if spec.isdigit() else spec
-        self._cap = cv2.VideoCapture(target)
+        if spec.isdigit():
+            self._cap = cv2.VideoCapture(int(spec))
+        else:  # a stream that does not answer fails in seconds, not in FFmpeg's default half minute
+            timeouts = [cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, OPEN_TIMEOUT_MS]
+            timeouts += [cv2.CAP_PROP_READ_TIMEOUT_MSEC, OPEN_TIMEOUT_MS]
+            self._cap = cv2.VideoCapture(spec, cv2.CAP_ANY, timeouts)
         if not self._cap.isOpened():
             raise SourceError(
                 f"cannot open live camera {spec!r}: check the device index or URL and that it is reachable"

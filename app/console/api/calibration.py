@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import re
-from pathlib import Path
 from typing import Annotated
 
 import cv2
@@ -23,7 +22,8 @@ def start_calibration(
     archive: Annotated[UploadFile, File(description="zip: board.json and one folder of images per camera")],
     console: ConsoleDep,
 ) -> dict:
-    """Start calibrating; poll GET /api/jobs/{id}: its result holds the report (per camera:
+    """Start calibrating; poll GET /api/jobs/{id}: its result holds the report (the folder,
+    relative to the data folder; per camera:
     views used, rejected views with reasons, coverage, errors; the share graph). The archive
     is unpacked on a worker thread within VFS_UPLOAD_MB, VFS_UPLOAD_UNPACKED_MB and
     VFS_UPLOAD_FILES; a refused one leaves nothing behind."""
@@ -41,7 +41,7 @@ def detection_image(job_id: str, camera: str, view: str, console: ConsoleDep) ->
     job = console.jobs.get(job_id)
     if job is None or job.kind != "calibration" or "folder" not in job.result:
         raise ConsoleError(404, f"no calibration {job_id!r}")
-    session, files = load_session(Path(job.result["folder"]))
+    session, files = load_session(console.settings.data_dir / job.result["folder"])
     path = files.get(camera, {}).get(view)
     if path is None:
         raise ConsoleError(404, f"calibration {job_id} has no image {camera}/{view}")
