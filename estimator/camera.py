@@ -62,12 +62,17 @@ class CameraModel(BaseModel):
         return v
 
 
+#: A floor coordinate (metres): a finite number, not a boolean or a string, within a
+#: kilometre of the origin (a stage, not a typo).
+StageMetres = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=-1000.0, le=1000.0)]
+
+
 class AreaModel(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     name: str = Field(min_length=1, max_length=64, pattern=r"^[^\x00-\x1f\x7f]+$")
     cameras: Annotated[list[str], Field(min_length=2)]
-    x_range: Annotated[list[float], Field(min_length=2, max_length=2)]
-    z_range: Annotated[list[float], Field(min_length=2, max_length=2)]
+    x_range: Annotated[list[StageMetres], Field(min_length=2, max_length=2)]
+    z_range: Annotated[list[StageMetres], Field(min_length=2, max_length=2)]
 
     @field_validator("x_range", "z_range")
     @classmethod

@@ -95,7 +95,7 @@ def test_bad_requests_are_answered_with_reasons(tmp_path: Path, stage: Stage) ->
         src = {"kind": "recorded", "paths": {"cam0": spec["source"]["paths"]["cam0"]}}
         r = client.post("/api/shows", json=spec | {"source": src})
         assert r.status_code == 422 and "camera set" in r.json()["detail"]
-        bad_paths = {"cam0": "/nowhere/a.mkv", "cam1": "/nowhere/b.mkv"}
+        bad_paths = {"cam0": str(tmp_path / "data" / "a.mkv"), "cam1": str(tmp_path / "data" / "b.mkv")}
         r = client.post("/api/shows", json=spec | {"source": {"kind": "recorded", "paths": bad_paths}})
         assert r.status_code == 422 and "footage not found" in r.json()["detail"]
         r = client.post("/api/shows", json=spec | {"posture_every": 0})

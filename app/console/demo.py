@@ -110,7 +110,7 @@ def prepare_demo(
         body="demo",
         dictionary="demo",
         camera_set=stage,
-        source=RecordedSourceSpec(paths=paths, loop=True, preload=True),
+        source=RecordedSourceSpec(kind="recorded", paths=paths, loop=True, preload=True),
         profile="best",
         posture_every=1,
         max_posture_every=4,

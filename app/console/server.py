@@ -15,9 +15,11 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match
 
 from app.console.api import assets, calibration, cameras, pose_socket, profiles, shows, viewer_proxy
-from app.console.api.models import Health
+from app.console.api.models import Health, refusals
 from app.console.console import Console, ConsoleError
 from app.console.guard import OriginGuard, check_token, console_token
 from app.console.outputs import OutputTarget
@@ -76,6 +78,17 @@ def validation_answer(errors: Sequence[Any]) -> dict[str, Any]:
     return {"detail": f"{first['field']}: {first['message']}{more}", "field": first["field"], "errors": listed}
 
 
+def allowed_methods(app: FastAPI, request: Request) -> list[str]:
+    """The methods of every route matching the request's path (Starlette names only those of
+    the first route of the path in a 405's Allow)."""
+    methods: set[str] = set()
+    for route in app.router.routes:
+        match, _ = route.matches(request.scope)
+        if match is not Match.NONE:
+            methods |= set(getattr(route, "methods", None) or ())
+    return sorted(methods)
+
+
 def create_app(console: Console, on_start: Callable[[Console], None] | None = None) -> FastAPI:
     """The application over a console; `on_start` runs once the event loop is up (e.g. to
     start the demo show)."""
@@ -102,11 +115,18 @@ def create_app(console: Console, on_start: Callable[[Console], None] | None = No
     async def _console_error(_: Request, exc: ConsoleError) -> JSONResponse:
         return JSONResponse({"detail": exc.message}, status_code=exc.status)
 
+    @app.exception_handler(StarletteHTTPException)
+    async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        headers = dict(exc.headers or {})
+        if exc.status_code == 405:  # Allow: every method of the path, not only the first route's
+            headers["Allow"] = ", ".join(allowed_methods(app, request))
+        return JSONResponse({"detail": exc.detail}, status_code=exc.status_code, headers=headers)
+
     @app.exception_handler(RequestValidationError)
     async def _invalid_request(_: Request, exc: RequestValidationError) -> JSONResponse:
         return JSONResponse(validation_answer(exc.errors()), status_code=422)
 
-    @app.get("/api/health", response_model=Health, tags=["health"])
+    @app.get("/api/health", response_model=Health, tags=["health"], responses=refusals())
     def health() -> Health:
         runner = console.runner
         viewer = console.viewer

@@ -16,7 +16,7 @@ class RecordedSourceSpec(BaseModel):
     """Recorded footage: per camera a video file or an image folder."""
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
-    kind: Literal["recorded"] = "recorded"
+    kind: Literal["recorded"] = Field(description="the source's kind, required: it selects the model")
     paths: dict[str, str] = Field(description="camera name -> video file or image folder")
     loop: bool = Field(True, description="start again at the end (a looping show)")
     preload: bool = Field(
@@ -41,7 +41,7 @@ class LiveSourceSpec(BaseModel):
     """Live cameras: per camera an OpenCV device index ("0") or a URL (rtsp://...)."""
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
-    kind: Literal["live"] = "live"
+    kind: Literal["live"] = Field(description="the source's kind, required: it selects the model")
     devices: dict[str, str]
 
 

@@ -7,6 +7,10 @@ of docs/formats.md, zlib-compressed JSON),
 `camera_sets` (the camera set JSON, areas included) and `assets` (bodies and dictionaries:
 files on disk referenced by name). A show's motion is written by its pipeline thread in
 small transactions (at most `flush_s` apart), so a killed server loses at most that much.
+
+Writes go through one connection under one lock; reads use connections of their own (one
+per thread, and one per motion export), so in WAL mode a long export or a busy client
+never waits on the show's motion writes, nor they on it.
 """
 
 from __future__ import annotations
@@ -37,6 +41,7 @@ CREATE TABLE IF NOT EXISTS motion (
     frame INTEGER NOT NULL,
     t REAL NOT NULL,
     record BLOB NOT NULL,
+    take INTEGER,
     PRIMARY KEY (show_id, frame)
 );
 CREATE TABLE IF NOT EXISTS camera_sets (
@@ -57,8 +62,13 @@ CREATE TABLE IF NOT EXISTS assets (
 ASSET_KINDS = ("body", "dictionary")
 
 
+#: Records per fetch when a show's motion is read (bounds the memory of an export).
+MOTION_BATCH = 2000
+
+
 class Store:
-    """Thread-safe access to the database (one connection, one lock: writes are small)."""
+    """Thread-safe access to the database: one write connection under a lock (writes are
+    small), read connections per thread that take no lock (WAL readers see the last commit)."""
 
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
@@ -69,12 +79,35 @@ class Store:
         self._db.execute("PRAGMA synchronous=NORMAL")
         self._db.execute("PRAGMA foreign_keys=ON")
         self._db.executescript(SCHEMA)
+        columns = {row[1] for row in self._db.execute("PRAGMA table_info(motion)")}
+        if "take" not in columns:  # a database of an earlier version: its rows keep take NULL
+            self._db.execute("ALTER TABLE motion ADD COLUMN take INTEGER")
         self._lock = threading.Lock()
+        self._local = threading.local()
+        self._readers: list[sqlite3.Connection] = []
         self._recover_interrupted()
 
     def close(self) -> None:
         with self._lock:
+            for c in self._readers:
+                c.close()
+            self._readers.clear()
             self._db.close()
+
+    def _open_reader(self) -> sqlite3.Connection:
+        """A read-only connection (usable from any thread: `close` may come from another)."""
+        db = sqlite3.connect(str(self.path), check_same_thread=False, isolation_level=None)
+        db.execute("PRAGMA query_only=ON")
+        return db
+
+    def _reader(self) -> sqlite3.Connection:
+        """This thread's read connection."""
+        db: sqlite3.Connection | None = getattr(self._local, "db", None)
+        if db is None:
+            db = self._local.db = self._open_reader()
+            with self._lock:
+                self._readers.append(db)
+        return db
 
     def _recover_interrupted(self) -> None:
         """Shows left 'running' by a killed server are marked interrupted; their motion stays."""
@@ -107,20 +140,26 @@ class Store:
             self._db.execute(f"UPDATE shows SET {sets} WHERE id=?", (*fields.values(), show_id))
 
     def show(self, show_id: int) -> dict[str, Any] | None:
-        with self._lock:
-            row = self._db.execute(
+        row = (
+            self._reader()
+            .execute(
                 "SELECT id, name, created_at, started_at, stopped_at, state, config, stats, error, "
                 "(SELECT COUNT(*) FROM motion m WHERE m.show_id = shows.id) FROM shows WHERE id=?",
                 (show_id,),
-            ).fetchone()
+            )
+            .fetchone()
+        )
         return None if row is None else _show_row(row)
 
     def shows(self) -> list[dict[str, Any]]:
-        with self._lock:
-            rows = self._db.execute(
+        rows = (
+            self._reader()
+            .execute(
                 "SELECT id, name, created_at, started_at, stopped_at, state, config, stats, error, "
                 "(SELECT COUNT(*) FROM motion m WHERE m.show_id = shows.id) FROM shows ORDER BY id DESC"
-            ).fetchall()
+            )
+            .fetchall()
+        )
         return [_show_row(r) for r in rows]
 
     # ----------------------------------------------------------------- motion
@@ -129,18 +168,51 @@ class Store:
         """One transaction for a batch of estimate records (docs/formats.md schema)."""
         if not records:
             return
-        rows = [(show_id, r.get("seq", r["frame"]), r["t"], zlib.compress(json.dumps(r).encode(), 1)) for r in records]
+        rows = [
+            (show_id, r.get("seq", r["frame"]), r["t"], zlib.compress(json.dumps(r).encode(), 1), r.get("take", 0))
+            for r in records
+        ]
         with self._lock:
             self._db.execute("BEGIN")
-            self._db.executemany("INSERT OR REPLACE INTO motion (show_id, frame, t, record) VALUES (?, ?, ?, ?)", rows)
+            self._db.executemany(
+                "INSERT OR REPLACE INTO motion (show_id, frame, t, record, take) VALUES (?, ?, ?, ?, ?)", rows
+            )
             self._db.execute("COMMIT")
 
-    def motion(self, show_id: int) -> Iterator[dict[str, Any]]:
-        """The show's records in the order they were estimated."""
-        with self._lock:
-            rows = self._db.execute("SELECT record FROM motion WHERE show_id=? ORDER BY frame", (show_id,)).fetchall()
-        for (blob,) in rows:
-            yield json.loads(zlib.decompress(blob))
+    def motion_json(self, show_id: int, take: int | None = None) -> Iterator[bytes]:
+        """The show's records in the order they were estimated (only those of `take` and of
+        rows stored before takes had a column), each as the JSON text it was stored as
+        (UTF-8, no newline). Read in batches on a connection of its own, which may be
+        iterated from any thread (a streamed answer moves between worker threads)."""
+        db = self._open_reader()
+        try:
+            if take is None:
+                cur = db.execute("SELECT record FROM motion WHERE show_id=? ORDER BY frame", (show_id,))
+            else:
+                cur = db.execute(
+                    "SELECT record FROM motion WHERE show_id=? AND (take=? OR take IS NULL) ORDER BY frame",
+                    (show_id, take),
+                )
+            while rows := cur.fetchmany(MOTION_BATCH):
+                for (blob,) in rows:
+                    yield zlib.decompress(blob)
+        finally:
+            db.close()
+
+    def motion(self, show_id: int, take: int | None = None) -> Iterator[dict[str, Any]]:
+        """The show's records in the order they were estimated (of one take: `take`)."""
+        for text in self.motion_json(show_id, take):
+            rec = json.loads(text)
+            if take is None or rec.get("take", 0) == take:
+                yield rec
+
+    def takes(self, show_id: int) -> list[int]:
+        """The takes of a show's stored motion, in order (those stored before takes had a
+        column count as take 0)."""
+        rows = self._reader().execute(
+            "SELECT DISTINCT COALESCE(take, 0) FROM motion WHERE show_id=? ORDER BY 1", (show_id,)
+        )
+        return [int(r[0]) for r in rows]
 
     # ----------------------------------------------------------------- camera sets
 
@@ -152,13 +224,11 @@ class Store:
             )
 
     def camera_set(self, name: str) -> dict[str, Any] | None:
-        with self._lock:
-            row = self._db.execute("SELECT data FROM camera_sets WHERE name=?", (name,)).fetchone()
+        row = self._reader().execute("SELECT data FROM camera_sets WHERE name=?", (name,)).fetchone()
         return None if row is None else json.loads(row[0])
 
     def camera_sets(self) -> list[str]:
-        with self._lock:
-            return [r[0] for r in self._db.execute("SELECT name FROM camera_sets ORDER BY name")]
+        return [r[0] for r in self._reader().execute("SELECT name FROM camera_sets ORDER BY name")]
 
     # ----------------------------------------------------------------- bodies, dictionaries
 
@@ -172,17 +242,19 @@ class Store:
             )
 
     def asset(self, kind: str, name: str) -> dict[str, Any] | None:
-        with self._lock:
-            row = self._db.execute(
-                "SELECT name, path, created_at, meta FROM assets WHERE kind=? AND name=?", (kind, name)
-            ).fetchone()
+        row = (
+            self._reader()
+            .execute("SELECT name, path, created_at, meta FROM assets WHERE kind=? AND name=?", (kind, name))
+            .fetchone()
+        )
         return None if row is None else _asset_row(row)
 
     def assets(self, kind: str) -> list[dict[str, Any]]:
-        with self._lock:
-            rows = self._db.execute(
-                "SELECT name, path, created_at, meta FROM assets WHERE kind=? ORDER BY name", (kind,)
-            ).fetchall()
+        rows = (
+            self._reader()
+            .execute("SELECT name, path, created_at, meta FROM assets WHERE kind=? ORDER BY name", (kind,))
+            .fetchall()
+        )
         return [_asset_row(r) for r in rows]
 
 

@@ -10,12 +10,12 @@ from typing import Annotated
 
 from fastapi import APIRouter, Depends, File, Form, UploadFile
 
-from app.console.api.deps import ConsoleDep, require_token
-from app.console.api.models import Asset, JobStatus
+from app.console.api.deps import NAME_PATTERN, ConsoleDep, require_token
+from app.console.api.models import Asset, JobStatus, refusals
 from app.console.console import ConsoleError
 from app.console.uploads import file_size
 
-router = APIRouter(tags=["assets"], dependencies=[Depends(require_token)])
+router = APIRouter(tags=["assets"], dependencies=[Depends(require_token)], responses=refusals(404, 409, 413))
 
 NAME = re.compile(r"^[A-Za-z0-9_.-]{1,80}$")
 
@@ -32,8 +32,10 @@ def list_dictionaries(console: ConsoleDep) -> list[dict]:
 
 @router.post("/api/dictionaries", response_model=JobStatus, status_code=202)
 def build_dictionary(
-    name: Annotated[str, Form(description="name of the new dictionary (letters, digits, _ . -)")],
-    body: Annotated[str, Form(description="the body whose rig the recordings are retargeted onto")],
+    name: Annotated[
+        str, Form(min_length=1, max_length=80, pattern=NAME_PATTERN, description="the new dictionary's name")
+    ],
+    body: Annotated[str, Form(min_length=1, max_length=80, description="the body the recordings are retargeted onto")],
     files: Annotated[list[UploadFile], File(description="BVH recordings")],
     console: ConsoleDep,
     threshold_deg: Annotated[float, Form(gt=0, le=180, description="d1 clustering threshold (paper: 7)")] = 7.0,
@@ -42,8 +44,6 @@ def build_dictionary(
     """Start a background job building a dictionary; poll GET /api/jobs/{id} for progress.
     The files are parsed on a worker thread, at most VFS_UPLOAD_FILES of them and
     VFS_UPLOAD_MB in all; nothing of a refused upload stays on disk."""
-    if not NAME.match(name):
-        raise ConsoleError(422, f"dictionary name {name!r}: use 1-80 letters, digits, '_', '.' or '-'")
     limits = console.settings.upload_limits
     if len(files) > limits.max_files:
         raise ConsoleError(413, f"{len(files)} files; at most {limits.max_files} are accepted (VFS_UPLOAD_FILES)")

@@ -8,17 +8,25 @@ from typing import Annotated
 import cv2
 from fastapi import APIRouter, Depends, File, Form, Response, UploadFile
 
-from app.console.api.deps import ConsoleDep, require_token
-from app.console.api.models import JobStatus
+from app.console.api.deps import NAME_PATTERN, ConsoleDep, require_token
+from app.console.api.models import JobStatus, refusals
 from app.console.console import ConsoleError
 
-router = APIRouter(prefix="/api/calibrations", tags=["calibration"], dependencies=[Depends(require_token)])
+router = APIRouter(
+    prefix="/api/calibrations",
+    tags=["calibration"],
+    dependencies=[Depends(require_token)],
+    responses=refusals(404, 413),
+)
 NAME = re.compile(r"^[A-Za-z0-9_.-]{1,80}$")
 
 
 @router.post("", response_model=JobStatus, status_code=202)
 def start_calibration(
-    camera_set: Annotated[str, Form(description="camera set to write (its areas are kept)")],
+    camera_set: Annotated[
+        str,
+        Form(min_length=1, max_length=80, pattern=NAME_PATTERN, description="camera set to write (its areas are kept)"),
+    ],
     archive: Annotated[UploadFile, File(description="zip: board.json and one folder of images per camera")],
     console: ConsoleDep,
 ) -> dict:
@@ -27,8 +35,6 @@ def start_calibration(
     views used, rejected views with reasons, coverage, errors; the share graph). The archive
     is unpacked on a worker thread within VFS_UPLOAD_MB, VFS_UPLOAD_UNPACKED_MB and
     VFS_UPLOAD_FILES; a refused one leaves nothing behind."""
-    if not NAME.match(camera_set):
-        raise ConsoleError(422, f"camera set name {camera_set!r}: use 1-80 letters, digits, '_', '.' or '-'")
     return vars(console.calibration_job(camera_set, archive.file))
 
 

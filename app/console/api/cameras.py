@@ -5,14 +5,15 @@ from __future__ import annotations
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Body, Depends, Response
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, ConfigDict, Field
 
-from app.console.api.deps import ConsoleDep, require_token
-from app.console.api.models import CameraStatus
+from app.console.api.deps import ConsoleDep, SetName, require_token
+from app.console.api.models import CameraStatus, refusals
 from app.console.console import Console, ConsoleError
 from app.console.show import ShowRunner
+from estimator.camera import AreaModel, CameraSetModel, StageMetres
 
-router = APIRouter(tags=["cameras"], dependencies=[Depends(require_token)])
+router = APIRouter(tags=["cameras"], dependencies=[Depends(require_token)], responses=refusals(404, 409))
 
 
 def _runner(console: Console) -> ShowRunner:
@@ -55,37 +56,38 @@ def list_camera_sets(console: ConsoleDep) -> list[str]:
 
 
 @router.get("/api/camera-sets/{name}")
-def get_camera_set(name: str, console: ConsoleDep) -> dict[str, Any]:
+def get_camera_set(name: SetName, console: ConsoleDep) -> dict[str, Any]:
     """The camera set in the JSON schema of docs/formats.md (cameras and areas)."""
     return console.camera_set(name).to_dict()
 
 
 @router.put("/api/camera-sets/{name}")
 def put_camera_set(
-    name: str,
-    data: Annotated[dict[str, Any], Body(description="camera set JSON (docs/formats.md)")],
+    name: SetName,
+    data: Annotated[CameraSetModel, Body(description="camera set JSON (docs/formats.md)")],
     console: ConsoleDep,
 ) -> dict[str, Any]:
-    """Replace or create a camera set; 422 with the reason when it is not valid."""
-    return console.put_camera_set(name, data).to_dict()
+    """Replace or create a camera set; 422 with the reason when it is not valid (the schema,
+    or areas that name unknown cameras)."""
+    return console.put_camera_set(name, data.model_dump(mode="json")).to_dict()
 
 
 @router.get("/api/camera-sets/{name}/areas")
-def get_areas(name: str, console: ConsoleDep) -> list[dict[str, Any]]:
+def get_areas(name: SetName, console: ConsoleDep) -> list[dict[str, Any]]:
     """The camera areas: which camera pair tracks the performer where on the floor."""
     return console.camera_set(name).to_dict()["areas"]
 
 
 @router.put("/api/camera-sets/{name}/areas")
 def put_areas(
-    name: str,
-    areas: Annotated[list[dict[str, Any]], Body(description="areas as in docs/formats.md")],
+    name: SetName,
+    areas: Annotated[list[AreaModel], Body(description="areas as in docs/formats.md", max_length=64)],
     console: ConsoleDep,
 ) -> list[dict[str, Any]]:
     """Replace the areas of a camera set; 422 with the reasons (unknown camera, fewer than two
     cameras, empty ranges, a camera not seeing its area, gaps between areas) and nothing saved
     when they are not valid."""
-    data = console.camera_set(name).to_dict() | {"areas": areas}
+    data = console.camera_set(name).to_dict() | {"areas": [a.model_dump(mode="json") for a in areas]}
     problems = console.area_problems(name, data, None)
     if problems:
         raise ConsoleError(422, "; ".join(problems))
@@ -93,13 +95,14 @@ def put_areas(
 
 
 class AreaCheck(BaseModel):
-    areas: list[dict[str, Any]]
-    stage_x: tuple[float, float] | None = Field(None, description="metres: the stage the areas must cover")
-    stage_z: tuple[float, float] | None = None
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    areas: list[dict[str, Any]] = Field(max_length=64)
+    stage_x: tuple[StageMetres, StageMetres] | None = Field(None, description="metres: the stage the areas must cover")
+    stage_z: tuple[StageMetres, StageMetres] | None = None
 
 
 @router.post("/api/camera-sets/{name}/areas/check")
-def check_areas(name: str, body: AreaCheck, console: ConsoleDep) -> dict[str, Any]:
+def check_areas(name: SetName, body: AreaCheck, console: ConsoleDep) -> dict[str, Any]:
     """Problems of proposed areas (nothing saved), and per area how much each camera misses."""
     data = console.camera_set(name).to_dict() | {"areas": body.areas}
     stage = (body.stage_x, body.stage_z) if body.stage_x and body.stage_z else None

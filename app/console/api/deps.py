@@ -53,3 +53,10 @@ ConsoleDep = Annotated[Console, Depends(get_console)]
 
 #: A show's id in a route: a positive 64-bit integer (larger ones are a 422, not a database error).
 ShowId = Annotated[int, Path(ge=1, le=2**63 - 1, description="the show's id")]
+
+
+#: Names of camera sets, bodies and dictionaries: they become file names and appear in pages.
+NAME_PATTERN = r"^[A-Za-z0-9_.-]+$"
+SetName = Annotated[
+    str, Path(min_length=1, max_length=80, pattern=NAME_PATTERN, description="letters, digits, '_', '.', '-'")
+]

@@ -89,3 +89,43 @@ class ProfileSummary(BaseModel):
     version: int
     description: str = Field(description="one line: what the profile is for")
     settings: dict[str, Any] = Field(description="every estimator setting of the profile (estimator/config.py)")
+
+
+class ErrorAnswer(BaseModel):
+    """A refused request: what was wrong and how to fix it, in one sentence."""
+
+    detail: str
+
+
+class FieldProblem(BaseModel):
+    field: str = Field(description="the field's path, e.g. `config.search.n_candidates` or `outputs.0.port`")
+    message: str
+
+
+class ValidationAnswer(BaseModel):
+    """A request that failed validation: `detail` names the first bad field; `field` and
+    `errors` are given where the request's own fields were at fault (not for a 422 about
+    the state of things, such as footage that does not exist)."""
+
+    detail: str
+    field: str | None = None
+    errors: list[FieldProblem] = Field(default_factory=list)
+
+
+def refusals(*statuses: int) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI `responses` for the error answers a route may give (beside 400, 401, 403, 421
+    and 422, which every API route may)."""
+    words = {
+        400: "the body could not be parsed (not JSON, or a broken form)",
+        401: "the console's token is missing or wrong",
+        403: "sent by another site's page (Origin), refused",
+        404: "no such show, camera set, asset or job",
+        409: "not now: the state of a show or an asset does not allow it",
+        413: "over an upload limit",
+        421: "the Host names no name of this console (VFS_ALLOWED_HOSTS)",
+        422: "invalid request, or a request the stored state cannot serve",
+    }
+    out: dict[int | str, dict[str, Any]] = {}
+    for s in sorted({400, 401, 403, 421, 422, *statuses}):
+        out[s] = {"model": ValidationAnswer if s == 422 else ErrorAnswer, "description": words[s]}
+    return out

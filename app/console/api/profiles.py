@@ -7,9 +7,11 @@ from typing import Any
 from fastapi import APIRouter, Depends
 
 from app.console.api.deps import ConsoleDep, require_token
-from app.console.api.models import ProfileSummary
+from app.console.api.models import ProfileSummary, refusals
 
-router = APIRouter(prefix="/api/profiles", tags=["profiles"], dependencies=[Depends(require_token)])
+router = APIRouter(
+    prefix="/api/profiles", tags=["profiles"], dependencies=[Depends(require_token)], responses=refusals()
+)
 
 
 @router.get("", response_model=list[ProfileSummary])

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterator
 from typing import Annotated
 
@@ -10,13 +9,17 @@ from fastapi import APIRouter, Depends, Query, Response
 from fastapi.responses import StreamingResponse
 
 from app.console.api.deps import ConsoleDep, ShowId, require_token
-from app.console.api.models import Show
+from app.console.api.models import Show, refusals
 from app.console.console import ConsoleError
 from app.console.show_spec import ShowSpec
 from app.show_export import records_bvh, show_glb, takes_from_records
 from estimator.body import Body
 
-router = APIRouter(prefix="/api/shows", tags=["shows"], dependencies=[Depends(require_token)])
+#: Bytes per piece of a streamed export.
+EXPORT_CHUNK_BYTES = 1 << 20
+router = APIRouter(
+    prefix="/api/shows", tags=["shows"], dependencies=[Depends(require_token)], responses=refusals(404, 409)
+)
 
 
 @router.get("", response_model=list[Show])
@@ -47,14 +50,23 @@ def stop_show(show_id: ShowId, console: ConsoleDep) -> dict:
     return console.stop_show(show_id)
 
 
-@router.get("/{show_id}/motion.jsonl")
+@router.get("/{show_id}/motion.jsonl", responses={200: {"content": {"application/x-ndjson": {}}}})
 def motion_jsonl(show_id: ShowId, console: ConsoleDep) -> StreamingResponse:
-    """The estimated and smoothed motion, one estimate record per line (docs/formats.md)."""
+    """The estimated and smoothed motion, one estimate record per line (docs/formats.md),
+    streamed as stored (no parsing) in chunks of about a megabyte."""
     console.show(show_id)
 
     def lines() -> Iterator[bytes]:
-        for rec in console.store.motion(show_id):
-            yield (json.dumps(rec) + "\n").encode()
+        chunk: list[bytes] = []
+        size = 0
+        for text in console.store.motion_json(show_id):
+            chunk.append(text)
+            size += len(text) + 1
+            if size >= EXPORT_CHUNK_BYTES:  # one hop between threads per chunk, not per line
+                yield b"\n".join(chunk) + b"\n"
+                chunk, size = [], 0
+        if chunk:
+            yield b"\n".join(chunk) + b"\n"
 
     headers = {"Content-Disposition": f'attachment; filename="show{show_id}.jsonl"'}
     return StreamingResponse(lines(), media_type="application/x-ndjson", headers=headers)
@@ -65,24 +77,34 @@ def _body_and_records(console: ConsoleDep, show_id: int) -> tuple[Body, list[dic
     return console.body(ShowSpec.model_validate(rec["config"]).body), list(console.store.motion(show_id))
 
 
-@router.get("/{show_id}/motion.bvh")
+@router.get("/{show_id}/motion.bvh", responses={200: {"content": {"text/plain": {}}}})
 def motion_bvh(
     show_id: ShowId,
     console: ConsoleDep,
     take: Annotated[int | None, Query(ge=0, description="which take (default: the first with motion)")] = None,
 ) -> Response:
     """One take's smoothed motion as BVH (metres, the body's rig, the estimated root position)."""
-    body, records = _body_and_records(console, show_id)
-    try:
-        data = records_bvh(body, records, take)
-    except ValueError as exc:
-        raise ConsoleError(409, f"show {show_id}: {exc}: nothing to export as BVH yet") from None
+    rec = console.show(show_id)
+    body = console.body(ShowSpec.model_validate(rec["config"]).body)
+    takes = console.store.takes(show_id)
+    data = None
+    for k in takes if take is None else [take]:  # default: the first take with two smoothed frames
+        try:
+            data = records_bvh(body, list(console.store.motion(show_id, k)), k)  # one take's records parsed
+            break
+        except ValueError:
+            continue
+    if data is None:
+        which = "no take" if take is None else f"take {take} is not one"
+        raise ConsoleError(
+            409, f"show {show_id}: {which} with two smoothed frames or more (takes: {takes}); nothing to export yet"
+        )
     suffix = "" if take is None else f"-take{take}"
     headers = {"Content-Disposition": f'attachment; filename="show{show_id}{suffix}.bvh"'}
     return Response(data, media_type="text/plain", headers=headers)
 
 
-@router.get("/{show_id}/motion.glb")
+@router.get("/{show_id}/motion.glb", responses={200: {"content": {"model/gltf-binary": {}}}})
 def motion_glb(
     show_id: ShowId,
     console: ConsoleDep,
