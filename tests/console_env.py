@@ -93,6 +93,7 @@ class ServerProcess:
         self.url = f"http://127.0.0.1:{self.port}"
         self.token = token
         self.client = httpx.Client(base_url=self.url, timeout=30)
+        self.log_path = data_dir.parent / f"vfs-serve-{self.port}.log"
 
     def page_url(self, path: str = "/") -> str:
         """A console page's URL as `vfs serve` prints it: with the token, once."""
@@ -104,11 +105,13 @@ class ServerProcess:
 
     def start(self, timeout_s: float = 60.0) -> ServerProcess:
         args = [sys.executable, "-m", "app.cli", "serve"] + ([] if self.viewer else ["--no-viewer"])
-        self.proc = subprocess.Popen(args, env=self.env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        # A file, not a pipe: a server that logs much would block on a pipe nobody reads.
+        self.log = open(self.log_path, "wb")  # noqa: SIM115 (closed in stop/kill)
+        self.proc = subprocess.Popen(args, env=self.env, cwd=REPO, stdout=self.log, stderr=subprocess.STDOUT)
         deadline = time.time() + timeout_s
         while time.time() < deadline:
             if self.proc.poll() is not None:
-                out = self.proc.stdout.read().decode() if self.proc.stdout else ""
+                out = self.log_path.read_text(errors="replace")
                 raise RuntimeError(f"vfs serve exited with {self.proc.returncode}:\n{out}")
             try:
                 if httpx.get(f"{self.url}/api/health", timeout=1).status_code == 200:
@@ -122,10 +125,16 @@ class ServerProcess:
             time.sleep(0.2)
         raise RuntimeError("vfs serve did not answer within the timeout")
 
+    def output(self) -> str:
+        """What the server has printed."""
+        return self.log_path.read_text(errors="replace") if self.log_path.is_file() else ""
+
     def kill(self) -> None:
         if self.proc is not None and self.proc.poll() is None:
             self.proc.kill()
             self.proc.wait(10)
+        if self.proc is not None:
+            self.log.close()
 
     def stop(self) -> None:
         if self.proc is not None and self.proc.poll() is None:
@@ -134,6 +143,8 @@ class ServerProcess:
                 self.proc.wait(10)
             except subprocess.TimeoutExpired:
                 self.kill()
+        if self.proc is not None:
+            self.log.close()
 
 
 def console_client(console: Console) -> TestClient:

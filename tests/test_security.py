@@ -199,3 +199,25 @@ def test_answers_do_not_show_the_servers_paths(tmp_path: Path, stage: Stage) -> 
         r = client.post("/api/shows", json=stage.show_spec(loop=True) | {"body": "gone"})
         assert r.status_code == 422 and "cannot be read" in r.json()["detail"], r.text
         assert "secret-folder" not in r.text and str(tmp_path) not in r.text
+
+
+def test_absurd_numbers_are_a_422(tmp_path: Path, stage: Stage) -> None:
+    """Found by probing and by schemathesis: each was a 500 or was accepted."""
+    console = Console(Settings(data_dir=tmp_path / "data"))
+    stage.register(console.store)
+    with console_client(console) as client:
+        show = client.post("/api/shows", json=stage.show_spec(loop=False)).json()
+        for url in ("/api/shows/99999999999999999999", f"/api/shows/{show['id']}/motion.bvh?take={2**64 + 1}"):
+            r = client.get(url)
+            assert r.status_code == 422 and r.json()["field"], (url, r.text)
+        check = {"areas": [], "stage_x": [0, 3], "stage_z": [0, False]}
+        r = client.post("/api/camera-sets/test/areas/check", json=check)
+        assert r.status_code == 422 and r.json()["field"].startswith("stage_z"), r.text
+        r = client.post(
+            "/api/shows",
+            content=b'{"start_heading_deg": NaN}',
+            headers={"Content-Type": "application/json"},
+        )
+        assert r.status_code == 422 and r.json()["detail"], r.text
+        r = client.put("/api/camera-sets/" + "x" * 81, json={})
+        assert r.status_code == 422 and r.json()["field"] == "name", r.text

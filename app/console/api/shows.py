@@ -81,7 +81,9 @@ def _body_and_records(console: ConsoleDep, show_id: int) -> tuple[Body, list[dic
 def motion_bvh(
     show_id: ShowId,
     console: ConsoleDep,
-    take: Annotated[int | None, Query(ge=0, description="which take (default: the first with motion)")] = None,
+    take: Annotated[
+        int | None, Query(ge=0, le=2**31 - 1, description="which take (default: the first with motion)")
+    ] = None,
 ) -> Response:
     """One take's smoothed motion as BVH (metres, the body's rig, the estimated root position)."""
     rec = console.show(show_id)
