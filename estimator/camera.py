@@ -18,23 +18,24 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from estimator.fileformat import describe_validation_error
+from estimator.numbers import Finite, FinitePositive, Integer
 from estimator.skeleton import check_shape
 
 log = logging.getLogger(__name__)
 
 # ------------------------------------------------------------------ file schema (pydantic)
 
-Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
-Row3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+Vec3 = Annotated[list[Finite], Field(min_length=3, max_length=3)]
+Row3 = Annotated[list[Finite], Field(min_length=3, max_length=3)]
 
 
 class CameraModel(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     name: str = Field(min_length=1, max_length=64, pattern=r"^[^\x00-\x1f\x7f]+$")
-    image_size: Annotated[list[Annotated[int, Field(le=16384)]], Field(min_length=2, max_length=2)]
-    fps: float = Field(ge=1, le=1000, description="frames per second, 1 to 1000")
+    image_size: Annotated[list[Annotated[Integer, Field(le=16384)]], Field(min_length=2, max_length=2)]
+    fps: FinitePositive = Field(ge=1, le=1000, description="frames per second, 1 to 1000")
     K: Annotated[list[Row3], Field(min_length=3, max_length=3)]
-    dist: Annotated[list[float], Field(min_length=4, max_length=14)] = Field(default_factory=lambda: [0.0] * 5)
+    dist: Annotated[list[Finite], Field(min_length=4, max_length=14)] = Field(default_factory=lambda: [0.0] * 5)
     R: Annotated[list[Row3], Field(min_length=3, max_length=3)]
     t: Vec3
 
@@ -64,7 +65,7 @@ class CameraModel(BaseModel):
 
 #: A floor coordinate (metres): a finite number, not a boolean or a string, within a
 #: kilometre of the origin (a stage, not a typo).
-StageMetres = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=-1000.0, le=1000.0)]
+StageMetres = Annotated[Finite, Field(ge=-1000.0, le=1000.0)]
 
 
 class AreaModel(BaseModel):

@@ -221,3 +221,11 @@ def test_absurd_numbers_are_a_422(tmp_path: Path, stage: Stage) -> None:
         assert r.status_code == 422 and r.json()["detail"], r.text
         r = client.put("/api/camera-sets/" + "x" * 81, json={})
         assert r.status_code == 422 and r.json()["field"] == "name", r.text
+        cams = client.get("/api/camera-sets/test").json()
+        for field, value in (("fps", True), ("fps", "100"), ("image_size", [640.5, 480]), ("t", [0, 0, None])):
+            bad = cams | {"cameras": [cams["cameras"][0] | {field: value}, *cams["cameras"][1:]]}
+            r = client.put("/api/camera-sets/bad", json=bad)
+            assert r.status_code == 422 and r.json()["field"].startswith(f"cameras.0.{field}"), (field, r.text)
+        spec = stage.show_spec(loop=False) | {"outputs": [{"protocol": "vmc", "host": "127.0.0.1", "port": True}]}
+        r = client.post("/api/shows", json=spec)
+        assert r.status_code == 422 and r.json()["field"] == "outputs.0.port", r.text

@@ -26,6 +26,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from estimator.frames import Estimate
 from estimator.humanoid import UNITY, UNREAL, HumanoidRig
+from estimator.numbers import Integer
 from estimator.skeleton import Skeleton
 
 log = logging.getLogger(__name__)
@@ -42,10 +43,10 @@ _HOSTNAME = re.compile(
 class OutputTarget(BaseModel):
     """Where a show's pose goes: a receiver's host and UDP port, and its protocol."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
     protocol: Literal["vmc", "livelink"] = Field(description="vmc: OSC, the VMC protocol; livelink: Live Link JSON")
     host: str = Field(description="the receiver's host name or IP address")
-    port: int = Field(ge=1, le=65535, description="its UDP port (VMC receivers: 39539; JSONLiveLink: 54321)")
+    port: Integer = Field(ge=1, le=65535, description="its UDP port (VMC receivers: 39539; JSONLiveLink: 54321)")
 
     @field_validator("host")
     @classmethod

@@ -10,6 +10,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from app.console.outputs import OutputTarget
 from estimator.config import EstimatorConfig
+from estimator.numbers import Finite, Integer
 
 
 class RecordedSourceSpec(BaseModel):
@@ -66,10 +67,10 @@ class ShowSpec(BaseModel):
         description="estimator settings instead of a profile's (every field of estimator/config.py; the unnamed "
         "at their defaults); the show is stored with the settings it ran with either way",
     )
-    profile_version: int | None = Field(
+    profile_version: Integer | None = Field(
         None, description="set by the console when the show is created: the version of the profile it runs"
     )
-    posture_every: int = Field(
+    posture_every: Integer = Field(
         1,
         ge=1,
         le=100,
@@ -82,7 +83,7 @@ class ShowSpec(BaseModel):
         "chooses for the cores: a second process on two or more), process, thread, or inline (one frame set "
         "after the other)",
     )
-    max_posture_every: int = Field(
+    max_posture_every: Integer = Field(
         4, ge=1, le=100, description="the highest posture interval the show may degrade to before it skips frame sets"
     )
     outputs: list[OutputTarget] = Field(
@@ -91,7 +92,7 @@ class ShowSpec(BaseModel):
         description="UDP receivers of the smoothed pose besides /ws/pose: VMC (Unity, Unreal, Blender receivers) "
         "or Live Link JSON (Unreal); the console's --vmc/--livelink targets are added to every show",
     )
-    start_heading_deg: float | None = Field(
+    start_heading_deg: Finite | None = Field(
         None,
         ge=-360,
         le=360,
