@@ -27,8 +27,9 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from app.video import VIDEO_SUFFIXES
 from estimator.calibration.board import BoardDetection, BoardDetector, BoardSpec
 from estimator.calibration.extrinsics import Extrinsics, calibrate_extrinsics
-from estimator.calibration.intrinsics import CalibrationError, Intrinsics, calibrate_intrinsics
+from estimator.calibration.intrinsics import CalibrationError, Intrinsics, calibrate_intrinsics, fixed_intrinsics
 from estimator.camera import Camera, CameraSet
+from estimator.numbers import Finite, Integer
 
 log = logging.getLogger(__name__)
 
@@ -85,22 +86,18 @@ class CalibrationReport:
     intrinsics: dict[str, Intrinsics]
     extrinsics: Extrinsics
     view_names: list[str]
+    views: SessionViews
+    fixed_lenses: frozenset[str] = frozenset()
 
     def summary(self) -> dict[str, Any]:
         cams = {}
         for name, intr in self.intrinsics.items():
-            reasons = Counter(
-                re.sub(r"\b\d+(\.\d+)?\b", "#", r.split(":")[0].split("(")[0].strip()) for r in intr.rejected.values()
-            )
             pose = self.extrinsics.poses[name]
             K = self.extrinsics.intrinsics[name].K
-            cams[name] = {
-                "views_used": len(intr.view_rms_px),
-                "rejected": {self.view_names[v]: r for v, r in sorted(intr.rejected.items())},
-                "rejected_by_reason": dict(reasons),
-                "intrinsics_rms_px": round(intr.rms_px, 3),
-                "coverage": np.round(intr.coverage, 2).tolist(),
-                "fx_fy_px": [round(K[0, 0], 2), round(K[1, 1], 2)],
+            cams[name] = camera_summary(intr, self.views.detections[name], self.view_names) | {
+                "lens": "given (--intrinsics)" if name in self.fixed_lenses else "calibrated",
+                "fx_fy_px": [round(float(K[0, 0]), 2), round(float(K[1, 1]), 2)],
+                "principal_point_px": [round(float(K[0, 2]), 2), round(float(K[1, 2]), 2)],
                 "pose_rms_px": round(pose.rms_px, 3),
                 "centre_m": np.round(pose.center_world, 4).tolist(),
             }
@@ -161,12 +158,24 @@ def _extract_views(video: Path, out: Path, step: int) -> None:
         raise CalibrationError(f"{video} holds no frames")
 
 
-def calibrate_folder(
+@dataclass(frozen=True)
+class SessionViews:
+    """A session's board detections: per camera, view index -> what was found, and the
+    cameras' image sizes; `view_names` maps view indices to file stems."""
+
+    session: BoardSession
+    view_names: list[str]
+    detections: dict[str, dict[int, BoardDetection]]
+    sizes: dict[str, tuple[int, int]]
+
+
+def detect_folder(
     folder: Path,
     progress: Callable[[int, int], None] | None = None,
     on_detection: Callable[[str, str, BoardDetection], None] | None = None,
-) -> CalibrationReport:
-    """Detect, calibrate intrinsics per camera, then the extrinsics of them all."""
+) -> SessionViews:
+    """The board in every image of the session; CalibrationError names a file that is not an
+    image, or an image of another size than the camera's others."""
     session, files = load_session(folder)
     names = sorted({stem for f in files.values() for stem in f})
     index = {n: i for i, n in enumerate(names)}
@@ -189,38 +198,192 @@ def calibrate_folder(
             done += 1
             if progress is not None:
                 progress(done, total)
-    floor_stems = [s for s in [session.floor_view, *session.more_floor_views] if s is not None]
+    return SessionViews(session, names, dets, sizes)
+
+
+def camera_summary(intr: Intrinsics, dets: dict[int, BoardDetection], view_names: list[str]) -> dict[str, Any]:
+    """One camera's part of a report: views used and rejected (with reasons), which detector
+    found each view, the intrinsics' fit and coverage."""
+    reasons = Counter(
+        re.sub(r"\b\d+(\.\d+)?\b", "#", r.split(":")[0].split("(")[0].strip()) for r in intr.rejected.values()
+    )
+    return {
+        "views_used": len(intr.view_rms_px),
+        "rejected": {view_names[v]: r for v, r in sorted(intr.rejected.items())},
+        "rejected_by_reason": dict(reasons),
+        "detected_by": {view_names[v]: d.method for v, d in sorted(dets.items()) if d.ok},
+        "intrinsics_rms_px": round(intr.rms_px, 3),
+        "coverage": np.round(intr.coverage, 2).tolist(),
+        "fx_fy_px": [round(float(intr.K[0, 0]), 2), round(float(intr.K[1, 1]), 2)],
+        "principal_point_px": [round(float(intr.K[0, 2]), 2), round(float(intr.K[1, 2]), 2)],
+    }
+
+
+def camera_intrinsics(
+    views: SessionViews, cam: str, skip: set[int], fixed: dict[str, Intrinsics] | None = None
+) -> Intrinsics:
+    """One camera's intrinsics from its views (but `skip`), or its `fixed` ones checked against
+    them; CalibrationError says how many views had the board."""
+    dets = {v: d for v, d in views.detections[cam].items() if v not in skip}
+    if fixed is not None and cam in fixed:
+        given = fixed[cam]
+        if given.size_wh != views.sizes[cam]:
+            raise CalibrationError(
+                f"camera {cam}: its intrinsics are for {given.size_wh[0]}x{given.size_wh[1]} images, this session's "
+                f"are {views.sizes[cam][0]}x{views.sizes[cam][1]}"
+            )
+        return fixed_intrinsics(views.session.board, given.K, given.dist, dets, views.sizes[cam])
+    try:
+        return calibrate_intrinsics(views.session.board, dets, views.sizes[cam])
+    except CalibrationError as exc:
+        found = sum(d.ok for d in views.detections[cam].values())
+        raise CalibrationError(
+            f"camera {cam}: the board ({views.session.board.describe()}) was found in {found} of "
+            f"{len(views.detections[cam])} images. {exc}"
+        ) from None
+
+
+@dataclass(frozen=True)
+class IntrinsicsReport:
+    """Intrinsics alone (`vfs calibrate --intrinsics-only`): a lens per camera, no poses."""
+
+    intrinsics: dict[str, Intrinsics]
+    views: SessionViews
+
+    def summary(self) -> dict[str, Any]:
+        cams = {
+            c: camera_summary(i, self.views.detections[c], self.views.view_names) for c, i in self.intrinsics.items()
+        }
+        return {"views": self.views.view_names, "cameras": cams, "intrinsics_only": True}
+
+
+def calibrate_intrinsics_folder(
+    folder: Path,
+    progress: Callable[[int, int], None] | None = None,
+    on_detection: Callable[[str, str, BoardDetection], None] | None = None,
+) -> IntrinsicsReport:
+    """Each camera's lens from its own board views: the cameras need not share views, nor the
+    session a floor view (a lens calibrated in the workshop, the cameras placed later)."""
+    views = detect_folder(folder, progress, on_detection)
+    return IntrinsicsReport({cam: camera_intrinsics(views, cam, set()) for cam in sorted(views.detections)}, views)
+
+
+#: The intrinsics file's `kind` (docs/formats.md).
+INTRINSICS_KIND = "vfs-intrinsics"
+
+
+class LensModel(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    image_size: tuple[Integer, Integer]
+    K: tuple[tuple[Finite, Finite, Finite], tuple[Finite, Finite, Finite], tuple[Finite, Finite, Finite]]
+    dist: list[Finite] = Field(min_length=4, max_length=14)
+    rms_px: Finite | None = None
+
+
+class IntrinsicsFile(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    kind: str
+    version: Integer = 1
+    cameras: dict[str, LensModel]
+
+
+def save_intrinsics(report: IntrinsicsReport, out: Path) -> None:
+    """The intrinsics file (docs/formats.md) and, beside it, the report as JSON."""
+    data = {
+        "kind": INTRINSICS_KIND,
+        "version": 1,
+        "cameras": {
+            c: {
+                "image_size": list(i.size_wh),
+                "K": i.K.tolist(),
+                "dist": i.dist.ravel().tolist(),
+                "rms_px": round(i.rms_px, 4),
+            }
+            for c, i in report.intrinsics.items()
+        },
+    }
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(data, indent=2) + "\n")
+    out.with_suffix(".report.json").write_text(json.dumps(report.summary(), indent=2) + "\n")
+
+
+def load_intrinsics(path: Path) -> dict[str, Intrinsics]:
+    """Camera name -> intrinsics from an intrinsics file; CalibrationError names the file and
+    what is wrong (not such a file, a matrix that is no camera matrix, a negative focal length)."""
+    try:
+        f = IntrinsicsFile.model_validate_json(path.read_text())
+    except FileNotFoundError:
+        raise CalibrationError(f"{path} does not exist") from None
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        where = ".".join(str(p) for p in err["loc"])
+        raise CalibrationError(f"{path}: {where}: {err['msg']}") from None
+    if f.kind != INTRINSICS_KIND:
+        raise CalibrationError(
+            f"{path}: kind {f.kind!r}, expected {INTRINSICS_KIND!r} (write it with --intrinsics-only)"
+        )
+    out = {}
+    for name, lens in f.cameras.items():
+        K = np.array(lens.K, dtype=np.float64)
+        if K[0, 0] <= 0 or K[1, 1] <= 0:
+            raise CalibrationError(
+                f"{path}: camera {name}: the focal lengths must be positive, got {K[0, 0]}, {K[1, 1]}"
+            )
+        if abs(K[2, 2] - 1) > 1e-9 or np.any(K[2, :2]) or K[1, 0] != 0:
+            raise CalibrationError(
+                f"{path}: camera {name}: K is not a camera matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]]"
+            )
+        if min(lens.image_size) <= 0:
+            raise CalibrationError(f"{path}: camera {name}: image_size must be positive, got {list(lens.image_size)}")
+        out[name] = Intrinsics(
+            size_wh=(int(lens.image_size[0]), int(lens.image_size[1])),
+            K=K,
+            dist=np.array(lens.dist, dtype=np.float64),
+            rms_px=float("nan") if lens.rms_px is None else float(lens.rms_px),
+            view_rms_px={},
+        )
+    return out
+
+
+def calibrate_folder(
+    folder: Path,
+    progress: Callable[[int, int], None] | None = None,
+    on_detection: Callable[[str, str, BoardDetection], None] | None = None,
+    fixed: dict[str, Intrinsics] | None = None,
+) -> CalibrationReport:
+    """Detect, calibrate intrinsics per camera (or keep the `fixed` ones of cameras calibrated
+    before), then the extrinsics of them all."""
+    views = detect_folder(folder, progress, on_detection)
+    session, names = views.session, views.view_names
+    index = {n: i for i, n in enumerate(names)}
+    if session.floor_view is None:
+        raise CalibrationError(
+            "board.json names no floor_view: the world frame needs the board laid on the floor (for the lenses "
+            "alone, calibrate with --intrinsics-only)"
+        )
+    floor_stems = [session.floor_view, *session.more_floor_views]
     unknown = [s for s in floor_stems if s not in index]
     if unknown:
         raise CalibrationError(f"board.json names floor views {unknown} that no camera folder has")
     floors = {index[s] for s in floor_stems}
-    intr = {}
-    for cam in dets:
-        try:
-            intr[cam] = calibrate_intrinsics(
-                session.board, {v: d for v, d in dets[cam].items() if v not in floors}, sizes[cam]
-            )
-        except CalibrationError as exc:
-            found = sum(d.ok for d in dets[cam].values())
-            raise CalibrationError(
-                f"camera {cam}: the board ({session.board.describe()}) was found in {found} of {len(dets[cam])} "
-                f"images. {exc}"
-            ) from None
-    if session.floor_view is None:
-        raise CalibrationError("board.json names no floor_view: the world frame needs the board laid on the floor")
+    unused = sorted(set(fixed or {}) - set(views.detections))
+    if unused:
+        raise CalibrationError(f"the intrinsics name cameras {unused} that this session has no images of")
+    intr = {cam: camera_intrinsics(views, cam, floors, fixed) for cam in sorted(views.detections)}
     ext = calibrate_extrinsics(
         session.board,
         intr,
-        dets,
+        views.detections,
         index[session.floor_view],
         session.floor_origin,
         [index[s] for s in session.more_floor_views],
+        fixed_lenses=frozenset(fixed or {}),
     )
     cams = []
-    for cam in sorted(dets):
+    for cam in sorted(views.detections):
         lens, pose = ext.intrinsics[cam], ext.poses[cam]
-        cams.append(Camera(cam, sizes[cam], session.fps, lens.K, lens.dist, pose.R, pose.t))
-    return CalibrationReport(CameraSet(tuple(cams), ()), intr, ext, names)
+        cams.append(Camera(cam, views.sizes[cam], session.fps, lens.K, lens.dist, pose.R, pose.t))
+    return CalibrationReport(CameraSet(tuple(cams), ()), intr, ext, names, views, frozenset(fixed or {}))
 
 
 def write_report(report: CalibrationReport, out: Path) -> None:

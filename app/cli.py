@@ -16,8 +16,9 @@ import logging
 import math
 import sys
 import time
+from collections import Counter
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, cast
+from typing import TYPE_CHECKING, Annotated, Any, cast
 
 import typer
 from tqdm import tqdm
@@ -658,15 +659,38 @@ def synth_board(
 @app.command("calibrate")
 def calibrate_cmd(
     images: Annotated[Path, typer.Option(help="folder with board.json and one image folder per camera")],
-    out: Annotated[Path, typer.Option(help="camera set to write (JSON); the report goes beside it")],
+    out: Annotated[
+        Path, typer.Option(help="camera set to write (JSON), or the intrinsics file; the report goes beside it")
+    ],
+    intrinsics_only: Annotated[
+        bool,
+        typer.Option(
+            "--intrinsics-only",
+            help="each camera's lens alone (K, distortion) from its own views: no shared views, no floor view",
+        ),
+    ] = False,
+    intrinsics: Annotated[
+        Path | None,
+        typer.Option(help="an intrinsics file (--intrinsics-only) whose cameras keep their lenses as they are"),
+    ] = None,
     truth: Annotated[Path | None, typer.Option(help="known camera set to compare with (synthetic footage)")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="print the report as JSON")] = False,
 ) -> None:
-    """Intrinsics and extrinsics of every camera from board images; world frame from the floor view."""
-    from app.calibrate import calibrate_folder, compare_to_truth, write_report
+    """Intrinsics and extrinsics of every camera from board images; world frame from the floor
+    view. With --intrinsics-only the lenses alone (docs/calibration.md)."""
+    from app.calibrate import (
+        calibrate_folder,
+        calibrate_intrinsics_folder,
+        compare_to_truth,
+        load_intrinsics,
+        save_intrinsics,
+        write_report,
+    )
     from estimator.calibration.intrinsics import CalibrationError
     from estimator.camera import CameraSet, CameraSetError
 
+    if intrinsics_only and (intrinsics is not None or truth is not None):
+        raise _fail("--intrinsics-only calibrates the lenses: it takes neither --intrinsics nor --truth")
     bar = tqdm(desc="detect board", unit="image", disable=as_json)
 
     def progress(i: int, n: int) -> None:
@@ -674,12 +698,17 @@ def calibrate_cmd(
         bar.update(i - bar.n)
 
     try:
-        report = calibrate_folder(images, progress)
+        fixed = load_intrinsics(intrinsics) if intrinsics is not None else None
+        report: Any = (
+            calibrate_intrinsics_folder(images, progress)
+            if intrinsics_only
+            else calibrate_folder(images, progress, fixed=fixed)
+        )
     except CalibrationError as exc:
         bar.close()
         raise _fail(f"{exc} (nothing written)") from None
     bar.close()
-    write_report(report, out)
+    (save_intrinsics if intrinsics_only else write_report)(report, out)
     summary = report.summary()
     if truth is not None:
         try:
@@ -689,15 +718,21 @@ def calibrate_cmd(
     if as_json:
         typer.echo(json.dumps(summary))
         return
-    typer.echo("camera | views used | rejected | intrinsics rms px | fx px | pose rms px | centre m")
+    typer.echo(
+        "camera | views used | rejected | intrinsics rms px | fx px  | cx, cy px        | pose rms px | centre m"
+    )
     for name, c in summary["cameras"].items():
+        pose = f"{c['pose_rms_px']:11.3f} | {c['centre_m']}" if "pose_rms_px" in c else "          - | -"
         typer.echo(
             f"{name:6} | {c['views_used']:10} | {len(c['rejected']):8} | {c['intrinsics_rms_px']:17.3f} | "
-            f"{c['fx_fy_px'][0]:7.2f} | {c['pose_rms_px']:11.3f} | {c['centre_m']}"
+            f"{c['fx_fy_px'][0]:7.2f} | {c['principal_point_px']!s:16} | {pose}"
         )
         for why, n in c["rejected_by_reason"].items():
             typer.echo(f"         rejected {n} x: {why}")
-    typer.echo("shared views: " + ", ".join(f"{k} {v}" for k, v in summary["shared_views"].items()))
+        methods = Counter(m.split("@")[0] for m in c["detected_by"].values())
+        typer.echo("         found by: " + ", ".join(f"{m} {n}" for m, n in sorted(methods.items())))
+    if "shared_views" in summary:
+        typer.echo("shared views: " + ", ".join(f"{k} {v}" for k, v in summary["shared_views"].items()))
     for name, e in summary.get("truth", {}).items():
         typer.echo(
             f"{name} against the truth: focal {e['focal_err_pct']:+.3f} %, centre {e['centre_err_m'] * 100:.2f} cm, "

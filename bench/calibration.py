@@ -3,10 +3,17 @@ distortion, 48 hand-held ChArUco views and the board laid on the floor at 6 plac
 sets the world origin). Prints per camera the focal-length error of the intrinsics alone and
 after the joint refinement, and the pose error (centre, rotation) against the ground truth.
 `tests/test_calibration.py` asserts the same session against the issue's targets.
-Usage: bench/calibration.py [FLOORS]  (default 6)."""
+Usage: bench/calibration.py [FLOORS]  (default 6).
+
+`bench/calibration.py real`: the chessboard detectors on the real photos of
+../shared/data/calibration/real-chessboard, per photo: what `BoardDetector` finds and its
+time, beside the single detector used before (OpenCV's SB detector with normalisation on
+the full image) in the same run; then each camera's lens against the reference."""
 
 from __future__ import annotations
 
+import os
+import platform
 import sys
 import time
 from dataclasses import replace
@@ -61,5 +68,45 @@ def main() -> None:
     print("shared views: " + ", ".join(f"{a}-{b} {n}" for (a, b), n in sorted(ext.shared_views.items())))
 
 
+def real_photos() -> None:
+    import json
+
+    folder = Path(__file__).resolve().parents[2] / "shared" / "data" / "calibration" / "real-chessboard"
+    if not folder.is_dir():
+        sys.exit(f"no real photos at {folder}")
+    ref = json.loads((folder / "reference.json").read_text())["cameras"]
+    board = BoardSpec(kind="chessboard", squares_x=5, squares_y=8, square_m=0.06, marker_m=None)
+    detector = BoardDetector(board)
+    print(f"board: {board.describe()}; host {platform.node()}, load {os.getloadavg()[0]:.2f}")
+    print("camera | photos | found before / now | s per photo before / now | fx err % | cx, cy err px | rms px")
+    for cam in sorted(ref):
+        photos = sorted((folder / cam).glob("*.jpg"))
+        found_before = found_now = 0
+        t_before = t_now = 0.0
+        dets = {}
+        for v, path in enumerate(photos):
+            grey = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+            t0 = time.perf_counter()
+            ok, _ = cv2.findChessboardCornersSB(grey, board.inner_corners, flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
+            t1 = time.perf_counter()
+            dets[v] = detector.detect(grey)
+            t2 = time.perf_counter()
+            found_before += bool(ok)
+            found_now += dets[v].ok
+            t_before += t1 - t0
+            t_now += t2 - t1
+        size = (grey.shape[1], grey.shape[0])
+        K = calibrate_intrinsics(board, dets, size)
+        n = len(photos)
+        print(
+            f"{cam:6} | {n:6} | {found_before:12} / {found_now} | {t_before / n:18.3f} / {t_now / n:.3f} | "
+            f"{(K.K[0, 0] / ref[cam]['fx'] - 1) * 100:+8.2f} | "
+            f"{K.K[0, 2] - ref[cam]['cx']:+6.1f}, {K.K[1, 2] - ref[cam]['cy']:+6.1f} | {K.rms_px:.3f}"
+        )
+
+
 if __name__ == "__main__":
-    main()
+    if sys.argv[1:2] == ["real"]:
+        real_photos()
+    else:
+        main()

@@ -83,3 +83,27 @@ def test_bad_inputs_say_why(session) -> None:
         calibrate_extrinsics(BOARD.model_copy(update={"kind": "chessboard"}), intr, dets, VIEWS)
     with pytest.raises(ValueError, match="marker_m"):
         BoardSpec(square_m=0.1, marker_m=0.2)
+
+
+def test_extrinsics_keep_given_lenses(session) -> None:
+    """Lenses calibrated before (here: the true ones) stay exactly as given, and the poses
+    still reach the targets."""
+    from estimator.calibration.intrinsics import fixed_intrinsics
+
+    rig, poses, dets, _, _ = session
+    given = {
+        c.name: fixed_intrinsics(BOARD, c.K, c.dist, {v: d for v, d in dets[c.name].items() if v < VIEWS}, c.size_wh)
+        for c in rig.cameras
+    }
+    assert all(g.rms_px < 0.5 and len(g.view_rms_px) >= 10 for g in given.values())
+    floors = list(range(VIEWS + 1, VIEWS + FLOORS))
+    ext = calibrate_extrinsics(
+        BOARD, given, dets, VIEWS, tuple(poses[VIEWS].t), more_floor_views=floors, fixed_lenses=frozenset(rig.names)
+    )
+    for cam in rig.cameras:
+        assert np.array_equal(ext.intrinsics[cam.name].K, cam.K) and np.array_equal(
+            ext.intrinsics[cam.name].dist, cam.dist
+        )
+        p = ext.poses[cam.name]
+        assert np.linalg.norm(p.center_world - cam.center_world) < 0.01, cam.name
+        assert np.degrees(np.linalg.norm(cv2.Rodrigues(p.R @ cam.R.T)[0])) < 0.2, cam.name

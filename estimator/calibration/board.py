@@ -19,6 +19,14 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 MIN_CHARUCO_CORNERS = 6  # fewer corners than this fit a pose (and distortion) poorly
 
+#: Chessboard detectors in the order tried, each on a copy whose long side is at most the
+#: given pixels (the corners then refined on the full image). The order and sizes were
+#: measured on real hand-held photos (docs/calibration.md): OpenCV's classic detector with
+#: adaptive threshold and normalisation finds the board in most of them and is the fastest,
+#: and finds no more at full size than on a copy of 1280 px; the sector-based detector (SB)
+#: in its exhaustive mode finds some of the others, on a copy of 960 px as well as larger.
+CHESSBOARD_DETECTORS: tuple[tuple[str, int], ...] = (("classic", 1280), ("sb", 960))
+
 
 class BoardSpec(BaseModel):
     """A printed board. squares_x, squares_y: squares along x and y (inner corners are one
@@ -31,6 +39,12 @@ class BoardSpec(BaseModel):
     square_m: float = Field(0.08, gt=0.001, le=1.0)
     marker_m: float | None = Field(0.06, gt=0.0005, le=1.0)
     dictionary: str = Field("DICT_5X5_100", description="OpenCV ArUco dictionary (ChArUco only)")
+    refine_markers: bool = Field(
+        False,
+        description="ChArUco: also look for the markers missed at first where the board says they are (OpenCV's "
+        "refineDetectedMarkers): more views and more views shared between cameras, at some cost in corner "
+        "accuracy (docs/calibration.md)",
+    )
 
     @model_validator(mode="after")
     def _check(self) -> BoardSpec:
@@ -74,7 +88,9 @@ class _Charuco:
         assert spec.marker_m is not None
         d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, spec.dictionary))
         self.board = cv2.aruco.CharucoBoard((spec.squares_x, spec.squares_y), spec.square_m, spec.marker_m, d)
-        self.detector = cv2.aruco.CharucoDetector(self.board)
+        params = cv2.aruco.CharucoParameters()
+        params.tryRefineMarkers = spec.refine_markers
+        self.detector = cv2.aruco.CharucoDetector(self.board, params)
 
 
 @dataclass(frozen=True)
@@ -85,15 +101,33 @@ class BoardDetection:
         ids: (N,) int32 indices into `BoardSpec.object_points()` of the corners found.
         corners: (N, 2) float64 pixels, sub-pixel refined.
         reason: why nothing usable was found (None when the detection is usable).
+        method: the detector that found it and the image size it ran on ("classic@720x1280").
     """
 
     ids: np.ndarray
     corners: np.ndarray
     reason: str | None = None
+    method: str = ""
 
     @property
     def ok(self) -> bool:
         return self.reason is None
+
+
+def refine_corners(image: np.ndarray, corners: np.ndarray, inner: tuple[int, int]) -> np.ndarray:
+    """Chessboard corners (N, 2) pixels refined to sub-pixel accuracy on `image`, in a window
+    of about a third of the distance between neighbouring corners (so it never reaches the
+    next corner), clamped to 2-15 px."""
+    grid = corners.reshape(inner[1], inner[0], 2)
+    step = min(
+        float(np.min(np.linalg.norm(np.diff(grid, axis=1), axis=2))),
+        float(np.min(np.linalg.norm(np.diff(grid, axis=0), axis=2))),
+    )
+    half = int(np.clip(step / 3.0, 2, 15))
+    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 40, 0.01)
+    pts = corners.astype(np.float32).reshape(-1, 1, 2).copy()
+    cv2.cornerSubPix(image, pts, (half, half), (-1, -1), criteria)
+    return pts.reshape(-1, 2).astype(np.float64)
 
 
 class BoardDetector:
@@ -125,14 +159,7 @@ class BoardDetector:
             raise ValueError(f"detect: expected an (H, W) uint8 grey image, got {image.dtype} {image.shape}")
         empty = np.zeros(0, np.int32), np.zeros((0, 2))
         if self.spec.kind == "chessboard":
-            found, corners = cv2.findChessboardCornersSB(
-                image, self.spec.inner_corners, flags=cv2.CALIB_CB_NORMALIZE_IMAGE
-            )
-            if not found:
-                return BoardDetection(*empty, f"no {self.spec.describe()} found (the whole board must be in view)")
-            return BoardDetection(
-                np.arange(self.spec.num_corners, dtype=np.int32), corners.reshape(-1, 2).astype(float)
-            )
+            return self.detect_chessboard(image)
         ch_corners, ch_ids, marker_corners, _ = self._charuco.detector.detectBoard(image)
         n_markers = 0 if marker_corners is None else len(marker_corners)
         if ch_ids is None or len(ch_ids) < MIN_CHARUCO_CORNERS:
@@ -144,7 +171,33 @@ class BoardDetector:
                 "check the board size (squares_x, squares_y) and that more of the board is in view"
             )
             return BoardDetection(*empty, why)
-        return BoardDetection(ch_ids.reshape(-1).astype(np.int32), ch_corners.reshape(-1, 2).astype(float))
+        return BoardDetection(
+            ch_ids.reshape(-1).astype(np.int32), ch_corners.reshape(-1, 2).astype(float), method="charuco"
+        )
+
+    def detect_chessboard(self, image: np.ndarray) -> BoardDetection:
+        """CHESSBOARD_DETECTORS in turn, until one finds the board."""
+        tried = []
+        for method, long_side in CHESSBOARD_DETECTORS:
+            scale = min(1.0, long_side / max(image.shape))
+            small = image if scale == 1.0 else cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+            if method == "classic":
+                flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+                found, corners = cv2.findChessboardCorners(small, self.spec.inner_corners, flags=flags)
+            else:
+                flags = cv2.CALIB_CB_EXHAUSTIVE
+                found, corners = cv2.findChessboardCornersSB(small, self.spec.inner_corners, flags=flags)
+            size = f"{small.shape[1]}x{small.shape[0]}"
+            tried.append(f"{method} at {size}")
+            if found:
+                full = refine_corners(image, corners.reshape(-1, 2) / scale, self.spec.inner_corners)
+                return BoardDetection(np.arange(self.spec.num_corners, dtype=np.int32), full, method=f"{method}@{size}")
+        return BoardDetection(
+            np.zeros(0, np.int32),
+            np.zeros((0, 2)),
+            f"no {self.spec.describe()} found (tried {', '.join(tried)}): the whole board must be in view, "
+            "sharp and not glared",
+        )
 
     def as_dict(self) -> dict[str, Any]:
         return self.spec.model_dump()

@@ -107,6 +107,7 @@ def calibrate_extrinsics(
     floor_view: int,
     floor_origin: tuple[float, float, float] = (0.0, 0.0, 0.0),
     more_floor_views: Sequence[int] = (),
+    fixed_lenses: frozenset[str] = frozenset(),
 ) -> Extrinsics:
     """Camera poses in the world set by the board on the floor in view `floor_view`.
 
@@ -118,6 +119,8 @@ def calibrate_extrinsics(
         floor_origin: metres, world position of the board's origin in that view.
         more_floor_views: views of the board lying face up on the floor elsewhere (position
             and turn unknown): they pin down the floor plane, i.e. which way is up.
+        fixed_lenses: cameras whose intrinsics stay as given (calibrated before); the others'
+            are refined with the poses.
     """
     if board.kind != "charuco":
         raise CalibrationError(
@@ -165,7 +168,7 @@ def calibrate_extrinsics(
         rel = [T_cb[(cam, v)] @ _inv(T_cb[(ref, v)]) for (c, v) in T_cb if c == ref and (cam, v) in T_cb]
         placed[cam] = _mean_pose(rel) @ placed[ref]
     floors = [v for v in more_floor_views if v != floor_view]
-    return _refine(board, intrinsics, detections, T_cb, placed, floor_view, T_world_floor, floors, graph)
+    return _refine(board, intrinsics, detections, T_cb, placed, floor_view, T_world_floor, floors, graph, fixed_lenses)
 
 
 def _sparsity(n_cams: int, n_params: int, obs: list[tuple[int, slice | None, int]], NI: int) -> np.ndarray:
@@ -197,6 +200,7 @@ def _refine(
     T_world_floor: np.ndarray,
     floors: list[int],
     graph: dict[tuple[str, str], int],
+    fixed_lenses: frozenset[str],
 ) -> Extrinsics:
     cams = sorted(placed)
     views = sorted({v for (_, v) in T_cb if v != floor_view})
@@ -217,7 +221,7 @@ def _refine(
         parts = []
         for c in cams:
             K, d = intrinsics[c].K, intrinsics[c].dist
-            parts += [np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2]]), np.pad(d, (0, 5 - len(d)))[:5]]
+            parts += [np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2]]), np.pad(d[:5], (0, 5 - len(d[:5])))]
         for c in cams:
             parts += [cv2.Rodrigues(placed[c][:3, :3])[0].ravel(), placed[c][:3, 3]]
         for v in views:
@@ -235,6 +239,8 @@ def _refine(
         for i, c in enumerate(cams):
             fx, fy, cx, cy, *d = x[NI * i : NI * i + NI]
             lens[c] = (np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]]), np.array(d))
+            if c in fixed_lenses:  # its parameters then move nothing and stay where they started
+                lens[c] = (intrinsics[c].K, intrinsics[c].dist)
         x = x[NI * len(cams) :]
         cam_T = {c: _T(cv2.Rodrigues(x[6 * i : 6 * i + 3])[0], x[6 * i + 3 : 6 * i + 6]) for i, c in enumerate(cams)}
         o = 6 * len(cams)
@@ -301,5 +307,7 @@ def _refine(
         )
         for c in cams
     }
-    refined = {c: replace(intrinsics[c], K=lens[c][0], dist=lens[c][1]) for c in cams}
+    refined = {
+        c: intrinsics[c] if c in fixed_lenses else replace(intrinsics[c], K=lens[c][0], dist=lens[c][1]) for c in cams
+    }
     return Extrinsics(poses, refined, graph, float(np.sqrt(np.mean(np.sum(r**2, axis=1)))))

@@ -105,3 +105,38 @@ def calibrate_intrinsics(
             rejected=rejected,
             coverage=coverage_map(usable, size_wh),
         )
+
+
+def fixed_intrinsics(
+    board: BoardSpec,
+    K: np.ndarray,
+    dist: np.ndarray,
+    detections: dict[int, BoardDetection],
+    size_wh: tuple[int, int],
+) -> Intrinsics:
+    """Intrinsics calibrated before (K (3, 3) and dist pixels, e.g. in the workshop), as they
+    fit this session's views: each usable view's reprojection RMS after its board pose
+    (solvePnP) and the coverage; the lens itself is kept as given."""
+    rejected = {v: d.reason for v, d in detections.items() if not d.ok and d.reason}
+    per_view = {}
+    for v, det in sorted(detections.items()):
+        if not det.ok:
+            continue
+        obj, img = _points(board, det)
+        ok, rvec, tvec = cv2.solvePnP(obj, img, K, dist)
+        if not ok:
+            rejected[v] = "no board pose fits these corners with the given intrinsics"
+            continue
+        proj, _ = cv2.projectPoints(obj, rvec, tvec, K, dist)
+        per_view[v] = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - img) ** 2, axis=1))))
+    rms = float(np.sqrt(np.mean(np.square(list(per_view.values()))))) if per_view else float("nan")
+    usable = {v: d for v, d in detections.items() if v in per_view}
+    return Intrinsics(
+        size_wh=size_wh,
+        K=np.asarray(K, dtype=np.float64),
+        dist=np.asarray(dist, dtype=np.float64).ravel(),
+        rms_px=rms,
+        view_rms_px=per_view,
+        rejected=rejected,
+        coverage=coverage_map(usable, size_wh),
+    )
