@@ -86,6 +86,8 @@ def real_photos() -> None:
         dets = {}
         for v, path in enumerate(photos):
             grey = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+            if grey is None:
+                sys.exit(f"{path} cannot be read as an image")
             t0 = time.perf_counter()
             ok, _ = cv2.findChessboardCornersSB(grey, board.inner_corners, flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
             t1 = time.perf_counter()
