@@ -97,7 +97,7 @@ def real_photos() -> None:
             found_now += dets[v].ok
             t_before += t1 - t0
             t_now += t2 - t1
-        size = (grey.shape[1], grey.shape[0])
+            size = (grey.shape[1], grey.shape[0])
         K = calibrate_intrinsics(board, dets, size)
         n = len(photos)
         print(
