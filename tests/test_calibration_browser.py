@@ -96,3 +96,42 @@ def test_calibrate_then_draw_areas(tmp_path: Path, board_zip: Path) -> None:
     finally:
         server.stop()
         shutil.rmtree(tmp_path / "data", ignore_errors=True)
+
+
+def test_lenses_only_from_the_page(tmp_path: Path, board_zip: Path) -> None:
+    """Intrinsics alone: the report has each camera's lens and no pose, the lenses download
+    as an intrinsics file that `vfs calibrate --intrinsics` reads, and no camera set is made."""
+    import json
+
+    from playwright.sync_api import sync_playwright
+
+    from app.calibrate import load_intrinsics
+
+    server = ServerProcess(tmp_path / "data").start()
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+            page = browser.new_page(viewport={"width": 1300, "height": 1000}, accept_downloads=True)
+            page.goto(server.page_url("/calibration"))
+            page.fill("#cal-set", "workshop")
+            page.check("#cal-lenses")
+            page.set_input_files("#cal-file", str(board_zip))
+            page.click("#cal-start")
+            page.wait_for_function("document.querySelector('#message').textContent.startsWith('saved')", timeout=120000)
+            assert page.text_content("#message") == "saved lenses workshop"
+            page.wait_for_function("document.querySelectorAll('#cal-cameras > tbody > tr').length === 2", timeout=20000)
+            rows = page.locator("#cal-cameras > tbody > tr").all()
+            assert len(rows) == 2
+            cells = rows[0].locator("td").all_text_contents()
+            assert cells[0] == "cam0" and cells[5] == "—" and cells[6] == "—"  # a lens, no pose
+            with page.expect_download() as got:
+                page.click("#cal-download")
+            saved = tmp_path / "workshop.json"
+            got.value.save_as(saved)
+            page.screenshot(path=str(SCREENSHOTS / "calibration_lenses.png"), full_page=True)
+            browser.close()
+        lenses = load_intrinsics(saved)
+        assert set(lenses) == {"cam0", "cam1"} and json.loads(saved.read_text())["kind"] == "vfs-intrinsics"
+        assert server.client.get("/api/camera-sets").json() == []
+    finally:
+        server.stop()

@@ -25,8 +25,10 @@ function showReport(job) {
   for (const [name, c] of Object.entries(r.cameras)) {
     const tr = body.insertRow();
     tr.dataset.camera = name;
+    const posed = c.pose_rms_px !== undefined;  // not for lenses alone
     for (const v of [name, c.views_used, Object.keys(c.rejected).length, c.intrinsics_rms_px.toFixed(3),
-      c.fx_fy_px.join(", "), c.pose_rms_px.toFixed(3), c.centre_m.map((x) => x.toFixed(3)).join(", ")]) {
+      c.fx_fy_px.join(", "), posed ? c.pose_rms_px.toFixed(3) : "—",
+      posed ? c.centre_m.map((x) => x.toFixed(3)).join(", ") : "—"]) {
       tr.insertCell().textContent = v;
     }
     tr.insertCell().appendChild(coverageGrid(c.coverage));
@@ -47,9 +49,10 @@ function showReport(job) {
         $("cal-detections").appendChild(fig);
       }).catch((e) => say(e.message, true));
   }
+  $("cal-graph-box").hidden = !r.shared_views;  // lenses alone share nothing
   const g = $("cal-graph").tBodies[0];
   g.replaceChildren();
-  for (const [pair, n] of Object.entries(r.shared_views)) {
+  for (const [pair, n] of Object.entries(r.shared_views || {})) {
     const tr = g.insertRow();
     tr.insertCell().textContent = pair;
     const td = tr.insertCell();
@@ -72,6 +75,7 @@ async function poll(id) {
     api(`/api/calibrations/${id}/detections/${encodeURIComponent(latest.camera)}/${encodeURIComponent(latest.view)}.jpg`)
       .then((r) => r.blob()).then((blob) => {
         const img = $("cal-live");
+        img.onerror = () => { img.hidden = true; };  // never a broken image
         img.src = URL.createObjectURL(blob);
         img.hidden = false;
         $("cal-live-caption").textContent = `${latest.camera} ${latest.view}: ${latest.corners} corners`;
@@ -81,7 +85,16 @@ async function poll(id) {
   $("cal-start").disabled = false;
   $("cal-progress").hidden = true;
   if (job.state === "failed") { say(`calibration failed: ${job.message}`, true); return; }
-  say(`saved camera set ${job.result.camera_set} (RMS ${job.result.rms_px} px)`);
+  if (job.result.intrinsics_only) {
+    say(`saved lenses ${job.result.lenses}`);
+    const res = await api(`/api/calibrations/${id}/lenses.json`);
+    const link = $("cal-download");
+    link.href = URL.createObjectURL(await res.blob());
+    link.download = `${job.result.lenses}.json`;
+    link.hidden = false;
+  } else {
+    say(`saved camera set ${job.result.camera_set} (RMS ${job.result.rms_px} px)`);
+  }
   showReport(job);
 }
 
@@ -91,6 +104,8 @@ $("cal-start").onclick = async () => {
   const form = new FormData();
   form.append("camera_set", $("cal-set").value);
   form.append("archive", file);
+  form.append("intrinsics_only", $("cal-lenses").checked ? "true" : "false");
+  $("cal-download").hidden = true;
   $("cal-start").disabled = true;
   $("cal-progress").hidden = false;
   say("detecting the board …");

@@ -355,12 +355,18 @@ class Console:
         threading.Thread(target=run, name=f"job-{job.id}", daemon=True).start()
         return job
 
-    def calibration_job(self, camera_set: str, archive: BinaryIO) -> Job:
+    def lenses_path(self, name: str) -> Path:
+        """Where an intrinsics-only calibration saves the lenses called `name`."""
+        return self.settings.data_dir / "lenses" / f"{name}.json"
+
+    def calibration_job(self, camera_set: str, archive: BinaryIO, intrinsics_only: bool = False) -> Job:
         """Unpack a zip of board images (the `vfs synth-board` layout: board.json and one
         folder per camera) within the upload limits, calibrate on a thread, save the camera
         set (keeping its areas when the cameras are the same) and keep the report in the job.
-        A refused archive leaves nothing on disk. Blocking: call it off the event loop."""
-        from app.calibrate import calibrate_folder, load_session
+        A refused archive leaves nothing on disk. Blocking: call it off the event loop.
+        `intrinsics_only`: each camera's lens alone, saved as lenses named `camera_set`
+        (`lenses_path`; no shared or floor views needed), no camera set written."""
+        from app.calibrate import calibrate_folder, calibrate_intrinsics_folder, load_session, save_intrinsics
         from app.console.uploads import UploadError, removed_on_failure, unpack
         from estimator.calibration.intrinsics import CalibrationError
 
@@ -390,6 +396,12 @@ class Console:
 
         def run() -> None:
             try:
+                if intrinsics_only:
+                    lenses = calibrate_intrinsics_folder(root, progress, seen)
+                    save_intrinsics(lenses, self.lenses_path(camera_set))
+                    job.result = {"lenses": camera_set, "folder": job.result["folder"], **lenses.summary()}
+                    job.progress, job.state = 1.0, "done"
+                    return
                 report = calibrate_folder(root, progress, seen)
                 data = report.cameras.to_dict()
                 old = self.store.camera_set(camera_set)

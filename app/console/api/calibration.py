@@ -7,6 +7,7 @@ from typing import Annotated
 
 import cv2
 from fastapi import APIRouter, Depends, File, Form, Response, UploadFile
+from fastapi.responses import FileResponse
 
 from app.console.api.deps import NAME_PATTERN, ConsoleDep, require_token
 from app.console.api.models import JobStatus, refusals
@@ -25,17 +26,36 @@ NAME = re.compile(r"^[A-Za-z0-9_.-]{1,80}$")
 def start_calibration(
     camera_set: Annotated[
         str,
-        Form(min_length=1, max_length=80, pattern=NAME_PATTERN, description="camera set to write (its areas are kept)"),
+        Form(
+            min_length=1,
+            max_length=80,
+            pattern=NAME_PATTERN,
+            description="camera set to write (its areas are kept); with intrinsics_only the lenses' name",
+        ),
     ],
     archive: Annotated[UploadFile, File(description="zip: board.json and one folder of images per camera")],
     console: ConsoleDep,
+    intrinsics_only: Annotated[
+        bool, Form(description="each camera's lens alone: no shared views or floor view needed, no camera set written")
+    ] = False,
 ) -> dict:
     """Start calibrating; poll GET /api/jobs/{id}: its result holds the report (the folder,
     relative to the data folder; per camera:
     views used, rejected views with reasons, coverage, errors; the share graph). The archive
     is unpacked on a worker thread within VFS_UPLOAD_MB, VFS_UPLOAD_UNPACKED_MB and
     VFS_UPLOAD_FILES; a refused one leaves nothing behind."""
-    return vars(console.calibration_job(camera_set, archive.file))
+    return vars(console.calibration_job(camera_set, archive.file, intrinsics_only))
+
+
+@router.get("/{job_id}/lenses.json", responses={200: {"content": {"application/json": {}}}})
+def lenses_file(job_id: str, console: ConsoleDep) -> FileResponse:
+    """The intrinsics file (docs/formats.md) an intrinsics-only calibration wrote, for
+    `vfs calibrate --intrinsics` in a later session."""
+    job = console.jobs.get(job_id)
+    if job is None or job.kind != "calibration" or "lenses" not in job.result:
+        raise ConsoleError(404, f"no intrinsics-only calibration {job_id!r} that has finished")
+    name = job.result["lenses"]
+    return FileResponse(console.lenses_path(name), media_type="application/json", filename=f"{name}.json")
 
 
 @router.get("/{job_id}/detections/{camera}/{view}.jpg", responses={200: {"content": {"image/jpeg": {}}}})
