@@ -39,6 +39,8 @@ body_app = typer.Typer(no_args_is_help=True, help="Subject bodies.")
 dict_app = typer.Typer(no_args_is_help=True, help="Posture dictionaries.")
 app.add_typer(body_app, name="body")
 app.add_typer(dict_app, name="dictionary")
+cameras_app = typer.Typer(no_args_is_help=True, help="Camera sets in other tools' files (OpenCV, aniposelib/Pose2Sim).")
+app.add_typer(cameras_app, name="cameras")
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 
@@ -739,6 +741,58 @@ def calibrate_cmd(
             f"rotation {e['rotation_err_deg']:.3f} deg"
         )
     typer.echo(f"wrote {out} and {out.with_suffix('.report.json')}")
+
+
+@cameras_app.command("import")
+def cameras_import(
+    file: Annotated[Path, typer.Argument(help="OpenCV FileStorage (.yml, .yaml, .xml) or aniposelib/Pose2Sim .toml")],
+    out: Annotated[Path, typer.Option(help="camera set to write (JSON, docs/formats.md)")],
+    fmt: Annotated[str | None, typer.Option("--format", help="opencv or toml (default: from the suffix)")] = None,
+    unit: Annotated[str, typer.Option(help="the file's length unit: m or mm")] = "m",
+    convention: Annotated[
+        str, typer.Option(help="the file's poses: world-to-camera (OpenCV, anipose) or camera-to-world")
+    ] = "world-to-camera",
+    fps: Annotated[float, typer.Option(min=1, max=1000, help="the cameras' frame rate")] = 100.0,
+) -> None:
+    """A camera set from a calibrated rig of another tool: metres, world-to-camera poses."""
+    from app.camera_files import FORMATS, CameraFileError, import_cameras
+
+    if fmt is not None and fmt not in FORMATS:
+        raise _fail(f"--format {fmt!r}: use one of {', '.join(FORMATS)}")
+    if unit not in ("m", "mm"):
+        raise _fail(f"--unit {unit!r}: use m or mm")
+    if convention not in ("world-to-camera", "camera-to-world"):
+        raise _fail(f"--convention {convention!r}: use world-to-camera or camera-to-world")
+    try:
+        cams = import_cameras(file, cast(Any, fmt), cast(Any, unit), cast(Any, convention), fps)
+    except CameraFileError as exc:
+        raise _fail(f"{exc} (nothing written)") from None
+    cams.save(out)
+    for c in cams.cameras:
+        typer.echo(
+            f"{c.name}: {c.size_wh[0]}x{c.size_wh[1]}, fx {c.K[0, 0]:.1f} px, centre {c.center_world.round(3)} m"
+        )
+    typer.echo(f"wrote {out}")
+
+
+@cameras_app.command("export")
+def cameras_export(
+    cameras: Annotated[Path, typer.Argument(help="a camera set (JSON)")],
+    out: Annotated[Path, typer.Option(help="file to write (.yml/.yaml/.xml for opencv, .toml)")],
+    fmt: Annotated[str | None, typer.Option("--format", help="opencv or toml (default: from the suffix)")] = None,
+) -> None:
+    """A camera set as OpenCV FileStorage or aniposelib/Pose2Sim TOML (metres, world-to-camera)."""
+    from app.camera_files import FORMATS, CameraFileError, export_cameras
+    from estimator.camera import CameraSet, CameraSetError
+
+    if fmt is not None and fmt not in FORMATS:
+        raise _fail(f"--format {fmt!r}: use one of {', '.join(FORMATS)}")
+    try:
+        cams = CameraSet.load(cameras)
+        export_cameras(cams, out, cast(Any, fmt))
+    except (CameraFileError, CameraSetError, FileNotFoundError) as exc:
+        raise _fail(f"{exc} (nothing written)") from None
+    typer.echo(f"wrote {out} ({len(cams.cameras)} cameras)")
 
 
 @app.command("listen")
