@@ -407,3 +407,48 @@ def compare_to_truth(cameras: CameraSet, truth: CameraSet) -> dict[str, dict[str
             "rotation_err_deg": float(rot),
         }
     return out
+
+
+class ScenePointsFile(BaseModel):
+    """points.json: stage points the crew measured (metres, world) and their pixels per camera."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    points: dict[str, tuple[Finite, Finite, Finite]] = Field(min_length=4)
+    pixels: dict[str, dict[str, tuple[Finite, Finite]]] = Field(min_length=1)
+
+
+def cameras_from_scene_points(
+    lenses: dict[str, Intrinsics], points_path: Path, fps: float = 100.0
+) -> tuple[CameraSet, dict[str, Any]]:
+    """Every camera's pose from the scene points (estimator/calibration/scene.py) and its lens
+    calibrated before; the camera set and a report (per camera: points used, points left out,
+    RMS px, centre). CalibrationError names the file, the camera and what is wrong."""
+    from estimator.calibration.scene import pose_from_scene_points
+
+    try:
+        f = ScenePointsFile.model_validate_json(points_path.read_text())
+    except FileNotFoundError:
+        raise CalibrationError(f"{points_path} does not exist") from None
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        raise CalibrationError(f"{points_path}: {'.'.join(str(p) for p in err['loc'])}: {err['msg']}") from None
+    missing = sorted(set(f.pixels) - set(lenses))
+    if missing:
+        raise CalibrationError(f"{points_path}: cameras {missing} have pixels but no lens in the intrinsics")
+    world = {n: np.array(p) for n, p in f.points.items()}
+    cams, report = [], {}
+    for name in sorted(f.pixels):
+        lens = lenses[name]
+        pixels = {n: np.array(p) for n, p in f.pixels[name].items()}
+        try:
+            found = pose_from_scene_points(lens.K, lens.dist, world, pixels, name)
+        except CalibrationError as exc:
+            raise CalibrationError(f"{points_path}: {exc}") from None
+        cams.append(Camera(name, lens.size_wh, fps, lens.K, lens.dist, found.pose.R, found.pose.t))
+        report[name] = {
+            "points_used": found.pose.views,
+            "left_out": list(found.outliers),
+            "rms_px": round(found.pose.rms_px, 3),
+            "centre_m": np.round(found.pose.center_world, 4).tolist(),
+        }
+    return CameraSet(tuple(cams), ()), {"cameras": report}

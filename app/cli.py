@@ -660,10 +660,10 @@ def synth_board(
 
 @app.command("calibrate")
 def calibrate_cmd(
-    images: Annotated[Path, typer.Option(help="folder with board.json and one image folder per camera")],
     out: Annotated[
         Path, typer.Option(help="camera set to write (JSON), or the intrinsics file; the report goes beside it")
     ],
+    images: Annotated[Path | None, typer.Option(help="folder with board.json and one image folder per camera")] = None,
     intrinsics_only: Annotated[
         bool,
         typer.Option(
@@ -675,11 +675,20 @@ def calibrate_cmd(
         Path | None,
         typer.Option(help="an intrinsics file (--intrinsics-only) whose cameras keep their lenses as they are"),
     ] = None,
+    scene_points: Annotated[
+        Path | None,
+        typer.Option(
+            help="instead of board images: stage points measured in the world and their pixels per camera "
+            "(points.json); needs --intrinsics"
+        ),
+    ] = None,
+    fps: Annotated[float, typer.Option(min=1, max=1000, help="with --scene-points: the cameras' frame rate")] = 100.0,
     truth: Annotated[Path | None, typer.Option(help="known camera set to compare with (synthetic footage)")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="print the report as JSON")] = False,
 ) -> None:
     """Intrinsics and extrinsics of every camera from board images; world frame from the floor
-    view. With --intrinsics-only the lenses alone (docs/calibration.md)."""
+    view. With --intrinsics-only the lenses alone; with --scene-points and --intrinsics the
+    poses from measured stage points (docs/calibration.md)."""
     from app.calibrate import (
         calibrate_folder,
         calibrate_intrinsics_folder,
@@ -691,8 +700,13 @@ def calibrate_cmd(
     from estimator.calibration.intrinsics import CalibrationError
     from estimator.camera import CameraSet, CameraSetError
 
-    if intrinsics_only and (intrinsics is not None or truth is not None):
-        raise _fail("--intrinsics-only calibrates the lenses: it takes neither --intrinsics nor --truth")
+    if intrinsics_only and (intrinsics is not None or truth is not None or scene_points is not None):
+        raise _fail("--intrinsics-only calibrates the lenses: it takes no --intrinsics, --scene-points or --truth")
+    if scene_points is not None:
+        _calibrate_from_scene_points(scene_points, intrinsics, images, out, fps, as_json)
+        return
+    if images is None:
+        raise _fail("give --images (a folder of board images), or --scene-points with --intrinsics")
     bar = tqdm(desc="detect board", unit="image", disable=as_json)
 
     def progress(i: int, n: int) -> None:
@@ -740,6 +754,30 @@ def calibrate_cmd(
             f"{name} against the truth: focal {e['focal_err_pct']:+.3f} %, centre {e['centre_err_m'] * 100:.2f} cm, "
             f"rotation {e['rotation_err_deg']:.3f} deg"
         )
+    typer.echo(f"wrote {out} and {out.with_suffix('.report.json')}")
+
+
+def _calibrate_from_scene_points(
+    points: Path, intrinsics: Path | None, images: Path | None, out: Path, fps: float, as_json: bool
+) -> None:
+    from app.calibrate import cameras_from_scene_points, load_intrinsics
+    from estimator.calibration.intrinsics import CalibrationError
+
+    if intrinsics is None or images is not None:
+        raise _fail("--scene-points takes the lenses from --intrinsics (vfs calibrate --intrinsics-only), no --images")
+    try:
+        cams, report = cameras_from_scene_points(load_intrinsics(intrinsics), points, fps)
+    except CalibrationError as exc:
+        raise _fail(f"{exc} (nothing written)") from None
+    cams.save(out)
+    out.with_suffix(".report.json").write_text(json.dumps(report, indent=2) + "\n")
+    if as_json:
+        typer.echo(json.dumps(report))
+        return
+    typer.echo("camera | points used | left out | rms px | centre m")
+    for name, c in report["cameras"].items():
+        left_out = ", ".join(c["left_out"]) or "-"
+        typer.echo(f"{name:6} | {c['points_used']:11} | {left_out:8} | {c['rms_px']:6.3f} | {c['centre_m']}")
     typer.echo(f"wrote {out} and {out.with_suffix('.report.json')}")
 
 
