@@ -136,7 +136,7 @@ def finish(path: Path, cams: list[Camera], unit: Unit, convention: Convention) -
     if unit == "m" and longest > MAX_STAGE_M:
         raise CameraFileError(
             f"{path}: translations up to {longest:.0f} m: this looks like millimetres (Qualisys, Vicon, aniposelib "
-            "with a board in mm); pass --unit mm"
+            "with a board in mm); give the unit mm (--unit mm)"
         )
     seen, seen_flipped = cameras_facing(cams), cameras_facing([flip(c) for c in cams])
     if seen < len(cams) and seen_flipped > seen:
@@ -144,7 +144,7 @@ def finish(path: Path, cams: list[Camera], unit: Unit, convention: Convention) -
         raise CameraFileError(
             f"{path}: read as {convention} poses, {len(cams) - seen} of {len(cams)} cameras look away from where "
             f"the others look, and as {other} poses {len(cams) - seen_flipped}: this looks like {other} poses; "
-            f"pass --convention {other}"
+            f"give the convention {other} (--convention {other})"
         )
     try:
         return CameraSet.from_dict(CameraSet(tuple(cams), ()).to_dict(), where=str(path))

@@ -135,3 +135,44 @@ def test_lenses_only_from_the_page(tmp_path: Path, board_zip: Path) -> None:
         assert server.client.get("/api/camera-sets").json() == []
     finally:
         server.stop()
+
+
+def test_a_rig_imported_from_the_page(tmp_path: Path) -> None:
+    """An aniposelib TOML in millimetres: refused as metres with the reason, imported as
+    millimetres, then offered for download in both formats."""
+    from playwright.sync_api import sync_playwright
+
+    from tests.test_camera_files import ANIPOSE
+
+    toml = tmp_path / "calibration.toml"
+    toml.write_text(ANIPOSE)
+    server = ServerProcess(tmp_path / "data").start()
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+            page = browser.new_page(viewport={"width": 1300, "height": 1000}, accept_downloads=True)
+            page.goto(server.page_url("/calibration"))
+            page.fill("#imp-set", "rig")
+            page.set_input_files("#imp-file", str(toml))
+            page.click("#imp-start")
+            page.wait_for_selector("#imp-message.error", timeout=10000)
+            assert "millimetres" in (page.text_content("#imp-message") or "")
+            assert server.client.get("/api/camera-sets").json() == []
+            page.select_option("#imp-unit", "mm")
+            page.click("#imp-start")
+            page.wait_for_function("document.querySelector('#imp-message').textContent.startsWith('imported')")
+            assert page.text_content("#imp-message") == "imported camera set rig: A, B"
+            page.wait_for_selector("#imp-export:not([hidden])", timeout=10000)
+            with page.expect_download() as got:
+                page.click("#imp-toml")
+            got.value.save_as(tmp_path / "rig.toml")
+            page.screenshot(path=str(SCREENSHOTS / "calibration_import.png"), full_page=True)
+            browser.close()
+        from app.camera_files import import_cameras
+
+        again = import_cameras(tmp_path / "rig.toml")
+        saved = server.client.get("/api/camera-sets/rig").json()
+        assert [c["name"] for c in saved["cameras"]] == ["A", "B"] == list(again.names)
+        assert abs(saved["cameras"][0]["t"][2] - 4.2) < 1e-9  # millimetres became metres
+    finally:
+        server.stop()

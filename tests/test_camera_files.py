@@ -133,13 +133,16 @@ def test_known_files_project_as_opencv_does(tmp_path: Path) -> None:
 def test_bad_files_name_what_is_wrong(rig: CameraSet, tmp_path: Path) -> None:
     toml = tmp_path / "calibration.toml"
     toml.write_text(ANIPOSE)
-    with pytest.raises(CameraFileError, match=r"looks like millimetres .*; pass --unit mm"):
+    with pytest.raises(CameraFileError, match=r"looks like millimetres .*\(--unit mm\)"):
         import_cameras(toml)  # metres by default: 4.2 km away
     path = tmp_path / "rig.toml"
     export_cameras(rig, path)
     flipped = tmp_path / "flipped.toml"
     export_cameras(CameraSet(tuple(replace(c, R=c.R.T, t=c.center_world.copy()) for c in rig.cameras), ()), flipped)
-    with pytest.raises(CameraFileError, match="looks like camera-to-world poses; pass --convention camera-to-world"):
+    with pytest.raises(
+        CameraFileError,
+        match=r"looks like camera-to-world poses; .* \(--convention camera-to-world\)",
+    ):
         import_cameras(flipped)
     back = import_cameras(flipped, convention="camera-to-world")
     assert np.max(np.abs(back.cameras[0].t - rig.cameras[0].t)) < 1e-9

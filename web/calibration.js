@@ -118,4 +118,33 @@ $("cal-start").onclick = async () => {
     say(e.message, true);
   }
 };
+async function download(link, path, filename) {
+  // Through api(): the token travels in a header, not in the link.
+  const res = await api(path);
+  link.href = URL.createObjectURL(await res.blob());
+  link.download = filename;
+}
+
+$("imp-start").onclick = async () => {
+  const file = $("imp-file").files[0];
+  const msg = $("imp-message");
+  if (!file) { msg.textContent = "choose a camera file first"; msg.className = "error"; return; }
+  const name = $("imp-set").value;
+  const form = new FormData();
+  form.append("file", file);
+  form.append("unit", $("imp-unit").value);
+  form.append("convention", $("imp-convention").value);
+  $("imp-export").hidden = true;
+  try {
+    const set = await (await api(`/api/camera-sets/${encodeURIComponent(name)}/import`, { method: "POST", body: form })).json();
+    msg.textContent = `imported camera set ${name}: ${set.cameras.map((c) => c.name).join(", ")}`;
+    msg.className = "";
+    await download($("imp-yml"), `/api/camera-sets/${encodeURIComponent(name)}/export.yml`, `${name}.yml`);
+    await download($("imp-toml"), `/api/camera-sets/${encodeURIComponent(name)}/export.toml`, `${name}.toml`);
+    $("imp-export").hidden = false;
+  } catch (e) {
+    msg.textContent = e.message;
+    msg.className = "error";
+  }
+};
 bindToken(() => say("token saved"));

@@ -2,17 +2,23 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Any
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Body, Depends, Response
+from fastapi import APIRouter, Body, Depends, File, Form, Response, UploadFile
 from pydantic import BaseModel, ConfigDict, Field
 
 from app.console.api.deps import ConsoleDep, SetName, require_token
 from app.console.api.models import CameraStatus, refusals
 from app.console.console import Console, ConsoleError
 from app.console.show import ShowRunner
+from app.console.uploads import file_size
 from estimator.camera import AreaModel, CameraSetModel, StageMetres
 
+#: A camera file is a few kilobytes a camera.
+MAX_CAMERA_FILE_BYTES = 16 << 20
 router = APIRouter(tags=["cameras"], dependencies=[Depends(require_token)], responses=refusals(404, 409))
 
 
@@ -70,6 +76,61 @@ def put_camera_set(
     """Replace or create a camera set; 422 with the reason when it is not valid (the schema,
     or areas that name unknown cameras)."""
     return console.put_camera_set(name, data.model_dump(mode="json")).to_dict()
+
+
+@router.post("/api/camera-sets/{name}/import", status_code=201, responses=refusals(404, 409, 413))
+def import_camera_set(
+    name: SetName,
+    file: Annotated[
+        UploadFile, File(description="OpenCV FileStorage (.yml, .yaml, .xml) or aniposelib/Pose2Sim .toml")
+    ],
+    console: ConsoleDep,
+    unit: Annotated[Literal["m", "mm"], Form(description="the file's length unit")] = "m",
+    convention: Annotated[
+        Literal["world-to-camera", "camera-to-world"], Form(description="how the file gives the poses")
+    ] = "world-to-camera",
+    fps: Annotated[float, Form(ge=1, le=1000, description="the cameras' frame rate")] = 100.0,
+) -> dict[str, Any]:
+    """A rig calibrated by another tool, saved as the camera set `name` (docs/calibration.md);
+    422 naming what is wrong (a unit or convention the numbers contradict, a matrix, a key)."""
+    from app.camera_files import CameraFileError, import_cameras
+
+    suffix = Path(file.filename or "").suffix.lower()
+    if suffix not in (".yml", ".yaml", ".xml", ".toml"):
+        raise ConsoleError(422, f"{file.filename!r}: give a .yml, .yaml, .xml (OpenCV) or .toml (aniposelib) file")
+    limits = console.settings.upload_limits
+    if file_size(file.file) > min(limits.max_bytes, MAX_CAMERA_FILE_BYTES):
+        raise ConsoleError(413, f"{file.filename}: a camera file is not that large (at most 16 MB)")
+    with tempfile.TemporaryDirectory(prefix="vfs-cameras-") as tmp:  # FileStorage reads from a path
+        path = Path(tmp) / f"upload{suffix}"
+        with path.open("wb") as out:
+            shutil.copyfileobj(file.file, out)
+        try:
+            cams = import_cameras(path, None, unit, convention, fps)
+        except CameraFileError as exc:
+            raise ConsoleError(422, str(exc).replace(str(path), str(file.filename))) from None
+    return console.put_camera_set(name, cams.to_dict()).to_dict()
+
+
+@router.get(
+    "/api/camera-sets/{name}/export.{fmt}",
+    responses={200: {"content": {"application/x-yaml": {}, "application/toml": {}}}},
+)
+def export_camera_set(name: SetName, fmt: Literal["yml", "toml"], console: ConsoleDep) -> Response:
+    """The camera set as OpenCV FileStorage YAML (`export.yml`) or aniposelib TOML (`export.toml`)."""
+    from app.camera_files import CameraFileError, export_cameras
+
+    cams = console.camera_set(name)
+    with tempfile.TemporaryDirectory(prefix="vfs-cameras-") as tmp:
+        path = Path(tmp) / f"{name}.{fmt}"
+        try:
+            export_cameras(cams, path)
+        except CameraFileError as exc:
+            raise ConsoleError(422, str(exc)) from None
+        data = path.read_bytes()
+    media = "application/toml" if fmt == "toml" else "application/x-yaml"
+    headers = {"Content-Disposition": f'attachment; filename="{name}.{fmt}"'}
+    return Response(data, media_type=media, headers=headers)
 
 
 @router.get("/api/camera-sets/{name}/areas")
