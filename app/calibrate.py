@@ -18,7 +18,7 @@ from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import cv2
 import numpy as np
@@ -307,17 +307,24 @@ def save_intrinsics(report: IntrinsicsReport, out: Path) -> None:
     out.with_suffix(".report.json").write_text(json.dumps(report.summary(), indent=2) + "\n")
 
 
-def load_intrinsics(path: Path) -> dict[str, Intrinsics]:
-    """Camera name -> intrinsics from an intrinsics file; CalibrationError names the file and
-    what is wrong (not such a file, a matrix that is no camera matrix, a negative focal length)."""
+Model = TypeVar("Model", bound=BaseModel)
+
+
+def read_json_file(path: Path, model: type[Model]) -> Model:
+    """A JSON file read as `model`; CalibrationError names the file and its first bad field."""
     try:
-        f = IntrinsicsFile.model_validate_json(path.read_text())
+        return model.model_validate_json(path.read_text())
     except FileNotFoundError:
         raise CalibrationError(f"{path} does not exist") from None
     except ValidationError as exc:
         err = exc.errors()[0]
-        where = ".".join(str(p) for p in err["loc"])
-        raise CalibrationError(f"{path}: {where}: {err['msg']}") from None
+        raise CalibrationError(f"{path}: {'.'.join(str(p) for p in err['loc'])}: {err['msg']}") from None
+
+
+def load_intrinsics(path: Path) -> dict[str, Intrinsics]:
+    """Camera name -> intrinsics from an intrinsics file; CalibrationError names the file and
+    what is wrong (not such a file, a matrix that is no camera matrix, a negative focal length)."""
+    f = read_json_file(path, IntrinsicsFile)
     if f.kind != INTRINSICS_KIND:
         raise CalibrationError(
             f"{path}: kind {f.kind!r}, expected {INTRINSICS_KIND!r} (write it with --intrinsics-only)"
@@ -425,13 +432,7 @@ def cameras_from_scene_points(
     RMS px, centre). CalibrationError names the file, the camera and what is wrong."""
     from estimator.calibration.scene import pose_from_scene_points
 
-    try:
-        f = ScenePointsFile.model_validate_json(points_path.read_text())
-    except FileNotFoundError:
-        raise CalibrationError(f"{points_path} does not exist") from None
-    except ValidationError as exc:
-        err = exc.errors()[0]
-        raise CalibrationError(f"{points_path}: {'.'.join(str(p) for p in err['loc'])}: {err['msg']}") from None
+    f = read_json_file(points_path, ScenePointsFile)
     missing = sorted(set(f.pixels) - set(lenses))
     if missing:
         raise CalibrationError(f"{points_path}: cameras {missing} have pixels but no lens in the intrinsics")
