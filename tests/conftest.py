@@ -51,3 +51,12 @@ def body():
 
     b, _ = cached_body(get_settings().cache_dir, Phenotype())
     return b
+
+
+@pytest.fixture(scope="session")
+def console_stage(body, tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no-untyped-def]
+    """The console tests' stage (tests/console_env.py), rendered once for the whole run: the
+    tests only read it (those that change footage copy it first)."""
+    from tests.console_env import build_stage
+
+    return build_stage(body, tmp_path_factory.mktemp("console_stage"))

@@ -16,14 +16,14 @@ from app.console.server import resolve_access
 from app.console.settings import Settings
 from estimator.bvh import read_bvh
 from tests.conftest import needs_gl
-from tests.console_env import Stage, build_stage, console_client
+from tests.console_env import Stage, console_client
 
 pytestmark = needs_gl
 
 
 @pytest.fixture(scope="module")
-def stage(body, tmp_path_factory) -> Stage:
-    return build_stage(body, tmp_path_factory.mktemp("console_stage"))
+def stage(console_stage: Stage) -> Stage:
+    return console_stage
 
 
 def _client(tmp_path: Path, stage: Stage, token: str | None = None) -> tuple[TestClient, Console]:

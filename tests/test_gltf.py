@@ -21,7 +21,7 @@ from app.console.console import Console
 from app.console.settings import Settings
 from estimator.bvh import read_bvh
 from tests.conftest import REPO, needs_gl
-from tests.console_env import Stage, build_stage, console_client
+from tests.console_env import Stage, console_client
 from tests.test_server_process import ARGS, CHROMIUM, SCREENSHOTS
 
 JS = REPO / "tests" / "js"
@@ -35,10 +35,10 @@ pytestmark = needs_gl
 
 
 @pytest.fixture(scope="module")
-def show(body, tmp_path_factory) -> tuple[Path, int, list[dict]]:
+def show(console_stage: Stage, tmp_path_factory) -> tuple[Path, int, list[dict]]:
     """A finished show: the stage replayed once, every frame; its data folder, id and records."""
     root = tmp_path_factory.mktemp("gltf_show")
-    stage: Stage = build_stage(body, root / "stage")
+    stage = console_stage
     console = Console(Settings(data_dir=root / "data"))
     stage.register(console.store)
     with console_client(console) as client:

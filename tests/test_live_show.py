@@ -18,7 +18,7 @@ from app.profiles import load_profile, profile_names
 from app.schedule import PostureRate
 from estimator.posture.fit import PostureFitter
 from tests.conftest import needs_gl
-from tests.console_env import Stage, build_stage, console_client
+from tests.console_env import Stage, console_client
 
 
 def test_posture_rate_degrades_when_the_fit_is_slow_and_recovers() -> None:
@@ -58,8 +58,8 @@ def test_the_shipped_profiles_are_listed_and_load() -> None:
 
 
 @pytest.fixture(scope="module")
-def stage(body, tmp_path_factory) -> Stage:
-    return build_stage(body, tmp_path_factory.mktemp("live_stage"))
+def stage(console_stage: Stage) -> Stage:
+    return console_stage
 
 
 def _client(tmp_path: Path, stage: Stage) -> tuple[TestClient, Console]:

@@ -28,7 +28,7 @@ from estimator.humanoid import (
 )
 from estimator.skeleton import forward_kinematics, matrix_from_quat_wxyz
 from tests.conftest import needs_gl
-from tests.console_env import Stage, build_stage, console_client, free_port
+from tests.console_env import Stage, console_client, free_port
 
 
 def _pose(skeleton, seed: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -111,8 +111,8 @@ def test_vmc_and_livelink_messages_decode_with_their_libraries(body) -> None:
 
 
 @pytest.fixture(scope="module")
-def stage(body, tmp_path_factory) -> Stage:
-    return build_stage(body, tmp_path_factory.mktemp("outputs_stage"))
+def stage(console_stage: Stage) -> Stage:
+    return console_stage
 
 
 @needs_gl

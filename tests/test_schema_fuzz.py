@@ -18,7 +18,7 @@ import pytest
 
 from app.console.store import Store
 from tests.conftest import needs_gl
-from tests.console_env import ServerProcess, Stage, build_stage
+from tests.console_env import ServerProcess, Stage
 
 pytestmark = [pytest.mark.fuzz, needs_gl]
 SCHEMATHESIS = shutil.which("schemathesis", path=str(Path(sys.executable).parent))
@@ -26,8 +26,8 @@ BUDGET_S = 90
 
 
 @pytest.fixture(scope="module")
-def stage(body, tmp_path_factory) -> Stage:
-    return build_stage(body, tmp_path_factory.mktemp("fuzz_stage"))
+def stage(console_stage: Stage) -> Stage:
+    return console_stage
 
 
 @pytest.mark.skipif(SCHEMATHESIS is None, reason="schemathesis is not installed (make test installs it)")

@@ -15,7 +15,7 @@ from starlette.websockets import WebSocketDisconnect
 from app.console.console import Console
 from app.console.settings import Settings
 from tests.conftest import needs_gl
-from tests.console_env import ServerProcess, Stage, build_stage, console_client, free_port
+from tests.console_env import ServerProcess, Stage, console_client, free_port
 
 pytestmark = needs_gl
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -24,8 +24,8 @@ EVIL = "http://evil.example"
 
 
 @pytest.fixture(scope="module")
-def stage(body, tmp_path_factory) -> Stage:
-    return build_stage(body, tmp_path_factory.mktemp("security_stage"))
+def stage(console_stage: Stage) -> Stage:
+    return console_stage
 
 
 def test_foreign_hosts_and_origins_are_refused(tmp_path: Path, stage: Stage) -> None:

@@ -14,7 +14,7 @@ from websockets.sync.client import connect
 
 from app.console.store import Store
 from tests.conftest import needs_gl
-from tests.console_env import ServerProcess, Stage, build_stage
+from tests.console_env import ServerProcess, Stage
 
 pytestmark = needs_gl
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -24,8 +24,8 @@ ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-f
 
 
 @pytest.fixture(scope="module")
-def stage(body, tmp_path_factory) -> Stage:
-    return build_stage(body, tmp_path_factory.mktemp("server_stage"))
+def stage(console_stage: Stage) -> Stage:
+    return console_stage
 
 
 def test_kill_9_loses_at_most_the_last_second(tmp_path: Path, stage: Stage) -> None:
