@@ -84,7 +84,7 @@ def camera(
     t: Any,
     unit: Unit,
     fps: float,
-) -> tuple[Camera, np.ndarray]:
+) -> Camera:
     """One camera from a file's values, as written (pose not yet converted)."""
     Km = matrix(path, f"camera {name}: the camera matrix", K, (3, 3))
     if Km[0, 0] <= 0 or Km[1, 1] <= 0:
@@ -98,8 +98,7 @@ def camera(
     if np.any(wh <= 0) or np.any(wh != np.round(wh)):
         raise CameraFileError(f"{path}: camera {name}: the image size must be two positive integers, got {wh.tolist()}")
     tv = matrix(path, f"camera {name}: the translation", t, (3,)) * UNIT_M[unit]
-    cam = Camera(name, (int(wh[0]), int(wh[1])), fps, Km, d, R, tv)
-    return cam, tv
+    return Camera(name, (int(wh[0]), int(wh[1])), fps, Km, d, R, tv)
 
 
 def flip(c: Camera) -> Camera:
@@ -181,7 +180,7 @@ def read_opencv(path: Path, unit: Unit, convention: Convention, fps: float) -> C
             trans = pose[2] if pose[2] is not None else pose[3]
             R = rotation(path, "the rotation", rot) if rot is not None else np.eye(3)
             size = [node("image_width"), node("image_height")]
-            cam, _ = camera(
+            cam = camera(
                 path,
                 str(name),
                 size,
@@ -203,7 +202,7 @@ def read_opencv(path: Path, unit: Unit, convention: Convention, fps: float) -> C
                     if rot is not None
                     else rotation(path, f"R_{name}", node(f"R_{name}"))
                 )
-                cam, _ = camera(
+                cam = camera(
                     path,
                     str(name),
                     node(f"size_{name}"),
@@ -236,7 +235,7 @@ def read_toml(path: Path, unit: Unit, convention: Convention, fps: float) -> Cam
         if table.get("fisheye"):
             raise CameraFileError(f"{path}: [{key}] is a fisheye camera; only the pinhole model is supported")
         R = rotation(path, f"[{key}] rotation", table["rotation"])
-        cam, _ = camera(
+        cam = camera(
             path, name, table["size"], table["matrix"], table["distortions"], R, table["translation"], unit, fps
         )
         cams.append(cam)
