@@ -80,7 +80,14 @@ def test_a_show_runs_streams_and_exports(tmp_path: Path, stage: Stage) -> None:
         assert bvh.status_code == 200
         path = tmp_path / "show.bvh"
         path.write_bytes(bvh.content)
-        assert read_bvh(path).num_frames > 10
+        # The default take is the first with two smoothed frames or more (a looping show's
+        # first take may be cut short under load): the BVH holds every smoothed frame of it.
+        per_take: dict[int, set[float]] = {}
+        for r in map(json.loads, lines):
+            if r["smoothed"]["rotations"] and r["smoothed"]["position"] is not None:
+                per_take.setdefault(r.get("take", 0), set()).add(r["t"])
+        first = min(k for k, ts in per_take.items() if len(ts) >= 2)
+        assert read_bvh(path).num_frames == len(per_take[first]) >= 2
         assert done["stats"]["cameras"][0]["captured"] > 0
         history = client.get("/api/shows").json()
         assert history[0]["id"] == show["id"] and history[0]["state"] == "stopped"
