@@ -11,6 +11,16 @@ keys, as Pose2Sim converts them): `names`, then per camera `K_<name>`, `dist_<na
 
 TOML: a `[cam_N]` table per camera with `name`, `size` ([width, height]), `matrix`,
 `distortions`, `rotation` (Rodrigues) and `translation`, and a `[metadata]` table.
+
+Qualisys QTM's calibration export (`.qca`, often saved as `.qca.txt`; read only), XML parsed
+with defusedxml: per `<camera>`, `<fov_video>` (inclusive pixel bounds on the sensor),
+`<transform>` (x, y, z: the camera's centre in the world, mm; r11..r33: its orientation) and
+`<intrinsic>` (focalLengthU/V, centerPointU/V and the distortion coefficients in QTM's
+sub-pixel units, 1/64 pixel). The conversion follows Pose2Sim's `calib_qca_fun`, the
+converter QTM users rely on: the matrix M with M[i][j] = r(i+1)(j+1) rotates the world into
+QTM's camera frame (y up, z backwards), so OpenCV's R = diag(1, -1, -1) @ M; all five
+distortion coefficients are divided by 64 as Pose2Sim does; a `video_resolution` below the
+1080p the sensor is calibrated at scales the pixels down.
 """
 
 from __future__ import annotations
@@ -26,10 +36,12 @@ import numpy as np
 
 from estimator.camera import Camera, CameraSet, CameraSetError
 
-Format = Literal["opencv", "toml"]
+Format = Literal["opencv", "toml", "qca"]
 Unit = Literal["m", "mm"]
 Convention = Literal["world-to-camera", "camera-to-world"]
-FORMATS: tuple[Format, ...] = ("opencv", "toml")
+FORMATS: tuple[Format, ...] = ("opencv", "toml", "qca")
+#: The formats `export_cameras` writes (a .qca is QTM's own and only read here).
+EXPORT_FORMATS: tuple[Format, ...] = ("opencv", "toml")
 UNIT_M = {"m": 1.0, "mm": 0.001}
 #: Camera names usable in OpenCV FileStorage keys (`K_<name>`).
 KEY_SAFE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
@@ -42,13 +54,32 @@ class CameraFileError(ValueError):
     wrong (a key, a matrix, a convention), and how to fix it."""
 
 
+#: QTM's sub-pixel unit: focal lengths, principal points and sensor bounds are in 1/64 pixel.
+QCA_SUBPIXELS = 64.0
+#: The video height QTM's intrinsics refer to; `video_resolution` "540p" halves the pixels.
+QCA_SENSOR_LINES = 1080.0
+#: OpenCV's camera frame (y down, z forward) from QTM's (y up, z backwards).
+CV_FROM_QTM = np.diag([1.0, -1.0, -1.0])
+#: A principal point further from the image centre than this share of the image's width or
+#: height is taken for a unit mistake (lenses put it near the middle).
+CENTRAL_SHARE = 0.4
+#: Camera centres all closer than this to the origin: a .qca in metres, where QTM writes mm.
+MIN_RIG_MM = 50.0
+
+
 def format_of(path: Path) -> Format:
+    name = path.name.lower()
+    if name.endswith((".qca", ".qca.txt")):
+        return "qca"
     suffix = path.suffix.lower()
     if suffix in (".yml", ".yaml", ".xml"):
         return "opencv"
     if suffix == ".toml":
         return "toml"
-    raise CameraFileError(f"{path}: cannot tell the format from {suffix!r}; give --format opencv or toml")
+    raise CameraFileError(
+        f"{path}: cannot tell the format from {suffix!r}; give --format opencv, toml or qca "
+        "(.yml/.yaml/.xml, .toml, .qca/.qca.txt)"
+    )
 
 
 def matrix(path: Path, what: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
@@ -124,6 +155,14 @@ def cameras_facing(cams: list[Camera]) -> int:
     return sum(float(c.R[2] @ (p - c.center_world)) > 0 for c in cams)
 
 
+def camera_set(path: Path, cams: list[Camera]) -> CameraSet:
+    """The cameras as a checked camera set (no areas)."""
+    try:
+        return CameraSet.from_dict(CameraSet(tuple(cams), ()).to_dict(), where=str(path))
+    except CameraSetError as exc:
+        raise CameraFileError(str(exc)) from None
+
+
 def finish(path: Path, cams: list[Camera], unit: Unit, convention: Convention) -> CameraSet:
     """The cameras with their poses world-to-camera and in metres; a CameraFileError when
     the file's numbers say it was written in another convention than the one given."""
@@ -145,10 +184,7 @@ def finish(path: Path, cams: list[Camera], unit: Unit, convention: Convention) -
             f"the others look, and as {other} poses {len(cams) - seen_flipped}: this looks like {other} poses; "
             f"give the convention {other} (--convention {other})"
         )
-    try:
-        return CameraSet.from_dict(CameraSet(tuple(cams), ()).to_dict(), where=str(path))
-    except CameraSetError as exc:
-        raise CameraFileError(str(exc)) from None
+    return camera_set(path, cams)
 
 
 def read_opencv(path: Path, unit: Unit, convention: Convention, fps: float) -> CameraSet:
@@ -242,6 +278,135 @@ def read_toml(path: Path, unit: Unit, convention: Convention, fps: float) -> Cam
     return finish(path, cams, unit, convention)
 
 
+def qca_number(path: Path, where: str, element: Any, attribute: str, default: float | None = None) -> float:
+    """A number attribute of a .qca element, or a CameraFileError naming it."""
+    raw = element.get(attribute)
+    if raw is None:
+        if default is not None:
+            return default
+        raise CameraFileError(f"{path}: {where}: <{element.tag}> has no {attribute}")
+    try:
+        value = float(raw)
+    except ValueError:
+        raise CameraFileError(f"{path}: {where}: {attribute}={raw!r} is not a number") from None
+    if not np.isfinite(value):
+        raise CameraFileError(f"{path}: {where}: {attribute}={raw!r} is not finite")
+    return value
+
+
+def qca_camera(path: Path, el: Any, fps: float) -> tuple[Camera, np.ndarray]:
+    """One active <camera> of a .qca: the camera (OpenCV pixels, metres, world-to-camera)
+    and QTM's rotation matrix M as written (for the convention check)."""
+    name = str(el.get("serial") or "").strip()
+    where = f"camera {name or '(no serial)'}"
+    if not name:
+        raise CameraFileError(f"{path}: a <camera> has no serial to name it by")
+    if el.get("viewrotation", "0") not in ("0", "0.0", ""):
+        raise CameraFileError(
+            f"{path}: {where}: viewrotation={el.get('viewrotation')}: images turned in QTM are not supported; "
+            "set the camera's view rotation to 0 in QTM, recalibrate and export again"
+        )
+    parts = {tag: el.find(tag) for tag in ("fov_video", "transform", "intrinsic")}
+    missing = [tag for tag, found in parts.items() if found is None]
+    if missing:
+        raise CameraFileError(f"{path}: {where}: no <{'>, <'.join(missing)}>: not a QTM calibration export")
+    fov, transform, intrinsic = parts["fov_video"], parts["transform"], parts["intrinsic"]
+
+    def num(element: Any, attribute: str, default: float | None = None) -> float:
+        return qca_number(path, where, element, attribute, default)
+
+    left, top = num(fov, "left"), num(fov, "top")
+    resolution = str(el.get("video_resolution") or f"{QCA_SENSOR_LINES:.0f}p")
+    match = re.fullmatch(r"(\d+)p", resolution)
+    if match is None or int(match.group(1)) <= 0:
+        raise CameraFileError(f"{path}: {where}: video_resolution={resolution!r}: expected lines and 'p', e.g. 1080p")
+    scale = int(match.group(1)) / QCA_SENSOR_LINES
+    w, h = (num(fov, "right") - left + 1), (num(fov, "bottom") - top + 1)  # inclusive bounds, sensor pixels
+    size = (round(w * scale), round(h * scale))
+    fu = num(intrinsic, "focalLengthU") / QCA_SUBPIXELS
+    fv_raw = intrinsic.get("focalLengthV")
+    fv = (
+        fu / num(intrinsic, "pixelAspectRatio", 1.0)
+        if fv_raw is None
+        else num(intrinsic, "focalLengthV") / QCA_SUBPIXELS
+    )
+    cu = num(intrinsic, "centerPointU") / QCA_SUBPIXELS - left
+    cv = num(intrinsic, "centerPointV") / QCA_SUBPIXELS - top
+
+    def central(u: float, v: float) -> bool:
+        return abs(u - w / 2) < CENTRAL_SHARE * w and abs(v - h / 2) < CENTRAL_SHARE * h
+
+    if not central(cu, cv):
+        raw = central(num(intrinsic, "centerPointU") - left, num(intrinsic, "centerPointV") - top)
+        raise CameraFileError(
+            f"{path}: {where}: the principal point ({cu:.1f}, {cv:.1f}) px, read in QTM's 1/64-pixel units, lies "
+            f"far from the centre of the {w:.0f} x {h:.0f} image"
+            + (
+                "; read as whole pixels it lies near it: this file holds pixels, not QTM's sub-pixel units"
+                if raw
+                else ""
+            )
+        )
+    K = np.array([[fu * scale, 0.0, cu * scale], [0.0, fv * scale, cv * scale], [0.0, 0.0, 1.0]])
+    dist = (
+        np.array(
+            [
+                num(intrinsic, "radialDistortion1", 0.0),
+                num(intrinsic, "radialDistortion2", 0.0),
+                num(intrinsic, "tangentalDistortion1", 0.0),
+                num(intrinsic, "tangentalDistortion2", 0.0),
+                num(intrinsic, "radialDistortion3", 0.0),
+            ]
+        )
+        / QCA_SUBPIXELS
+    )
+    M = np.array([[num(transform, f"r{i}{j}") for j in (1, 2, 3)] for i in (1, 2, 3)])
+    M = rotation(path, f"{where}: the rotation r11..r33", M)
+    centre_mm = np.array([num(transform, axis) for axis in ("x", "y", "z")])
+    R = CV_FROM_QTM @ M
+    t = -R @ centre_mm * UNIT_M["mm"]
+    return camera(path, name, size, K, dist, R, t, "m", fps), M
+
+
+def read_qca(path: Path, fps: float) -> CameraSet:
+    """A Qualisys QTM calibration export (module docstring): its active cameras, named by
+    serial. QTM writes millimetres and camera positions; a file whose numbers say otherwise
+    (metres, pixels, transposed rotations) is refused with what they look like."""
+    import defusedxml.ElementTree as SafeET
+    from defusedxml import DefusedXmlException
+
+    try:
+        root = SafeET.parse(str(path)).getroot()
+    except (SafeET.ParseError, DefusedXmlException) as exc:
+        raise CameraFileError(f"{path}: not a QTM calibration (.qca XML): {exc}") from None
+    calibration = root if root.tag == "calibration" else root.find("calibration")
+    if calibration is None:
+        raise CameraFileError(f"{path}: no <calibration> element: not a QTM calibration export (.qca)")
+    found = [qca_camera(path, el, fps) for el in calibration.findall("cameras/camera") if el.get("active", "1") == "1"]
+    if not found:
+        raise CameraFileError(f"{path}: no active <camera> in <calibration><cameras>")
+    cams = [c for c, _ in found]
+    farthest_mm = max(float(np.linalg.norm(c.center_world)) for c in cams) / UNIT_M["mm"]
+    if len(cams) > 1 and farthest_mm < MIN_RIG_MM:
+        raise CameraFileError(
+            f"{path}: every camera sits within {farthest_mm:.2f} mm of the origin: QTM writes millimetres, and "
+            "this file looks like metres; export it from QTM again"
+        )
+    transposed = [
+        Camera(c.name, c.size_wh, c.fps, c.K, c.dist, CV_FROM_QTM @ M.T, -CV_FROM_QTM @ M.T @ c.center_world)
+        for c, M in found
+    ]
+    seen, seen_transposed = cameras_facing(cams), cameras_facing(transposed)
+    if seen < len(cams) and seen_transposed > seen:
+        raise CameraFileError(
+            f"{path}: read as QTM writes them (r11 r12 r13 the first row), {len(cams) - seen} of {len(cams)} cameras "
+            f"look away from where the others look, and with the matrices transposed "
+            f"{len(cams) - seen_transposed}: this file's rotations look transposed (written column by column); "
+            "export it from QTM again"
+        )
+    return camera_set(path, cams)
+
+
 def import_cameras(
     path: Path,
     fmt: Format | None = None,
@@ -249,18 +414,22 @@ def import_cameras(
     convention: Convention = "world-to-camera",
     fps: float = 100.0,
 ) -> CameraSet:
-    """A camera set from another tool's file (CameraFileError says why not)."""
+    """A camera set from another tool's file (CameraFileError says why not). A .qca fixes its
+    own unit and convention (mm, QTM's poses): `unit` and `convention` apply to the others."""
     if not path.is_file():
         raise CameraFileError(f"{path} does not exist")
-    reader: Callable[[Path, Unit, Convention, float], CameraSet] = {"opencv": read_opencv, "toml": read_toml}[
-        fmt or format_of(path)
-    ]
+    fmt = fmt or format_of(path)
+    if fmt == "qca":
+        return read_qca(path, fps)
+    reader: Callable[[Path, Unit, Convention, float], CameraSet] = {"opencv": read_opencv, "toml": read_toml}[fmt]
     return reader(path, unit, convention, fps)
 
 
 def export_cameras(cams: CameraSet, path: Path, fmt: Format | None = None) -> None:
     """`cams` as another tool's file: metres, world-to-camera poses."""
     fmt = fmt or format_of(path)
+    if fmt not in EXPORT_FORMATS:
+        raise CameraFileError(f"{path}: cannot write {fmt}: export as {' or '.join(EXPORT_FORMATS)}")
     bad = [c.name for c in cams.cameras if not KEY_SAFE.match(c.name)]
     if fmt == "opencv" and bad:
         raise CameraFileError(

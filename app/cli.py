@@ -783,26 +783,47 @@ def _calibrate_from_scene_points(
 
 @cameras_app.command("import")
 def cameras_import(
-    file: Annotated[Path, typer.Argument(help="OpenCV FileStorage (.yml, .yaml, .xml) or aniposelib/Pose2Sim .toml")],
+    file: Annotated[
+        Path,
+        typer.Argument(
+            help="OpenCV FileStorage (.yml, .yaml, .xml), aniposelib/Pose2Sim .toml or Qualisys QTM .qca (.qca.txt)"
+        ),
+    ],
     out: Annotated[Path, typer.Option(help="camera set to write (JSON, docs/formats.md)")],
-    fmt: Annotated[str | None, typer.Option("--format", help="opencv or toml (default: from the suffix)")] = None,
-    unit: Annotated[str, typer.Option(help="the file's length unit: m or mm")] = "m",
+    fmt: Annotated[
+        str | None, typer.Option("--format", help="opencv, toml or qca (default: from the file name)")
+    ] = None,
+    unit: Annotated[
+        str | None, typer.Option(help="the file's length unit: m (the default) or mm; a .qca is always mm")
+    ] = None,
     convention: Annotated[
-        str, typer.Option(help="the file's poses: world-to-camera (OpenCV, anipose) or camera-to-world")
-    ] = "world-to-camera",
+        str | None,
+        typer.Option(
+            help="the file's poses: world-to-camera (OpenCV, anipose; the default) or camera-to-world; "
+            "a .qca fixes its own"
+        ),
+    ] = None,
     fps: Annotated[float, typer.Option(min=1, max=1000, help="the cameras' frame rate")] = 100.0,
 ) -> None:
     """A camera set from a calibrated rig of another tool: metres, world-to-camera poses."""
-    from app.camera_files import FORMATS, CameraFileError, import_cameras
+    from app.camera_files import FORMATS, CameraFileError, format_of, import_cameras
 
     if fmt is not None and fmt not in FORMATS:
         raise _fail(f"--format {fmt!r}: use one of {', '.join(FORMATS)}")
-    if unit not in ("m", "mm"):
+    if unit not in (None, "m", "mm"):
         raise _fail(f"--unit {unit!r}: use m or mm")
-    if convention not in ("world-to-camera", "camera-to-world"):
+    if convention not in (None, "world-to-camera", "camera-to-world"):
         raise _fail(f"--convention {convention!r}: use world-to-camera or camera-to-world")
     try:
-        cams = import_cameras(file, cast(Any, fmt), cast(Any, unit), cast(Any, convention), fps)
+        resolved = fmt or format_of(file)
+        if resolved == "qca" and (unit, convention) != (None, None):
+            raise CameraFileError(
+                f"{file}: a Qualisys .qca gives millimetres and QTM's poses, converted as they are: "
+                "drop --unit and --convention"
+            )
+        cams = import_cameras(
+            file, cast(Any, resolved), cast(Any, unit or "m"), cast(Any, convention or "world-to-camera"), fps
+        )
     except CameraFileError as exc:
         raise _fail(f"{exc} (nothing written)") from None
     cams.save(out)
@@ -820,11 +841,11 @@ def cameras_export(
     fmt: Annotated[str | None, typer.Option("--format", help="opencv or toml (default: from the suffix)")] = None,
 ) -> None:
     """A camera set as OpenCV FileStorage or aniposelib/Pose2Sim TOML (metres, world-to-camera)."""
-    from app.camera_files import FORMATS, CameraFileError, export_cameras
+    from app.camera_files import EXPORT_FORMATS, CameraFileError, export_cameras
     from estimator.camera import CameraSet, CameraSetError
 
-    if fmt is not None and fmt not in FORMATS:
-        raise _fail(f"--format {fmt!r}: use one of {', '.join(FORMATS)}")
+    if fmt is not None and fmt not in EXPORT_FORMATS:
+        raise _fail(f"--format {fmt!r}: use one of {', '.join(EXPORT_FORMATS)}")
     try:
         cams = CameraSet.load(cameras)
         export_cameras(cams, out, cast(Any, fmt))

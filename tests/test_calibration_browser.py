@@ -6,6 +6,7 @@ import shutil
 import zipfile
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -139,13 +140,18 @@ def test_lenses_only_from_the_page(tmp_path: Path, board_zip: Path) -> None:
 
 def test_a_rig_imported_from_the_page(tmp_path: Path) -> None:
     """An aniposelib TOML in millimetres: refused as metres with the reason, imported as
-    millimetres, then offered for download in both formats."""
+    millimetres, then offered for download in both formats; a Qualisys export as it comes."""
     from playwright.sync_api import sync_playwright
 
-    from tests.test_camera_files import ANIPOSE
+    from estimator.camera import CameraSet
+    from estimator.synth.stage import StageSpec, build_rig
+    from tests.test_camera_files import ANIPOSE, qca_text
 
     toml = tmp_path / "calibration.toml"
     toml.write_text(ANIPOSE)
+    qtm_rig = CameraSet(build_rig(StageSpec(pairs=(0,))).cameras, ())
+    qca = tmp_path / "studio.qca.txt"
+    qca.write_text(qca_text(qtm_rig))
     server = ServerProcess(tmp_path / "data").start()
     try:
         with sync_playwright() as p:
@@ -166,6 +172,11 @@ def test_a_rig_imported_from_the_page(tmp_path: Path) -> None:
             with page.expect_download() as got:
                 page.click("#imp-toml")
             got.value.save_as(tmp_path / "rig.toml")
+            page.fill("#imp-set", "qtm")
+            page.set_input_files("#imp-file", str(qca))
+            page.click("#imp-start")
+            page.wait_for_function("document.querySelector('#imp-message').textContent.includes('set qtm')")
+            assert page.text_content("#imp-message") == f"imported camera set qtm: {', '.join(qtm_rig.names)}"
             page.screenshot(path=str(SCREENSHOTS / "calibration_import.png"), full_page=True)
             browser.close()
         from app.camera_files import import_cameras
@@ -174,5 +185,8 @@ def test_a_rig_imported_from_the_page(tmp_path: Path) -> None:
         saved = server.client.get("/api/camera-sets/rig").json()
         assert [c["name"] for c in saved["cameras"]] == ["A", "B"] == list(again.names)
         assert abs(saved["cameras"][0]["t"][2] - 4.2) < 1e-9  # millimetres became metres
+        qtm = CameraSet.from_dict(server.client.get("/api/camera-sets/qtm").json())
+        for a, b in zip(qtm_rig.cameras, qtm.cameras, strict=True):
+            assert np.max(np.abs(a.R - b.R)) < 1e-9 and np.max(np.abs(a.t - b.t)) < 1e-9
     finally:
         server.stop()

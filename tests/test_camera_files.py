@@ -180,3 +180,112 @@ def test_the_command_line(rig: CameraSet, tmp_path: Path) -> None:
     assert r.exit_code == 2 and "--unit mm" in r.output and not (tmp_path / "x.json").exists()
     r = CliRunner().invoke(app, ["cameras", "export", str(src), "--out", str(tmp_path / "a.txt")])
     assert r.exit_code == 2 and "--format" in r.output
+
+
+def qca_text(
+    cams: CameraSet,
+    *,
+    subpixels: float = 64.0,
+    mm_per_unit: float = 1000.0,
+    transposed: bool = False,
+    viewrotation: int = 0,
+    left: int = 0,
+) -> str:
+    """A QTM calibration export of `cams` in the layout of Qualisys's own SDK test data
+    (QTM_Parameters > calibration > cameras > camera with fov_*, transform, intrinsic), with
+    the conventions app/camera_files.py documents; the keywords write it wrong on purpose."""
+    rows = []
+    for c in cams.cameras:
+        M = np.diag([1.0, -1.0, -1.0]) @ c.R  # world -> QTM's camera frame (y up, z backwards)
+        M = M.T if transposed else M
+        x, y, z = (float(v) for v in c.center_world * mm_per_unit)
+        w, h = c.size_wh
+        rot = " ".join(f'r{i + 1}{j + 1}="{float(M[i, j])!r}"' for i in range(3) for j in range(3))
+        fov = f'left="{left}" top="0" right="{left + w - 1}" bottom="{h - 1}"'
+        k1, k2, p1, p2, k3 = (c.dist * subpixels).tolist()
+        rows.append(
+            f'<camera active="1" calibrated="true" serial="{c.name}" model="Miqus Video" '
+            f'viewrotation="{viewrotation}" video_resolution="1080p">'
+            f"<fov_marker {fov}/><fov_marker_max {fov}/><fov_video {fov}/><fov_video_max {fov}/>"
+            f'<transform x="{x!r}" y="{y!r}" z="{z!r}" {rot}/>'
+            f'<intrinsic focallength="8.0" sensorMinU="0" sensorMaxU="{w * subpixels}" sensorMinV="0" '
+            f'sensorMaxV="{h * subpixels}" focalLengthU="{float(c.K[0, 0]) * subpixels!r}" '
+            f'focalLengthV="{float(c.K[1, 1]) * subpixels!r}" centerPointU="{(float(c.K[0, 2]) + left) * subpixels!r}" '
+            f'centerPointV="{float(c.K[1, 2]) * subpixels!r}" skew="0" radialDistortion1="{k1!r}" '
+            f'radialDistortion2="{k2!r}" radialDistortion3="{k3!r}" tangentalDistortion1="{p1!r}" '
+            f'tangentalDistortion2="{p2!r}"/></camera>'
+        )
+    return (
+        '<QTM_Parameters_Ver_1.25><calibration calibrated="true" source="rig.qca" type="regular" '
+        f'wandLength="601.1"><results std-dev="0.4" min-max-diff="1.2"/><cameras>{"".join(rows)}</cameras>'
+        "</calibration></QTM_Parameters_Ver_1.25>\n"
+    )
+
+
+def test_a_qualisys_export_projects_as_the_rig_does(rig: CameraSet, tmp_path: Path) -> None:
+    """A .qca.txt of the rig (a sensor window not at the sensor's corner too) imports to
+    cameras that project world points to the rig's pixels."""
+    path = tmp_path / "rig.qca.txt"
+    path.write_text(qca_text(rig, left=16))
+    back = import_cameras(path, fps=rig.cameras[0].fps)
+    assert back.names == rig.names
+    for a, b in zip(rig.cameras, back.cameras, strict=True):
+        assert a.size_wh == b.size_wh
+        assert np.max(np.abs(a.project(POINTS) - b.project(POINTS))) < 1e-6, a.name
+
+
+def test_a_qualisys_camera_looks_where_qtm_says() -> None:
+    """Independent of our writer: QTM's camera frame has x right, y up and looks along -z.
+    A camera 3 m above the origin with the identity orientation sees the origin at its
+    principal point, world +x to the right of it and world +y above it."""
+    import tempfile
+
+    text = (
+        '<calibration><cameras><camera active="1" serial="top" viewrotation="0">'
+        '<fov_video left="0" top="0" right="1919" bottom="1087"/>'
+        '<transform x="0" y="0" z="3000" r11="1" r12="0" r13="0" r21="0" r22="1" r23="0" r31="0" r32="0" r33="1"/>'
+        '<intrinsic focalLengthU="64000" focalLengthV="64000" centerPointU="61440" centerPointV="34816" '
+        'radialDistortion1="0" radialDistortion2="0" tangentalDistortion1="0" tangentalDistortion2="0"/>'
+        "</camera></cameras></calibration>"
+    )
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "top.qca"
+        path.write_text(text)
+        (cam,) = import_cameras(path).cameras
+    assert cam.size_wh == (1920, 1088)
+    assert np.allclose(cam.center_world, [0.0, 0.0, 3.0])
+    uv = cam.project(np.array([[0.0, 0.0, 0.0], [0.3, 0.0, 0.0], [0.0, 0.3, 0.0]]))
+    assert np.allclose(uv[0], [960.0, 544.0])
+    assert np.allclose(uv[1], [960.0 + 100.0, 544.0])  # 1000 px focal, 0.3 m at 3 m
+    assert np.allclose(uv[2], [960.0, 544.0 - 100.0])
+
+
+def test_bad_qualisys_files_name_what_they_look_like(rig: CameraSet, tmp_path: Path) -> None:
+    cases = {
+        "metres": (qca_text(rig, mm_per_unit=1.0), "looks like metres"),
+        "pixels": (qca_text(rig, subpixels=1.0), "this file holds pixels, not QTM's sub-pixel units"),
+        "transposed": (qca_text(rig, transposed=True), "rotations look transposed"),
+        "turned": (qca_text(rig, viewrotation=90), "viewrotation=90"),
+        "no intrinsic": (qca_text(rig).replace("<intrinsic", "<lens"), r"no <intrinsic>"),
+        "not xml": ("camera 1: fx 1000\n", "not a QTM calibration"),
+        "entities": (
+            '<?xml version="1.0"?><!DOCTYPE c [<!ENTITY a "aaaa"><!ENTITY b "&a;&a;&a;&a;">]><calibration>&b;'
+            "</calibration>",
+            "not a QTM calibration",
+        ),
+    }
+    for name, (text, words) in cases.items():
+        path = tmp_path / f"{name.replace(' ', '_')}.qca.txt"
+        path.write_text(text)
+        with pytest.raises(CameraFileError, match=words) as exc:
+            import_cameras(path)
+        assert str(path) in str(exc.value), name
+    path = tmp_path / "rig.qca"
+    path.write_text(qca_text(rig))
+    r = CliRunner().invoke(app, ["cameras", "import", str(path), "--out", str(tmp_path / "q.json"), "--unit", "mm"])
+    assert r.exit_code == 2 and "drop --unit" in r.output and not (tmp_path / "q.json").exists()
+    r = CliRunner().invoke(app, ["cameras", "import", str(path), "--out", str(tmp_path / "q.json")])
+    assert r.exit_code == 0, r.output
+    assert CameraSet.load(tmp_path / "q.json").names == rig.names
+    with pytest.raises(CameraFileError, match="cannot write qca"):
+        export_cameras(rig, tmp_path / "out.qca")

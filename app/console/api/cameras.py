@@ -82,22 +82,28 @@ def put_camera_set(
 def import_camera_set(
     name: SetName,
     file: Annotated[
-        UploadFile, File(description="OpenCV FileStorage (.yml, .yaml, .xml) or aniposelib/Pose2Sim .toml")
+        UploadFile,
+        File(description="OpenCV FileStorage (.yml, .yaml, .xml), aniposelib/Pose2Sim .toml or Qualisys .qca(.txt)"),
     ],
     console: ConsoleDep,
-    unit: Annotated[Literal["m", "mm"], Form(description="the file's length unit")] = "m",
+    unit: Annotated[Literal["m", "mm"], Form(description="the file's length unit (a .qca is always mm)")] = "m",
     convention: Annotated[
-        Literal["world-to-camera", "camera-to-world"], Form(description="how the file gives the poses")
+        Literal["world-to-camera", "camera-to-world"],
+        Form(description="how the file gives the poses (a .qca fixes its own)"),
     ] = "world-to-camera",
     fps: Annotated[float, Form(ge=1, le=1000, description="the cameras' frame rate")] = 100.0,
 ) -> dict[str, Any]:
     """A rig calibrated by another tool, saved as the camera set `name` (docs/calibration.md);
     422 naming what is wrong (a unit or convention the numbers contradict, a matrix, a key)."""
-    from app.camera_files import CameraFileError, import_cameras
+    from app.camera_files import CameraFileError, format_of, import_cameras
 
-    suffix = Path(file.filename or "").suffix.lower()
-    if suffix not in (".yml", ".yaml", ".xml", ".toml"):
-        raise ConsoleError(422, f"{file.filename!r}: give a .yml, .yaml, .xml (OpenCV) or .toml (aniposelib) file")
+    try:
+        fmt = format_of(Path(file.filename or "upload"))
+    except CameraFileError:
+        raise ConsoleError(
+            422, f"{file.filename!r}: give a .yml, .yaml, .xml (OpenCV), .toml (aniposelib) or .qca/.qca.txt (QTM) file"
+        ) from None
+    suffix = ".qca" if fmt == "qca" else Path(file.filename or "").suffix.lower()
     limits = console.settings.upload_limits
     if file_size(file.file) > min(limits.max_bytes, MAX_CAMERA_FILE_BYTES):
         raise ConsoleError(413, f"{file.filename}: a camera file is not that large (at most 16 MB)")
@@ -106,7 +112,7 @@ def import_camera_set(
         with path.open("wb") as out:
             shutil.copyfileobj(file.file, out)
         try:
-            cams = import_cameras(path, None, unit, convention, fps)
+            cams = import_cameras(path, fmt, unit, convention, fps)
         except CameraFileError as exc:
             raise ConsoleError(422, str(exc).replace(str(path), str(file.filename))) from None
     return console.put_camera_set(name, cams.to_dict()).to_dict()
