@@ -357,18 +357,23 @@ def calibrate_folder(
     progress: Callable[[int, int], None] | None = None,
     on_detection: Callable[[str, str, BoardDetection], None] | None = None,
     fixed: dict[str, Intrinsics] | None = None,
+    world_camera: str | None = None,
 ) -> CalibrationReport:
     """Detect, calibrate intrinsics per camera (or keep the `fixed` ones of cameras calibrated
-    before), then the extrinsics of them all."""
+    before), then the extrinsics of them all: in the frame of the board on the floor, or with
+    `world_camera` in that camera's own frame (its floor views are then not used as such)."""
     views = detect_folder(folder, progress, on_detection)
     session, names = views.session, views.view_names
     index = {n: i for i, n in enumerate(names)}
-    if session.floor_view is None:
+    if world_camera is not None:
+        session = session.model_copy(update={"floor_view": None, "more_floor_views": []})
+    elif session.floor_view is None:
         raise CalibrationError(
-            "board.json names no floor_view: the world frame needs the board laid on the floor (for the lenses "
-            "alone, calibrate with --intrinsics-only)"
+            "board.json names no floor_view: the world frame needs the board laid on the floor, or put it on one "
+            "camera (--world-camera NAME) and set the floor later; for the lenses alone, calibrate with "
+            "--intrinsics-only"
         )
-    floor_stems = [session.floor_view, *session.more_floor_views]
+    floor_stems = [*([session.floor_view] if session.floor_view else []), *session.more_floor_views]
     unknown = [s for s in floor_stems if s not in index]
     if unknown:
         raise CalibrationError(f"board.json names floor views {unknown} that no camera folder has")
@@ -381,16 +386,64 @@ def calibrate_folder(
         session.board,
         intr,
         views.detections,
-        index[session.floor_view],
+        None if session.floor_view is None else index[session.floor_view],
         session.floor_origin,
         [index[s] for s in session.more_floor_views],
         fixed_lenses=frozenset(fixed or {}),
+        world_camera=world_camera,
     )
     cams = []
     for cam in sorted(views.detections):
         lens, pose = ext.intrinsics[cam], ext.poses[cam]
         cams.append(Camera(cam, views.sizes[cam], session.fps, lens.K, lens.dist, pose.R, pose.t))
     return CalibrationReport(CameraSet(tuple(cams), ()), intr, ext, names, views, frozenset(fixed or {}))
+
+
+def board_in_photo(cams: CameraSet, camera: str, image: Path, board: BoardSpec) -> tuple[np.ndarray, dict[str, Any]]:
+    """(4, 4) T_cam_board of the board in `image`, taken by `camera` of the set, and what was
+    found (corners, RMS px). CalibrationError names the photo and what is wrong."""
+    from estimator.calibration.extrinsics import board_pose
+
+    if camera not in cams.names:
+        raise CalibrationError(f"{image}: camera {camera!r} is none of the set's cameras {list(cams.names)}")
+    cam = cams.camera(camera)
+    img = cv2.imread(str(image), cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise CalibrationError(f"{image} cannot be read as an image")
+    if (img.shape[1], img.shape[0]) != cam.size_wh:
+        raise CalibrationError(
+            f"{image} is {img.shape[1]}x{img.shape[0]}, camera {camera} takes {cam.size_wh[0]}x{cam.size_wh[1]}: "
+            "give a photo from that camera"
+        )
+    det = BoardDetector(board).detect(img)
+    if not det.ok:
+        raise CalibrationError(f"{image}: the board was not found: {det.reason}")
+    lens = Intrinsics(size_wh=cam.size_wh, K=cam.K, dist=cam.dist, rms_px=float("nan"), view_rms_px={})
+    T_cam_board = board_pose(board, det, lens)
+    if T_cam_board is None:
+        raise CalibrationError(f"{image}: the board's pose cannot be solved from its {len(det.ids)} corners")
+    rvec = cv2.Rodrigues(T_cam_board[:3, :3])[0]
+    proj, _ = cv2.projectPoints(board.object_points()[det.ids], rvec, T_cam_board[:3, 3], cam.K, cam.dist)
+    rms = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - det.corners) ** 2, axis=1))))
+    return T_cam_board, {"camera": camera, "image": str(image), "corners": len(det.ids), "rms_px": round(rms, 3)}
+
+
+def floor_from_photos(
+    cams: CameraSet, photos: list[tuple[str, Path]], board: BoardSpec, origin: tuple[float, float, float]
+) -> tuple[CameraSet, dict[str, Any]]:
+    """`cams` re-framed onto the floor on which the board lies face up in each photo (camera,
+    image), the first photo's board origin at `origin` (estimator/calibration/floor.py); and
+    a report (per photo the corners found and their RMS, every camera's new centre)."""
+    from estimator.calibration.floor import set_floor
+
+    found = [board_in_photo(cams, camera, image, board) for camera, image in photos]
+    new = set_floor(cams, [(camera, T) for (camera, _), (T, _) in zip(photos, found, strict=True)], origin)
+    report = {
+        "photos": [r for _, r in found],
+        "centres_m": {c.name: np.round(c.center_world, 4).tolist() for c in new.cameras},
+        "areas_dropped": len(cams.areas),
+    }
+    return new, report
 
 
 def write_report(report: CalibrationReport, out: Path) -> None:

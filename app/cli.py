@@ -683,12 +683,19 @@ def calibrate_cmd(
         ),
     ] = None,
     fps: Annotated[float, typer.Option(min=1, max=1000, help="with --scene-points: the cameras' frame rate")] = 100.0,
+    world_camera: Annotated[
+        str | None,
+        typer.Option(
+            help="put the world frame on this camera (its centre the origin, its axes the world's) instead of the "
+            "floor view; set the floor afterwards with `vfs cameras set-floor`"
+        ),
+    ] = None,
     truth: Annotated[Path | None, typer.Option(help="known camera set to compare with (synthetic footage)")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="print the report as JSON")] = False,
 ) -> None:
     """Intrinsics and extrinsics of every camera from board images; world frame from the floor
-    view. With --intrinsics-only the lenses alone; with --scene-points and --intrinsics the
-    poses from measured stage points (docs/calibration.md)."""
+    view (or on one camera, --world-camera). With --intrinsics-only the lenses alone; with
+    --scene-points and --intrinsics the poses from measured stage points (docs/calibration.md)."""
     from app.calibrate import (
         calibrate_folder,
         calibrate_intrinsics_folder,
@@ -700,8 +707,15 @@ def calibrate_cmd(
     from estimator.calibration.intrinsics import CalibrationError
     from estimator.camera import CameraSet, CameraSetError
 
-    if intrinsics_only and (intrinsics is not None or truth is not None or scene_points is not None):
-        raise _fail("--intrinsics-only calibrates the lenses: it takes no --intrinsics, --scene-points or --truth")
+    if intrinsics_only and (
+        intrinsics is not None or truth is not None or scene_points is not None or world_camera is not None
+    ):
+        raise _fail(
+            "--intrinsics-only calibrates the lenses: it takes no --intrinsics, --scene-points, --world-camera or "
+            "--truth"
+        )
+    if scene_points is not None and world_camera is not None:
+        raise _fail("--scene-points give the world frame themselves: drop --world-camera")
     if scene_points is not None:
         _calibrate_from_scene_points(scene_points, intrinsics, images, out, fps, as_json)
         return
@@ -718,7 +732,7 @@ def calibrate_cmd(
         report: Any = (
             calibrate_intrinsics_folder(images, progress)
             if intrinsics_only
-            else calibrate_folder(images, progress, fixed=fixed)
+            else calibrate_folder(images, progress, fixed=fixed, world_camera=world_camera)
         )
     except CalibrationError as exc:
         bar.close()
@@ -728,8 +742,13 @@ def calibrate_cmd(
     summary = report.summary()
     if truth is not None:
         try:
-            summary["truth"] = compare_to_truth(report.cameras, CameraSet.load(truth))
-        except (CameraSetError, FileNotFoundError) as exc:
+            known = CameraSet.load(truth)
+            if world_camera is not None:  # the truth in the world camera's frame too
+                from estimator.calibration.floor import reframe
+
+                known = reframe(known, known.camera(world_camera).T_cam_world)
+            summary["truth"] = compare_to_truth(report.cameras, known)
+        except (CameraSetError, FileNotFoundError, KeyError) as exc:
             raise _fail(f"--truth {truth}: {exc}") from None
     if as_json:
         typer.echo(json.dumps(summary))
@@ -852,6 +871,64 @@ def cameras_export(
     except (CameraFileError, CameraSetError, FileNotFoundError) as exc:
         raise _fail(f"{exc} (nothing written)") from None
     typer.echo(f"wrote {out} ({len(cams.cameras)} cameras)")
+
+
+@cameras_app.command("set-floor")
+def cameras_set_floor(
+    cameras: Annotated[Path, typer.Argument(help="a camera set (JSON), e.g. from `vfs calibrate --world-camera`")],
+    photo: Annotated[
+        list[str],
+        typer.Option(
+            help="CAMERA=PATH: a photo by that camera of the board lying face up on the floor; repeat for more "
+            "photos of it elsewhere on the floor (the first gives the origin and X)"
+        ),
+    ],
+    board: Annotated[Path, typer.Option(help="board.json of the session (its `board`) or a board alone")],
+    out: Annotated[Path, typer.Option(help="camera set to write, in the floor's frame")],
+    origin: Annotated[
+        str, typer.Option(help="metres X,Y,Z: where the first photo's board origin lies in the new world frame")
+    ] = "0,0,0",
+    as_json: Annotated[bool, typer.Option("--json", help="print the report as JSON")] = False,
+) -> None:
+    """Lay the world on the floor: the set's poses in the frame of a board lying face up on the
+    floor, seen by any of its cameras (X along the board's x, Z along its y, Y up). The
+    cameras keep their relative poses; camera areas are dropped (set them again)."""
+    from app.calibrate import BoardSession, floor_from_photos, read_json_file
+    from estimator.calibration.board import BoardSpec
+    from estimator.calibration.intrinsics import CalibrationError
+    from estimator.camera import CameraSet, CameraSetError
+
+    try:
+        xyz = tuple(float(v) for v in origin.split(","))
+    except ValueError:
+        xyz = ()
+    if len(xyz) != 3 or not all(math.isfinite(v) for v in xyz):
+        raise _fail(f"--origin {origin!r}: give three numbers in metres, e.g. 0,0,0")
+    pairs = [p.split("=", 1) for p in photo]
+    if any(len(p) != 2 or not p[0] or not p[1] for p in pairs):
+        raise _fail(f"--photo {photo}: give each as CAMERA=PATH, e.g. cam0=floor.jpg")
+    try:
+        data = json.loads(board.read_text()) if board.is_file() else None
+        spec = (
+            read_json_file(board, BoardSession).board
+            if isinstance(data, dict) and "board" in data
+            else read_json_file(board, BoardSpec)
+        )
+        photos = [(camera, Path(path)) for camera, path in pairs]
+        cams, report = floor_from_photos(CameraSet.load(cameras), photos, spec, cast(Any, xyz))
+    except (CalibrationError, CameraSetError, FileNotFoundError, json.JSONDecodeError) as exc:
+        raise _fail(f"{exc} (nothing written)") from None
+    cams.save(out)
+    if as_json:
+        typer.echo(json.dumps(report))
+        return
+    for r in report["photos"]:
+        typer.echo(f"{r['image']}: board found by {r['camera']}, {r['corners']} corners, {r['rms_px']} px RMS")
+    for name, c in report["centres_m"].items():
+        typer.echo(f"{name}: centre {c} m")
+    if report["areas_dropped"]:
+        typer.echo(f"{report['areas_dropped']} camera areas dropped: set them again in the new frame")
+    typer.echo(f"wrote {out}")
 
 
 @app.command("listen")

@@ -8,7 +8,12 @@ Usage: bench/calibration.py [FLOORS]  (default 6).
 `bench/calibration.py real`: the chessboard detectors on the real photos of
 ../shared/data/calibration/real-chessboard, per photo: what `BoardDetector` finds and its
 time, beside the single detector used before (OpenCV's SB detector with normalisation on
-the full image) in the same run; then each camera's lens against the reference."""
+the full image) in the same run; then each camera's lens against the reference.
+
+`bench/calibration.py world-camera`: the same synthetic session without its floor views, the
+world on cam0 (`--world-camera`), every camera against the truth put in cam0's frame; then
+the floor set from each floor photo alone (`vfs cameras set-floor`, by the camera that saw
+it), and from all of them, against the truth in that board's frame."""
 
 from __future__ import annotations
 
@@ -31,10 +36,62 @@ from estimator.camera import CameraSet
 from estimator.synth.board import BoardRenderer, board_poses
 from estimator.synth.stage import StageSpec, build_rig
 
+BOARD = BoardSpec(squares_x=8, squares_y=6, square_m=0.2, marker_m=0.15, dictionary="DICT_4X4_50")
+VIEWS = 48
+
+
+def world_camera() -> None:
+    from estimator.calibration.extrinsics import board_pose
+    from estimator.calibration.floor import floor_frame, reframe, rigid, set_floor
+    from estimator.camera import Camera
+
+    floors = 6
+    rig = build_rig(StageSpec(pairs=(0, 1)))
+    rig = CameraSet(tuple(replace(c, dist=np.array([-0.12, 0.05, 0.0, 0.0, 0.0])) for c in rig.cameras), rig.areas)
+    poses = board_poses(BOARD, rig, VIEWS, seed=1, floors=floors)
+    renderer, detector = BoardRenderer(BOARD, seed=2), BoardDetector(BOARD)
+    dets = {c.name: {v: detector.detect(renderer.render(c, p)) for v, p in enumerate(poses)} for c in rig.cameras}
+    held = {c: {v: d for v, d in views.items() if v < VIEWS} for c, views in dets.items()}
+    intr = {c.name: calibrate_intrinsics(BOARD, held[c.name], c.size_wh) for c in rig.cameras}
+    ext = calibrate_extrinsics(BOARD, intr, held, None, world_camera="cam0")
+    cams = CameraSet(
+        tuple(
+            Camera(c.name, c.size_wh, c.fps, ext.intrinsics[c.name].K, ext.intrinsics[c.name].dist, p.R, p.t)
+            for c in rig.cameras
+            for p in [ext.poses[c.name]]
+        ),
+        (),
+    )
+
+    def row(label: str, got: CameraSet, want: CameraSet) -> None:
+        cells = []
+        for c in want.cameras:
+            a = got.camera(c.name)
+            rot = np.degrees(np.linalg.norm(cv2.Rodrigues(a.R @ c.R.T)[0]))
+            cells.append(f"{np.linalg.norm(a.center_world - c.center_world) * 100:.2f} cm {rot:.3f} deg")
+        print(f"{label:28} | " + " | ".join(cells))
+
+    print(f"board: {BOARD.describe()}; {VIEWS} held views, world on cam0; host {platform.node()}")
+    print(f"{'':28} | " + " | ".join(f"{n:18}" for n in rig.names))
+    row("relative to cam0", cams, reframe(rig, rig.camera("cam0").T_cam_world))
+    boards = []
+    for v in range(VIEWS, VIEWS + floors):
+        for name in rig.names:
+            if dets[name][v].ok:
+                T = board_pose(BOARD, dets[name][v], ext.intrinsics[name])
+                if T is None:
+                    continue
+                boards.append((v, name, T))
+                truth = reframe(rig, floor_frame([rigid(poses[v].R, poses[v].t)]))
+                row(f"floor: view {v} by {name}", set_floor(cams, [(name, T)]), truth)
+    v0 = boards[0][0]
+    truth = reframe(rig, floor_frame([rigid(poses[v0].R, poses[v0].t)]))
+    row(f"floor: all {len(boards)} photos", set_floor(cams, [(n, T) for _, n, T in boards]), truth)
+
 
 def main() -> None:
-    board = BoardSpec(squares_x=8, squares_y=6, square_m=0.2, marker_m=0.15, dictionary="DICT_4X4_50")
-    views = 48
+    board = BOARD
+    views = VIEWS
     floors = int(sys.argv[1]) if len(sys.argv) > 1 else 6  # floor placements of the board (first: origin)
     rig = build_rig(StageSpec(pairs=(0, 1)))
     rig = CameraSet(tuple(replace(c, dist=np.array([-0.12, 0.05, 0.0, 0.0, 0.0])) for c in rig.cameras), rig.areas)
@@ -110,5 +167,7 @@ def real_photos() -> None:
 if __name__ == "__main__":
     if sys.argv[1:2] == ["real"]:
         real_photos()
+    elif sys.argv[1:2] == ["world-camera"]:
+        world_camera()
     else:
         main()

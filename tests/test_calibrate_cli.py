@@ -119,3 +119,42 @@ def test_a_video_per_camera(session: Path, tmp_path: Path) -> None:
     assert code == 0, out
     assert sorted(json.loads(out)["cameras"]) == ["cam0", "cam1"]
     assert (folder / "cam0" / "frame000000.png").is_file()
+
+
+def test_world_on_a_camera_then_set_floor(session: Path, tmp_path: Path) -> None:
+    """`--world-camera cam1` (the floor view then unused), then `vfs cameras set-floor` with
+    the floor photo: the cameras where the truth has them; bad photos are refused."""
+    from estimator.camera import CameraSet
+
+    out = tmp_path / "on_cam1.json"
+    truth = str(session / "cameras_truth.json")
+    r = runner.invoke(
+        app, ["calibrate", "--images", str(session), "--out", str(out), "--world-camera", "cam1", "--truth", truth]
+    )
+    assert r.exit_code == 0, r.output
+    assert np.allclose(CameraSet.load(out).camera("cam1").center_world, 0.0, atol=1e-9)
+    spec = json.loads((session / "board.json").read_text())
+    photo = next(
+        f"{cam}={session / cam / (spec['floor_view'] + '.png')}"
+        for cam in ("cam0", "cam1")
+        if (session / cam / (spec["floor_view"] + ".png")).is_file()
+    )
+    origin = ",".join(str(v) for v in spec["floor_origin"])
+    floor = tmp_path / "floor.json"
+    args = ["cameras", "set-floor", str(out), "--board", str(session / "board.json"), "--origin", origin]
+    r = runner.invoke(app, [*args, "--photo", photo, "--out", str(floor)])
+    assert r.exit_code == 0, r.output
+    assert "board found by" in r.output and "wrote" in r.output
+    got, want = CameraSet.load(floor), CameraSet.load(session / "cameras_truth.json")
+    for cam in want.cameras:
+        assert np.linalg.norm(got.camera(cam.name).center_world - cam.center_world) < 0.03, cam.name
+    bad = tmp_path / "bad.png"
+    bad.write_bytes(b"not a png")
+    for photo_arg, words in (
+        ("cam0", "CAMERA=PATH"),
+        (f"cam0={bad}", "cannot be read as an image"),
+        (f"cam7={photo.split('=', 1)[1]}", "none of the set's cameras"),
+    ):
+        r = runner.invoke(app, [*args, "--photo", photo_arg, "--out", str(tmp_path / "no.json")])
+        assert r.exit_code == 2 and words in r.output, (photo_arg, r.output)
+        assert not (tmp_path / "no.json").exists()

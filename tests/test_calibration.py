@@ -107,3 +107,53 @@ def test_extrinsics_keep_given_lenses(session) -> None:
         p = ext.poses[cam.name]
         assert np.linalg.norm(p.center_world - cam.center_world) < 0.01, cam.name
         assert np.degrees(np.linalg.norm(cv2.Rodrigues(p.R @ cam.R.T)[0])) < 0.2, cam.name
+
+
+def test_world_on_a_camera_then_the_floor_from_any_view(session) -> None:
+    """Held-up views only: the world on cam0 (exactly at the origin), the others where the
+    truth put in cam0's frame has them; then the floor from one photo of the board lying on
+    it by another camera: every camera where the truth is in that board's frame."""
+    from estimator.calibration.extrinsics import board_pose
+    from estimator.calibration.floor import floor_frame, reframe, rigid, set_floor
+    from estimator.camera import Camera
+
+    rig, poses, dets, intr, _ = session
+    held = {c: {v: d for v, d in views.items() if v < VIEWS} for c, views in dets.items()}
+    ext = calibrate_extrinsics(BOARD, intr, held, None, world_camera="cam0")
+    assert np.allclose(ext.poses["cam0"].R, np.eye(3), atol=1e-9) and np.allclose(ext.poses["cam0"].t, 0, atol=1e-9)
+
+    def errors(got: CameraSet, want: CameraSet, name: str) -> tuple[float, float]:
+        a, b = got.camera(name), want.camera(name)
+        rot = np.degrees(np.linalg.norm(cv2.Rodrigues(a.R @ b.R.T)[0]))
+        return float(np.linalg.norm(a.center_world - b.center_world)), float(rot)
+
+    cams = CameraSet(
+        tuple(
+            Camera(c.name, c.size_wh, c.fps, ext.intrinsics[c.name].K, ext.intrinsics[c.name].dist, p.R, p.t)
+            for c in rig.cameras
+            for p in [ext.poses[c.name]]
+        ),
+        (),
+    )
+    in_cam0 = reframe(rig, rig.camera("cam0").T_cam_world)
+    for name in rig.names:
+        centre_m, rot_deg = errors(cams, in_cam0, name)
+        assert centre_m < 0.01 and rot_deg < 0.2, (name, centre_m, rot_deg)
+    # The first floor photo that a camera other than cam0 took.
+    view, by = next((v, c) for v in range(VIEWS, VIEWS + FLOORS) for c in rig.names[1:] if dets[c][v].ok)
+    T_cam_board = board_pose(BOARD, dets[by][view], ext.intrinsics[by])
+    assert T_cam_board is not None
+    floor = set_floor(cams, [(by, T_cam_board)])
+    truth = reframe(rig, floor_frame([rigid(poses[view].R, poses[view].t)]))
+    for name in rig.names:
+        centre_m, rot_deg = errors(floor, truth, name)
+        assert centre_m < 0.02 and rot_deg < 0.25, (name, centre_m, rot_deg)
+    face_down = T_cam_board @ rigid(np.diag([1.0, -1.0, -1.0]), np.zeros(3))
+    with pytest.raises(CalibrationError, match="below the floor"):
+        set_floor(cams, [(by, face_down)])
+    with pytest.raises(CalibrationError, match="floor views need the floor's frame"):
+        calibrate_extrinsics(BOARD, intr, dets, None, more_floor_views=[VIEWS], world_camera="cam0")
+    with pytest.raises(CalibrationError, match="none of the session's cameras"):
+        calibrate_extrinsics(BOARD, intr, held, None, world_camera="cam9")
+    with pytest.raises(CalibrationError, match="give one of them"):
+        calibrate_extrinsics(BOARD, intr, held, None)

@@ -3,6 +3,8 @@
 1. Board pose per (camera, view) with solvePnP.
 2. The world frame from one view of the board lying on the floor, face up: world X = board
    x, world Z = board y, world Y = up (= -board z); the board's origin at `floor_origin`.
+   Or the world frame on one camera (`world_camera`: its centre the origin, its x, y, z the
+   world's), the floor set later from the board seen in any view (estimator/calibration/floor.py).
 3. Cameras that did not see the floor board are chained in through views they shared with
    cameras already placed (relative poses averaged over the shared views).
 4. A joint refinement (bundle adjustment) of all camera poses, board poses and the
@@ -104,12 +106,14 @@ def calibrate_extrinsics(
     board: BoardSpec,
     intrinsics: dict[str, Intrinsics],
     detections: dict[str, dict[int, BoardDetection]],
-    floor_view: int,
+    floor_view: int | None,
     floor_origin: tuple[float, float, float] = (0.0, 0.0, 0.0),
     more_floor_views: Sequence[int] = (),
     fixed_lenses: frozenset[str] = frozenset(),
+    world_camera: str | None = None,
 ) -> Extrinsics:
-    """Camera poses in the world set by the board on the floor in view `floor_view`.
+    """Camera poses in the world set by the board on the floor in view `floor_view`, or by
+    the camera `world_camera`.
 
     Args:
         intrinsics: camera name -> its intrinsics.
@@ -121,7 +125,18 @@ def calibrate_extrinsics(
             and turn unknown): they pin down the floor plane, i.e. which way is up.
         fixed_lenses: cameras whose intrinsics stay as given (calibrated before); the others'
             are refined with the poses.
+        world_camera: instead of a floor view, the world frame is this camera's own (x right,
+            y down, z along its view, metres); no floor views then.
     """
+    if (floor_view is None) == (world_camera is None):
+        raise CalibrationError("the world frame comes from a floor view or from a world camera: give one of them")
+    if world_camera is not None and more_floor_views:
+        raise CalibrationError(
+            "floor views need the floor's frame: with the world frame on a camera, set the floor afterwards "
+            "(vfs cameras set-floor)"
+        )
+    if world_camera is not None and world_camera not in detections:
+        raise CalibrationError(f"world camera {world_camera!r} is none of the session's cameras {sorted(detections)}")
     if board.kind != "charuco":
         raise CalibrationError(
             "extrinsics need a ChArUco board: a plain chessboard's corner order is ambiguous between cameras"
@@ -137,7 +152,18 @@ def calibrate_extrinsics(
                 if T is not None:
                     T_cb[(cam, v)] = T
     graph = share_graph(detections)
-    T_world_floor = _T(R_WORLD_FLOORBOARD, np.asarray(floor_origin, dtype=float))
+    if world_camera is not None:
+        # Hold the board fixed where the world camera saw it best, the world in that camera's
+        # frame; the bundle adjustment may move the camera a little, and a rigid change of
+        # frame afterwards (which changes no residual) puts it back at the origin.
+        seen = [(len(detections[world_camera][v].ids), v) for (c, v) in T_cb if c == world_camera]
+        if not seen:
+            raise CalibrationError(f"world camera {world_camera!r} found the board in no view")
+        floor_view = max(seen)[1]
+        T_world_floor = T_cb[(world_camera, floor_view)]
+    else:
+        T_world_floor = _T(R_WORLD_FLOORBOARD, np.asarray(floor_origin, dtype=float))
+    assert floor_view is not None
     placed: dict[str, np.ndarray] = {}  # camera -> T_cam_world
     for cam in detections:
         if (cam, floor_view) in T_cb:
@@ -168,7 +194,13 @@ def calibrate_extrinsics(
         rel = [T_cb[(cam, v)] @ _inv(T_cb[(ref, v)]) for (c, v) in T_cb if c == ref and (cam, v) in T_cb]
         placed[cam] = _mean_pose(rel) @ placed[ref]
     floors = [v for v in more_floor_views if v != floor_view]
-    return _refine(board, intrinsics, detections, T_cb, placed, floor_view, T_world_floor, floors, graph, fixed_lenses)
+    ext = _refine(board, intrinsics, detections, T_cb, placed, floor_view, T_world_floor, floors, graph, fixed_lenses)
+    if world_camera is None:
+        return ext
+    anchor = ext.poses[world_camera]
+    T_old_new = _inv(_T(anchor.R, anchor.t))  # the new world (the camera's frame) in the old one
+    moved = {c: replace(p, R=p.R @ T_old_new[:3, :3], t=p.R @ T_old_new[:3, 3] + p.t) for c, p in ext.poses.items()}
+    return replace(ext, poses=moved)
 
 
 def _sparsity(n_cams: int, n_params: int, obs: list[tuple[int, slice | None, int]], NI: int) -> np.ndarray:
