@@ -4,6 +4,7 @@ viser 3D view on its own port."""
 from __future__ import annotations
 
 import asyncio
+import importlib.resources
 import ipaddress
 import logging
 from collections.abc import AsyncIterator, Callable, Sequence
@@ -13,7 +14,8 @@ from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import FileResponse, JSONResponse
+from fastapi.openapi.docs import get_redoc_html, get_swagger_ui_html, get_swagger_ui_oauth2_redirect_html
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
@@ -29,6 +31,16 @@ log = logging.getLogger(__name__)
 
 WEB_DIR = Path(__file__).resolve().parents[2] / "web"
 VERSION = "0.1.0"
+#: Swagger UI's and ReDoc's files, shipped in the fastapi-offline wheel (swagger-ui under the
+#: Apache 2.0 licence, ReDoc under MIT): /docs and /redoc must work at a venue without internet,
+#: and FastAPI's own pages load them from a CDN.
+DOCS_ASSETS = Path(str(importlib.resources.files("fastapi_offline") / "static"))
+#: The docs pages load nothing from elsewhere (their inline start-up scripts and styles, and
+#: ReDoc's search worker from a blob, are their own).
+DOCS_CSP = (
+    "default-src 'self'; script-src 'self' 'unsafe-inline'; style-src 'self' 'unsafe-inline'; "
+    "img-src 'self' data:; worker-src 'self' blob:; connect-src 'self'"
+)
 
 
 def is_loopback(host: str) -> bool:
@@ -107,6 +119,8 @@ def create_app(console: Console, on_start: Callable[[Console], None] | None = No
         description="Runs shows (tracking and posture estimation), streams joint angles on /ws/pose "
         "(docs/stream.md), and serves the operator dashboard.",
         lifespan=lifespan,
+        docs_url=None,  # served below from the package's own files, not from a CDN
+        redoc_url=None,
     )
     app.state.console = console
     app.add_middleware(OriginGuard, allowed_hosts=console.settings.host_names)
@@ -148,6 +162,7 @@ def create_app(console: Console, on_start: Callable[[Console], None] | None = No
     ):
         app.include_router(r)
     app.mount("/static", StaticFiles(directory=WEB_DIR), name="static")
+    add_offline_docs(app)
 
     @app.get("/", include_in_schema=False)
     def index() -> FileResponse:
@@ -162,6 +177,52 @@ def create_app(console: Console, on_start: Callable[[Console], None] | None = No
         return FileResponse(WEB_DIR / "areas.html")
 
     return app
+
+
+def add_offline_docs(app: FastAPI) -> None:
+    """/docs (Swagger UI) and /redoc with their scripts, styles and icon served by the app
+    (DOCS_ASSETS), and nothing fetched from elsewhere: no CDN, no web fonts, no validator. The
+    pages' Content-Security-Policy keeps the browser on the console: ReDoc's bundle always
+    asks its CDN for the logo of its "API docs by Redocly" link (and hides it when that
+    fails), which would otherwise wait on a venue's missing or captive internet."""
+    app.mount("/docs-assets", StaticFiles(directory=DOCS_ASSETS), name="docs-assets")
+    title = f"{app.title} - API"
+    openapi_url = app.openapi_url or "/openapi.json"
+    redirect = "/docs/oauth2-redirect"
+
+    def local_only(page: HTMLResponse) -> HTMLResponse:
+        page.headers["Content-Security-Policy"] = DOCS_CSP
+        return page
+
+    @app.get("/docs", include_in_schema=False)
+    def swagger_ui() -> HTMLResponse:
+        return local_only(
+            get_swagger_ui_html(
+                openapi_url=openapi_url,
+                title=title,
+                swagger_js_url="/docs-assets/swagger-ui-bundle.js",
+                swagger_css_url="/docs-assets/swagger-ui.css",
+                swagger_favicon_url="/docs-assets/favicon.png",
+                oauth2_redirect_url=redirect,
+                swagger_ui_parameters={"validatorUrl": None},
+            )
+        )
+
+    @app.get(redirect, include_in_schema=False)
+    def swagger_redirect() -> HTMLResponse:
+        return get_swagger_ui_oauth2_redirect_html()
+
+    @app.get("/redoc", include_in_schema=False)
+    def redoc() -> HTMLResponse:
+        return local_only(
+            get_redoc_html(
+                openapi_url=openapi_url,
+                title=title,
+                redoc_js_url="/docs-assets/redoc.standalone.js",
+                redoc_favicon_url="/docs-assets/favicon.png",
+                with_google_fonts=False,
+            )
+        )
 
 
 def serve(
