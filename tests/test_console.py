@@ -53,13 +53,22 @@ def test_a_show_runs_streams_and_exports(tmp_path: Path, stage: Stage) -> None:
             hello = json.loads(ws.receive_text())
             if hello["type"] == "frame":  # the hello precedes the first frame of a show
                 hello = json.loads(ws.receive_text())
+            announced = json.loads(ws.receive_text())  # then the take it begins with
+            assert announced == {"type": "take", "show": show["id"], "take": 0, "run": 0} | {
+                "capture_ts": announced["capture_ts"]
+            }
             first = json.loads(ws.receive_text())
+            while first["type"] == "take":  # a short take may have ended already
+                first = json.loads(ws.receive_text())
             assert hello["type"] == "hello" and len(hello["skeleton"]["joints"]) == 31
+            assert hello["camera_fps"] == hello["fps"] == 100.0
             assert first["type"] == "frame" and first["show"] == show["id"]
             assert first["capture_ts"] <= first["estimate_ts"] <= first["send_ts"]
             frames = [first]
             while len(frames) < 40:
-                frames.append(json.loads(ws.receive_text()))
+                msg = json.loads(ws.receive_text())
+                if msg["type"] == "frame":
+                    frames.append(msg)
         # In order: a looping recording's frame numbers start again with each take.
         assert all((b["take"], b["frame"]) > (a["take"], a["frame"]) for a, b in itertools.pairwise(frames))
         assert any(f["rotations"] is not None for f in frames), "the pose never arrived"
@@ -92,6 +101,23 @@ def test_a_show_runs_streams_and_exports(tmp_path: Path, stage: Stage) -> None:
         history = client.get("/api/shows").json()
         assert history[0]["id"] == show["id"] and history[0]["state"] == "stopped"
 
+        # Run again, same settings: the next take after the stored ones, announced first.
+        last_take = max(json.loads(line).get("take", 0) for line in lines)
+        with client.websocket_connect("/ws/pose") as ws:
+            assert client.post(f"/api/shows/{show['id']}/start").status_code == 200
+            seen: list[dict] = []
+            while not any(m["type"] == "frame" and m["take"] > last_take for m in seen):
+                seen.append(json.loads(ws.receive_text()))
+        again = next(m for m in seen if m["type"] == "take" and m["take"] == last_take + 1)
+        assert again["run"] == 1 and seen.index(again) < len(seen) - 1
+        assert client.post(f"/api/shows/{show['id']}/stop").json()["state"] == "stopped"
+        both = [json.loads(line) for line in client.get(f"/api/shows/{show['id']}/motion.jsonl").text.splitlines()]
+        assert len(both) == client.get(f"/api/shows/{show['id']}").json()["frames"] > len(lines)
+        assert len({r["seq"] for r in both}) == len(both)  # nothing of the first run overwritten
+        assert [json.loads(line) for line in lines] == both[: len(lines)]
+        assert {r["take"] for r in both[len(lines) :]} >= {last_take + 1}
+        assert client.get(f"/api/shows/{show['id']}").json()["stats"]["runs"] == 2
+
 
 def test_bad_requests_are_answered_with_reasons(tmp_path: Path, stage: Stage) -> None:
     client, _ = _client(tmp_path, stage)
@@ -115,7 +141,11 @@ def test_bad_requests_are_answered_with_reasons(tmp_path: Path, stage: Stage) ->
         r = client.post(f"/api/shows/{other['id']}/start")
         assert r.status_code == 409 and "is running" in r.json()["detail"]
         assert client.post(f"/api/shows/{show['id']}/stop").status_code == 200
-        assert client.post(f"/api/shows/{show['id']}/start").status_code == 409  # a show runs once
+        r = client.post(f"/api/shows/{show['id']}/start")  # run again
+        assert r.status_code == 200, r.text
+        r = client.post(f"/api/shows/{show['id']}/start")
+        assert r.status_code == 409 and "is running" in r.json()["detail"]
+        assert client.post(f"/api/shows/{show['id']}/stop").status_code == 200
 
         cams = client.get("/api/camera-sets/test").json()
         broken = cams | {"areas": [{"name": "a", "cameras": ["cam0", "cam9"], "x_range": [0, 1], "z_range": [0, 1]}]}

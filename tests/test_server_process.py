@@ -98,9 +98,27 @@ def test_dashboard_in_headless_chromium(tmp_path: Path, stage: Stage) -> None:
             page.screenshot(path=str(SCREENSHOTS / "dashboard.png"), full_page=True)
             viewer = page.get_attribute("#viewer-link", "href")
             assert viewer == f"/viewer/?access_token={server.token}"
+            assert "run 1" in (page.text_content("#ws-take") or "")
             page.click("#stop")
             page.wait_for_function("document.querySelector('#st-state').textContent === 'stopped'", timeout=15000)
-            assert page.is_disabled("#start")
+            # Nothing stale after Stop: no rate from old messages, the idle pill not green.
+            page.wait_for_function("document.querySelector('#ws-rate').textContent === '–'", timeout=10000)
+            assert page.text_content("#ws-state") == "open, no frames (no show running)"
+            page.wait_for_function("document.querySelector('#health').textContent === 'idle'", timeout=10000)
+            assert page.get_attribute("#health", "class") == "pill"
+            # Run again: the same settings, as the next take.
+            assert page.text_content("#start") == "Run again" and not page.is_disabled("#start")
+            page.click("#start")
+            page.wait_for_function(
+                "(document.querySelector('#ws-take').textContent || '').includes('run 2')", timeout=60000
+            )
+            page.wait_for_function("document.querySelector('#st-state').textContent === 'running'", timeout=15000)
+            page.wait_for_function(
+                "document.querySelector('#ws-state').textContent === 'open, receiving'", timeout=30000
+            )
+            page.screenshot(path=str(SCREENSHOTS / "dashboard_run_again.png"), full_page=True)
+            page.click("#stop")
+            page.wait_for_function("document.querySelector('#st-state').textContent === 'stopped'", timeout=15000)
 
             view = browser.new_page(viewport={"width": 1200, "height": 800})
             view.goto(server.url + viewer)
@@ -110,7 +128,7 @@ def test_dashboard_in_headless_chromium(tmp_path: Path, stage: Stage) -> None:
             assert view.locator("canvas").count() >= 1
             browser.close()
         show = server.client.get(f"/api/shows/{show_id}").json()
-        assert show["state"] == "stopped" and show["frames"] > 20
+        assert show["state"] == "stopped" and show["frames"] > 20 and show["stats"]["runs"] == 2
     finally:
         server.stop()
 

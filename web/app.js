@@ -2,6 +2,7 @@
 // Plain JavaScript against the REST API (/docs) and /ws/pose; no build step. Needs common.js.
 "use strict";
 
+const RUNNABLE = ["created", "stopped", "failed", "interrupted"]; // as app/console/console.py
 let shows = [];
 let currentId = null;
 let cameraNames = [];
@@ -73,7 +74,9 @@ function renderStatus(show) {
   $("st-area").textContent = live && live.area ? live.area : "–";
   $("st-clients").textContent = live ? live.stream_clients : "–";
   $("st-posture").textContent = live ? fmt(live.posture_ms_p50) : "–";
-  $("start").disabled = show.state !== "created";
+  // A show that ended runs again with the same settings, as the next take of its record.
+  $("start").disabled = !RUNNABLE.includes(show.state);
+  $("start").textContent = show.state === "created" ? "Start" : "Run again";
   $("stop").disabled = show.state !== "running" && show.state !== "starting";
   renderCameras(live ? live.cameras : []);
 }
@@ -139,7 +142,7 @@ async function refreshStatus() {
   try {
     const health = await (await api("/api/health")).json();
     $("health").textContent = health.show_running ? `show ${health.show_running} running` : "idle";
-    $("health").className = "pill ok";
+    $("health").className = health.show_running ? "pill ok" : "pill"; // green only while a show runs
     if (health.viewer_port) {
       // Through the console: the token sets the 3D view's cookie once and leaves the URL.
       $("viewer-link").href = token ? `/viewer/?access_token=${encodeURIComponent(token)}` : "/viewer/";
@@ -195,18 +198,25 @@ async function createShow() {
 }
 
 // ------------------------------------------------------------------ pose stream
-const stream = { count: 0, times: [], latency: [] };
+// Rate and latency over the messages of the last STREAM_WINDOW_S seconds only: a stopped
+// show's last figures must not stay on the panel.
+const STREAM_WINDOW_S = 3;
+const stream = { count: 0, times: [], latency: [], open: false };
 
 function connectStream() {
   const proto = location.protocol === "https:" ? "wss" : "ws";
   const query = token ? `?access_token=${encodeURIComponent(token)}` : "";
   const ws = new WebSocket(`${proto}://${location.host}/ws/pose${query}`);
-  ws.onopen = () => { $("ws-state").textContent = "open"; };
-  ws.onclose = () => { $("ws-state").textContent = "closed (retrying)"; setTimeout(connectStream, 2000); };
+  ws.onopen = () => { stream.open = true; };
+  ws.onclose = () => { stream.open = false; $("ws-state").textContent = "closed (retrying)"; setTimeout(connectStream, 2000); };
   ws.onmessage = (ev) => {
     const msg = JSON.parse(ev.data);
     if (msg.type === "hello") {
       $("ws-skeleton").textContent = `${msg.skeleton.joints.length} joints, show ${msg.show}, ${msg.units}, up ${msg.axes.up}`;
+      return;
+    }
+    if (msg.type === "take") {
+      $("ws-take").textContent = `take ${msg.take} (run ${msg.run + 1}) of show ${msg.show}`;
       return;
     }
     const now = Date.now() / 1000;
@@ -221,11 +231,16 @@ function connectStream() {
 }
 
 setInterval(() => {
+  const now = Date.now() / 1000;
+  while (stream.times.length && stream.times[0] < now - STREAM_WINDOW_S) { stream.times.shift(); stream.latency.shift(); }
   const t = stream.times;
-  if (t.length > 1) $("ws-rate").textContent = `${fmt((t.length - 1) / (t[t.length - 1] - t[0]))} messages/s`;
+  if (stream.open) $("ws-state").textContent = t.length ? "open, receiving" : "open, no frames (no show running)";
+  $("ws-rate").textContent = t.length > 1 ? `${fmt((t.length - 1) / (t[t.length - 1] - t[0]))} messages/s` : "–";
   if (stream.latency.length) {
     const sorted = [...stream.latency].sort((a, b) => a - b);
     $("ws-latency").textContent = `${fmt(sorted[Math.floor(sorted.length / 2)] * 1000)} ms (p50)`;
+  } else {
+    $("ws-latency").textContent = "–";
   }
 }, 500);
 

@@ -32,6 +32,9 @@ from estimator.dictionary import PostureDictionary
 
 log = logging.getLogger(__name__)
 
+#: Shows that may be started: a new one, or one that ended (run again, with the same settings).
+RUNNABLE_STATES = ("created", "stopped", "failed", "interrupted")
+
 
 class ConsoleError(Exception):
     """A request the console cannot carry out. status: the HTTP status to answer with."""
@@ -220,16 +223,18 @@ class Console:
         return rec
 
     def start_show(self, show_id: int) -> dict[str, Any]:
-        """Open the show's sources and start it. The sources are opened outside the console's
-        lock (a live camera may take seconds to answer), with the show marked as starting."""
+        """Open the show's sources and start it, or run a show that ended again with the same
+        settings: its motion then goes on with the next take (Store.next_run). The sources
+        are opened outside the console's lock (a live camera may take seconds to answer),
+        with the show marked as starting."""
         with self._lock:
             rec = self.show(show_id)
             if self.runner is not None and self.runner.running:
                 raise ConsoleError(409, f"show {self.runner.show_id} is running; stop it before starting another")
             if self._opening is not None:
                 raise ConsoleError(409, f"show {self._opening} is opening its sources; wait, then stop it first")
-            if rec["state"] != "created":
-                raise ConsoleError(409, f"show {show_id} is {rec['state']}; create a new show to run again")
+            if rec["state"] not in RUNNABLE_STATES:
+                raise ConsoleError(409, f"show {show_id} is {rec['state']}; stop it before running it again")
             spec = ShowSpec.model_validate(rec["config"])
             if spec.config is None:  # stored by an earlier version, or straight into the database
                 spec = self.resolve_profile(spec)
@@ -238,6 +243,8 @@ class Console:
             cams = self.camera_set(spec.camera_set)
             dictionary = self.dictionary(spec.dictionary)
             self._opening = show_id
+            first_record, first_take = self.store.next_run(show_id)
+            runs = int((rec.get("stats") or {}).get("runs", 1 if rec["state"] != "created" else 0))
         try:
             runner = ShowRunner(
                 show_id,
@@ -250,6 +257,9 @@ class Console:
                 self._on_frame,
                 dictionary_path=self.asset_path("dictionary", spec.dictionary),
                 extra_outputs=self.outputs,
+                first_record=first_record,
+                first_take=first_take,
+                run=runs,
             )
         except SourceError as exc:
             self.store.update_show(show_id, state="failed", error=str(exc))

@@ -23,14 +23,17 @@ from estimator.skeleton import Skeleton
 STREAM_VERSION = 1
 
 
-def hello_message(skeleton: Skeleton, show_id: int | None, fps: float) -> str:
-    """Everything a renderer needs to bind the stream to its rig."""
+def hello_message(skeleton: Skeleton, show_id: int | None, camera_fps: float) -> str:
+    """Everything a renderer needs to bind the stream to its rig. `camera_fps` is the cameras'
+    rate, the most frames a second the show can send (`fps` repeats it for clients of the
+    first release); the rate it does send follows from the frames' timestamps."""
     return json.dumps(
         {
             "type": "hello",
             "version": STREAM_VERSION,
             "show": show_id,
-            "fps": fps,
+            "camera_fps": camera_fps,
+            "fps": camera_fps,
             "units": "m",
             "axes": {"up": "+y", "floor": "xz", "body_forward": "+z", "handedness": "right"},
             "rotations": "local, quaternion wxyz, parent frame; rest orientations are the identity",
@@ -42,6 +45,12 @@ def hello_message(skeleton: Skeleton, show_id: int | None, fps: float) -> str:
             },
         }
     )
+
+
+def take_message(show_id: int, take: int, run: int, capture_ts: float) -> str:
+    """A take begins: a new run of the show (`run` counts them from 0) or a new pass over a
+    looping recording; its frames follow, carrying `take`."""
+    return json.dumps({"type": "take", "show": show_id, "take": take, "run": run, "capture_ts": round(capture_ts, 6)})
 
 
 def _quats(q: np.ndarray | None) -> list[list[float]] | None:
@@ -112,12 +121,19 @@ class LatestHub:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._lock = threading.Lock()
         self.hello: str | None = None
+        # The newest take message: every client gets it (once) before the next frame it sends.
+        self.take: str | None = None
         self.published = 0
         # seconds from capture to the websocket send, of recent messages to any client
         self.capture_to_send: collections.deque[float] = collections.deque(maxlen=2000)
 
     def bind(self, loop: asyncio.AbstractEventLoop) -> None:
         self._loop = loop
+
+    def new_show(self, hello: str) -> None:
+        """A show (or a run of it) starts: its hello, no take yet, and fresh send timings."""
+        self.hello, self.take = hello, None
+        self.capture_to_send.clear()
 
     def subscribe(self) -> ClientSlot:
         slot = ClientSlot()

@@ -31,7 +31,7 @@ import numpy as np
 
 from app.cache import cached_index
 from app.console.outputs import OutputTarget, PoseSender
-from app.console.pose_hub import LatestHub, frame_body, hello_message, message_prefix
+from app.console.pose_hub import LatestHub, frame_body, hello_message, message_prefix, take_message
 from app.console.show_spec import LiveSourceSpec, RecordedSourceSpec, ShowSpec
 from app.console.sources import (
     AssembledSet,
@@ -193,8 +193,15 @@ class ShowRunner:
         flush_s: float = 0.2,
         dictionary_path: Path | None = None,
         extra_outputs: list[OutputTarget] | None = None,
+        first_record: int = 0,
+        first_take: int = 0,
+        run: int = 0,
     ) -> None:
+        """`first_record`, `first_take`: where this run goes on in the show's stored motion
+        (Store.next_run), so that a show run again adds takes and overwrites nothing; `run`
+        counts the show's runs from 0."""
         self.show_id = show_id
+        self.first_record, self.first_take, self.run = first_record, first_take, run
         self.spec = spec
         self.body = body
         self.dictionary = dictionary
@@ -245,7 +252,7 @@ class ShowRunner:
     def start(self) -> None:
         self.state = "starting"
         self.started_at = time.time()
-        self.hub.hello = hello_message(self.body.skeleton, self.show_id, self.cameras.cameras[0].fps)
+        self.hub.new_show(hello_message(self.body.skeleton, self.show_id, self.cameras.cameras[0].fps))
         self.store.update_show(self.show_id, state="running", started_at=self.started_at)
         self._thread.start()
 
@@ -379,6 +386,7 @@ class ShowRunner:
                     th.start()
                 self.state = "running"
                 feed = TakeFeed(self._assembler, self._stop)
+                announced: int | None = None
                 while not feed.ended:
                     for est in run.estimates(feed, None if self.lossless else (lambda: self.rate.ahead)):
                         got = feed.assembled.pop(est.frame)
@@ -395,17 +403,21 @@ class ShowRunner:
                             busy_s = (t.get("total", 0.0) - observe_ms) / 1e3
                             every = self.rate.update(busy_s, est.posture_estimated, observe_ms / 1e3, waited)
                             run.pipeline.posture_every = every
+                        take = self.first_take + got.take
+                        if take != announced:
+                            self.hub.take = take_message(self.show_id, take, self.run, got.capture_ts)
+                            announced = take
                         body = frame_body(est, self.show_id, got.capture_ts, done) | {
-                            "take": got.take,
+                            "take": take,
                             "posture_every": run.pipeline.posture_every,
                         }
                         self.hub.publish(message_prefix(body), got.capture_ts)
                         if self.sender is not None:
                             self.sender.offer(est, got.capture_ts - start_ts)
                         record = estimate_record(est, names) | {
-                            "seq": self.frames,
+                            "seq": self.first_record + self.frames,
                             "capture_ts": round(got.capture_ts, 6),
-                            "take": got.take,
+                            "take": take,
                             "posture_every": run.pipeline.posture_every,
                         }
                         pending.append(record)
@@ -435,6 +447,7 @@ class ShowRunner:
             self.state = ended
             final = self.status()
             stats = {k: v for k, v in final.items() if k not in ("cameras", "position")}
+            stats["runs"] = self.run + 1  # the figures are the last run's
             stats["cameras"] = [
                 {k: c[k] for k in ("name", "captured", "dropped", "unmatched")} for c in final["cameras"]
             ]

@@ -206,6 +206,16 @@ class Store:
             if take is None or rec.get("take", 0) == take:
                 yield rec
 
+    def next_run(self, show_id: int) -> tuple[int, int]:
+        """Where another run of the show goes on in its stored motion: the next record number
+        and the next take (0, 0 for a show that has none)."""
+        row = (
+            self._reader()
+            .execute("SELECT MAX(frame), MAX(COALESCE(take, 0)) FROM motion WHERE show_id=?", (show_id,))
+            .fetchone()
+        )
+        return (0, 0) if row is None or row[0] is None else (int(row[0]) + 1, int(row[1]) + 1)
+
     def takes(self, show_id: int) -> list[int]:
         """The takes of a show's stored motion, in order (those stored before takes had a
         column count as take 0)."""

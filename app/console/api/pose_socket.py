@@ -1,4 +1,5 @@
-"""/ws/pose: the hello message, then one message per estimated frame (docs/stream.md)."""
+"""/ws/pose: the hello message, then one message per estimated frame, each take announced
+(docs/stream.md)."""
 
 from __future__ import annotations
 
@@ -17,7 +18,9 @@ log = logging.getLogger(__name__)
 router = APIRouter(tags=["stream"])
 
 
-async def _write(ws: WebSocket, console: Console, slot: ClientSlot, hello_sent: str | None) -> None:
+async def _write(
+    ws: WebSocket, console: Console, slot: ClientSlot, hello_sent: str | None, take_sent: str | None
+) -> None:
     while True:
         await slot.event.wait()
         item = slot.take()
@@ -28,6 +31,10 @@ async def _write(ws: WebSocket, console: Console, slot: ClientSlot, hello_sent: 
         if hello is not None and hello is not hello_sent:  # a new show: describe its skeleton first
             await ws.send_text(hello)
             hello_sent = hello
+        take = console.hub.take
+        if take is not None and take is not take_sent:  # a new take begins before this frame
+            await ws.send_text(take)
+            take_sent = take
         text, sent_ts = with_send_ts(prefix)
         await ws.send_text(text)
         slot.sent += 1
@@ -46,10 +53,11 @@ async def pose_stream(ws: WebSocket) -> None:
     await ws.accept()
     console: Console = ws.app.state.console
     slot = console.hub.subscribe()
-    hello = console.hub.hello
-    if hello is not None:
-        await ws.send_text(hello)
-    writer = asyncio.create_task(_write(ws, console, slot, hello))
+    hello, take = console.hub.hello, console.hub.take
+    for message in (hello, take):
+        if message is not None:
+            await ws.send_text(message)
+    writer = asyncio.create_task(_write(ws, console, slot, hello, take))
     try:
         while True:  # clients send nothing; reading notices when they leave
             await ws.receive_text()
