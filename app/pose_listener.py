@@ -38,6 +38,11 @@ def listen(
                     f"units {msg['units']}, up {msg['axes']['up']}"
                 )
                 continue
+            if msg["type"] == "take":
+                echo(f"take {msg['take']} of show {msg['show']} begins (run {msg['run'] + 1})")
+                continue
+            if msg["type"] != "frame":  # a kind of message this client does not know: skipped
+                continue
             n += 1
             lat_send.append(msg["send_ts"] - msg["capture_ts"])
             lat_recv.append(now - msg["send_ts"])
