@@ -76,9 +76,9 @@ def test_calibration_over_http(tmp_path: Path, session: Path) -> None:
             "/api/camera-sets/stage/areas/check", json={"areas": good, "stage_x": [0, 3], "stage_z": [0, 4]}
         ).json()
         assert len(chk["problems"]) == 1 and "uncovered" in chk["problems"][0]
-        r = client.put("/api/camera-sets/stage/areas", json=far)
+        r = client.put("/api/camera-sets/stage/areas", json={"areas": far})
         assert r.status_code == 422 and "does not see" in r.json()["detail"]
         assert client.get("/api/camera-sets/stage/areas").json() == []
-        assert client.put("/api/camera-sets/stage/areas", json=good).status_code == 200
+        assert client.put("/api/camera-sets/stage/areas", json={"areas": good}).status_code == 200
         saved = json.loads(client.get("/api/camera-sets/stage").text)["areas"]
         assert saved[0]["z_range"] == [0.0, 2.0]

@@ -125,12 +125,14 @@ def test_bad_requests_are_answered_with_reasons(tmp_path: Path, stage: Stage) ->
         spec = stage.show_spec()
         r = client.post("/api/shows", json=spec | {"body": "nobody"})
         assert r.status_code == 404 and "no body named 'nobody'" in r.json()["detail"]
+        assert r.json()["field"] == "body"
         src = {"kind": "recorded", "paths": {"cam0": spec["source"]["paths"]["cam0"]}}
         r = client.post("/api/shows", json=spec | {"source": src})
-        assert r.status_code == 422 and "camera set" in r.json()["detail"]
+        assert r.status_code == 422 and "camera set" in r.json()["detail"] and r.json()["field"] == "source"
         bad_paths = {"cam0": str(tmp_path / "data" / "a.mkv"), "cam1": str(tmp_path / "data" / "b.mkv")}
         r = client.post("/api/shows", json=spec | {"source": {"kind": "recorded", "paths": bad_paths}})
         assert r.status_code == 422 and "footage not found" in r.json()["detail"]
+        assert r.json()["field"] == "source.paths"
         r = client.post("/api/shows", json=spec | {"posture_every": 0})
         assert r.status_code == 422
         assert client.post("/api/shows/999/start").status_code == 404
@@ -152,10 +154,14 @@ def test_bad_requests_are_answered_with_reasons(tmp_path: Path, stage: Stage) ->
         r = client.put("/api/camera-sets/test", json=broken)
         assert r.status_code == 422 and "cam9" in r.json()["detail"]
         assert client.get("/api/camera-sets/test").json() == cams  # nothing saved
-        r = client.put("/api/camera-sets/test/areas", json=[{"name": "a", "cameras": ["cam0"], "x_range": [0, 1]}])
+        r = client.put(
+            "/api/camera-sets/test/areas", json={"areas": [{"name": "a", "cameras": ["cam0"], "x_range": [0, 1]}]}
+        )
         assert r.status_code == 422
         assert client.get("/api/camera-sets/test/areas").json() == cams["areas"]
-        assert client.put("/api/camera-sets/test/areas", json=cams["areas"]).json() == cams["areas"]
+        r = client.put("/api/camera-sets/test/areas", json=cams["areas"])  # a bare list: not the body's shape
+        assert r.status_code == 422 and r.json()["field"] == "(request)" and "object" in r.json()["detail"]
+        assert client.put("/api/camera-sets/test/areas", json={"areas": cams["areas"]}).json() == cams["areas"]
         assert client.put("/api/camera-sets/copy", json=cams).status_code == 200
         assert client.get("/api/camera-sets").json() == ["copy", "test"]
 

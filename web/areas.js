@@ -162,7 +162,8 @@ $("save").onclick = async () => {
     const problems = await check();
     if (problems.length) { say("not saved: fix the problems first", true); return; }
     await api(`/api/camera-sets/${encodeURIComponent($("set-select").value)}/areas`, {
-      method: "PUT", headers: { "Content-Type": "application/json" }, body: JSON.stringify(areas),
+      method: "PUT", headers: { "Content-Type": "application/json" },
+      body: JSON.stringify({ areas, stage_x: range("stage-x"), stage_z: range("stage-z") }),
     });
     say(`saved ${areas.length} area(s) into camera set ${$("set-select").value}`);
   } catch (e) { say(e.message, true); }

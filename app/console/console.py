@@ -37,12 +37,15 @@ RUNNABLE_STATES = ("created", "stopped", "failed", "interrupted")
 
 
 class ConsoleError(Exception):
-    """A request the console cannot carry out. status: the HTTP status to answer with."""
+    """A request the console cannot carry out. status: the HTTP status to answer with;
+    message: one sentence, what is wrong and how to fix it; field: the request field it is
+    about, where there is one (`source`, `camera_set`, ...)."""
 
-    def __init__(self, status: int, message: str) -> None:
+    def __init__(self, status: int, message: str, field: str | None = None) -> None:
         super().__init__(message)
         self.status = status
         self.message = message
+        self.field = field
 
 
 @dataclass
@@ -95,7 +98,7 @@ class Console:
         rec = self.store.asset(kind, name)
         if rec is None:
             known = [a["name"] for a in self.store.assets(kind)]
-            raise ConsoleError(404, f"no {kind} named {name!r}; known: {known}")
+            raise ConsoleError(404, f"no {kind} named {name!r}; known: {known}", field=kind)
         key = (kind, name, rec["path"])
         if key not in self._loaded:
             try:
@@ -125,7 +128,9 @@ class Console:
     def camera_set(self, name: str) -> CameraSet:
         data = self.store.camera_set(name)
         if data is None:
-            raise ConsoleError(404, f"no camera set named {name!r}; known: {self.store.camera_sets()}")
+            raise ConsoleError(
+                404, f"no camera set named {name!r}; known: {self.store.camera_sets()}", field="camera_set"
+            )
         return CameraSet.from_dict(data, where=f"camera set {name!r}")
 
     def put_camera_set(self, name: str, data: dict[str, Any]) -> CameraSet:
@@ -175,12 +180,14 @@ class Console:
         the show, so that it runs with the settings it was created with."""
         if spec.config is not None:
             if "profile" in spec.model_fields_set:
-                raise ConsoleError(422, "profile and config: give a profile's name or a config body, not both")
+                raise ConsoleError(
+                    422, "profile and config: give a profile's name or a config body, not both", field="profile"
+                )
             return spec.model_copy(update={"profile": CUSTOM, "profile_version": None})
         try:
             profile = load_profile(spec.profile, self.profiles_dir)
         except ProfileError as exc:
-            raise ConsoleError(422, f"profile: {exc}") from None
+            raise ConsoleError(422, f"profile: {exc}", field="profile") from None
         return spec.model_copy(update={"config": profile.config, "profile_version": profile.version})
 
     def create_show(self, spec: ShowSpec) -> dict[str, Any]:
@@ -189,7 +196,9 @@ class Console:
         d = self.dictionary(spec.dictionary)
         if tuple(d.joint_names) != tuple(body.skeleton.names):
             raise ConsoleError(
-                422, f"dictionary {spec.dictionary!r} was built for another rig than body {spec.body!r}; rebuild it"
+                422,
+                f"dictionary {spec.dictionary!r} was built for another rig than body {spec.body!r}; rebuild it",
+                field="dictionary",
             )
         cams = self.camera_set(spec.camera_set)
         names = set(spec.source.paths if spec.source.kind == "recorded" else spec.source.devices)
@@ -197,12 +206,13 @@ class Console:
             raise ConsoleError(
                 422,
                 f"source names cameras {sorted(names)} but camera set {spec.camera_set!r} has {sorted(cams.names)}",
+                field="source",
             )
         self.check_source(spec)
         if spec.source.kind == "recorded":
             missing = [f"{c}: {p}" for c, p in spec.source.paths.items() if not Path(p).exists()]
             if missing:
-                raise ConsoleError(422, f"footage not found: {', '.join(missing)}")
+                raise ConsoleError(422, f"footage not found: {', '.join(missing)}", field="source.paths")
         return self.show(self.store.create_show(spec.name, spec.model_dump(mode="json")))
 
     def check_source(self, spec: ShowSpec) -> None:
@@ -210,7 +220,7 @@ class Console:
         try:
             check_source(spec.source, self.settings.source_root_paths, self.settings.live_source_list)
         except SourcePolicyError as exc:
-            raise ConsoleError(422, f"source: {exc}") from None
+            raise ConsoleError(422, f"source: {exc}", field="source") from None
 
     def show(self, show_id: int) -> dict[str, Any]:
         rec = self.store.show(show_id)

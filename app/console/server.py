@@ -127,7 +127,7 @@ def create_app(console: Console, on_start: Callable[[Console], None] | None = No
 
     @app.exception_handler(ConsoleError)
     async def _console_error(_: Request, exc: ConsoleError) -> JSONResponse:
-        return JSONResponse({"detail": exc.message}, status_code=exc.status)
+        return JSONResponse({"detail": exc.message, "field": exc.field}, status_code=exc.status)
 
     @app.exception_handler(StarletteHTTPException)
     async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:

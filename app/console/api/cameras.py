@@ -145,35 +145,38 @@ def get_areas(name: SetName, console: ConsoleDep) -> list[dict[str, Any]]:
     return console.camera_set(name).to_dict()["areas"]
 
 
+class AreasBody(BaseModel):
+    """The body of both `PUT .../areas` and `POST .../areas/check`: the areas, and optionally
+    the stage they must cover together."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    areas: list[AreaModel] = Field(max_length=64, description="areas as in docs/formats.md")
+    stage_x: tuple[StageMetres, StageMetres] | None = Field(None, description="metres: the stage the areas must cover")
+    stage_z: tuple[StageMetres, StageMetres] | None = None
+
+    def proposal(self, console: Console, name: str) -> tuple[dict[str, Any], list[str]]:
+        """The camera set with these areas, and their problems (nothing saved)."""
+        data = console.camera_set(name).to_dict() | {"areas": [a.model_dump(mode="json") for a in self.areas]}
+        stage = (self.stage_x, self.stage_z) if self.stage_x and self.stage_z else None
+        return data, console.area_problems(name, data, stage)
+
+
 @router.put("/api/camera-sets/{name}/areas")
-def put_areas(
-    name: SetName,
-    areas: Annotated[list[AreaModel], Body(description="areas as in docs/formats.md", max_length=64)],
-    console: ConsoleDep,
-) -> list[dict[str, Any]]:
+def put_areas(name: SetName, body: AreasBody, console: ConsoleDep) -> list[dict[str, Any]]:
     """Replace the areas of a camera set; 422 with the reasons (unknown camera, fewer than two
-    cameras, empty ranges, a camera not seeing its area, gaps between areas) and nothing saved
-    when they are not valid."""
-    data = console.camera_set(name).to_dict() | {"areas": [a.model_dump(mode="json") for a in areas]}
-    problems = console.area_problems(name, data, None)
+    cameras, empty ranges, a camera not seeing its area, gaps between areas, with `stage_x`
+    and `stage_z` the stage not covered) and nothing saved when they are not valid."""
+    data, problems = body.proposal(console, name)
     if problems:
         raise ConsoleError(422, "; ".join(problems))
     return console.put_camera_set(name, data).to_dict()["areas"]
 
 
-class AreaCheck(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
-    areas: list[dict[str, Any]] = Field(max_length=64)
-    stage_x: tuple[StageMetres, StageMetres] | None = Field(None, description="metres: the stage the areas must cover")
-    stage_z: tuple[StageMetres, StageMetres] | None = None
-
-
 @router.post("/api/camera-sets/{name}/areas/check")
-def check_areas(name: SetName, body: AreaCheck, console: ConsoleDep) -> dict[str, Any]:
-    """Problems of proposed areas (nothing saved), and per area how much each camera misses."""
-    data = console.camera_set(name).to_dict() | {"areas": body.areas}
-    stage = (body.stage_x, body.stage_z) if body.stage_x and body.stage_z else None
-    return {"problems": console.area_problems(name, data, stage)}
+def check_areas(name: SetName, body: AreasBody, console: ConsoleDep) -> dict[str, Any]:
+    """Problems of proposed areas (nothing saved), and per area how much each camera misses;
+    the same body as PUT .../areas."""
+    return {"problems": body.proposal(console, name)[1]}
 
 
 @router.post("/api/cameras/{name}/recover")

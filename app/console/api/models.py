@@ -92,9 +92,11 @@ class ProfileSummary(BaseModel):
 
 
 class ErrorAnswer(BaseModel):
-    """A refused request: what was wrong and how to fix it, in one sentence."""
+    """A refused request: what was wrong and how to fix it, in one sentence, and the request
+    field it is about where there is one."""
 
     detail: str
+    field: str | None = Field(None, description="the field's path, e.g. `source` or `camera_set`; null if none")
 
 
 class FieldProblem(BaseModel):
