@@ -189,15 +189,24 @@ def show_glb(body: Body, takes: list[Take], name: str = "vfs show") -> bytes:
     return b"".join(gltf.save_to_bytes())
 
 
-def records_bvh(body: Body, records: list[dict[str, Any]], take: int | None = None) -> bytes:
+def records_bvh(
+    body: Body,
+    records: list[dict[str, Any]],
+    take: int | None = None,
+    fps: float | None = None,
+    unit_m: float = 1.0,
+) -> bytes:
     """The smoothed motion of one take (default: the first with two smoothed frames or more,
-    as a show's first loop may hold a single one under load) as BVH text:
-    metres, the body's rig, the estimated root position, at the take's median frame gap.
-    ValueError when the take has fewer than two smoothed frames."""
+    as a show's first loop may hold a single one under load) as BVH text: the body's rig,
+    the estimated root position, lengths in units of `unit_m` metres (0.01: centimetres).
+    With `fps` resampled to that fixed rate from the take's first frame (estimator/resample.py),
+    else at the take's median frame gap. ValueError when the take has fewer than two smoothed
+    frames."""
     import tempfile
     from pathlib import Path
 
     from estimator.bvh import motion_from_rotations, write_bvh
+    from estimator.resample import fixed_rate_times, resample_motion
     from estimator.skeleton import matrix_from_quat_wxyz
 
     takes = {t.name: t for t in takes_from_records(records, body.skeleton.names)}
@@ -208,8 +217,14 @@ def records_bvh(body: Body, records: list[dict[str, Any]], take: int | None = No
         which = "no take" if take is None else f"take {take} is not one"
         raise ValueError(f"{which} with two smoothed frames or more (takes with motion: {known})")
     t = takes[str(wanted)]
-    frame_time = float(np.median(np.diff(t.times)))
+    root, rotations = t.root, t.rotations
+    if fps is None:
+        frame_time = float(np.median(np.diff(t.times)))
+    else:
+        frame_time = 1.0 / fps
+        root, rotations = resample_motion(t.times, root, rotations, fixed_rate_times(0.0, float(t.times[-1]), fps))
+    motion = motion_from_rotations(body.skeleton, matrix_from_quat_wxyz(rotations), root, frame_time)
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "motion.bvh"
-        write_bvh(motion_from_rotations(body.skeleton, matrix_from_quat_wxyz(t.rotations), t.root, frame_time), path)
+        write_bvh(motion, path, unit_m=unit_m)
         return path.read_bytes()

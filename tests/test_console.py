@@ -90,13 +90,37 @@ def test_a_show_runs_streams_and_exports(tmp_path: Path, stage: Stage) -> None:
         path = tmp_path / "show.bvh"
         path.write_bytes(bvh.content)
         # The default take is the first with two smoothed frames or more (a looping show's
-        # first take may be cut short under load): the BVH holds every smoothed frame of it.
+        # first take may be cut short under load), resampled at the cameras' 100 fps.
         per_take: dict[int, set[float]] = {}
         for r in map(json.loads, lines):
             if r["smoothed"]["rotations"] and r["smoothed"]["position"] is not None:
                 per_take.setdefault(r.get("take", 0), set()).add(r["t"])
         first = min(k for k, ts in per_take.items() if len(ts) >= 2)
-        assert read_bvh(path).num_frames == len(per_take[first]) >= 2
+        span = max(per_take[first]) - min(per_take[first])
+        got = read_bvh(path)
+        assert got.num_frames == int(span * 100 + 1e-6) + 1 and abs(got.frame_time - 0.01) < 1e-9
+        # One take, a time range, another rate and centimetres; the name says which.
+        t0 = min(per_take[first])
+        r = client.get(
+            f"/api/shows/{show['id']}/motion.bvh",
+            params={"take": first, "start_s": t0, "end_s": t0 + 0.2, "fps": 30, "unit": "cm"},
+        )
+        assert r.status_code == 200, r.text
+        assert f"show{show['id']}-take{first}-" in r.headers["content-disposition"]
+        (tmp_path / "part.bvh").write_bytes(r.content)
+        part = read_bvh(tmp_path / "part.bvh", unit=0.01)
+        assert abs(part.frame_time - 1 / 30) < 1e-6 and 1 <= part.num_frames <= 7
+        assert abs(part.offsets[1:] * 0.01 - got.offsets[1:]).max() < 1e-5  # the same rig, in cm
+        spans = client.get(f"/api/shows/{show['id']}/takes").json()
+        assert {s["take"] for s in spans} >= set(per_take) and sum(s["records"] for s in spans) == len(lines)
+        part_lines = client.get(
+            f"/api/shows/{show['id']}/motion.jsonl", params={"take": first, "start_s": t0, "end_s": t0 + 0.2}
+        ).text.splitlines()
+        assert part_lines and all(
+            json.loads(x)["take"] == first and t0 <= json.loads(x)["t"] <= t0 + 0.2 for x in part_lines
+        )
+        r = client.get(f"/api/shows/{show['id']}/motion.bvh", params={"start_s": 2, "end_s": 1})
+        assert r.status_code == 422 and r.json()["field"] == "end_s"
         assert done["stats"]["cameras"][0]["captured"] > 0
         history = client.get("/api/shows").json()
         assert history[0]["id"] == show["id"] and history[0]["state"] == "stopped"

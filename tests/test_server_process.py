@@ -13,6 +13,7 @@ import pytest
 from websockets.sync.client import connect
 
 from app.console.store import Store
+from estimator.bvh import read_bvh
 from tests.conftest import needs_gl
 from tests.console_env import ServerProcess, Stage
 
@@ -119,6 +120,26 @@ def test_dashboard_in_headless_chromium(tmp_path: Path, stage: Stage) -> None:
             page.screenshot(path=str(SCREENSHOTS / "dashboard_run_again.png"), full_page=True)
             page.click("#stop")
             page.wait_for_function("document.querySelector('#st-state').textContent === 'stopped'", timeout=15000)
+            # Export from the browser: one take, a time range, 30 fps, centimetres.
+            page.click("#export summary")
+            page.wait_for_function("document.querySelectorAll('#ex-take option').length >= 2", timeout=10000)
+            spans = server.client.get(f"/api/shows/{show_id}/takes").json()
+            longest = max(spans, key=lambda s: s["end_s"] - s["start_s"])
+            page.select_option("#ex-take", str(longest["take"]))
+            page.fill("#ex-start", f"{longest['start_s']:.2f}")
+            page.fill("#ex-end", f"{longest['start_s'] + 0.5:.2f}")
+            page.fill("#ex-fps", "30")
+            page.select_option("#ex-unit", "cm")
+            page.wait_for_function("document.querySelector('#health').textContent === 'idle'", timeout=10000)
+            page.wait_for_function("document.querySelector('#ws-rate').textContent === '–'", timeout=10000)
+            page.screenshot(path=str(SCREENSHOTS / "dashboard_export.png"), full_page=True)
+            with page.expect_download() as got:
+                page.click("#ex-bvh")
+            assert got.value.suggested_filename.startswith(f"show{show_id}-take{longest['take']}-")
+            got.value.save_as(tmp_path / "export.bvh")
+            with page.expect_download() as got:
+                page.click("#ex-jsonl")
+            got.value.save_as(tmp_path / "export.jsonl")
 
             view = browser.new_page(viewport={"width": 1200, "height": 800})
             view.goto(server.url + viewer)
@@ -129,6 +150,12 @@ def test_dashboard_in_headless_chromium(tmp_path: Path, stage: Stage) -> None:
             browser.close()
         show = server.client.get(f"/api/shows/{show_id}").json()
         assert show["state"] == "stopped" and show["frames"] > 20 and show["stats"]["runs"] == 2
+        bvh = read_bvh(tmp_path / "export.bvh", unit=0.01)
+        assert abs(bvh.frame_time - 1 / 30) < 1e-6 and 2 <= bvh.num_frames <= 16
+        assert 0.3 < abs(bvh.offsets[:, 1]).max() * 0.01 < 0.6  # a leg bone of some 40 cm, written in cm
+        rows = [json.loads(line) for line in (tmp_path / "export.jsonl").read_text().splitlines()]
+        lo = round(longest["start_s"], 2)
+        assert rows and all(r["take"] == longest["take"] and lo - 1e-6 <= r["t"] <= lo + 0.5 + 1e-6 for r in rows)
     finally:
         server.stop()
 

@@ -197,6 +197,34 @@ async function createShow() {
   } catch (e) { say(e.message, true); }
 }
 
+// ------------------------------------------------------------------ export
+// Download links of the chosen show, take and time range (the server names the files).
+async function loadTakes() {
+  if (currentId === null) return;
+  const spans = await (await api(`/api/shows/${currentId}/takes`)).json();
+  const keep = $("ex-take").value;
+  $("ex-take").replaceChildren(...spans.map((s) => el("option", {
+    value: `${s.take}`, textContent: `take ${s.take}: ${fmt(s.start_s, 2)}–${fmt(s.end_s, 2)} s, ${s.records} frames`,
+  })));
+  if (spans.some((s) => `${s.take}` === keep)) $("ex-take").value = keep;
+  exportLinks();
+}
+
+function exportLinks() {
+  const common = new URLSearchParams();
+  if ($("ex-take").value !== "") common.set("take", $("ex-take").value);
+  if ($("ex-start").value !== "") common.set("start_s", $("ex-start").value);
+  if ($("ex-end").value !== "") common.set("end_s", $("ex-end").value);
+  if (token) common.set("access_token", token); // a download cannot send the header
+  const bvh = new URLSearchParams(common);
+  if ($("ex-fps").value !== "") bvh.set("fps", $("ex-fps").value);
+  bvh.set("unit", $("ex-unit").value);
+  const base = `/api/shows/${currentId}`;
+  $("ex-bvh").href = `${base}/motion.bvh?${bvh}`;
+  $("ex-jsonl").href = `${base}/motion.jsonl?${common}`;
+  $("ex-glb").href = `${base}/motion.glb?${common}`;
+}
+
 // ------------------------------------------------------------------ pose stream
 // Rate and latency over the messages of the last STREAM_WINDOW_S seconds only: a stopped
 // show's last figures must not stay on the panel.
@@ -246,7 +274,15 @@ setInterval(() => {
 
 $("start").onclick = () => control("start");
 $("stop").onclick = () => control("stop");
-$("show-select").onchange = (e) => { currentId = Number(e.target.value); refreshStatus(); };
+$("show-select").onchange = (e) => {
+  currentId = Number(e.target.value);
+  refreshStatus();
+  if ($("export").open) loadTakes().catch((err) => say(err.message, true));
+};
+$("export").ontoggle = () => { if ($("export").open) loadTakes().catch((e) => say(e.message, true)); };
+for (const id of ["ex-take", "ex-start", "ex-end", "ex-fps", "ex-unit"]) $(id).oninput = exportLinks;
+$("ex-take").onchange = exportLinks;
+$("ex-unit").onchange = exportLinks;
 $("ns-create").onclick = createShow;
 $("ns-profile").onchange = describeProfile;
 $("new-show").ontoggle = () => loadLists().catch((e) => say(e.message, true));

@@ -179,29 +179,40 @@ class Store:
             )
             self._db.execute("COMMIT")
 
-    def motion_json(self, show_id: int, take: int | None = None) -> Iterator[bytes]:
+    def motion_json(
+        self, show_id: int, take: int | None = None, start_s: float | None = None, end_s: float | None = None
+    ) -> Iterator[bytes]:
         """The show's records in the order they were estimated (only those of `take` and of
-        rows stored before takes had a column), each as the JSON text it was stored as
-        (UTF-8, no newline). Read in batches on a connection of its own, which may be
-        iterated from any thread (a streamed answer moves between worker threads)."""
+        rows stored before takes had a column; only those whose `t`, the seconds of their
+        take, lies in [start_s, end_s]), each as the JSON text it was stored as (UTF-8, no
+        newline). Read in batches on a connection of its own, which may be iterated from any
+        thread (a streamed answer moves between worker threads)."""
+        where: list[str] = ["show_id=?"]
+        args: list[float] = [show_id]
+        if take is not None:
+            where.append("(take=? OR take IS NULL)")
+            args.append(take)
+        if start_s is not None:
+            where.append("t>=?")
+            args.append(start_s)
+        if end_s is not None:
+            where.append("t<=?")
+            args.append(end_s)
         db = self._open_reader()
         try:
-            if take is None:
-                cur = db.execute("SELECT record FROM motion WHERE show_id=? ORDER BY frame", (show_id,))
-            else:
-                cur = db.execute(
-                    "SELECT record FROM motion WHERE show_id=? AND (take=? OR take IS NULL) ORDER BY frame",
-                    (show_id, take),
-                )
+            cur = db.execute(f"SELECT record FROM motion WHERE {' AND '.join(where)} ORDER BY frame", args)
             while rows := cur.fetchmany(MOTION_BATCH):
                 for (blob,) in rows:
                     yield zlib.decompress(blob)
         finally:
             db.close()
 
-    def motion(self, show_id: int, take: int | None = None) -> Iterator[dict[str, Any]]:
-        """The show's records in the order they were estimated (of one take: `take`)."""
-        for text in self.motion_json(show_id, take):
+    def motion(
+        self, show_id: int, take: int | None = None, start_s: float | None = None, end_s: float | None = None
+    ) -> Iterator[dict[str, Any]]:
+        """The show's records in the order they were estimated (of one take: `take`; of the
+        seconds [start_s, end_s] of their take)."""
+        for text in self.motion_json(show_id, take, start_s, end_s):
             rec = json.loads(text)
             if take is None or rec.get("take", 0) == take:
                 yield rec
@@ -215,6 +226,15 @@ class Store:
             .fetchone()
         )
         return (0, 0) if row is None or row[0] is None else (int(row[0]) + 1, int(row[1]) + 1)
+
+    def take_spans(self, show_id: int) -> list[dict[str, Any]]:
+        """Per take of the show's stored motion, in order: its records and the first and last
+        `t` (seconds of the take)."""
+        rows = self._reader().execute(
+            "SELECT COALESCE(take, 0), COUNT(*), MIN(t), MAX(t) FROM motion WHERE show_id=? GROUP BY 1 ORDER BY 1",
+            (show_id,),
+        )
+        return [{"take": int(k), "records": int(n), "start_s": float(a), "end_s": float(b)} for k, n, a, b in rows]
 
     def takes(self, show_id: int) -> list[int]:
         """The takes of a show's stored motion, in order (those stored before takes had a

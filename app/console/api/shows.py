@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Iterator
-from typing import Annotated
+from typing import Annotated, Literal
 
 from fastapi import APIRouter, Depends, Query, Response
 from fastapi.responses import StreamingResponse
@@ -13,10 +13,11 @@ from app.console.api.models import Show, refusals
 from app.console.console import ConsoleError
 from app.console.show_spec import ShowSpec
 from app.show_export import records_bvh, show_glb, takes_from_records
-from estimator.body import Body
 
 #: Bytes per piece of a streamed export.
 EXPORT_CHUNK_BYTES = 1 << 20
+#: Metres per BVH length unit.
+UNIT_M = {"m": 1.0, "cm": 0.01}
 router = APIRouter(
     prefix="/api/shows", tags=["shows"], dependencies=[Depends(require_token)], responses=refusals(404, 409)
 )
@@ -50,16 +51,47 @@ def stop_show(show_id: ShowId, console: ConsoleDep) -> dict:
     return console.stop_show(show_id)
 
 
-@router.get("/{show_id}/motion.jsonl", responses={200: {"content": {"application/x-ndjson": {}}}})
-def motion_jsonl(show_id: ShowId, console: ConsoleDep) -> StreamingResponse:
-    """The estimated and smoothed motion, one estimate record per line (docs/formats.md),
-    streamed as stored (no parsing) in chunks of about a megabyte."""
+TakeQuery = Annotated[int | None, Query(ge=0, le=2**31 - 1, description="only this take (GET .../takes lists them)")]
+StartS = Annotated[
+    float | None, Query(ge=0, le=1e7, allow_inf_nan=False, description="from this second of the take (its `t`)")
+]
+EndS = Annotated[float | None, Query(ge=0, le=1e7, allow_inf_nan=False, description="to this second of the take")]
+
+
+def export_name(show_id: int, take: int | None, start_s: float | None, end_s: float | None, suffix: str) -> str:
+    """The download's file name: the show, the take and the time range it holds."""
+    name = f"show{show_id}" + ("" if take is None else f"-take{take}")
+    if start_s is not None or end_s is not None:
+        name += f"-{start_s or 0:g}-{'end' if end_s is None else f'{end_s:g}'}s"
+    return f"{name}.{suffix}"
+
+
+def check_range(start_s: float | None, end_s: float | None) -> None:
+    if start_s is not None and end_s is not None and end_s < start_s:
+        raise ConsoleError(422, f"end_s {end_s:g} lies before start_s {start_s:g}: give the range in order", "end_s")
+
+
+@router.get("/{show_id}/takes")
+def show_takes(show_id: ShowId, console: ConsoleDep) -> list[dict]:
+    """The takes of the show's stored motion: per take its records and first and last second."""
     console.show(show_id)
+    return console.store.take_spans(show_id)
+
+
+@router.get("/{show_id}/motion.jsonl", responses={200: {"content": {"application/x-ndjson": {}}}})
+def motion_jsonl(
+    show_id: ShowId, console: ConsoleDep, take: TakeQuery = None, start_s: StartS = None, end_s: EndS = None
+) -> StreamingResponse:
+    """The estimated and smoothed motion, one estimate record per line (docs/formats.md), of
+    one take and a time range if asked, streamed as stored (no parsing) in chunks of about a
+    megabyte."""
+    console.show(show_id)
+    check_range(start_s, end_s)
 
     def lines() -> Iterator[bytes]:
         chunk: list[bytes] = []
         size = 0
-        for text in console.store.motion_json(show_id):
+        for text in console.store.motion_json(show_id, take, start_s, end_s):
             chunk.append(text)
             size += len(text) + 1
             if size >= EXPORT_CHUNK_BYTES:  # one hop between threads per chunk, not per line
@@ -68,41 +100,54 @@ def motion_jsonl(show_id: ShowId, console: ConsoleDep) -> StreamingResponse:
         if chunk:
             yield b"\n".join(chunk) + b"\n"
 
-    headers = {"Content-Disposition": f'attachment; filename="show{show_id}.jsonl"'}
+    headers = {"Content-Disposition": f'attachment; filename="{export_name(show_id, take, start_s, end_s, "jsonl")}"'}
     return StreamingResponse(lines(), media_type="application/x-ndjson", headers=headers)
-
-
-def _body_and_records(console: ConsoleDep, show_id: int) -> tuple[Body, list[dict]]:
-    rec = console.show(show_id)
-    return console.body(ShowSpec.model_validate(rec["config"]).body), list(console.store.motion(show_id))
 
 
 @router.get("/{show_id}/motion.bvh", responses={200: {"content": {"text/plain": {}}}})
 def motion_bvh(
     show_id: ShowId,
     console: ConsoleDep,
-    take: Annotated[
-        int | None, Query(ge=0, le=2**31 - 1, description="which take (default: the first with motion)")
+    take: TakeQuery = None,
+    start_s: StartS = None,
+    end_s: EndS = None,
+    fps: Annotated[
+        float | None,
+        Query(gt=0, le=1000, allow_inf_nan=False, description="frames per second (default: the show's camera rate)"),
     ] = None,
+    unit: Annotated[Literal["m", "cm"], Query(description="the file's length unit")] = "m",
 ) -> Response:
-    """One take's smoothed motion as BVH (metres, the body's rig, the estimated root position)."""
+    """One take's smoothed motion as BVH (the body's rig, the estimated root position),
+    resampled to a fixed rate from the first frame in the range; by default the first take
+    with two smoothed frames or more, whole."""
     rec = console.show(show_id)
-    body = console.body(ShowSpec.model_validate(rec["config"]).body)
+    check_range(start_s, end_s)
+    spec = ShowSpec.model_validate(rec["config"])
+    body = console.body(spec.body)
+    if fps is None:
+        try:
+            fps = console.camera_set(spec.camera_set).cameras[0].fps
+        except ConsoleError:  # the camera set was removed since: say so instead of guessing a rate
+            raise ConsoleError(
+                409, f"show {show_id}'s camera set {spec.camera_set!r} is gone: give fps", field="fps"
+            ) from None
     takes = console.store.takes(show_id)
     data = None
     for k in takes if take is None else [take]:  # default: the first take with two smoothed frames
         try:
-            data = records_bvh(body, list(console.store.motion(show_id, k)), k)  # one take's records parsed
+            records = list(console.store.motion(show_id, k, start_s, end_s))  # one take's records parsed
+            data = records_bvh(body, records, k, fps, UNIT_M[unit])
             break
         except ValueError:
             continue
     if data is None:
         which = "no take" if take is None else f"take {take} is not one"
+        span = "" if start_s is None and end_s is None else " in that time range"
         raise ConsoleError(
-            409, f"show {show_id}: {which} with two smoothed frames or more (takes: {takes}); nothing to export yet"
+            409,
+            f"show {show_id}: {which} with two smoothed frames or more{span} (takes: {takes}); nothing to export yet",
         )
-    suffix = "" if take is None else f"-take{take}"
-    headers = {"Content-Disposition": f'attachment; filename="show{show_id}{suffix}.bvh"'}
+    headers = {"Content-Disposition": f'attachment; filename="{export_name(show_id, take, start_s, end_s, "bvh")}"'}
     return Response(data, media_type="text/plain", headers=headers)
 
 
@@ -110,15 +155,21 @@ def motion_bvh(
 def motion_glb(
     show_id: ShowId,
     console: ConsoleDep,
+    take: TakeQuery = None,
+    start_s: StartS = None,
+    end_s: EndS = None,
     raw: Annotated[bool, Query(description="also the raw estimate, an animation per take")] = False,
 ) -> Response:
     """The show as glTF 2.0 (binary): the subject's skinned body, and the smoothed motion as
-    one animation per take (docs/formats.md)."""
-    body, records = _body_and_records(console, show_id)
+    one animation per take (docs/formats.md); of one take and a time range if asked."""
+    rec = console.show(show_id)
+    check_range(start_s, end_s)
+    body = console.body(ShowSpec.model_validate(rec["config"]).body)
+    records = list(console.store.motion(show_id, take, start_s, end_s))
     takes = takes_from_records(records, body.skeleton.names)
     if raw:
         takes += takes_from_records(records, body.skeleton.names, "raw")
     if not takes:
-        raise ConsoleError(409, f"show {show_id} has no estimated frames: nothing to export as glTF yet")
-    headers = {"Content-Disposition": f'attachment; filename="show{show_id}.glb"'}
+        raise ConsoleError(409, f"show {show_id} has no estimated frames there: nothing to export as glTF yet")
+    headers = {"Content-Disposition": f'attachment; filename="{export_name(show_id, take, start_s, end_s, "glb")}"'}
     return Response(show_glb(body, takes, f"show {show_id}"), media_type="model/gltf-binary", headers=headers)
