@@ -10,7 +10,7 @@ STAMP := $(VENV)/.installed
 DEBIAN_PACKAGES := libosmesa6 libgl1 chromium
 export PYOPENGL_PLATFORM ?= osmesa
 
-.PHONY: install system-deps js-deps test lint typecheck pytest demo bench bench-stream bench-live bench-console clean
+.PHONY: install system-deps js-deps test lint typecheck pytest demo bench bench-stream bench-live bench-console bench-first-frame clean
 
 system-deps:
 	@if ! ldconfig -p | grep -q libOSMesa || ! command -v chromium >/dev/null; then \
@@ -37,7 +37,7 @@ lint: install
 
 typecheck: install
 	$(BIN)/mypy
-	$(BIN)/mypy bench/run.py bench/oracle.py bench/pose_stream.py bench/live.py bench/calibration.py bench/diagnose.py bench/video.py bench/depth_errors.py bench/crossfades.py bench/console_load.py bench/compare_estimates.py
+	$(BIN)/mypy bench/run.py bench/oracle.py bench/pose_stream.py bench/live.py bench/calibration.py bench/diagnose.py bench/video.py bench/depth_errors.py bench/crossfades.py bench/console_load.py bench/compare_estimates.py bench/first_frame.py
 
 # The glTF tests' JavaScript (Khronos validator, three.js), pinned in tests/js/package.json;
 # without node and npm those tests skip and say why.
@@ -73,6 +73,10 @@ bench-live: install
 # during the demo show, beside its frame rate; --checkout PATH measures another commit.
 bench-console: install
 	$(BIN)/python bench/console_load.py
+
+# Time from Start to the first estimated frame, cold (empty numba cache) and warm.
+bench-first-frame: install
+	$(BIN)/python bench/first_frame.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

@@ -88,9 +88,21 @@ def test_a_show_runs_the_profile_it_was_given_and_says_so(tmp_path: Path, stage:
         expected = load_profile(profile)
         assert show["config"]["profile"] == profile and show["config"]["profile_version"] == expected.version
         assert show["config"]["config"] == expected.config.model_dump(mode="json")  # stored with its settings
-        client.post(f"/api/shows/{show['id']}/start")
+        started = client.post(f"/api/shows/{show['id']}/start").json()
+        # Warm start: progress while starting, with steps in order and percents that only
+        # grow; the show says it runs only after the warm-up.
+        seen = [started["live"]["starting"]]
+        assert started["state"] == "starting" and seen[0] is not None and seen[0]["percent"] < 100
+        while (live := client.get(f"/api/shows/{show['id']}").json()["live"])["state"] == "starting":
+            if live["starting"] != seen[-1]:
+                seen.append(live["starting"])
+            time.sleep(0.02)
+        percents = [s["percent"] for s in seen]
+        assert percents == sorted(percents) and any(s["step"].startswith("warming up") for s in seen), seen
+        assert live["starting"] is None
         _wait(lambda: client.get(f"/api/shows/{show['id']}").json()["frames"] > 60, what="60 estimated frames")
         live = client.get(f"/api/shows/{show['id']}").json()["live"]
+        assert live["first_frame_s"] > 0
         assert live["profile"] == {"name": profile, "version": expected.version}
         assert live["posture_every_target"] == 4 and live["plan"] in ("process", "thread", "inline")
         client.post(f"/api/shows/{show['id']}/stop")

@@ -86,6 +86,12 @@ def test_dashboard_in_headless_chromium(tmp_path: Path, stage: Stage) -> None:
             page.goto(server.page_url("/"))
             page.wait_for_function(f"document.querySelector('#show-select').value === '{show_id}'", timeout=15000)
             page.click("#start")
+            # Warm start: a progress bar with the step while starting, gone once it runs.
+            page.wait_for_selector("#starting:not([hidden])", timeout=10000)
+            assert "%" in (page.text_content("#st-step") or "")
+            page.screenshot(path=str(SCREENSHOTS / "dashboard_starting.png"))
+            page.wait_for_function("document.querySelector('#st-state').textContent === 'running'", timeout=60000)
+            page.wait_for_selector("#starting", state="hidden", timeout=10000)
             page.wait_for_selector("#cameras img[data-loaded='1']", timeout=30000)
             page.wait_for_function("Number(document.querySelector('#ws-count').textContent) > 20", timeout=30000)
             page.wait_for_function(

@@ -56,7 +56,15 @@ async function loadShows() {
 function renderStatus(show) {
   const live = show.live;
   $("st-state").textContent = show.state + (show.error ? ` — ${show.error}` : "");
-  $("st-frames").textContent = live ? live.frames : show.frames;
+  // Starting: what it does now and how far (loading, index, warming up the kernels).
+  const starting = live && live.state === "starting" && live.starting;
+  $("starting").hidden = !starting;
+  if (starting) {
+    $("st-progress").value = starting.percent;
+    $("st-step").textContent = `${starting.step} (${fmt(starting.percent, 0)}%)`;
+  }
+  $("st-frames").textContent = (live ? live.frames : show.frames) +
+    (live && live.first_frame_s !== null ? ` (the first ${fmt(live.first_frame_s)} s after Start)` : "");
   $("st-fps").textContent = live ? fmt(live.fps) : "–";
   $("st-every").textContent = live
     ? `${live.posture_every}` + (live.posture_every !== live.posture_every_target ? ` (asked ${live.posture_every_target}: behind)` : "")

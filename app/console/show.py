@@ -45,7 +45,7 @@ from app.console.sources import (
 )
 from app.console.store import Store
 from app.records import estimate_record
-from app.schedule import PostureRate, planned_pipeline, thread_plan
+from app.schedule import PlannedPipeline, PostureRate, planned_pipeline, thread_plan
 from app.video import background_clip
 from estimator.body import Body
 from estimator.bump import BumpDetector, BumpState
@@ -56,6 +56,10 @@ from estimator.frames import Estimate, FrameSet
 log = logging.getLogger(__name__)
 
 BACKGROUND_FRAMES = 30
+#: Frame sets run through the pipeline (and forgotten) before a show says it runs: enough
+#: for the performer to be found and the posture fit to run a few times, so that every
+#: kernel has compiled; a few seconds warm, the compile itself with an empty cache.
+WARM_UP_FRAME_SETS = 16
 BUMP_CHECK_S = 1.0  # how often each camera's static background features are checked
 BUMP_THRESHOLD_PX = 1.5
 
@@ -227,6 +231,10 @@ class ShowRunner:
         self.sources, self.backgrounds = open_sources(spec.source, cameras)
         self.state: str = "created"
         self.error: str | None = None
+        # While starting: what it is doing and how far (0..100); then seconds from Start to
+        # the first estimated frame set of the show itself.
+        self.starting: dict[str, Any] | None = None
+        self.first_frame_s: float | None = None
         self.latest: ShowFrame | None = None
         self.frames = 0
         self.started_at: float | None = None
@@ -251,6 +259,7 @@ class ShowRunner:
 
     def start(self) -> None:
         self.state = "starting"
+        self._step("opening", 0)
         self.started_at = time.time()
         self.hub.new_show(hello_message(self.body.skeleton, self.show_id, self.cameras.cameras[0].fps))
         self.store.update_show(self.show_id, state="running", started_at=self.started_at)
@@ -271,6 +280,29 @@ class ShowRunner:
         return self._thread.is_alive()
 
     # ----------------------------------------------------------------- status
+
+    def _step(self, step: str, percent: float) -> None:
+        self.starting = {"step": step, "percent": round(min(max(percent, 0.0), 100.0), 1)}
+        log.info("show %d starting: %s (%.0f%%)", self.show_id, step, percent)
+
+    def _warm_up(self, run: PlannedPipeline, begin: float) -> None:
+        """Run the pipeline over the footage's first frame sets (a live camera's newest) and
+        forget them: numba's kernels compile (or load from their cache on disk), the body and
+        the dictionary are touched, before the show says it runs. The sources are rewound."""
+        period = 1.0 / self.cameras.cameras[0].fps
+        sets = []
+        for i in range(WARM_UP_FRAME_SETS):
+            images = {n: src.read() for n, src in self.sources.items()}
+            if any(img is None for img in images.values()):
+                break
+            sets.append(FrameSet(i, i * period, {n: img for n, img in images.items() if img is not None}))
+        for src in self.sources.values():
+            src.rewind()
+        for k, _ in enumerate(run.estimates(iter(sets))):
+            if self._stop.is_set():
+                break
+            self._step(f"warming up: frame set {k + 1} of {len(sets)}", begin + (100 - begin) * (k + 1) / len(sets))
+        run.pipeline.reset()
 
     def status(self) -> dict[str, Any]:
         ts = self._done_ts
@@ -314,6 +346,8 @@ class ShowRunner:
         return {
             "id": self.show_id,
             "state": self.state,
+            "starting": self.starting,
+            "first_frame_s": self.first_frame_s,
             "error": self.error,
             "frames": self.frames,
             "fps": round(fps, 2),
@@ -345,9 +379,12 @@ class ShowRunner:
         last_flush = time.time()
         names = self.body.skeleton.names
         try:
-            for src in self.sources.values():
+            self._step("loading the footage", 0)
+            for i, src in enumerate(self.sources.values()):
                 if isinstance(src, PreloadedSource):
                     src.load()
+                self._step("loading the footage", 30 * (i + 1) / len(self.sources))
+            self._step("the dictionary's search index", 30)
             # What the fit derives from body and dictionary, kept beside the dictionary
             # (built once), before capture starts, so that a recording is not half over
             # when the first frame set is estimated.
@@ -377,14 +414,17 @@ class ShowRunner:
                 max_backlog_s=None if self.lossless else MAX_BACKLOG_S,
                 recorded_fps=fps if recorded else None,
             )
+            self._step("threads and the observing process", 45)
             with planned_pipeline(
                 self.body, self.dictionary, self.cameras, self.config, self.backgrounds, self.plan, index
             ) as run:
+                self._step("warming up", 55)
+                self._warm_up(run, 55)
                 start_ts = time.time() + 0.05
                 for th in self._threads.values():
                     th.start_ts = start_ts
                     th.start()
-                self.state = "running"
+                self.state, self.starting = "running", None
                 feed = TakeFeed(self._assembler, self._stop)
                 announced: int | None = None
                 while not feed.ended:
@@ -392,6 +432,8 @@ class ShowRunner:
                         got = feed.assembled.pop(est.frame)
                         waited = feed.taken_at.pop(est.frame) - got.capture_ts  # behind the cameras
                         done = time.time()
+                        if self.first_frame_s is None and self.started_at is not None:
+                            self.first_frame_s = round(done - self.started_at, 3)
                         self._health(got, done)
                         self._done_ts.append(done)
                         self._latency.append(done - got.capture_ts)

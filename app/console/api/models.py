@@ -33,6 +33,10 @@ class CameraStatus(BaseModel):
 class ShowStatus(BaseModel):
     id: int
     state: str
+    starting: dict[str, Any] | None = Field(
+        None, description="while starting: `step` (what it does now) and `percent` (0 to 100)"
+    )
+    first_frame_s: float | None = Field(None, description="seconds from Start to the show's first estimated frame set")
     error: str | None = None
     frames: int
     fps: float
