@@ -6,8 +6,9 @@ every 20 ms and prints, from the Start request:
   running      when the show first says `running`
   first frame  when its first estimated frame set is stored
 Cold: numba's on-disk cache in a fresh, empty folder (NUMBA_CACHE_DIR), so every kernel
-compiles, as on a fresh machine. Warm: a new server process with that folder as the cold run
-left it. `--checkout` measures other checkouts (an older commit, for before and after) on the
+compiles, and the demo footage's decoded frames removed from the console's cache (a checkout
+that keeps them), as on a fresh machine. Warm: a new server process with both as the cold
+run left them. `--checkout` measures other checkouts (an older commit, for before and after) on the
 same data, one after the other, with the same Python environment.
 
     .venv/bin/python bench/first_frame.py [--checkout PATH ...] [--json out.json]
@@ -35,6 +36,7 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 
 from app.console.demo import prepare_demo  # noqa: E402
 from app.console.settings import Settings, get_settings  # noqa: E402
+from app.console.sources import decoded_cache_file  # noqa: E402
 from app.console.store import Store  # noqa: E402
 
 
@@ -111,6 +113,9 @@ def main() -> None:
             cache = Path(tmp) / f"numba-{len(results)}"
             cache.mkdir()
             for kind in ("cold", "warm"):
+                if kind == "cold":
+                    for footage in spec["source"]["paths"].values():
+                        decoded_cache_file(settings.cache_dir / "decoded", Path(footage)).unlink(missing_ok=True)
                 log(f"first frame: {checkout}, {kind} ...")
                 r = measure(checkout, data, spec, cache) | {"checkout": str(checkout), "cache": kind}
                 results.append(r)

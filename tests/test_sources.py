@@ -13,8 +13,10 @@ from app.console.sources import (
     CaptureThread,
     FrameSetAssembler,
     ImageFolderSource,
+    PreloadedSource,
     SourceError,
     VideoSource,
+    decoded_cache_file,
     open_recorded,
 )
 from app.video import open_writer
@@ -44,6 +46,38 @@ def test_video_source_reads_every_frame_in_order(tmp_path: Path) -> None:
     src.rewind()
     first = src.read()
     assert first is not None and _level(first) == 0
+
+
+def test_preloaded_footage_is_kept_decoded_for_the_next_show(tmp_path: Path) -> None:
+    """The first load decodes and keeps the frames; the next maps them without decoding
+    (its inner source would fail if read), the same frames, writable copies; a changed file
+    gets another name."""
+    video = _numbered_video(tmp_path / "a.mkv", 12)
+    kept = decoded_cache_file(tmp_path / "decoded", video)
+    first = PreloadedSource(VideoSource(video), "a.mkv", kept)
+    first.load()
+
+    def frames_of(src: PreloadedSource) -> list[np.ndarray]:
+        out = []
+        while (img := src.read()) is not None:
+            out.append(img)
+        return out
+
+    assert kept.is_file() and [_level(img) for img in frames_of(first)] == list(range(12))
+
+    class Broken(VideoSource):
+        def read(self) -> np.ndarray | None:
+            raise AssertionError("decoded again")
+
+    again = PreloadedSource(Broken(video), "a.mkv", kept)
+    again.load()
+    frames = frames_of(again)
+    assert [_level(img) for img in frames] == list(range(12))
+    frames[0][0, 0] = 255  # a copy off the map, which stays as it was
+    again.rewind()
+    assert _level(again.read()) == 0  # type: ignore[arg-type]
+    _numbered_video(video, 13)
+    assert decoded_cache_file(tmp_path / "decoded", video) != kept
 
 
 def test_image_folder_source_sorted_by_name(tmp_path: Path) -> None:

@@ -267,6 +267,7 @@ class Console:
                 self._on_frame,
                 dictionary_path=self.asset_path("dictionary", spec.dictionary),
                 extra_outputs=self.outputs,
+                decoded_cache=self.settings.cache_dir / "decoded",
                 first_record=first_record,
                 first_take=first_take,
                 run=runs,

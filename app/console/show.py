@@ -41,6 +41,7 @@ from app.console.sources import (
     LiveSource,
     PreloadedSource,
     SourceError,
+    decoded_cache_file,
     open_recorded,
 )
 from app.console.store import Store
@@ -91,9 +92,10 @@ def _first_frames(source: FrameSource, n: int, what: str) -> list[np.ndarray]:
 
 
 def open_sources(
-    spec: RecordedSourceSpec | LiveSourceSpec, cameras: CameraSet
+    spec: RecordedSourceSpec | LiveSourceSpec, cameras: CameraSet, decoded: Path | None = None
 ) -> tuple[dict[str, FrameSource], dict[str, list[np.ndarray]]]:
-    """The show's sources and each camera's empty-stage frames; SourceError names what is wrong."""
+    """The show's sources and each camera's empty-stage frames; SourceError names what is
+    wrong. `decoded`: a folder that keeps preloaded footage decoded, for the next show."""
     names = set(cameras.names)
     given = set(spec.paths if isinstance(spec, RecordedSourceSpec) else spec.devices)
     if given != names:
@@ -117,7 +119,9 @@ def open_sources(
                     backgrounds[cam.name] = _first_frames(src, BACKGROUND_FRAMES, str(path))
                     src.rewind()
                 if spec.preload:
-                    src = PreloadedSource(src, str(path))
+                    src = PreloadedSource(
+                        src, str(path), None if decoded is None else decoded_cache_file(decoded, path)
+                    )
             else:
                 src = LiveSource(spec.devices[cam.name], cam.fps)
                 backgrounds[cam.name] = _first_frames(src, BACKGROUND_FRAMES, f"live camera {cam.name}")
@@ -197,11 +201,13 @@ class ShowRunner:
         flush_s: float = 0.2,
         dictionary_path: Path | None = None,
         extra_outputs: list[OutputTarget] | None = None,
+        decoded_cache: Path | None = None,
         first_record: int = 0,
         first_take: int = 0,
         run: int = 0,
     ) -> None:
-        """`first_record`, `first_take`: where this run goes on in the show's stored motion
+        """`decoded_cache`: where preloaded footage is kept decoded (app/console/sources.py).
+        `first_record`, `first_take`: where this run goes on in the show's stored motion
         (Store.next_run), so that a show run again adds takes and overwrites nothing; `run`
         counts the show's runs from 0."""
         self.show_id = show_id
@@ -228,7 +234,7 @@ class ShowRunner:
             ceiling=spec.posture_every if self.lossless else max(spec.max_posture_every, spec.posture_every),
             overlapped=self.plan.pipelined,
         )
-        self.sources, self.backgrounds = open_sources(spec.source, cameras)
+        self.sources, self.backgrounds = open_sources(spec.source, cameras, decoded_cache)
         self.state: str = "created"
         self.error: str | None = None
         # While starting: what it is doing and how far (0..100); then seconds from Start to
@@ -483,7 +489,8 @@ class ShowRunner:
             for th in self._threads.values():
                 th.stop()
             for th in self._threads.values():
-                th.join(2.0)
+                if th.ident is not None:  # a show that failed while warming up never started them
+                    th.join(2.0)
             self.store.append_motion(self.show_id, pending)
             # Only now, with every estimate stored, does the show say it has ended.
             self.state = ended

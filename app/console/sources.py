@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import collections
 import logging
+import os
 import threading
 import time
 from dataclasses import dataclass, field
@@ -177,35 +178,85 @@ class LiveSource(_CaptureSource):
 class PreloadedSource(_IndexedSource):
     """Another recorded source decoded into memory once (`load`), then played from there:
     looping footage costs no decoding (decoding FFV1 at 640x480 costs milliseconds a frame, more
-    than a 2-core machine can spare at 100 fps beside the estimator)."""
+    than a 2-core machine can spare at 100 fps beside the estimator). With `cache`, a file
+    that keeps the decoded frames (one .npy per footage, named by its path, size and time):
+    the next show of the same footage maps it instead of decoding again, which took most of
+    a warm start's seconds."""
 
     MAX_BYTES = 4 * 2**30
+    #: The kept decoded footage, all files together: the oldest go first beyond it.
+    CACHE_BYTES = 8 * 2**30
 
-    def __init__(self, inner: FrameSource, what: str) -> None:
+    def __init__(self, inner: FrameSource, what: str, cache: Path | None = None) -> None:
         super().__init__()
         self.inner = inner
         self.what = what
         self.fps = inner.fps
-        self._frames: list[np.ndarray] = []
+        self.cache = cache
+        self._frames: list[np.ndarray] | np.ndarray = []
 
     def load(self) -> None:
+        if self.cache is not None and self.cache.is_file():
+            try:
+                self._frames = np.load(self.cache, mmap_mode="r")
+                os.utime(self.cache)  # used now: the last to go when the folder is pruned
+                self.inner.close()
+                return
+            except (OSError, ValueError) as exc:  # unreadable or cut short: decode again
+                log.warning("%s: decoded frames in %s unusable (%s); decoding again", self.what, self.cache, exc)
+        frames: list[np.ndarray] = []
         size = 0
         while (img := self.inner.read()) is not None:
-            self._frames.append(img)
+            frames.append(img)
             size += img.nbytes
             if size > self.MAX_BYTES:
                 raise SourceError(
                     f"{self.what}: more than {self.MAX_BYTES // 2**30} GB decoded; play it without preload"
                 )
         self.inner.close()
-        if not self._frames:
+        if not frames:
             raise SourceError(f"{self.what} holds no frames")
+        self._frames = frames
+        if self.cache is not None:
+            self._keep(frames, self.cache)
+
+    def _keep(self, frames: list[np.ndarray], path: Path) -> None:
+        """Write the decoded frames for the next show (a failure costs only the next decode)."""
+        tmp = path.with_name(path.name + ".part")
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            out = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.uint8, shape=(len(frames), *frames[0].shape))
+            for i, img in enumerate(frames):
+                out[i] = img
+            out.flush()
+            del out
+            tmp.replace(path)
+            kept = sorted(path.parent.glob("*.npy"), key=lambda p: p.stat().st_mtime, reverse=True)
+            total = 0
+            for f in kept:
+                total += f.stat().st_size
+                if total > self.CACHE_BYTES and f != path:
+                    f.unlink(missing_ok=True)
+        except (OSError, ValueError) as exc:
+            log.warning("%s: could not keep the decoded frames in %s: %s", self.what, path, exc)
+            tmp.unlink(missing_ok=True)
 
     def _count(self) -> int:
         return len(self._frames)
 
     def _frame(self, i: int) -> np.ndarray:
-        return self._frames[i]
+        frame = self._frames[i]
+        return np.array(frame) if isinstance(self._frames, np.ndarray) else frame  # a copy off the map
+
+
+def decoded_cache_file(folder: Path, footage: Path) -> Path:
+    """Where the decoded frames of `footage` are kept: named by its resolved path, size and
+    modification time, so that a changed file is decoded again."""
+    import hashlib
+
+    st = footage.stat()
+    key = hashlib.sha1(f"{footage.resolve()}|{st.st_size}|{st.st_mtime_ns}".encode()).hexdigest()[:20]
+    return folder / f"{footage.stem}-{key}.npy"
 
 
 def open_recorded(path: Path, fps: float) -> FrameSource:
