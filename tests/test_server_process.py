@@ -201,3 +201,39 @@ def test_a_camera_named_with_html_shows_as_text_and_runs_nothing(tmp_path: Path,
             browser.close()
     finally:
         server.stop()
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="Debian chromium is not installed (make test installs it as root)")
+def test_a_throttled_camera_raises_an_alarm_on_the_dashboard(tmp_path: Path, stage: Stage) -> None:
+    """cam1 throttled to 50 of its 100 fps (a fault drill): the health panel plots the show
+    and turns red with the line that says what to check; the alarm is stored with the show."""
+    from playwright.sync_api import sync_playwright
+
+    data = tmp_path / "data"
+    store = Store(data / "vfs.sqlite")
+    stage.register(store)
+    spec = stage.show_spec(loop=True)
+    spec["source"]["throttle"] = {"cam1": 50.0}
+    show_id = store.create_show("drill", spec)
+    store.close()
+    server = ServerProcess(data).start()
+    try:
+        assert server.client.post(f"/api/shows/{show_id}/start").status_code == 200
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+            page = browser.new_page(viewport={"width": 1400, "height": 1400})
+            page.goto(server.page_url("/"))
+            page.wait_for_selector("#alarms li.red", timeout=60000)
+            line = page.text_content("#alarms li.red") or ""
+            assert line.startswith("cam1 delivers") and "of 100 fps: check its cable" in line, line
+            assert page.get_attribute(".plot[data-panel='rate']", "class") == "plot red"
+            assert page.locator("#plot-rate canvas").count() == 1 and page.locator("#plot-score canvas").count() == 1
+            page.locator("#health-panel").screenshot(path=str(SCREENSHOTS / "dashboard_alarm.png"))
+            browser.close()
+        live = server.client.get(f"/api/shows/{show_id}").json()["live"]
+        assert any(a["key"] == "rate:cam1" for a in live["alarms"])
+        server.client.post(f"/api/shows/{show_id}/stop")
+        stored = server.client.get(f"/api/shows/{show_id}").json()["stats"]["alarms"]
+        assert any(e["event"] == "raised" and e["key"] == "rate:cam1" and e["level"] == "red" for e in stored)
+    finally:
+        server.stop()

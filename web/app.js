@@ -233,6 +233,60 @@ function exportLinks() {
   $("ex-glb").href = `${base}/motion.glb?${common}`;
 }
 
+// ------------------------------------------------------------------ health
+// Small live plots (uPlot, served with the app) of the last minutes, and the alarms.
+const PALETTE = ["#4cc9f0", "#f9c74f", "#90be6d", "#f8961e", "#b5179e", "#43aa8b"];
+const plots = {}; // panel -> { chart, key } (key: the series it was built for)
+
+function plotSeries(history) {
+  const cams = history.length ? Object.keys(history[history.length - 1].cameras) : [];
+  const xs = history.map((h) => h.t);
+  const cam = (name, field) => history.map((h) => (h.cameras[name] ? h.cameras[name][field] : null));
+  return {
+    rate: { labels: ["show", ...cams], data: [xs, history.map((h) => h.fps), ...cams.map((c) => cam(c, "fps"))] },
+    latency: { labels: ["capture → send"], data: [xs, history.map((h) => h.send_p50_ms)] },
+    drops: {
+      labels: cams.flatMap((c) => [`${c} dropped`, `${c} late`]),
+      data: [xs, ...cams.flatMap((c) => [cam(c, "dropped_per_s"), cam(c, "late_per_s")])],
+    },
+    score: { labels: ["mean of the cameras"], data: [xs, history.map((h) => h.score)] },
+  };
+}
+
+function drawPlot(panel, labels, data) {
+  const key = labels.join("\u0000");
+  const box = $(`plot-${panel}`);
+  if (!plots[panel] || plots[panel].key !== key) {
+    if (plots[panel]) plots[panel].chart.destroy();
+    const opts = {
+      width: Math.max(260, box.clientWidth || 400), height: 140,
+      scales: { x: { time: true } },
+      axes: [{ stroke: "#aaa", grid: { stroke: "#2a2a2a" } }, { stroke: "#aaa", grid: { stroke: "#2a2a2a" } }],
+      series: [{}, ...labels.map((label, i) => ({ label, stroke: PALETTE[i % PALETTE.length], width: 1.5 }))],
+    };
+    plots[panel] = { chart: new uPlot(opts, data, box), key };
+  } else {
+    plots[panel].chart.setData(data);
+  }
+}
+
+async function refreshHealth() {
+  if (currentId === null || typeof uPlot === "undefined") return;
+  const health = await (await api(`/api/shows/${currentId}/health`)).json();
+  if (health.history.length) {
+    const series = plotSeries(health.history);
+    for (const [panel, s] of Object.entries(series)) drawPlot(panel, s.labels, s.data);
+  }
+  const alarms = health.alarms;
+  $("alarms").replaceChildren(...(alarms.length
+    ? alarms.map((a) => el("li", { className: a.level, textContent: a.message }))
+    : [el("li", { className: "ok", textContent: health.history.length ? "no alarms" : "no show on the stage" })]));
+  for (const fig of document.querySelectorAll(".plot")) {
+    const here = alarms.filter((a) => a.panel === fig.dataset.panel);
+    fig.className = `plot ${here.some((a) => a.level === "red") ? "red" : here.length ? "amber" : ""}`;
+  }
+}
+
 // ------------------------------------------------------------------ pose stream
 // Rate and latency over the messages of the last STREAM_WINDOW_S seconds only: a stopped
 // show's last figures must not stay on the panel.
@@ -300,3 +354,4 @@ refreshStatus();
 connectStream();
 setInterval(refreshStatus, 1000);
 setInterval(refreshImages, 200);
+setInterval(() => refreshHealth().catch((e) => say(e.message, true)), 2000);

@@ -30,6 +30,7 @@ import cv2
 import numpy as np
 
 from app.cache import cached_index
+from app.console.health import HealthMonitor
 from app.console.outputs import OutputTarget, PoseSender
 from app.console.pose_hub import LatestHub, frame_body, hello_message, message_prefix, take_message
 from app.console.show_spec import LiveSourceSpec, RecordedSourceSpec, ShowSpec
@@ -61,6 +62,7 @@ BACKGROUND_FRAMES = 30
 #: for the performer to be found and the posture fit to run a few times, so that every
 #: kernel has compiled; a few seconds warm, the compile itself with an empty cache.
 WARM_UP_FRAME_SETS = 16
+HEALTH_PERIOD_S = 1.0  # how often the health monitor samples the show
 BUMP_CHECK_S = 1.0  # how often each camera's static background features are checked
 BUMP_THRESHOLD_PX = 1.5
 
@@ -241,6 +243,8 @@ class ShowRunner:
         # the first estimated frame set of the show itself.
         self.starting: dict[str, Any] | None = None
         self.first_frame_s: float | None = None
+        self.health = HealthMonitor({c.name: c.fps for c in cameras.cameras})
+        self._watcher = threading.Thread(target=self._watch, name=f"show-{show_id}-health", daemon=True)
         self.latest: ShowFrame | None = None
         self.frames = 0
         self.started_at: float | None = None
@@ -310,6 +314,14 @@ class ShowRunner:
             self._step(f"warming up: frame set {k + 1} of {len(sets)}", begin + (100 - begin) * (k + 1) / len(sets))
         run.pipeline.reset()
 
+    def _watch(self) -> None:
+        """Once a second while the show runs: its figures into the health monitor."""
+        while not self._stop.wait(HEALTH_PERIOD_S) and self.state == "running":
+            try:
+                self.health.sample(self.status(), time.time())
+            except Exception:  # the watcher must never stop a show
+                log.exception("health sample of show %d failed", self.show_id)
+
     def status(self) -> dict[str, Any]:
         ts = self._done_ts
         fps = (len(ts) - 1) / (ts[-1] - ts[0]) if len(ts) > 1 and ts[-1] > ts[0] else 0.0
@@ -354,6 +366,7 @@ class ShowRunner:
             "state": self.state,
             "starting": self.starting,
             "first_frame_s": self.first_frame_s,
+            "alarms": [a.to_dict() for a in self.health.alarms],
             "error": self.error,
             "frames": self.frames,
             "fps": round(fps, 2),
@@ -411,6 +424,7 @@ class ShowRunner:
                     start_ts=time.time() + 0.1,
                     queue_size=self._queue_size,
                     lossless=self.lossless,
+                    deliver_fps=self.spec.source.throttle.get(n) if recorded else None,  # type: ignore[union-attr]
                 )
                 for n, s in self.sources.items()
             }
@@ -431,6 +445,7 @@ class ShowRunner:
                     th.start_ts = start_ts
                     th.start()
                 self.state, self.starting = "running", None
+                self._watcher.start()
                 feed = TakeFeed(self._assembler, self._stop)
                 announced: int | None = None
                 while not feed.ended:
@@ -497,6 +512,7 @@ class ShowRunner:
             final = self.status()
             stats = {k: v for k, v in final.items() if k not in ("cameras", "position")}
             stats["runs"] = self.run + 1  # the figures are the last run's
+            stats["alarms"] = self.health.log
             stats["cameras"] = [
                 {k: c[k] for k in ("name", "captured", "dropped", "unmatched")} for c in final["cameras"]
             ]

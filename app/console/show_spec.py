@@ -4,9 +4,9 @@ profile or settings, the posture rate, the plan and the pose outputs."""
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from app.console.outputs import OutputTarget
 from estimator.config import EstimatorConfig
@@ -36,6 +36,18 @@ class RecordedSourceSpec(BaseModel):
         "set skipped, the posture rate held): a replay whose estimates equal `vfs estimate`'s on the footage; "
         "latencies then measure nothing",
     )
+    throttle: dict[str, Annotated[float, Field(gt=0, le=1000)]] = Field(
+        default_factory=dict,
+        description="camera name -> frames a second it delivers, below the recording's rate: a fault drill (a "
+        "camera limited by its cable or exposure), which the dashboard's health panel raises an alarm for",
+    )
+
+    @model_validator(mode="after")
+    def _throttled_cameras_exist(self) -> RecordedSourceSpec:
+        unknown = sorted(set(self.throttle) - set(self.paths))
+        if unknown:
+            raise ValueError(f"throttle names cameras {unknown} that the paths do not have")
+        return self
 
 
 class LiveSourceSpec(BaseModel):

@@ -321,8 +321,13 @@ class CaptureThread(threading.Thread):
         start_ts: float,
         queue_size: int = 8,
         lossless: bool = False,
+        deliver_fps: float | None = None,
     ) -> None:
+        """`deliver_fps`: a recorded camera that hands over only this many of its frames a
+        second (a fault drill: a camera limited by its cable or exposure); the others are
+        read and not delivered."""
         super().__init__(name=f"capture-{camera}", daemon=True)
+        self.deliver_share = None if deliver_fps is None else min(deliver_fps / source.fps, 1.0)
         self.camera = camera
         self.source = source
         self.loop = loop
@@ -365,7 +370,9 @@ class CaptureThread(threading.Thread):
                     if img is None:
                         raise SourceError(f"camera {self.camera}: the source gives no frames after rewinding")
                 ts = self.start_ts + index * period if not self.source.live else time.time()
-                self._put(CapturedFrame(self.camera, index, ts, take, img, index - take_start))
+                r = self.deliver_share
+                if r is None or index == 0 or int(index * r) != int((index - 1) * r):
+                    self._put(CapturedFrame(self.camera, index, ts, take, img, index - take_start))
                 index += 1
         except Exception as exc:
             log.exception("capture thread of %s failed", self.camera)

@@ -37,6 +37,10 @@ class ShowStatus(BaseModel):
         None, description="while starting: `step` (what it does now) and `percent` (0 to 100)"
     )
     first_frame_s: float | None = Field(None, description="seconds from Start to the show's first estimated frame set")
+    alarms: list[dict[str, Any]] = Field(
+        default_factory=list,
+        description="what is wrong now: key, level (amber, red), panel, camera, message (app/console/health.py)",
+    )
     error: str | None = None
     frames: int
     fps: float

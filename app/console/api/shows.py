@@ -71,6 +71,20 @@ def check_range(start_s: float | None, end_s: float | None) -> None:
         raise ConsoleError(422, f"end_s {end_s:g} lies before start_s {start_s:g}: give the range in order", "end_s")
 
 
+@router.get("/{show_id}/health")
+def show_health(show_id: ShowId, console: ConsoleDep) -> dict:
+    """The show's health over the last minutes (one sample a second: the pipeline's rate,
+    capture -> send, per camera its rate, drops and late frames a second, the score), its
+    alarms now and the log of alarms raised and cleared; a show that is not the one on the
+    stage has its stored log only."""
+    rec = console.show(show_id)
+    runner = console.runner
+    if runner is not None and runner.show_id == show_id:
+        h = runner.health
+        return {"history": list(h.history), "alarms": [a.to_dict() for a in h.alarms], "log": list(h.log)}
+    return {"history": [], "alarms": [], "log": (rec.get("stats") or {}).get("alarms", [])}
+
+
 @router.get("/{show_id}/takes")
 def show_takes(show_id: ShowId, console: ConsoleDep) -> list[dict]:
     """The takes of the show's stored motion: per take its records and first and last second."""
