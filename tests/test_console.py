@@ -157,6 +157,24 @@ def test_bad_requests_are_answered_with_reasons(tmp_path: Path, stage: Stage) ->
         r = client.post("/api/shows", json=spec | {"source": {"kind": "recorded", "paths": bad_paths}})
         assert r.status_code == 422 and "footage not found" in r.json()["detail"]
         assert r.json()["field"] == "source.paths"
+        # Sources are tried when the show is made: a file that is no video is refused then.
+        not_video = tmp_path / "notes.mkv"
+        not_video.write_text("not a video")
+        paths = spec["source"]["paths"] | {"cam1": str(not_video)}
+        r = client.post("/api/shows", json=spec | {"source": spec["source"] | {"paths": paths}})
+        assert r.status_code == 422 and r.json()["field"] == "source.paths", r.text
+        assert r.json()["detail"].startswith("camera cam1: ") and "cam0" not in r.json()["detail"]
+        checked = client.post("/api/sources/check", json={"camera_set": spec["camera_set"], "source": spec["source"]})
+        cams = checked.json()["cameras"]
+        assert {n: c["ok"] for n, c in cams.items()} == {"cam0": True, "cam1": True}, cams
+        import base64
+
+        assert base64.b64decode(cams["cam0"]["snapshot"])[:2] == b"\xff\xd8"  # a JPEG of what it saw
+        odd = spec["source"] | {"paths": {"cam0": spec["source"]["paths"]["cam0"], "cam7": str(not_video)}}
+        cams = client.post("/api/sources/check", json={"camera_set": spec["camera_set"], "source": odd}).json()[
+            "cameras"
+        ]
+        assert "has no source" in cams["cam1"]["error"] and "not in the camera set" in cams["cam7"]["error"]
         r = client.post("/api/shows", json=spec | {"posture_every": 0})
         assert r.status_code == 422
         assert client.post("/api/shows/999/start").status_code == 404

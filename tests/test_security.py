@@ -154,8 +154,9 @@ def test_sources_are_limited_to_what_the_operator_allows(tmp_path: Path, stage: 
 
 
 def test_a_live_camera_that_never_answers_blocks_nothing(tmp_path: Path, stage: Stage) -> None:
-    """A listed stream URL whose server accepts and never answers: the start fails within
-    the open timeout with a 422, and meanwhile the console answers."""
+    """A listed stream URL whose server accepts and never answers: the show is refused at
+    create (its sources are tried then) within the open timeout with a 422 naming the
+    cameras, nothing is stored, and meanwhile the console answers."""
     import socket
 
     listener = socket.socket()
@@ -167,27 +168,26 @@ def test_a_live_camera_that_never_answers_blocks_nothing(tmp_path: Path, stage: 
     spec = stage.show_spec(loop=True)
     spec["source"] = {"kind": "live", "devices": dict.fromkeys(spec["source"]["paths"], url)}
     with console_client(console) as client:
-        show = client.post("/api/shows", json=spec)
-        assert show.status_code == 201, show.text
-        show_id = show.json()["id"]
         answer: dict[str, object] = {}
-        starter = threading.Thread(target=lambda: answer.update(r=client.post(f"/api/shows/{show_id}/start")))
+        creator = threading.Thread(target=lambda: answer.update(r=client.post("/api/shows", json=spec)))
         t0 = time.perf_counter()
-        starter.start()
+        creator.start()
         time.sleep(0.5)
         slowest = 0.0
-        while starter.is_alive() and time.perf_counter() - t0 < 30:
+        while creator.is_alive() and time.perf_counter() - t0 < 30:
             t1 = time.perf_counter()
-            assert client.get(f"/api/shows/{show_id}").status_code == 200
-            assert client.post(f"/api/shows/{show_id}/start").status_code == 409  # opening: one start at a time
+            assert client.get("/api/shows").status_code == 200
             slowest = max(slowest, time.perf_counter() - t1)
             time.sleep(0.2)
-        starter.join()
+        creator.join()
         took = time.perf_counter() - t0
+        assert client.get("/api/shows").json() == []
     listener.close()
     r = answer["r"]
-    assert r.status_code == 422 and "cannot open live camera" in r.json()["detail"], r.text  # type: ignore[attr-defined]
-    print(f"start failed after {took:.1f} s; the slowest answer meanwhile {1000 * slowest:.0f} ms")
+    body = r.json()  # type: ignore[attr-defined]
+    assert r.status_code == 422 and "cannot open live camera" in body["detail"], body  # type: ignore[attr-defined]
+    assert body["field"] == "source.devices" and all(f"camera {n}" in body["detail"] for n in spec["source"]["devices"])
+    print(f"create refused after {took:.1f} s; the slowest answer meanwhile {1000 * slowest:.0f} ms")
     assert took < 20 and slowest < 1.0
 
 

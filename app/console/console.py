@@ -20,8 +20,8 @@ from typing import Any, BinaryIO
 from app.console.outputs import OutputTarget
 from app.console.pose_hub import LatestHub
 from app.console.settings import Settings
-from app.console.show import ShowFrame, ShowRunner
-from app.console.show_spec import ShowSpec
+from app.console.show import ShowFrame, ShowRunner, probe_sources
+from app.console.show_spec import LiveSourceSpec, RecordedSourceSpec, ShowSpec
 from app.console.source_policy import SourcePolicyError, check_source
 from app.console.sources import SourceError
 from app.console.store import Store
@@ -213,7 +213,21 @@ class Console:
             missing = [f"{c}: {p}" for c, p in spec.source.paths.items() if not Path(p).exists()]
             if missing:
                 raise ConsoleError(422, f"footage not found: {', '.join(missing)}", field="source.paths")
+        bad = {n: r["error"] for n, r in probe_sources(spec.source, cams).items() if not r["ok"]}
+        if bad:  # checked now, not when the show starts
+            where = "source.paths" if spec.source.kind == "recorded" else "source.devices"
+            raise ConsoleError(422, "; ".join(f"camera {n}: {e}" for n, e in bad.items()), field=where)
         return self.show(self.store.create_show(spec.name, spec.model_dump(mode="json")))
+
+    def probe_sources(self, source: RecordedSourceSpec | LiveSourceSpec, camera_set: str) -> dict[str, Any]:
+        """Each camera's source tried now (app/console/show.py `probe_sources`), within the
+        operator's source policy."""
+        cams = self.camera_set(camera_set)
+        try:
+            check_source(source, self.settings.source_root_paths, self.settings.live_source_list)
+        except SourcePolicyError as exc:
+            raise ConsoleError(422, f"source: {exc}", field="source") from None
+        return probe_sources(source, cams)
 
     def check_source(self, spec: ShowSpec) -> None:
         """422 unless the operator allows the show's footage or cameras (app/console/source_policy.py)."""

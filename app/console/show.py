@@ -141,6 +141,62 @@ def open_sources(
     return sources, backgrounds
 
 
+def probe_sources(spec: RecordedSourceSpec | LiveSourceSpec, cameras: CameraSet) -> dict[str, dict[str, Any]]:
+    """Each camera's source opened and one frame read, before a show is made of them: per
+    camera `ok`, the image `size` [w, h], the `error` in words (no such file, not a video, no
+    frame, another size than the camera set's, a camera the set does not have) and a small
+    JPEG `snapshot` (base64) of the frame it gave."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    given = spec.paths if isinstance(spec, RecordedSourceSpec) else spec.devices
+    names = sorted(set(given) | set(cameras.names))
+    with ThreadPoolExecutor(max_workers=max(1, len(names))) as pool:  # a camera that does not answer waits alone
+        return dict(zip(names, pool.map(lambda n: probe_camera(n, given, cameras, spec), names), strict=True))
+
+
+def probe_camera(
+    name: str, given: dict[str, str], cameras: CameraSet, spec: RecordedSourceSpec | LiveSourceSpec
+) -> dict[str, Any]:
+    """One camera's part of `probe_sources`."""
+    import base64
+
+    result: dict[str, Any] = {"ok": False, "size": None, "error": None, "snapshot": None}
+    if name not in given:
+        result["error"] = f"camera {name} of the camera set has no source"
+        return result
+    if name not in cameras.names:
+        result["error"] = f"camera {name} is not in the camera set ({', '.join(cameras.names)})"
+        return result
+    cam = cameras.camera(name)
+    try:
+        if isinstance(spec, RecordedSourceSpec):
+            path = Path(given[name])
+            if not path.exists():
+                raise SourceError(f"footage {path} does not exist")
+            src: FrameSource = open_recorded(path, cam.fps)
+        else:
+            src = LiveSource(given[name], cam.fps)
+        try:
+            img = src.read()
+        finally:
+            src.close()
+        if img is None:
+            raise SourceError(f"{given[name]} gives no frame: is it a video (or an image folder)?")
+    except (SourceError, cv2.error, OSError) as exc:
+        result["error"] = str(exc)
+        return result
+    result["size"] = [int(img.shape[1]), int(img.shape[0])]
+    if tuple(result["size"]) != tuple(cam.size_wh):
+        result["error"] = (
+            f"images are {img.shape[1]}x{img.shape[0]}, the camera set says {cam.size_wh[0]}x{cam.size_wh[1]}"
+        )
+    small = cv2.resize(img, (160, max(1, round(160 * img.shape[0] / img.shape[1]))))
+    ok, jpeg = cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY, 70])
+    result["snapshot"] = base64.b64encode(jpeg.tobytes()).decode() if ok else None
+    result["ok"] = result["error"] is None
+    return result
+
+
 class TakeFeed:
     """The frame sets of one take, for `PlannedPipeline.estimates`: the assembler's sets (in
     order within the latency rule's backlog), until the footage loops (`next_take` goes
