@@ -223,16 +223,17 @@ class Console:
         """Each camera's source tried now (app/console/show.py `probe_sources`), within the
         operator's source policy."""
         cams = self.camera_set(camera_set)
-        try:
-            check_source(source, self.settings.source_root_paths, self.settings.live_source_list)
-        except SourcePolicyError as exc:
-            raise ConsoleError(422, f"source: {exc}", field="source") from None
+        self.check_source_allowed(source)
         return probe_sources(source, cams)
 
     def check_source(self, spec: ShowSpec) -> None:
         """422 unless the operator allows the show's footage or cameras (app/console/source_policy.py)."""
+        self.check_source_allowed(spec.source)
+
+    def check_source_allowed(self, source: RecordedSourceSpec | LiveSourceSpec) -> None:
+        """422 unless the operator allows this footage or these cameras."""
         try:
-            check_source(spec.source, self.settings.source_root_paths, self.settings.live_source_list)
+            check_source(source, self.settings.source_root_paths, self.settings.live_source_list)
         except SourcePolicyError as exc:
             raise ConsoleError(422, f"source: {exc}", field="source") from None
 

@@ -20,7 +20,7 @@ from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
 
-from app.console.api import assets, calibration, cameras, pose_socket, profiles, shows, viewer_proxy
+from app.console.api import assets, calibration, cameras, pose_socket, profiles, shows, stage, viewer_proxy
 from app.console.api.models import Health, refusals
 from app.console.console import Console, ConsoleError
 from app.console.guard import OriginGuard, check_token, console_token
@@ -157,6 +157,7 @@ def create_app(console: Console, on_start: Callable[[Console], None] | None = No
         cameras.router,
         assets.router,
         calibration.router,
+        stage.router,
         pose_socket.router,
         viewer_proxy.router,
     ):
@@ -171,6 +172,10 @@ def create_app(console: Console, on_start: Callable[[Console], None] | None = No
     @app.get("/calibration", include_in_schema=False)
     def calibration_page() -> FileResponse:
         return FileResponse(WEB_DIR / "calibration.html")
+
+    @app.get("/setup", include_in_schema=False)
+    def setup_page() -> FileResponse:
+        return FileResponse(WEB_DIR / "setup.html")
 
     @app.get("/areas", include_in_schema=False)
     def areas_page() -> FileResponse:

@@ -81,7 +81,8 @@ class ShowFrame:
     capture_ts: float
 
 
-def _first_frames(source: FrameSource, n: int, what: str) -> list[np.ndarray]:
+def first_frames(source: FrameSource, n: int, what: str) -> list[np.ndarray]:
+    """Up to `n` frames from the start of `source`; SourceError when it gives none."""
     frames = []
     for _ in range(n):
         img = source.read()
@@ -114,11 +115,11 @@ def open_sources(
                 bg_path = Path(spec.backgrounds[cam.name]) if cam.name in spec.backgrounds else None
                 bg_path = bg_path or background_clip(path, cam.name)
                 if bg_path is not None:
-                    backgrounds[cam.name] = _first_frames(
+                    backgrounds[cam.name] = first_frames(
                         open_recorded(bg_path, cam.fps), BACKGROUND_FRAMES, str(bg_path)
                     )
                 else:  # the stage must be empty at the start of the footage
-                    backgrounds[cam.name] = _first_frames(src, BACKGROUND_FRAMES, str(path))
+                    backgrounds[cam.name] = first_frames(src, BACKGROUND_FRAMES, str(path))
                     src.rewind()
                 if spec.preload:
                     src = PreloadedSource(
@@ -126,7 +127,11 @@ def open_sources(
                     )
             else:
                 src = LiveSource(spec.devices[cam.name], cam.fps)
-                backgrounds[cam.name] = _first_frames(src, BACKGROUND_FRAMES, f"live camera {cam.name}")
+                if cam.name in spec.backgrounds:  # the empty stage captured before
+                    bg = Path(spec.backgrounds[cam.name])
+                    backgrounds[cam.name] = first_frames(open_recorded(bg, cam.fps), BACKGROUND_FRAMES, str(bg))
+                else:
+                    backgrounds[cam.name] = first_frames(src, BACKGROUND_FRAMES, f"live camera {cam.name}")
             first = backgrounds[cam.name][0]
             if (first.shape[1], first.shape[0]) != tuple(cam.size_wh):
                 raise SourceError(

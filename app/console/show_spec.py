@@ -56,6 +56,11 @@ class LiveSourceSpec(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     kind: Literal["live"] = Field(description="the source's kind, required: it selects the model")
     devices: dict[str, str]
+    backgrounds: dict[str, str] = Field(
+        default_factory=dict,
+        description="camera name -> empty-stage clip captured before (POST /api/sources/background); default: the "
+        "first frames at start, with the stage empty",
+    )
 
 
 class ShowSpec(BaseModel):

@@ -35,6 +35,12 @@ def check_source(
                         "folder in VFS_SOURCE_ROOTS"
                     )
         return
+    for cam, given in source.backgrounds.items():
+        if not inside(Path(given), roots):
+            raise SourcePolicyError(
+                f"camera {cam}: the background {given!r} is outside the data folder; capture it with the console "
+                "(POST /api/sources/background) or list its folder in VFS_SOURCE_ROOTS"
+            )
     for cam, device in source.devices.items():
         if device.isdigit() and len(device) <= 3:
             continue

@@ -14,7 +14,6 @@ from app.console.api.deps import ConsoleDep, SetName, require_token
 from app.console.api.models import CameraStatus, refusals
 from app.console.console import Console, ConsoleError
 from app.console.show import ShowRunner
-from app.console.show_spec import LiveSourceSpec, RecordedSourceSpec
 from app.console.uploads import file_size
 from estimator.camera import AreaModel, CameraSetModel, StageMetres
 
@@ -178,22 +177,6 @@ def check_areas(name: SetName, body: AreasBody, console: ConsoleDep) -> dict[str
     """Problems of proposed areas (nothing saved), and per area how much each camera misses;
     the same body as PUT .../areas."""
     return {"problems": body.proposal(console, name)[1]}
-
-
-class SourceCheck(BaseModel):
-    """A show's source and the camera set it is for, to try before the show is made."""
-
-    model_config = ConfigDict(extra="forbid")
-    camera_set: str = Field(min_length=1, max_length=64, description="the camera set the source is for")
-    source: RecordedSourceSpec | LiveSourceSpec = Field(discriminator="kind")
-
-
-@router.post("/api/sources/check")
-def check_sources(body: SourceCheck, console: ConsoleDep) -> dict[str, Any]:
-    """Open each camera's source (a live device or URL, or footage) and read one frame, now:
-    per camera `ok`, `size`, the `error` in words and a small JPEG `snapshot` (base64). A
-    show is created only from sources that pass (POST /api/shows checks them too)."""
-    return {"cameras": console.probe_sources(body.source, body.camera_set)}
 
 
 @router.post("/api/cameras/{name}/recover")
