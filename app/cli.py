@@ -981,7 +981,7 @@ def export_cmd(
     skinned body and an animation per take, BVH of one take, or the estimate records."""
     from app.console.show_spec import ShowSpec
     from app.console.store import Store
-    from app.show_export import records_bvh, show_glb, takes_from_records
+    from app.show_export import show_glb, takes_from_records, write_records_bvh
 
     if fmt not in ("glb", "bvh", "jsonl"):
         raise _fail(f"--format {fmt}: choose glb, bvh or jsonl")
@@ -1007,16 +1007,15 @@ def export_cmd(
             b = _load_body(Path(asset["path"]))
             try:
                 if fmt == "bvh":
-                    data = records_bvh(b, records, take)
+                    write_records_bvh(b, records, target, take)  # checks the take before it writes
                 else:
                     takes = takes_from_records(records, b.skeleton.names)
                     takes += takes_from_records(records, b.skeleton.names, "raw") if raw else []
                     if not takes:
                         raise ValueError("no estimated frames")
-                    data = show_glb(b, takes, f"show {show}")
+                    target.write_bytes(show_glb(b, takes, f"show {show}"))
             except ValueError as exc:
                 raise _fail(f"show {show}: {exc}: nothing written") from None
-            target.write_bytes(data)
     finally:
         store.close()
     typer.echo(f"show {show}: {len(records)} records -> {target}")

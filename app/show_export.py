@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -189,22 +190,20 @@ def show_glb(body: Body, takes: list[Take], name: str = "vfs show") -> bytes:
     return b"".join(gltf.save_to_bytes())
 
 
-def records_bvh(
+def write_records_bvh(
     body: Body,
     records: list[dict[str, Any]],
+    path: Path,
     take: int | None = None,
     fps: float | None = None,
     unit_m: float = 1.0,
-) -> bytes:
-    """The smoothed motion of one take (default: the first with two smoothed frames or more,
+) -> None:
+    """Write to `path` the smoothed motion of one take (default: the first with two smoothed frames or more,
     as a show's first loop may hold a single one under load) as BVH text: the body's rig,
     the estimated root position, lengths in units of `unit_m` metres (0.01: centimetres).
     With `fps` resampled to that fixed rate from the take's first frame (estimator/resample.py),
     else at the take's median frame gap. ValueError when the take has fewer than two smoothed
     frames."""
-    import tempfile
-    from pathlib import Path
-
     from estimator.bvh import motion_from_rotations, write_bvh
     from estimator.resample import fixed_rate_times, resample_motion
     from estimator.skeleton import matrix_from_quat_wxyz
@@ -224,7 +223,4 @@ def records_bvh(
         frame_time = 1.0 / fps
         root, rotations = resample_motion(t.times, root, rotations, fixed_rate_times(0.0, float(t.times[-1]), fps))
     motion = motion_from_rotations(body.skeleton, matrix_from_quat_wxyz(rotations), root, frame_time)
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "motion.bvh"
-        write_bvh(motion, path, unit_m=unit_m)
-        return path.read_bytes()
+    write_bvh(motion, path, unit_m=unit_m)

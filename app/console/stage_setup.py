@@ -158,19 +158,19 @@ def body_preview_png(body: Body) -> bytes:
     return data.tobytes()
 
 
-def phenotype_body(console: Console, phenotype: Phenotype) -> tuple[Body, Path]:
+def phenotype_body(console: Console, phenotype: Phenotype, match_faces: int = 2000) -> tuple[Body, Path]:
     """The body of `phenotype`, built once and then read from the console's cache."""
     try:
-        return cached_body(console.settings.cache_dir, phenotype)
+        return cached_body(console.settings.cache_dir, phenotype, match_faces)
     except (OSError, ValueError, RuntimeError) as exc:
         raise ConsoleError(503, f"the body cannot be built here: {exc}") from None
 
 
-def register_body(console: Console, name: str, phenotype: Phenotype) -> dict[str, Any]:
+def register_body(console: Console, name: str, phenotype: Phenotype, match_faces: int = 2000) -> dict[str, Any]:
     """The body of `phenotype` registered as `name` (409 when that name is taken)."""
     if console.store.asset("body", name) is not None:
         raise ConsoleError(409, f"a body named {name!r} exists; choose another name", field="name")
-    _, path = phenotype_body(console, phenotype)
+    _, path = phenotype_body(console, phenotype, match_faces)
     meta = {"phenotype": {k: float(getattr(phenotype, k)) for k in vars(phenotype)}}
     console.store.put_asset("body", name, path, meta)
     return console.store.asset("body", name) or {"name": name, "path": str(path), "meta": meta}

@@ -2,17 +2,21 @@
 
 from __future__ import annotations
 
+import shutil
+import tempfile
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, Depends, Query, Response
-from fastapi.responses import StreamingResponse
+from fastapi.responses import FileResponse, StreamingResponse
+from starlette.background import BackgroundTask
 
 from app.console.api.deps import ConsoleDep, ShowId, require_token
 from app.console.api.models import Show, refusals
 from app.console.console import ConsoleError
 from app.console.show_spec import ShowSpec
-from app.show_export import records_bvh, show_glb, takes_from_records
+from app.show_export import show_glb, takes_from_records, write_records_bvh
 
 #: Bytes per piece of a streamed export.
 EXPORT_CHUNK_BYTES = 1 << 20
@@ -146,23 +150,32 @@ def motion_bvh(
                 409, f"show {show_id}'s camera set {spec.camera_set!r} is gone: give fps", field="fps"
             ) from None
     takes = console.store.takes(show_id)
-    data = None
+    tmp = Path(tempfile.mkdtemp(prefix="vfs-bvh-"))
+    out = tmp / "motion.bvh"
+    written = False
     for k in takes if take is None else [take]:  # default: the first take with two smoothed frames
         try:
             records = list(console.store.motion(show_id, k, start_s, end_s))  # one take's records parsed
-            data = records_bvh(body, records, k, fps, UNIT_M[unit])
+            write_records_bvh(body, records, out, k, fps, UNIT_M[unit])
+            written = True
             break
         except ValueError:
             continue
-    if data is None:
+    if not written:
+        shutil.rmtree(tmp, ignore_errors=True)
         which = "no take" if take is None else f"take {take} is not one"
         span = "" if start_s is None and end_s is None else " in that time range"
         raise ConsoleError(
             409,
             f"show {show_id}: {which} with two smoothed frames or more{span} (takes: {takes}); nothing to export yet",
         )
-    headers = {"Content-Disposition": f'attachment; filename="{export_name(show_id, take, start_s, end_s, "bvh")}"'}
-    return Response(data, media_type="text/plain", headers=headers)
+    # Streamed from the file, which goes once it is sent: a long take's BVH is never held whole.
+    return FileResponse(
+        out,
+        media_type="text/plain",
+        filename=export_name(show_id, take, start_s, end_s, "bvh"),
+        background=BackgroundTask(shutil.rmtree, tmp, ignore_errors=True),
+    )
 
 
 @router.get("/{show_id}/motion.glb", responses={200: {"content": {"model/gltf-binary": {}}}})

@@ -15,6 +15,7 @@ from app.console.show_spec import LiveSourceSpec, RecordedSourceSpec
 from app.console.stage_setup import body_preview_png, phenotype_body, register_body, save_footage, stage_backgrounds
 from app.console.uploads import file_size
 from estimator.body import Phenotype
+from estimator.synth.scenario import BodyConfig
 
 router = APIRouter(tags=["stage"], dependencies=[Depends(require_token)], responses=refusals(404, 409, 413))
 
@@ -29,22 +30,10 @@ class SourceCheck(BaseModel):
     source: RecordedSourceSpec | LiveSourceSpec = Field(discriminator="kind")
 
 
-class PhenotypeModel(BaseModel):
-    """The six sliders of the body, each 0 to 1 (0.5 average; gender 0 female .. 1 male)."""
-
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
-    gender: float = Field(0.0, ge=0, le=1)
-    age: float = Field(0.5, ge=0, le=1)
-    muscle: float = Field(0.5, ge=0, le=1)
-    weight: float = Field(0.5, ge=0, le=1)
-    height: float = Field(0.5, ge=0, le=1)
-    proportions: float = Field(0.5, ge=0, le=1)
-
-
 class NewBody(BaseModel):
     model_config = ConfigDict(extra="forbid")
     name: str = Field(min_length=1, max_length=80, pattern=NAME_PATTERN)
-    phenotype: PhenotypeModel
+    phenotype: BodyConfig = Field(description="the sliders, each 0 to 1 (0.5 average; gender 0 female .. 1 male)")
 
 
 @router.post("/api/sources/check")
@@ -105,4 +94,4 @@ def body_preview(
 @router.post("/api/bodies", response_model=Asset, status_code=201)
 def create_body(new: NewBody, console: ConsoleDep) -> dict[str, Any]:
     """The body of a phenotype registered under a name, for shows and dictionaries."""
-    return register_body(console, new.name, Phenotype(**new.phenotype.model_dump()))
+    return register_body(console, new.name, new.phenotype.phenotype(), new.phenotype.match_faces)
