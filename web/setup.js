@@ -38,8 +38,10 @@ async function loadLists() {
   fill($("body"), bodies.map((b) => b.name), $("body").value);
   fill($("dictionary"), dicts.map((d) => d.name), $("dictionary").value);
   fill($("profile"), profiles.map((p) => p.name), $("profile").value || "best");
-  if (sets.length) await chooseSet();
-  else mark("cameras", false, "no camera set yet: calibrate or import one first");
+  // Only the first time (or when the chosen set is gone): a new body or dictionary in the
+  // lists must not undo the steps already taken.
+  if (!sets.length) mark("cameras", false, "no camera set yet: calibrate or import one first");
+  else if (!chosen.cameraSet || !sets.includes(chosen.cameraSet)) await chooseSet();
 }
 
 async function chooseSet() {
