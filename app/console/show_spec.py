@@ -16,7 +16,7 @@ from estimator.numbers import Finite, Integer
 class RecordedSourceSpec(BaseModel):
     """Recorded footage: per camera a video file or an image folder."""
 
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)  # true booleans, not 0 or "no"
     kind: Literal["recorded"] = Field(description="the source's kind, required: it selects the model")
     paths: dict[str, str] = Field(description="camera name -> video file or image folder")
     loop: bool = Field(True, description="start again at the end (a looping show)")
@@ -53,7 +53,7 @@ class RecordedSourceSpec(BaseModel):
 class LiveSourceSpec(BaseModel):
     """Live cameras: per camera an OpenCV device index ("0") or a URL (rtsp://...)."""
 
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)  # true booleans, not 0 or "no"
     kind: Literal["live"] = Field(description="the source's kind, required: it selects the model")
     devices: dict[str, str]
     backgrounds: dict[str, str] = Field(

@@ -162,7 +162,11 @@ def phenotype_body(console: Console, phenotype: Phenotype, match_faces: int = 20
     """The body of `phenotype`, built once and then read from the console's cache."""
     try:
         return cached_body(console.settings.cache_dir, phenotype, match_faces)
-    except (OSError, ValueError, RuntimeError) as exc:
+    except ValueError as exc:  # sliders at extremes the body model cannot make a plausible body of
+        raise ConsoleError(
+            422, f"these sliders give no plausible body ({exc}); move them nearer 0.5", "phenotype"
+        ) from None
+    except (OSError, RuntimeError) as exc:
         raise ConsoleError(503, f"the body cannot be built here: {exc}") from None
 
 

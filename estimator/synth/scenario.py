@@ -33,6 +33,7 @@ class _Frozen(BaseModel):
 
 
 class BodyConfig(_Frozen):
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)  # numbers, not booleans
     gender: float = Field(0.0, ge=0, le=1)
     age: float = Field(0.5, ge=0, le=1)
     muscle: float = Field(0.5, ge=0, le=1)

@@ -134,6 +134,7 @@ def refusals(*statuses: int) -> dict[int | str, dict[str, Any]]:
         413: "over an upload limit",
         421: "the Host names no name of this console (VFS_ALLOWED_HOSTS)",
         422: "invalid request, or a request the stored state cannot serve",
+        503: "this machine cannot do it now (a model file or a device it needs is missing)",
     }
     out: dict[int | str, dict[str, Any]] = {}
     for s in sorted({400, 401, 403, 421, 422, *statuses}):

@@ -75,7 +75,7 @@ def upload_footage(
     return save_footage(console, name, camera_set, given)
 
 
-@router.get("/api/bodies/preview", responses={200: {"content": {"image/png": {}}}})
+@router.get("/api/bodies/preview", responses={200: {"content": {"image/png": {}}}, **refusals(503)})
 def body_preview(
     console: ConsoleDep,
     gender: Share = 0.0,
@@ -91,7 +91,7 @@ def body_preview(
     return Response(body_preview_png(body), media_type="image/png")
 
 
-@router.post("/api/bodies", response_model=Asset, status_code=201)
+@router.post("/api/bodies", response_model=Asset, status_code=201, responses=refusals(503))
 def create_body(new: NewBody, console: ConsoleDep) -> dict[str, Any]:
     """The body of a phenotype registered under a name, for shows and dictionaries."""
     return register_body(console, new.name, new.phenotype.phenotype(), new.phenotype.match_faces)
