@@ -214,6 +214,75 @@ def dictionary_build(
         )
 
 
+@dict_app.command("coverage")
+def dictionary_coverage(
+    dictionary: Annotated[Path, typer.Option(help="the dictionary (.npz)")],
+    bvh: Annotated[list[Path], typer.Option("--bvh", help="recordings to check (repeat, or give folders)")],
+    body: Annotated[Path | None, typer.Option(help="the dictionary's body; default: the cached default body")] = None,
+    fps: Annotated[float, typer.Option(min=1, help="the rate the recordings are resampled to")] = 60.0,
+    joint_map: Annotated[Path | None, typer.Option(help="YAML joint map {rig joint: source joint}")] = None,
+    out: Annotated[Path | None, typer.Option(help="folder for coverage.json and coverage.png")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="print the report as JSON")] = False,
+) -> None:
+    """Does the dictionary cover these recordings? For every frame the nearest prototype by
+    the joints in the body frame: the mean joint distance (cm) and the largest joint-angle
+    difference, per recording, the frames furthest away by file and time, and a histogram."""
+    from app.coverage_report import coverage_report, write_coverage
+    from estimator.bvh import BvhError, read_bvh
+    from estimator.dictionary import PostureDictionary
+    from estimator.retarget import load_joint_map, retarget
+
+    files: list[Path] = []
+    for p in bvh:
+        if p.is_dir():
+            files += sorted(p.rglob("*.bvh"))
+        elif p.is_file():
+            files.append(p)
+        else:
+            raise _fail(f"--bvh {p}: no such file or folder")
+    if not files:
+        raise _fail("no BVH files found in the given --bvh paths")
+    try:
+        d = PostureDictionary.load(dictionary)
+    except (ValueError, FileNotFoundError, OSError) as exc:
+        raise _fail(f"--dictionary {dictionary}: {exc}") from None
+    if body is None:
+        from app.cache import cached_body
+        from estimator.body import Phenotype
+
+        b, _ = cached_body(get_settings().cache_dir, Phenotype())
+    else:
+        b = _load_body(body)
+    try:
+        jm = load_joint_map(joint_map) if joint_map else None
+        motions = [
+            retarget(read_bvh(f), b.skeleton, jm).resample(fps)
+            for f in tqdm(files, desc="retarget", unit="file", disable=as_json)
+        ]
+        report, cov = coverage_report(d, b, motions)
+    except (BvhError, ValueError) as exc:
+        raise _fail(str(exc)) from None
+    written = write_coverage(report, cov, out) if out is not None else []
+    if as_json:
+        typer.echo(json.dumps(report))
+        return
+    typer.echo(f"{d.num_prototypes} prototypes (d1 threshold {report['threshold_deg']:g} deg)")
+    typer.echo("recording | frames | joint cm: median | p95 | max | beyond the threshold")
+    for name, r in [*report["recordings"].items(), ("all", report["all"])]:
+        typer.echo(
+            f"{name} | {r['frames']} | {r['joint_cm_median']:.2f} | {r['joint_cm_p95']:.2f} | "
+            f"{r['joint_cm_max']:.2f} | {r['beyond_threshold_share']:.1%}"
+        )
+    typer.echo("furthest frames:")
+    for f in report["furthest"]:
+        typer.echo(
+            f"  {f['file']} at {f['time_s']:.2f} s: {f['joint_cm']:.2f} cm, {f['angle_deg']:.1f} deg "
+            f"(nearest: prototype {f['nearest']['prototype']}, {f['nearest']['file']} frame {f['nearest']['frame']})"
+        )
+    for p in written:
+        typer.echo(f"wrote {p}")
+
+
 # ---------------------------------------------------------------------------- synth
 
 
