@@ -78,3 +78,35 @@ def test_the_command_names_the_furthest_frames(body, tmp_path: Path) -> None:  #
     assert (out / "coverage.png").read_bytes()[:4] == b"\x89PNG"
     r = runner.invoke(app, [*args, "--bvh", str(tmp_path / "none.bvh")])
     assert r.exit_code == 2 and "no such file" in r.output
+
+
+def test_the_console_checks_coverage_of_uploaded_recordings(body, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    from app.console.console import Console
+    from app.console.settings import Settings
+    from tests.console_env import console_client
+
+    console = Console(Settings(data_dir=tmp_path / "data"))
+    body.save(tmp_path / "body.npz")
+    arm = sweep(body, "LeftForeArm", 0.0)
+    build_dictionary(body.skeleton, [arm], DEFAULT_POSTURE_JOINTS, math.radians(7)).save(tmp_path / "arm.npz")
+    console.store.put_asset("body", "b", tmp_path / "body.npz")
+    console.store.put_asset("dictionary", "arm", tmp_path / "arm.npz")
+    files = []
+    for joint in ("LeftForeArm", "RightLeg"):
+        m = sweep(body, joint, 30.0)
+        path = tmp_path / f"{joint}.bvh"
+        write_bvh(motion_from_rotations(body.skeleton, m.local_rotations, m.root_positions, m.frame_time), path)
+        files.append(("files", (path.name, path.read_bytes(), "text/plain")))
+    with console_client(console) as client:
+        r = client.post("/api/dictionaries/arm/coverage", data={"body": "b", "fps": "30"}, files=files)
+        assert r.status_code == 200, r.text
+        report = r.json()
+        assert report["recordings"]["LeftForeArm.bvh"]["beyond_threshold_share"] == 0.0
+        assert report["recordings"]["RightLeg.bvh"]["joint_cm_max"] > 1.0
+        assert report["furthest"][0]["file"] == "RightLeg.bvh"
+        import base64
+
+        assert base64.b64decode(report["histogram_png"])[:4] == b"\x89PNG"
+        bad = client.post("/api/dictionaries/arm/coverage", data={"body": "b"}, files=[("files", ("a.txt", b"x"))])
+        assert bad.status_code == 422 and bad.json()["field"] == "files"
+        assert client.post("/api/dictionaries/none/coverage", data={"body": "b"}, files=files).status_code == 404

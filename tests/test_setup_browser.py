@@ -30,6 +30,14 @@ def test_your_own_stage_step_by_step(tmp_path: Path, console_stage: Stage) -> No
     not_video = tmp_path / "bad" / "cam0.mkv"
     not_video.parent.mkdir()
     not_video.write_text("not a video")
+    from estimator.body import Body
+    from estimator.bvh import motion_from_rotations, write_bvh
+    from tests.test_coverage import sweep
+
+    stage_body = Body.load(console_stage.body_path)
+    m = sweep(stage_body, "LeftForeArm", 0.0)
+    recording = tmp_path / "arm.bvh"
+    write_bvh(motion_from_rotations(stage_body.skeleton, m.local_rotations, m.root_positions, m.frame_time), recording)
     server = ServerProcess(data).start()
 
     def checked(step: str) -> str:
@@ -64,6 +72,12 @@ def test_your_own_stage_step_by_step(tmp_path: Path, console_stage: Stage) -> No
             page.click("#body-use")
             page.select_option("#dictionary", "test")
             page.click("#dictionary-use")
+            # The dictionary's coverage of a recording: a table and a histogram.
+            page.set_input_files("#cov-files", [str(recording)])
+            page.click("#cov-check")
+            page.wait_for_selector("#cov-table:not([hidden])", timeout=30000)
+            assert "arm.bvh" in (page.text_content("#cov-table") or "")
+            assert page.get_attribute("#cov-histogram", "src").startswith("data:image/png;base64,")  # type: ignore[union-attr]
             page.select_option("#profile", "paper")
             assert not page.is_disabled("#start")
             page.click("#start")

@@ -187,6 +187,27 @@ async function buildDictionary() {
   } catch (e) { fail("dictionary", e); }
 }
 
+async function checkCoverage() {
+  const dictionary = chosen.dictionary || $("dictionary").value;
+  if (!dictionary || !(chosen.body || $("body").value)) { say("choose the body and the dictionary first", true); return; }
+  const form = new FormData();
+  form.append("body", chosen.body || $("body").value);
+  for (const f of $("cov-files").files) form.append("files", f, f.name);
+  try {
+    const r = await (await api(`/api/dictionaries/${encodeURIComponent(dictionary)}/coverage`, { method: "POST", body: form })).json();
+    const rows = [...Object.entries(r.recordings), ["all", r.all]];
+    $("cov-table").querySelector("tbody").replaceChildren(...rows.map(([name, f]) => el("tr", {},
+      ...[name, f.frames, f.joint_cm_median.toFixed(2), f.joint_cm_p95.toFixed(2), f.joint_cm_max.toFixed(2),
+        `${(100 * f.beyond_threshold_share).toFixed(1)}%`].map((v) => el("td", { textContent: `${v}` })))));
+    $("cov-table").hidden = false;
+    $("cov-furthest").replaceChildren(...r.furthest.slice(0, 5).map((f) =>
+      el("li", { textContent: `${f.file} at ${f.time_s.toFixed(2)} s: ${f.joint_cm.toFixed(1)} cm from the nearest prototype` })));
+    $("cov-histogram").src = `data:image/png;base64,${r.histogram_png}`;
+    $("cov-histogram").hidden = false;
+    say(`coverage of ${rows.length - 1} recording(s) against ${dictionary}`);
+  } catch (e) { say(e.message, true); }
+}
+
 async function createAndStart() {
   const spec = {
     name: $("show-name").value, body: chosen.body, dictionary: chosen.dictionary, camera_set: chosen.cameraSet,
@@ -219,6 +240,7 @@ $("body-save").onclick = saveBody;
 $("body-use").onclick = useBody;
 $("dictionary-use").onclick = useDictionary;
 $("dict-build").onclick = buildDictionary;
+$("cov-check").onclick = checkCoverage;
 $("start").onclick = createAndStart;
 bindToken(() => loadLists().catch((e) => say(e.message, true)));
 loadLists().catch((e) => say(e.message, true));

@@ -5,12 +5,13 @@ from __future__ import annotations
 import re
 import shutil
 import tempfile
+from dataclasses import replace
 from pathlib import Path
 from typing import Annotated
 
 from fastapi import APIRouter, Depends, File, Form, UploadFile
 
-from app.console.api.deps import NAME_PATTERN, ConsoleDep, require_token
+from app.console.api.deps import NAME_PATTERN, ConsoleDep, SetName, require_token
 from app.console.api.models import Asset, JobStatus, refusals
 from app.console.console import ConsoleError
 from app.console.uploads import file_size
@@ -67,6 +68,52 @@ def build_dictionary(
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return vars(job)
+
+
+@router.post("/api/dictionaries/{name}/coverage")
+def dictionary_coverage(
+    name: SetName,
+    body: Annotated[str, Form(min_length=1, max_length=80, description="the body the dictionary was built for")],
+    files: Annotated[list[UploadFile], File(description="BVH recordings of the choreography to check")],
+    console: ConsoleDep,
+    fps: Annotated[float, Form(gt=0, le=1000, description="the rate the recordings are resampled to")] = 60.0,
+) -> dict:
+    """Does this dictionary cover these recordings? The report of `vfs dictionary coverage`
+    (per recording the joint distances to the nearest prototype in cm and the share of frames
+    beyond the threshold, the furthest frames by file and second) and its histogram as a
+    base64 PNG (`histogram_png`)."""
+    import base64
+
+    from app.coverage_report import coverage_report, histogram_png
+    from estimator.bvh import BvhError, read_bvh
+    from estimator.retarget import retarget
+
+    d, b = console.dictionary(name), console.body(body)
+    limits = console.settings.upload_limits
+    if len(files) > limits.max_files:
+        raise ConsoleError(413, f"{len(files)} files; at most {limits.max_files} are accepted (VFS_UPLOAD_FILES)")
+    if sum(file_size(f.file) for f in files) > limits.max_bytes:
+        raise ConsoleError(413, f"the files are larger than {limits.max_bytes // 2**20} MB in all (VFS_UPLOAD_MB)")
+    motions = []
+    with tempfile.TemporaryDirectory(prefix="vfs-coverage-") as tmp:
+        for i, f in enumerate(files):
+            fname = Path(f.filename or f"upload{i}.bvh").name
+            if not fname.lower().endswith(".bvh"):
+                raise ConsoleError(422, f"{fname}: only BVH files (.bvh) can be checked", field="files")
+            path = Path(tmp) / fname
+            with path.open("wb") as out:
+                shutil.copyfileobj(f.file, out)
+            try:
+                m = retarget(read_bvh(path), b.skeleton).resample(fps)
+            except (BvhError, ValueError) as exc:
+                raise ConsoleError(422, f"{fname}: {exc}", field="files") from None
+            motions.append(replace(m, source=fname))
+    try:
+        report, cov = coverage_report(d, b, motions)
+    except ValueError as exc:
+        raise ConsoleError(422, str(exc), field="body") from None
+    png = histogram_png(cov.joint_cm, f"{name}: {len(cov.joint_cm)} frames")
+    return report | {"histogram_png": base64.b64encode(png).decode()}
 
 
 @router.get("/api/jobs/{job_id}", response_model=JobStatus)
