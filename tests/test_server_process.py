@@ -110,7 +110,10 @@ def test_dashboard_in_headless_chromium(tmp_path: Path, stage: Stage) -> None:
             page.wait_for_function("document.querySelector('#st-state').textContent === 'stopped'", timeout=15000)
             # Nothing stale after Stop: no rate from old messages, the idle pill not green.
             page.wait_for_function("document.querySelector('#ws-rate').textContent === '–'", timeout=10000)
-            assert page.text_content("#ws-state") == "open, no frames (no show running)"
+            # Its last message leaves the 3 s window at most a refresh (0.5 s) after the rate's second-last.
+            page.wait_for_function(
+                "document.querySelector('#ws-state').textContent === 'open, no frames (no show running)'", timeout=5000
+            )
             page.wait_for_function("document.querySelector('#health').textContent === 'idle'", timeout=10000)
             assert page.get_attribute("#health", "class") == "pill"
             # Run again: the same settings, as the next take.
