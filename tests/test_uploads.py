@@ -87,8 +87,9 @@ def test_refused_bvh_uploads_leave_no_temporary_files(tmp_path: Path) -> None:
 
 def test_the_server_answers_during_a_large_upload(tmp_path: Path) -> None:
     """A 150 MB calibration archive is received and unpacked on a worker thread: the event
-    loop keeps answering /api/health in under 100 ms all the while. The upload is sent by
-    another process, so the test's own threads do not share an interpreter with it."""
+    loop keeps answering /api/health all the while, each answer in under half the upload's
+    time (a blocked loop answers once, after about all of it). The upload is sent by another
+    process, so the test's own threads do not share an interpreter with it."""
     archive = tmp_path / "board.zip"
     images = {f"cam{c}/view{v:03d}.png": os.urandom(5 * 2**20) for c in range(2) for v in range(15)}
     archive.write_bytes(zipped(images, zipfile.ZIP_STORED))
@@ -99,6 +100,7 @@ def test_the_server_answers_during_a_large_upload(tmp_path: Path) -> None:
         "headers={'Authorization': 'Bearer ' + sys.argv[3]}, timeout=120); print(r.status_code)"
     )
     answers: list[float] = []
+    started = time.perf_counter()
     try:
         upload = subprocess.Popen(
             [sys.executable, "-c", sender, server.url, str(archive), str(server.token)],
@@ -110,14 +112,17 @@ def test_the_server_answers_during_a_large_upload(tmp_path: Path) -> None:
             assert server.client.get("/api/health").status_code == 200
             answers.append(time.perf_counter() - t0)
             time.sleep(0.02)
+        took_s = time.perf_counter() - started
         status = int((upload.stdout.read() if upload.stdout else "0").strip())
     finally:
         server.stop()
     assert status == 422  # unpacked and looked at: no board.json
     assert len(answers) >= 10, "the upload ended before the server could be asked"
     slowest_ms = 1000 * max(answers)
-    print(f"/api/health during the upload: {len(answers)} answers, slowest {slowest_ms:.0f} ms")
-    assert slowest_ms < 100, f"/api/health took {slowest_ms:.0f} ms during the upload"
+    print(f"/api/health during the {took_s:.1f} s upload: {len(answers)} answers, slowest {slowest_ms:.0f} ms")
+    # A loop blocked by the upload would answer once, after about as long as the upload took;
+    # measured against the upload itself, not as an absolute time (hosts and their load differ).
+    assert slowest_ms < 500 * took_s, f"/api/health took {slowest_ms:.0f} ms of the {took_s:.1f} s upload"
     assert disk_usage(tmp_path / "data")[0] == 1  # the console's token only
 
 
