@@ -31,6 +31,7 @@ from estimator.frames import Estimate
 if TYPE_CHECKING:
     from app.console.console import Console
     from app.console.outputs import OutputTarget
+    from app.suite import Protocol
 
 log = logging.getLogger(__name__)
 
@@ -492,9 +493,15 @@ def evaluate_suite(
     work: Annotated[Path | None, typer.Option(help="folder for footage and estimates (cached)")] = None,
     every: Annotated[list[int] | None, typer.Option(help="posture intervals to run (default: 4 and 1)")] = None,
     workers: Annotated[int, typer.Option(min=1, help="processes")] = 2,
-    procedural: Annotated[
-        bool, typer.Option(help="use the procedural performances even when the shared motion capture exists")
-    ] = False,
+    protocol: Annotated[
+        str | None,
+        typer.Option(
+            help="held-out (dictionaries from rehearsal takes, sequences from show takes: what a show meets), "
+            "varied-copies (the earlier protocol: dictionaries hold varied copies of the tested sequence) or "
+            "procedural; default: the first of these whose data exists"
+        ),
+    ] = None,
+    procedural: Annotated[bool, typer.Option(help="the same as --protocol procedural")] = False,
     config: Annotated[
         Path | None,
         typer.Option(
@@ -515,41 +522,49 @@ def evaluate_suite(
     vary_parts: Annotated[
         bool,
         typer.Option(
-            help="recorded suite: vary only the recordings' time ranges a sequence plays for its dictionary, so "
-            "the cross-fades between them are in no dictionary recording (the suite file's dictionary.varied: "
-            "parts; the default varies the sequence as performed, as a rehearsal); give it its own --work"
+            help="varied-copies protocol (implied): vary only the recordings' time ranges a sequence plays for its "
+            "dictionary, so the cross-fades between them are in no dictionary recording (the suite file's "
+            "dictionary.varied: parts; the default varies the sequence as performed); give it its own --work"
         ),
     ] = False,
 ) -> None:
-    """Render (cached), estimate and tabulate the benchmark suite (paper Table 1). With the
-    shared motion capture present, the performances are real recordings (configs/suite.yaml,
-    `recorded`); otherwise, or with --procedural, the built-in choreography."""
+    """Render (cached), estimate and tabulate the benchmark suite (paper Table 1) under a
+    protocol (configs/suite.yaml; docs/estimation.md, "The benchmark suite"): take-held-out
+    when the shared rehearsal takes exist, and the table's title names the protocol."""
     from app.profiles import chosen_profile
-    from app.suite import WorkFolderBusyError, load_suite, run_suite
+    from app.suite import PROTOCOLS, WorkFolderBusyError, choose_protocol, load_suite, run_suite
 
+    implied = [p for p, on in (("procedural", procedural), ("varied-copies", vary_parts)) if on]
+    if protocol is not None and protocol not in PROTOCOLS:
+        raise _fail(f"--protocol {protocol!r}: choose one of {', '.join(PROTOCOLS)}")
+    asked = sorted({*implied, *([protocol] if protocol is not None else [])})
+    if len(asked) > 1:
+        raise _fail(f"--protocol, --procedural and --vary-parts ask for different protocols: {', '.join(asked)}")
     try:
         cfg = load_suite(suite)
         chosen = chosen_profile(profile, config)
+        run, why = choose_protocol(cfg, cast("Protocol", asked[0]) if asked else None)
     except (ValueError, FileNotFoundError) as exc:
         raise _fail(str(exc)) from None
+    if why:
+        typer.echo(why)
     if two_cameras:
         cfg = cfg.model_copy(update={"stage": cfg.stage.model_copy(update={"facing_pairs": False})})
     if vary_parts:
         cfg = cfg.model_copy(update={"dictionary": cfg.dictionary.model_copy(update={"varied": "parts"})})
     settings = get_settings()
-    kind = "recorded" if cfg.recorded_available() and not procedural else "procedural"
     from estimator.synth.stage import build_rig
 
     cams = len(build_rig(cfg.stage.spec()).cameras)  # in the default work folder's name
     try:
         run_suite(
             cfg,
-            work or settings.cache_dir / "suite" / f"{cfg.name}-{kind}-{cams}cams{'-parts' if vary_parts else ''}",
+            work or settings.cache_dir / "suite" / f"{cfg.name}-{run}-{cams}cams{'-parts' if vary_parts else ''}",
             settings.cache_dir,
             every or [4, 1],
             workers,
             typer.echo,
-            procedural,
+            run,
             chosen.config,
             f"{chosen.name} v{chosen.version}",
         )

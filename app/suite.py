@@ -1,13 +1,16 @@
 """`vfs evaluate-suite`: render the benchmark suite (cached), build the dictionaries from other
 performances (cached), estimate every sequence and print Table 1.
 
-Two kinds of performance (configs/suite.yaml):
-* recorded (used when the shared motion-capture folder exists): chains of time ranges of
+Three protocols (configs/suite.yaml; `PROTOCOLS`, the default first):
+* `held-out` (when the shared rehearsal takes exist): sequences are chains of show takes,
+  a subject's dictionary is built from the rehearsal takes of the contents performed; no
+  take in both (app/held_out.py). What a show meets.
+* `varied-copies` (when the shared motion-capture folder exists): chains of time ranges of
   real BVH recordings; the dictionary of each tested sequence is every shared recording with
-  that sequence's frames cut out, plus varied performances of the sequence (a rehearsal);
-* procedural (otherwise, or with --procedural): the built-in choreography; a subject's
-  dictionary comes from other procedural performances of every scenario (other gaits, pose
-  amplitudes, jitter and seeds).
+  that sequence's frames cut out, plus varied copies of the sequence itself. Kept to compare
+  with the earlier figures: every tested frame has a dictionary posture a few degrees away.
+* `procedural`: the built-in choreography; a subject's dictionary comes from other
+  procedural performances of every scenario (other gaits, pose amplitudes, jitter, seeds).
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ import math
 import os
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal
 
@@ -28,6 +32,7 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from app.held_out import HeldOutSuiteConfig, held_out_performance, rehearsal_files
 from estimator.config import EstimatorConfig
 from estimator.fileformat import describe_validation_error
 from estimator.retarget import Motion
@@ -103,9 +108,61 @@ class SuiteConfig(BaseModel):
     scenarios: dict[str, ChoreoConfig]
     dictionary: SuiteDictionaryConfig = SuiteDictionaryConfig()
     recorded: RecordedSuiteConfig | None = None
+    held_out: HeldOutSuiteConfig | None = None
 
     def recorded_available(self) -> bool:
         return self.recorded is not None and Path(self.recorded.mocap_dir).is_dir()
+
+    def held_out_available(self) -> bool:
+        return self.held_out is not None and self.held_out.available()
+
+
+Protocol = Literal["held-out", "varied-copies", "procedural"]
+#: The suite's protocols, the default first: the first whose data exists runs when none is asked for.
+PROTOCOLS: tuple[Protocol, ...] = ("held-out", "varied-copies", "procedural")
+
+
+def choose_protocol(suite: SuiteConfig, wanted: Protocol | None) -> tuple[Protocol, str | None]:
+    """The protocol to run and, when it is not the default, why. `wanted` None takes the
+    first of PROTOCOLS whose data exists; a protocol asked for whose data is missing is a
+    ValueError that says where the data was looked for."""
+    where = {
+        "held-out": suite.held_out.takes_dir if suite.held_out is not None else None,
+        "varied-copies": suite.recorded.mocap_dir if suite.recorded is not None else None,
+    }
+    ready = {
+        "held-out": suite.held_out_available(),
+        "varied-copies": suite.recorded_available(),
+        "procedural": True,
+    }
+    if wanted is not None:
+        if not ready[wanted]:
+            found = where[wanted]
+            raise ValueError(
+                f"protocol {wanted}: "
+                + (f"no folder {found}" if found else f"the suite file has no `{wanted.replace('-', '_')}` section")
+                + f"; run another protocol ({', '.join(p for p in PROTOCOLS if ready[p])})"
+            )
+        return wanted, None
+    for p in PROTOCOLS:
+        if ready[p]:
+            skipped = [f"{q} (no {where[q]})" for q in PROTOCOLS[: PROTOCOLS.index(p)] if where[q]]
+            return p, (f"protocol {p}: the data of {', '.join(skipped)} is missing" if skipped else None)
+    raise AssertionError("procedural is always ready")
+
+
+def describe_protocol(suite: SuiteConfig, protocol: Protocol) -> str:
+    """The protocol in words, for the tables' titles."""
+    if protocol == "held-out":
+        assert suite.held_out is not None
+        return suite.held_out.describe()
+    if protocol == "varied-copies":
+        what = "the sequence as performed" if suite.dictionary.varied == "performance" else "its recordings' parts"
+        return (
+            f"varied-copies: dictionaries from the other shared recordings plus {suite.dictionary.variations} "
+            f"varied copies of {what}"
+        )
+    return "procedural: dictionaries from other procedural performances of every scenario"
 
 
 def load_suite(path: Path) -> SuiteConfig:
@@ -119,6 +176,9 @@ def load_suite(path: Path) -> SuiteConfig:
     if suite.recorded is not None:
         mocap = (path.parent / suite.recorded.mocap_dir).resolve()
         suite = suite.model_copy(update={"recorded": suite.recorded.model_copy(update={"mocap_dir": str(mocap)})})
+    if suite.held_out is not None:
+        takes = (path.parent / suite.held_out.takes_dir).resolve()
+        suite = suite.model_copy(update={"held_out": suite.held_out.model_copy(update={"takes_dir": str(takes)})})
     return suite
 
 
@@ -220,7 +280,7 @@ def untested_parts(motion: Motion, spans: list[tuple[float, float | None]], marg
     return parts
 
 
-def _one_numba_thread() -> None:
+def one_numba_thread() -> None:
     """Each suite worker runs numba on one thread (the workers are the parallelism). Set
     with `numba.set_num_threads`, not the NUMBA_NUM_THREADS environment variable: a worker
     is forked from a parent whose numba threads may already run, and numba refuses to
@@ -232,7 +292,7 @@ def _one_numba_thread() -> None:
 
 def _render_one(args: tuple[dict, str, str]) -> str:
     scenario_json, out_dir, cache_dir = args
-    _one_numba_thread()
+    one_numba_thread()
     from app.cache import cached_body
     from app.synth import render_scenario
 
@@ -257,7 +317,7 @@ def _write(f: Any, record: dict[str, Any]) -> None:
 
 def _estimate_one(args: tuple[str, str, str, str, int, float, dict[str, Any]]) -> dict[str, Any]:
     foot, body_path, dict_path, out_path, every, start_heading_deg, estimator = args
-    _one_numba_thread()
+    one_numba_thread()
     from app.estimate import run_estimation
     from app.records import estimate_record
     from app.video import read_frames
@@ -333,15 +393,81 @@ def recorded_dictionary_motions(
     return motions
 
 
-def _retargeted_sources(suite: SuiteConfig, skeleton: Skeleton) -> dict[Path, Motion]:
-    from estimator.bvh import read_bvh
-    from estimator.retarget import retarget
-
+def shared_recordings(suite: SuiteConfig) -> list[Path]:
+    """Every BVH file under the recorded suite's `mocap_dir`, sorted."""
     assert suite.recorded is not None
     files = sorted(Path(suite.recorded.mocap_dir).rglob("*.bvh"))
     if not files:
         raise FileNotFoundError(f"no BVH files under {suite.recorded.mocap_dir}")
-    return {f.resolve(): retarget(read_bvh(f), skeleton).resample(suite.dictionary.fps) for f in files}
+    return files
+
+
+def retargeted_sources(files: list[Path], skeleton: Skeleton, fps: float) -> dict[Path, Motion]:
+    """Each recording retargeted to `skeleton` and resampled to `fps`, by resolved path."""
+    from estimator.bvh import read_bvh
+    from estimator.retarget import retarget
+
+    return {f.resolve(): retarget(read_bvh(f), skeleton).resample(fps) for f in files}
+
+
+@dataclass(frozen=True)
+class SuiteSpeed:
+    """How fast one interval's run went: the median over posture frames of the posture
+    fit's time (ms), and the median over sequences of the pipeline's frames per second
+    against the cameras' rate (the real-time factor: 1 keeps up)."""
+
+    posture_ms: float
+    pipeline_fps: float
+    realtime_factor: float
+
+    def describe(self) -> str:
+        return (
+            f"posture fit median {self.posture_ms:.1f} ms a posture frame, pipeline median "
+            f"{self.pipeline_fps:.1f} fps = {self.realtime_factor:.2f}x real time"
+        )
+
+
+def suite_speed(estimates: list[Path], pipeline_fps: list[float], camera_fps: float) -> SuiteSpeed:
+    """SuiteSpeed from the runs' estimates files (their `timings_ms.posture` on the frames
+    with `posture_estimated`) and each run's pipeline fps."""
+    posture: list[float] = []
+    for path in estimates:
+        with open(path) as f:
+            for line in f:
+                r = json.loads(line)
+                if r.get("posture_estimated") and "posture" in r.get("timings_ms", {}):
+                    posture.append(r["timings_ms"]["posture"])
+    fps = float(np.median(pipeline_fps)) if pipeline_fps else float("nan")
+    return SuiteSpeed(float(np.median(posture)) if posture else float("nan"), fps, fps / camera_fps)
+
+
+def suite_sequences(suite: SuiteConfig, protocol: Protocol) -> list[Scenario]:
+    """The tested sequences of a protocol, subject by subject, named `{subject}-{scenario}-seq{i}`."""
+    if protocol == "held-out":
+        ho = suite.held_out
+        assert ho is not None
+        return [
+            held_out_performance(
+                ho, subj, bc, sc, i, suite.stage, suite.realism, _seed("render", subj, sc, "held-out", i) % 100_000
+            )
+            for subj, bc in suite.subjects.items()
+            for sc, seqs in ho.scenarios.items()
+            for i in range(len(seqs))
+        ]
+    if protocol == "varied-copies":
+        assert suite.recorded is not None
+        return [
+            recorded_performance(suite, subj, sc, i)
+            for subj in suite.subjects
+            for sc, seqs in suite.recorded.scenarios.items()
+            for i in range(len(seqs))
+        ]
+    return [
+        performance(suite, subj, sc, "seq", i, for_dictionary=False)
+        for subj in suite.subjects
+        for sc in suite.scenarios
+        for i in range(suite.sequences)
+    ]
 
 
 class WorkFolderBusyError(RuntimeError):
@@ -384,12 +510,12 @@ def run_suite(
     intervals: list[int],
     workers: int = 2,
     echo: Callable[[str], None] = print,
-    procedural: bool = False,
+    protocol: Protocol = "procedural",
     estimator: EstimatorConfig | None = None,
     profile: str = "paper v1",
 ) -> dict[int, list[Any]]:
-    """Render, build dictionaries, estimate; returns per interval the table rows. Recorded
-    performances when the suite has them and their folder exists (unless `procedural`).
+    """Render, build dictionaries, estimate; returns per interval the table rows, under
+    `protocol` (see the module's docstring; `choose_protocol` picks one whose data exists).
     `estimator`: the parameters of every run (default: the defaults); its posture_every
     and initial_heading_deg are replaced by the interval and each sequence's start heading;
     `profile` names them in the tables' titles.
@@ -403,25 +529,9 @@ def run_suite(
         from estimator.skeleton import DEFAULT_POSTURE_JOINTS
         from estimator.synth.scenario import motion_for
 
-        recorded = suite.recorded_available() and not procedural
-        if suite.recorded is not None and not recorded and not procedural:
-            echo(f"no shared motion capture at {suite.recorded.mocap_dir}: using the procedural performances")
-        echo(f"suite {suite.name}: {'recorded' if recorded else 'procedural'} performances")
-        if recorded:
-            assert suite.recorded is not None
-            tests = [
-                recorded_performance(suite, subj, sc, i)
-                for subj in suite.subjects
-                for sc, seqs in suite.recorded.scenarios.items()
-                for i in range(len(seqs))
-            ]
-        else:
-            tests = [
-                performance(suite, subj, sc, "seq", i, for_dictionary=False)
-                for subj in suite.subjects
-                for sc in suite.scenarios
-                for i in range(suite.sequences)
-            ]
+        title = describe_protocol(suite, protocol)
+        echo(f"suite {suite.name}, protocol {title}")
+        tests = suite_sequences(suite, protocol)
         for bc in suite.subjects.values():
             cached_body(cache_dir, bc.phenotype(), bc.match_faces)  # build bodies once, before forking
         jobs = [(t.model_dump(), str(work / t.name), str(cache_dir)) for t in tests]
@@ -435,17 +545,29 @@ def run_suite(
         for subj, bc in suite.subjects.items():
             body, body_paths[subj] = cached_body(cache_dir, bc.phenotype(), bc.match_faces)
             sources: dict[Path, Motion] | None = None
-            for t in [t for t in tests if t.name.split("-")[0] == subj] if recorded else [None]:
+            mine = [t for t in tests if t.name.split("-")[0] == subj]
+            # varied-copies: one dictionary per tested sequence; otherwise one per subject.
+            for t in mine if protocol == "varied-copies" else [None]:
                 name = f"dictionary_{t.name}" if t is not None else f"dictionary_{subj}"
                 path = work / f"{name}.npz"
                 # The camera rig and the realism make no difference to a dictionary.
-                key_src = [suite.model_dump(mode="json", exclude={"stage", "realism"}), subj, name, DICTIONARY_VERSION]
+                key_src = [
+                    suite.model_dump(mode="json", exclude={"stage", "realism"}),
+                    protocol,
+                    subj,
+                    name,
+                    DICTIONARY_VERSION,
+                ]
                 key = hashlib.sha256(json.dumps(key_src, sort_keys=True).encode()).hexdigest()
                 stamp = path.with_suffix(".key")
                 if not (path.is_file() and stamp.is_file() and stamp.read_text() == key):
-                    if t is not None:
+                    if protocol == "held-out":
+                        assert suite.held_out is not None
+                        takes = rehearsal_files(suite.held_out)
+                        motions = list(retargeted_sources(takes, body.skeleton, suite.dictionary.fps).values())
+                    elif t is not None:
                         if sources is None:
-                            sources = _retargeted_sources(suite, body.skeleton)
+                            sources = retargeted_sources(shared_recordings(suite), body.skeleton, suite.dictionary.fps)
                         motions = recorded_dictionary_motions(suite, body, t, sources)
                     else:
                         motions = []
@@ -461,8 +583,8 @@ def run_suite(
                     stamp.write_text(key)
                     n_in = sum(m.num_frames for m in motions)
                     echo(f"{name}: {n_in} poses from {len(motions)} recordings -> {d.num_prototypes} prototypes")
-                for tt in tests:
-                    if tt.name.split("-")[0] == subj and (t is None or tt.name == t.name):
+                for tt in mine:
+                    if t is None or tt.name == t.name:
                         dict_paths[tt.name] = path
 
         # The show's start heading is configuration the crew gives (where she faces as she
@@ -505,10 +627,24 @@ def run_suite(
                 results.setdefault(f"{subj}-{sc}", []).append(res)
             rows = table_rows(results)
             tables[every] = rows
+            speed = suite_speed([Path(j[3]) for j in est_jobs], fps, suite.stage.fps)
             echo(
-                f"\nprofile {profile}, posture every {every} frame(s) at 100 fps input "
-                f"(pipeline fps, median {np.median(fps):.1f})"
+                f"\nprotocol {protocol}, profile {profile}, posture every {every} frame(s) at "
+                f"{suite.stage.fps:g} fps input; {speed.describe()} ({workers} worker processes)"
             )
             echo(format_table(rows))
-            (work / f"table_every{every}.json").write_text(json.dumps([r.__dict__ for r in rows], indent=2) + "\n")
+            (work / f"table_every{every}.json").write_text(
+                json.dumps(
+                    {
+                        "protocol": protocol,
+                        "protocol_title": title,
+                        "profile": profile,
+                        "every": every,
+                        "speed": speed.__dict__,
+                        "rows": [r.__dict__ for r in rows],
+                    },
+                    indent=2,
+                )
+                + "\n"
+            )
         return tables

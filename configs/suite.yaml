@@ -1,4 +1,4 @@
-# The benchmark suite (issue 3): 3 subjects x 4 scenarios x 2 sequences, each a 6-second
+# The benchmark suite: 3 subjects x 4 scenarios x 2 sequences, each a 6-second
 # 4-camera clip in camera area 0 at 100 fps with the default realism (texture, clutter,
 # shading, shadows, noise, flicker). Four cameras as in the paper's experiments (section 5,
 # Fig. 4: two pairs, one behind the area and one ahead of it looking back; position from
@@ -57,8 +57,10 @@ dictionary:
   # the performer's own earlier capture); `parts` varies only the recordings' time ranges,
   # so no dictionary recording holds a cross-fade (docs/estimation.md, "The cross-fades").
   varied: performance
-# The recorded-motion variant, used when the shared motion-capture folder exists (else the
-# procedural scenarios above are used; `vfs evaluate-suite --procedural` forces them). Every
+# The varied-copies protocol (`vfs evaluate-suite --protocol varied-copies`; the default before
+# the take-held-out one, kept to compare with the figures before it), used with the shared
+# motion-capture folder; without --protocol it runs when the rehearsal takes are missing
+# (and without both, the procedural scenarios above: `--protocol procedural`). Every
 # sequence is a chain of time ranges of real recordings, each continuing where and in the
 # heading the previous one ended (cross-faded over blend_s); seq0 uses the "feminine"
 # recordings, seq1 the "normal" ones. The dictionary of each tested sequence is built from
@@ -122,3 +124,69 @@ recorded:
           - {path: cmu/131_02.bvh, start_s: 3.5, end_s: 6.5}
           - {path: bandai-namco-1/dataset-1_bow_feminine_001.bvh, start_s: 1.0, end_s: 3.4}
           - {path: bandai-namco-1/dataset-1_guide_normal_001.bvh, start_s: 0.0, end_s: 2.2}
+
+# The take-held-out protocol (`vfs evaluate-suite`'s default when the shared rehearsal takes
+# exist; app/held_out.py): one performer's takes of nine contents. Takes 001-008 are the
+# rehearsals, 009-012 the show. Every sequence chains time ranges of show takes, each
+# continuing where and in the heading the previous one ended (cross-faded over blend_s);
+# every subject's dictionary is built from the rehearsal takes of all the contents her
+# sequences perform, and from nothing else (the other shared recordings are not added, so
+# the dictionary holds only what a crew would record for this choreography). No take is in
+# both. Times in seconds of the take; yaw_deg turns the first take so that she walks up the
+# stage (+z); every path stays inside camera area 0.
+held_out:
+  takes_dir: ../../shared/data/rehearsals/bandai-namco-2-normal  # relative to this file
+  file_pattern: "dataset-2_{content}_normal_{take:03d}.bvh"
+  rehearsal_takes: [1, 8]
+  show_takes: [9, 12]
+  blend_s: 0.5
+  scenarios:
+    M1:  # walk in, both hands up, walk on, wave
+      - start: [1.5, 0.3]
+        segments:
+          - {content: walk, take: 9, start_s: 1.0, end_s: 2.4}
+          - {content: raise-up-both-hands, take: 9}
+          - {content: walk, take: 11, start_s: 3.0, end_s: 4.0}
+          - {content: wave-right-hand, take: 11, start_s: 1.0, end_s: 4.5}
+      - start: [1.4, 0.3]
+        yaw_deg: 180
+        segments:
+          - {content: walk, take: 10, start_s: 1.0, end_s: 2.4}
+          - {content: raise-up-left-hand, take: 10}
+          - {content: walk, take: 12, start_s: 3.0, end_s: 4.0}
+          - {content: wave-left-hand, take: 9, start_s: 1.0, end_s: 4.5}
+    M2:  # walk with a left turn, a hand up, wave both hands
+      - start: [0.6, 0.3]
+        yaw_deg: -81
+        segments:
+          - {content: walk-turn-left, take: 9, start_s: 1.0, end_s: 4.0}
+          - {content: raise-up-right-hand, take: 11}
+          - {content: wave-both-hands, take: 10, start_s: 1.0, end_s: 3.5}
+      - start: [0.6, 0.3]
+        yaw_deg: -90
+        segments:
+          - {content: walk-turn-left, take: 12, start_s: 1.0, end_s: 4.0}
+          - {content: raise-up-both-hands, take: 11}
+          - {content: wave-right-hand, take: 10, start_s: 1.5, end_s: 4.0}
+    M3:  # walk with a right turn, wave, a hand up
+      - start: [2.4, 0.3]
+        segments:
+          - {content: walk-turn-right, take: 10, start_s: 1.0, end_s: 4.0}
+          - {content: wave-left-hand, take: 11, start_s: 1.0, end_s: 3.5}
+          - {content: raise-up-left-hand, take: 12}
+      - start: [2.4, 0.3]
+        segments:
+          - {content: walk-turn-right, take: 11, start_s: 1.5, end_s: 4.5}
+          - {content: wave-both-hands, take: 12, start_s: 1.0, end_s: 3.5}
+          - {content: raise-up-right-hand, take: 9}
+    M4:  # wave, then walk and turn, then a hand up
+      - start: [0.6, 0.6]
+        segments:
+          - {content: wave-both-hands, take: 9, start_s: 0.5, end_s: 3.0}
+          - {content: walk-turn-left, take: 11, start_s: 1.5, end_s: 4.0}
+          - {content: raise-up-left-hand, take: 11}
+      - start: [2.4, 0.6]
+        segments:
+          - {content: raise-up-both-hands, take: 12}
+          - {content: walk-turn-right, take: 9, start_s: 1.5, end_s: 4.0}
+          - {content: wave-right-hand, take: 12, start_s: 1.0, end_s: 3.5}

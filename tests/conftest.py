@@ -26,6 +26,14 @@ needs_shared = pytest.mark.skipif(
 )
 
 
+SHARED_REHEARSALS = REPO.parent / "shared" / "data" / "rehearsals" / "bandai-namco-2-normal"
+
+needs_rehearsals = pytest.mark.skipif(
+    not SHARED_REHEARSALS.is_dir(),
+    reason=f"the rehearsal takes not found at {SHARED_REHEARSALS} (only developers and CI have them)",
+)
+
+
 def _osmesa_available() -> bool:
     import ctypes.util
 

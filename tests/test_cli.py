@@ -10,6 +10,7 @@ from typer.testing import CliRunner
 
 from app.cli import app
 from estimator.config import ConfigError, load_config
+from tests.conftest import REPO
 
 runner = CliRunner()
 
@@ -178,13 +179,33 @@ def test_evaluate_suite_refuses_a_work_folder_another_run_holds(tmp_path: Path) 
 
 
 def test_evaluate_suite_vary_parts_reaches_the_suite(tmp_path: Path, monkeypatch) -> None:
-    """--vary-parts runs the suite with its recorded dictionaries varied from the parts only,
-    in a default work folder of its own; without it the suite file's setting holds."""
-    got: list[tuple[str, Path]] = []
-    monkeypatch.setattr("app.suite.run_suite", lambda cfg, work, *a, **k: got.append((cfg.dictionary.varied, work)))
+    """--vary-parts runs the varied-copies protocol with its dictionaries varied from the
+    parts only, in a default work folder of its own; without it the suite file's setting
+    holds."""
+    got: list[tuple[str, str, Path]] = []
+    monkeypatch.setattr(
+        "app.suite.run_suite",
+        lambda cfg, work, *a, **k: got.append((a[4], cfg.dictionary.varied, work)),
+    )
     monkeypatch.setenv("VFS_CACHE_DIR", str(tmp_path))
-    for args in ([], ["--vary-parts"]):
-        r = runner.invoke(app, ["evaluate-suite", *args])
+    suite = tmp_path / "suite.yaml"  # its recordings' folder exists, with or without ../shared
+    text = (REPO / "configs" / "suite.yaml").read_text()
+    suite.write_text(text.replace("mocap_dir: ../../shared/data/mocap", "mocap_dir: mocap"))
+    (tmp_path / "mocap").mkdir()
+    for args in (["--protocol", "varied-copies"], ["--vary-parts"], ["--procedural"]):
+        r = runner.invoke(app, ["evaluate-suite", "--suite", str(suite), *args])
         assert r.exit_code == 0, r.output
-    assert [v for v, _ in got] == ["performance", "parts"]
-    assert got[1][1].name == got[0][1].name + "-parts"
+    assert [(p, v) for p, v, _ in got] == [
+        ("varied-copies", "performance"),
+        ("varied-copies", "parts"),
+        ("procedural", "performance"),
+    ]
+    assert got[1][2].name == got[0][2].name + "-parts"
+    assert got[0][2].name == "runway-varied-copies-4cams" and got[2][2].name == "runway-procedural-4cams"
+
+
+def test_evaluate_suite_refuses_an_unknown_or_contradictory_protocol() -> None:
+    r = runner.invoke(app, ["evaluate-suite", "--protocol", "copies"])
+    assert r.exit_code == 2 and "choose one of held-out, varied-copies, procedural" in r.output
+    r = runner.invoke(app, ["evaluate-suite", "--protocol", "held-out", "--procedural"])
+    assert r.exit_code == 2 and "different protocols: held-out, procedural" in r.output

@@ -21,9 +21,9 @@ def _compile_in_worker(_: int) -> tuple[int, float]:
     """A worker's set-up, a parallel kernel (numba's threads start), then a function
     compiled for the first time (as the pipeline's kernels are on a fresh checkout, with
     numba's cache empty, while a sequence is estimated)."""
-    from app.suite import _one_numba_thread
+    from app.suite import one_numba_thread
 
-    _one_numba_thread()
+    one_numba_thread()
     first = _parallel_sum(np.ones(8))
 
     @numba.njit(cache=False)

@@ -73,17 +73,18 @@ def test_recorded_suite_dictionaries_never_hold_tested_frames(body) -> None:
     (by at least the margin), and the varied performances copy no frame, neither of the
     recordings' tested spans nor of the performance as performed."""
     from app.suite import (
-        _retargeted_sources,
         load_suite,
         recorded_dictionary_motions,
         recorded_performance,
+        retargeted_sources,
+        shared_recordings,
         tested_spans,
     )
 
     suite = load_suite(REPO / "configs" / "suite.yaml")
     assert suite.recorded_available()
     test = recorded_performance(suite, "S", "M1", 0)
-    sources = _retargeted_sources(suite, body.skeleton)
+    sources = retargeted_sources(shared_recordings(suite), body.skeleton, suite.dictionary.fps)
     motions = recorded_dictionary_motions(suite, body, test, sources)
     spans = tested_spans(test)
     margin = 1.0 / suite.dictionary.fps
@@ -125,7 +126,13 @@ def test_recorded_suite_dictionaries_rehearse_the_cross_fades(body) -> None:
     """With `varied: performance` (the default) the cross-fades between a sequence's
     recordings are as near to a dictionary posture as the rest of it; varying only the
     recordings' parts leaves them far off (the failure frames' cause, docs/estimation.md)."""
-    from app.suite import _retargeted_sources, load_suite, recorded_dictionary_motions, recorded_performance
+    from app.suite import (
+        load_suite,
+        recorded_dictionary_motions,
+        recorded_performance,
+        retargeted_sources,
+        shared_recordings,
+    )
     from estimator.skeleton import DEFAULT_POSTURE_JOINTS
 
     suite = load_suite(REPO / "configs" / "suite.yaml")
@@ -133,7 +140,7 @@ def test_recorded_suite_dictionaries_rehearse_the_cross_fades(body) -> None:
     test = recorded_performance(suite, "S", "M1", 0)
     bvh = test.motion.bvh
     assert bvh is not None and bvh.blend_s > 0
-    sources = _retargeted_sources(suite, body.skeleton)
+    sources = retargeted_sources(shared_recordings(suite), body.skeleton, suite.dictionary.fps)
     performed = motion_for(test, body.skeleton, body.hb, Path("."))
     fade = cross_fade_frames(bvh, test.stage.fps)
     assert fade.size == performed.num_frames
