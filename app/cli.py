@@ -31,7 +31,7 @@ from estimator.frames import Estimate
 if TYPE_CHECKING:
     from app.console.console import Console
     from app.console.outputs import OutputTarget
-    from app.suite import Protocol
+    from app.suite import Bodies, Protocol
 
 log = logging.getLogger(__name__)
 
@@ -107,6 +107,111 @@ def body_build(
             f"{summary['match_faces']} matching, height {summary['height_m']} m, hb {summary['hb_m']} m "
             f"({summary['seconds']} s)"
         )
+
+
+@body_app.command("fit")
+def body_fit(
+    footage: Annotated[
+        Path, typer.Option(help="folder with <camera>.mkv and background_<camera>.mkv (the first seconds of a show)")
+    ],
+    cameras: Annotated[Path, typer.Option(help="camera set JSON")],
+    out: Annotated[Path, typer.Option(help="the fitted body file (.npz)")],
+    dictionary: Annotated[
+        Path | None,
+        typer.Option(help="posture dictionary built for --body (default: the demo show's, built for --body)"),
+    ] = None,
+    body: Annotated[Path | None, typer.Option(help="the body to start from (default: the default phenotype)")] = None,
+    seconds: Annotated[float, typer.Option(min=0.5, help="seconds of footage from the start to fit to")] = 3.0,
+    rounds: Annotated[int, typer.Option(min=1, max=5, help="posture-then-phenotype rounds")] = 2,
+    sliders: Annotated[
+        str,
+        typer.Option(
+            help="comma-separated sliders to fit; the others keep --body's values (fix what you know: age and "
+            "height both set the stature, and silhouettes trade one for the other)"
+        ),
+    ] = "gender,age,muscle,weight,height,proportions",
+    profile: Annotated[
+        str | None, typer.Option(help="estimator profile for the posture: paper, best or a YAML")
+    ] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="print a JSON summary")] = False,
+) -> None:
+    """Fit the phenotype (gender, age, muscle, weight, height, proportions) to the
+    silhouettes of the first seconds of footage, the posture estimated alongside; writes
+    the body and says how well it fits and how sure it is of each slider (docs/estimation.md,
+    "The body, fitted")."""
+    from app.body_fit import fit_body
+    from app.cache import anny_model_path, cached_body
+    from app.console.demo import DEMO_SCENARIO, demo_dictionary
+    from app.profiles import ProfileError, chosen_profile
+    from app.video import VIDEO_SUFFIXES, frame_sets, read_frames
+    from estimator.body import Phenotype, PhenotypeModel, body_cache_key
+    from estimator.camera import CameraSet, CameraSetError
+    from estimator.synth.scenario import load_scenario
+
+    settings = get_settings()
+    try:
+        cams = CameraSet.load(cameras)
+        chosen = chosen_profile(profile, None)
+    except (CameraSetError, ProfileError, FileNotFoundError, ValueError) as exc:
+        raise _fail(str(exc)) from None
+    if not footage.is_dir():
+        raise _fail(f"--footage {footage}: no such folder")
+    videos: dict[str, Path] = {}
+    backgrounds: dict[str, list] = {}
+    for c in cams.cameras:
+        found = [footage / f"{c.name}{s}" for s in VIDEO_SUFFIXES if (footage / f"{c.name}{s}").is_file()]
+        bg = [
+            footage / f"background_{c.name}{s}"
+            for s in VIDEO_SUFFIXES
+            if (footage / f"background_{c.name}{s}").is_file()
+        ]
+        if not found:
+            raise _fail(f"--footage {footage}: no video of camera {c.name} ({c.name}.mkv)")
+        if not bg:
+            raise _fail(f"--footage {footage}: no empty-stage video of camera {c.name} (background_{c.name}.mkv)")
+        videos[c.name] = found[0]
+        backgrounds[c.name] = read_frames(bg[0], chosen.config.silhouette.background_frames)
+    start = _load_body(body) if body is not None else cached_body(settings.cache_dir, Phenotype())[0]
+    if dictionary is not None:
+        d = _load_dictionary(dictionary)
+    else:
+        scenario, base = load_scenario(DEMO_SCENARIO)
+        key = body_cache_key(start.phenotype, start.match.num_faces)
+        d = _load_dictionary(demo_dictionary(start, scenario, base, settings.cache_dir / "fit" / f"demo_{key}.npz"))
+    fps = cams.cameras[0].fps
+    with tqdm(total=100, desc="body fit", unit="%", disable=as_json) as bar:
+
+        def progress(x: float) -> None:
+            bar.update(round(100 * x) - bar.n)
+
+        try:
+            fitted = fit_body(
+                PhenotypeModel(anny_model_path(settings.cache_dir)),
+                start,
+                d,
+                cams,
+                chosen.config,
+                backgrounds,
+                lambda: frame_sets(videos, fps),
+                seconds,
+                rounds,
+                [x.strip() for x in sliders.split(",") if x.strip()],
+                progress,
+            )
+        except ValueError as exc:
+            raise _fail(str(exc)) from None
+    fitted.body.save(out)
+    summary = {"body": str(out), **fitted.summary()}
+    if as_json:
+        typer.echo(json.dumps(summary))
+        return
+    r = fitted.result
+    typer.echo(
+        f"body {out}: height {summary['height_m']} m, hb {summary['hb_m']} m; similarity per camera "
+        f"{fitted.start_score:.4f} with the start body, {r.fitted_score:.4f} fitted ({r.frames} posture frames)"
+    )
+    for s in r.sliders:
+        typer.echo(f"  {s.name:<12} {s.value:.3f}   not told apart from {s.low:.2f}..{s.high:.2f}")
 
 
 def _load_body(path: Path) -> Body:
@@ -519,6 +624,14 @@ def evaluate_suite(
             "(the paper's four-camera experiments; the suite file's stage.facing_pairs)"
         ),
     ] = False,
+    bodies: Annotated[
+        str,
+        typer.Option(
+            help="which body estimates each subject: true (her own), default (the default phenotype, her "
+            "dictionary built for it) or fitted (the default one fitted to the first seconds of her first "
+            "sequence, `vfs body fit`); the estimates and tables of default and fitted are kept apart"
+        ),
+    ] = "true",
     vary_parts: Annotated[
         bool,
         typer.Option(
@@ -534,6 +647,8 @@ def evaluate_suite(
     from app.profiles import chosen_profile
     from app.suite import PROTOCOLS, WorkFolderBusyError, choose_protocol, load_suite, run_suite
 
+    if bodies not in ("true", "default", "fitted"):
+        raise _fail(f"--bodies {bodies!r}: choose true, default or fitted")
     implied = [p for p, on in (("procedural", procedural), ("varied-copies", vary_parts)) if on]
     if protocol is not None and protocol not in PROTOCOLS:
         raise _fail(f"--protocol {protocol!r}: choose one of {', '.join(PROTOCOLS)}")
@@ -567,6 +682,7 @@ def evaluate_suite(
             run,
             chosen.config,
             f"{chosen.name} v{chosen.version}",
+            cast("Bodies", bodies),
         )
     except (FileNotFoundError, WorkFolderBusyError) as exc:
         raise _fail(str(exc)) from None

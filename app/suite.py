@@ -24,7 +24,7 @@ import math
 import os
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal
 
@@ -51,6 +51,7 @@ from estimator.synth.scenario import (
 )
 
 if TYPE_CHECKING:
+    from app.body_fit import BodyFit
     from estimator.body import Body
 
 log = logging.getLogger(__name__)
@@ -118,6 +119,12 @@ class SuiteConfig(BaseModel):
 
 
 Protocol = Literal["held-out", "varied-copies", "procedural"]
+#: Which body estimates a subject: `true` her own; `default` the default phenotype (what a
+#: crew has before it knows her shape); `fitted` the default one fitted to the first
+#: BODY_FIT_SECONDS of her first sequence (`vfs body fit`), her dictionary rebuilt for it.
+Bodies = Literal["true", "default", "fitted"]
+#: Seconds of a subject's first sequence the `fitted` bodies are fitted to (a walk-in).
+BODY_FIT_SECONDS = 3.0
 #: The suite's protocols, the default first: the first whose data exists runs when none is asked for.
 PROTOCOLS: tuple[Protocol, ...] = ("held-out", "varied-copies", "procedural")
 
@@ -470,6 +477,35 @@ def suite_sequences(suite: SuiteConfig, protocol: Protocol) -> list[Scenario]:
     ]
 
 
+def fit_suite_body(
+    footage: Path, start: Body, dictionary: Path, config: EstimatorConfig, start_heading_deg: float, cache_dir: Path
+) -> BodyFit:
+    """`start` fitted to the first BODY_FIT_SECONDS of a rendered suite sequence (app/body_fit.py)."""
+    from app.body_fit import fit_body
+    from app.cache import anny_model_path
+    from app.video import frame_sets, read_frames
+    from estimator.body import PhenotypeModel
+    from estimator.camera import CameraSet
+    from estimator.dictionary import PostureDictionary
+
+    cams = CameraSet.load(footage / "cameras.json")
+    n_bg = config.silhouette.background_frames
+    bgs = {c.name: read_frames(footage / f"background_{c.name}.mkv", n_bg) for c in cams.cameras}
+    videos = {c.name: footage / f"{c.name}.mkv" for c in cams.cameras}
+    cfg = config.model_copy(update={"initial_heading_deg": start_heading_deg})
+    fps = cams.cameras[0].fps
+    return fit_body(
+        PhenotypeModel(anny_model_path(cache_dir)),
+        start,
+        PostureDictionary.load(dictionary),
+        cams,
+        cfg,
+        bgs,
+        lambda: frame_sets(videos, fps),
+        BODY_FIT_SECONDS,
+    )
+
+
 class WorkFolderBusyError(RuntimeError):
     """Another `vfs evaluate-suite` holds the work folder."""
 
@@ -513,17 +549,20 @@ def run_suite(
     protocol: Protocol = "procedural",
     estimator: EstimatorConfig | None = None,
     profile: str = "paper v1",
+    bodies: Bodies = "true",
 ) -> dict[int, list[Any]]:
     """Render, build dictionaries, estimate; returns per interval the table rows, under
     `protocol` (see the module's docstring; `choose_protocol` picks one whose data exists).
     `estimator`: the parameters of every run (default: the defaults); its posture_every
     and initial_heading_deg are replaced by the interval and each sequence's start heading;
-    `profile` names them in the tables' titles.
+    `profile` names them in the tables' titles. `bodies`: which body estimates each
+    subject (`Bodies`); the estimates and tables of other than her own are kept apart
+    (`_default-body`, `_fitted-body` in their names).
     Raises WorkFolderBusyError when another run holds `work`."""
     with work_folder_lock(work):
         from app.cache import cached_body
         from app.evaluate import evaluate_files
-        from estimator.body import Body
+        from estimator.body import Phenotype
         from estimator.dictionary import build_dictionary
         from estimator.evaluation import format_table, table_rows
         from estimator.skeleton import DEFAULT_POSTURE_JOINTS
@@ -540,69 +579,97 @@ def run_suite(
             for i, done in enumerate(pool.map(_render_one, jobs), start=1):
                 echo(f"  [{i}/{len(jobs)}] {Path(done).name}")
 
-        dict_paths: dict[str, Path] = {}  # test name -> dictionary
-        body_paths: dict[str, Path] = {}
-        for subj, bc in suite.subjects.items():
-            body, body_paths[subj] = cached_body(cache_dir, bc.phenotype(), bc.match_faces)
-            sources: dict[Path, Motion] | None = None
-            mine = [t for t in tests if t.name.split("-")[0] == subj]
-            # varied-copies: one dictionary per tested sequence; otherwise one per subject.
-            for t in mine if protocol == "varied-copies" else [None]:
-                name = f"dictionary_{t.name}" if t is not None else f"dictionary_{subj}"
-                path = work / f"{name}.npz"
-                # The camera rig and the realism make no difference to a dictionary.
-                key_src = [
-                    suite.model_dump(mode="json", exclude={"stage", "realism"}),
-                    protocol,
-                    subj,
-                    name,
-                    DICTIONARY_VERSION,
-                ]
-                key = hashlib.sha256(json.dumps(key_src, sort_keys=True).encode()).hexdigest()
-                stamp = path.with_suffix(".key")
-                if not (path.is_file() and stamp.is_file() and stamp.read_text() == key):
-                    if protocol == "held-out":
-                        assert suite.held_out is not None
-                        takes = rehearsal_files(suite.held_out)
-                        motions = list(retargeted_sources(takes, body.skeleton, suite.dictionary.fps).values())
-                    elif t is not None:
-                        if sources is None:
-                            sources = retargeted_sources(shared_recordings(suite), body.skeleton, suite.dictionary.fps)
-                        motions = recorded_dictionary_motions(suite, body, t, sources)
-                    else:
-                        motions = []
-                        for sc in suite.scenarios:
-                            for v in range(suite.dictionary.variations):
-                                perf = performance(suite, subj, sc, "dict", v, for_dictionary=True)
-                                m = motion_for(perf, body.skeleton, body.hb, Path("."))
-                                motions.append(m.resample(suite.dictionary.fps))
-                    d = build_dictionary(
-                        body.skeleton, motions, DEFAULT_POSTURE_JOINTS, math.radians(suite.dictionary.threshold_deg)
-                    )
-                    d.save(path)
-                    stamp.write_text(key)
-                    n_in = sum(m.num_frames for m in motions)
-                    echo(f"{name}: {n_in} poses from {len(motions)} recordings -> {d.num_prototypes} prototypes")
-                for tt in mine:
-                    if t is None or tt.name == t.name:
-                        dict_paths[tt.name] = path
-
         # The show's start heading is configuration the crew gives (where she faces as she
         # enters), as the standing start posture is in the paper (4.3).
         from estimator.synth.scenario import heading_deg
 
         start_heading: dict[str, float] = {}
         for t in tests:
-            body = Body.load(body_paths[t.name.split("-")[0]])
-            start_heading[t.name] = heading_deg(motion_for(t, body.skeleton, body.hb, Path(".")).local_rotations[0, 0])
+            bc = suite.subjects[t.name.split("-")[0]]
+            own, _ = cached_body(cache_dir, bc.phenotype(), bc.match_faces)
+            start_heading[t.name] = heading_deg(motion_for(t, own.skeleton, own.hb, Path(".")).local_rotations[0, 0])
+
+        def ensure_dictionary(subj: str, body: Body, t: Scenario | None, tag: str) -> Path:
+            """The dictionary of subject `subj` (of test `t` under varied-copies) for `body`,
+            built unless the cached one was made the same way."""
+            name = (f"dictionary_{t.name}" if t is not None else f"dictionary_{subj}") + tag
+            path = work / f"{name}.npz"
+            # The camera rig and the realism make no difference to a dictionary.
+            key_src: list[Any] = [
+                suite.model_dump(mode="json", exclude={"stage", "realism"}),
+                protocol,
+                subj,
+                name,
+                DICTIONARY_VERSION,
+            ]
+            if tag:
+                key_src.append(asdict(body.phenotype))
+            key = hashlib.sha256(json.dumps(key_src, sort_keys=True).encode()).hexdigest()
+            stamp = path.with_suffix(".key")
+            if path.is_file() and stamp.is_file() and stamp.read_text() == key:
+                return path
+            if protocol == "held-out":
+                assert suite.held_out is not None
+                takes = rehearsal_files(suite.held_out)
+                motions = list(retargeted_sources(takes, body.skeleton, suite.dictionary.fps).values())
+            elif t is not None:
+                sources = retargeted_sources(shared_recordings(suite), body.skeleton, suite.dictionary.fps)
+                motions = recorded_dictionary_motions(suite, body, t, sources)
+            else:
+                motions = []
+                for sc in suite.scenarios:
+                    for v in range(suite.dictionary.variations):
+                        perf = performance(suite, subj, sc, "dict", v, for_dictionary=True)
+                        m = motion_for(perf, body.skeleton, body.hb, Path("."))
+                        motions.append(m.resample(suite.dictionary.fps))
+            d = build_dictionary(
+                body.skeleton, motions, DEFAULT_POSTURE_JOINTS, math.radians(suite.dictionary.threshold_deg)
+            )
+            d.save(path)
+            stamp.write_text(key)
+            n_in = sum(m.num_frames for m in motions)
+            echo(f"{name}: {n_in} poses from {len(motions)} recordings -> {d.num_prototypes} prototypes")
+            return path
+
+        estimator_cfg = estimator or EstimatorConfig()
+        dict_paths: dict[str, Path] = {}  # test name -> dictionary
+        body_paths: dict[str, Path] = {}
+        for subj, bc in suite.subjects.items():
+            mine = [t for t in tests if t.name.split("-")[0] == subj]
+            body, body_paths[subj] = cached_body(
+                cache_dir, bc.phenotype() if bodies == "true" else Phenotype(), bc.match_faces
+            )
+            tag = "" if bodies == "true" else "_default-body"
+            if bodies == "fitted":
+                first = mine[0]
+                start_dict = ensure_dictionary(subj, body, first if protocol == "varied-copies" else None, tag)
+                fitted = fit_suite_body(
+                    work / first.name, body, start_dict, estimator_cfg, start_heading[first.name], cache_dir
+                )
+                body, tag = fitted.body, "_fitted-body"
+                body_paths[subj] = work / f"body_fitted_{subj}.npz"
+                body.save(body_paths[subj])
+                summary = fitted.summary() | {"true_phenotype": asdict(bc.phenotype()), "fitted_on": first.name}
+                body_paths[subj].with_suffix(".json").write_text(json.dumps(summary, indent=2) + "\n")
+                echo(
+                    f"{subj}: body fitted on the first {BODY_FIT_SECONDS:g} s of {first.name}: "
+                    + json.dumps(summary["phenotype"])
+                )
+            # varied-copies: one dictionary per tested sequence; otherwise one per subject.
+            for seq in mine if protocol == "varied-copies" else [None]:
+                path = ensure_dictionary(subj, body, seq, tag)
+                for tt in mine:
+                    if seq is None or tt.name == seq.name:
+                        dict_paths[tt.name] = path
 
         tables: dict[int, list[Any]] = {}
-        estimator_json = (estimator or EstimatorConfig()).model_dump(mode="json")
+        estimator_json = estimator_cfg.model_dump(mode="json")
+        suffix = "" if bodies == "true" else f"_{bodies}-body"
         for every in intervals:
             est_jobs = []
             for t in tests:
                 subj = t.name.split("-")[0]
-                out = work / t.name / f"estimates_every{every}.jsonl"
+                out = work / t.name / f"estimates_every{every}{suffix}.jsonl"
                 est_jobs.append(
                     (
                         str(work / t.name),
@@ -629,16 +696,17 @@ def run_suite(
             tables[every] = rows
             speed = suite_speed([Path(j[3]) for j in est_jobs], fps, suite.stage.fps)
             echo(
-                f"\nprotocol {protocol}, profile {profile}, posture every {every} frame(s) at "
+                f"\nprotocol {protocol}, profile {profile}, {bodies} bodies, posture every {every} frame(s) at "
                 f"{suite.stage.fps:g} fps input; {speed.describe()} ({workers} worker processes)"
             )
             echo(format_table(rows))
-            (work / f"table_every{every}.json").write_text(
+            (work / f"table_every{every}{suffix}.json").write_text(
                 json.dumps(
                     {
                         "protocol": protocol,
                         "protocol_title": title,
                         "profile": profile,
+                        "bodies": bodies,
                         "every": every,
                         "speed": speed.__dict__,
                         "rows": [r.__dict__ for r in rows],

@@ -231,6 +231,71 @@ def decimate(mesh: SkinnedMesh, target_faces: int) -> SkinnedMesh:
     return SkinnedMesh(v, f.astype(np.int32), mesh.weights[nearest])
 
 
+class PhenotypeModel:
+    """The MakeHuman/anny model and its cmu_mb rig, loaded once for many phenotypes.
+
+    `geometry(phenotype)` is the rest shape of one phenotype in the body frame, in about the
+    time of the model's identity (milliseconds): what a phenotype search scores many times.
+    `body(phenotype)` builds the whole Body (decimation included: seconds).
+
+    Args:
+        model_path: a folder holding `data/mpfb2/` from the anny wheel.
+    """
+
+    def __init__(self, model_path: str | Path) -> None:
+        from body_models import create_model
+
+        self._model: Any = create_model("anny", model_path=str(model_path), rig="cmu_mb")
+        faces = np.asarray(self._model._skinning_triangles, dtype=np.int64)
+        self.names = tuple(self._model.joint_names)
+        self.parents = tuple(int(p) for p in self._model.parents)
+        verts, _ = self._identity(Phenotype())
+        # Keep the skin surface; eyes and mouth parts are separate pieces inside the head.
+        # Connectivity only: the same vertices for every phenotype.
+        self.kept_vertices, faces = _largest_component(verts, faces)
+        self.faces = faces.astype(np.int32)
+        weights = np.asarray(self._model.skin_weights, dtype=np.float64)[self.kept_vertices]
+        self.weights = weights / weights.sum(axis=1, keepdims=True)
+
+    def _identity(self, phenotype: Phenotype) -> tuple[np.ndarray, np.ndarray]:
+        identity = self._model.prepare_identity(phenotype.as_array())
+        # anny is Z up, facing -Y, left +X; ours is Y up, facing +Z: (x, y, z) -> (x, z, -y).
+        to_ours = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])
+        verts = np.asarray(identity["rest_vertices"], dtype=np.float64) @ to_ours.T
+        joints = np.asarray(identity["rest_skeleton_transforms"], dtype=np.float64)[:, :3, 3] @ to_ours.T
+        return verts, joints
+
+    def geometry(self, phenotype: Phenotype) -> tuple[np.ndarray, Skeleton]:
+        """(V, 3) metres, the full mesh's kept vertices at rest, and the rig, in the body
+        frame (feet on the floor, hips above the origin). Vertex k is the same point of the
+        body for every phenotype."""
+        verts, joints = self._identity(phenotype)
+        verts = verts[self.kept_vertices]
+        shift = np.array([-joints[0, 0], -verts[:, 1].min(), -joints[0, 2]])
+        verts = verts + shift
+        joints = joints + shift
+        offsets = joints.copy()
+        offsets[1:] = joints[1:] - joints[np.array(self.parents[1:])]
+        return verts, Skeleton(self.names, self.parents, offsets)
+
+    def body(self, phenotype: Phenotype, match_faces: int = 2000) -> Body:
+        """The phenotype's Body: the full mesh and one decimated to about `match_faces`
+        faces for candidate silhouettes (module docstring)."""
+        verts, skeleton = self.geometry(phenotype)
+        full = SkinnedMesh(verts, self.faces, self.weights)
+        match = decimate(full, match_faces)
+        hb = float(skeleton.rest_offsets[0, 1])
+        log.info(
+            "built body: %d vertices / %d faces full, %d / %d matching, hb = %.3f m",
+            full.num_vertices,
+            full.num_faces,
+            match.num_vertices,
+            match.num_faces,
+            hb,
+        )
+        return Body(skeleton, full, match, phenotype, hb, source="anny-0.6.2 mpfb2 cmu_mb")
+
+
 def build_body(model_path: str | Path, phenotype: Phenotype, match_faces: int = 2000) -> Body:
     """Build a phenotype-shaped body from the MakeHuman base mesh and its cmu_mb rig.
 
@@ -242,43 +307,7 @@ def build_body(model_path: str | Path, phenotype: Phenotype, match_faces: int = 
     Returns:
         The body in the body frame (module docstring).
     """
-    from body_models import create_model
-
-    model: Any = create_model("anny", model_path=str(model_path), rig="cmu_mb")
-    identity = model.prepare_identity(phenotype.as_array())
-    # anny is Z up, facing -Y, left +X; ours is Y up, facing +Z: (x, y, z) -> (x, z, -y).
-    to_ours = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])
-    verts = np.asarray(identity["rest_vertices"], dtype=np.float64) @ to_ours.T
-    joints = np.asarray(identity["rest_skeleton_transforms"], dtype=np.float64)[:, :3, 3] @ to_ours.T
-    faces = np.asarray(model._skinning_triangles, dtype=np.int64)
-    weights = np.asarray(model.skin_weights, dtype=np.float64)
-    names = tuple(model.joint_names)
-    parents = tuple(int(p) for p in model.parents)
-
-    # Keep the skin surface; eyes and mouth parts are separate pieces inside the head.
-    keep_v, faces = _largest_component(verts, faces)
-    verts, weights = verts[keep_v], weights[keep_v]
-    weights = weights / weights.sum(axis=1, keepdims=True)
-
-    # Feet on the floor, hips above the origin.
-    shift = np.array([-joints[0, 0], -verts[:, 1].min(), -joints[0, 2]])
-    verts = verts + shift
-    joints = joints + shift
-
-    offsets = joints.copy()
-    offsets[1:] = joints[1:] - joints[np.array(parents[1:])]
-    skeleton = Skeleton(names, parents, offsets)
-    full = SkinnedMesh(verts, faces.astype(np.int32), weights)
-    match = decimate(full, match_faces)
-    log.info(
-        "built body: %d vertices / %d faces full, %d / %d matching, hb = %.3f m",
-        full.num_vertices,
-        full.num_faces,
-        match.num_vertices,
-        match.num_faces,
-        joints[0, 1],
-    )
-    return Body(skeleton, full, match, phenotype, float(joints[0, 1]), source="anny-0.6.2 mpfb2 cmu_mb")
+    return PhenotypeModel(model_path).body(phenotype, match_faces)
 
 
 def body_cache_key(phenotype: Phenotype, match_faces: int) -> str:

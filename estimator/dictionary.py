@@ -219,3 +219,22 @@ def build_dictionary(
         sequence_file=file_idx,
         frame_time=motions[0].frame_time,
     )
+
+
+def for_body(dictionary: PostureDictionary, skeleton: Skeleton, hb_ratio: float) -> PostureDictionary:
+    """The dictionary's postures on another body of the same rig: the prototypes' joints
+    from `skeleton` (body frame), the recorded hip heights scaled by `hb_ratio` (the new
+    body's standing hip height over the old one's). The joint angles are unchanged."""
+    from dataclasses import replace
+
+    from estimator.skeleton import matrix_from_quat_wxyz
+
+    if tuple(skeleton.names) != tuple(dictionary.joint_names):
+        raise ValueError("the dictionary was built for another rig than this skeleton's")
+    if not hb_ratio > 0:
+        raise ValueError(f"hb_ratio must be > 0, got {hb_ratio}")
+    R = matrix_from_quat_wxyz(dictionary.rotations)
+    _, joints = forward_kinematics(skeleton, R, np.zeros((len(R), 3)))
+    root = dictionary.sequence_root.copy()
+    root[:, 1] *= hb_ratio
+    return replace(dictionary, joints_body=joints, root_height=dictionary.root_height * hb_ratio, sequence_root=root)
