@@ -81,3 +81,49 @@ def test_the_body_fit_recovers_a_known_phenotype_from_synthetic_footage(console_
     for s in fitted.result.sliders:
         assert s.low <= 0.5 <= s.high, s  # the truth lies in the range it is not sure about
     assert abs(fitted.body.hb - body.hb) < 0.03
+
+
+def test_the_console_fits_a_body_as_a_job_and_registers_it(tmp_path: Path, console_stage) -> None:
+    """POST /api/bodies/fit checks its request at once (a taken name 409, an unknown slider
+    or profile 422 naming the field) and then fits on a thread: the job ends done, with the
+    phenotype and each slider's range, and the body is registered under its new name."""
+    import time
+
+    from app.console.console import Console
+    from app.console.settings import Settings
+    from tests.console_env import console_client
+
+    console = Console(Settings(data_dir=tmp_path / "data"))
+    console_stage.register(console.store)
+    request = {
+        "name": "fitted",
+        "body": "test",
+        "dictionary": "test",
+        "camera_set": "test",
+        "source": console_stage.show_spec()["source"],
+        "seconds": 1.5,
+        "rounds": 1,
+        "sliders": ["height"],
+    }
+    with console_client(console) as client:
+        r = client.post("/api/bodies/fit", json=request | {"name": "test"})
+        assert r.status_code == 409 and r.json()["field"] == "name"
+        r = client.post("/api/bodies/fit", json=request | {"sliders": ["waist"]})
+        assert r.status_code == 422 and "waist" in r.json()["detail"] and r.json()["field"] == "sliders"
+        r = client.post("/api/bodies/fit", json=request | {"profile": "fastest"})
+        assert r.status_code == 422 and r.json()["field"] == "profile"
+        r = client.post("/api/bodies/fit", json=request)
+        assert r.status_code == 202, r.text
+        job_id = r.json()["id"]
+        deadline = time.time() + 300
+        while (job := client.get(f"/api/jobs/{job_id}").json())["state"] == "running" and time.time() < deadline:
+            time.sleep(0.2)
+        assert job["state"] == "done", job
+        assert abs(job["result"]["phenotype"]["height"] - 0.5) <= 0.05
+        assert set(job["result"]["sliders"]) == {"height"}
+        assert job["result"]["phenotype"]["weight"] == 0.5  # not fitted: the start body's
+        bodies = {b["name"]: b for b in client.get("/api/bodies").json()}
+        assert (
+            "fitted" in bodies
+            and bodies["fitted"]["meta"]["phenotype"]["height"] == job["result"]["phenotype"]["height"]
+        )

@@ -1,4 +1,4 @@
-"""/api/bodies, /api/dictionaries (list; build from uploaded BVH files) and /api/jobs."""
+"""/api/bodies (list; fit to footage), /api/dictionaries (list; build from uploaded BVH files) and /api/jobs."""
 
 from __future__ import annotations
 
@@ -10,11 +10,15 @@ from pathlib import Path
 from typing import Annotated
 
 from fastapi import APIRouter, Depends, File, Form, UploadFile
+from pydantic import BaseModel, ConfigDict, Field
 
 from app.console.api.deps import NAME_PATTERN, ConsoleDep, SetName, require_token
 from app.console.api.models import Asset, JobStatus, refusals
+from app.console.body_fit_job import start_body_fit
 from app.console.console import ConsoleError
+from app.console.show_spec import RecordedSourceSpec
 from app.console.uploads import file_size
+from estimator.body_fit import SLIDERS
 
 router = APIRouter(tags=["assets"], dependencies=[Depends(require_token)], responses=refusals(404, 409, 413))
 
@@ -67,6 +71,46 @@ def build_dictionary(
         job = console.build_dictionary_job(name, body, paths, threshold_deg, fps)  # parses them before it returns
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+    return vars(job)
+
+
+class BodyFitRequest(BaseModel):
+    """A body fitted to footage of the stage: see `vfs body fit`."""
+
+    model_config = ConfigDict(extra="forbid")
+    name: str = Field(min_length=1, max_length=80, pattern=NAME_PATTERN, description="the fitted body's name")
+    body: str = Field(min_length=1, max_length=80, description="the body to start from")
+    dictionary: str = Field(min_length=1, max_length=80, description="a dictionary built for that body")
+    camera_set: str = Field(min_length=1, max_length=64)
+    source: RecordedSourceSpec = Field(description="footage that begins with her on the stage (a walk-in)")
+    profile: str = Field("best", min_length=1, max_length=80, description="estimator profile of the posture")
+    seconds: float = Field(3.0, ge=0.5, le=30, description="seconds from the footage's start fitted to")
+    rounds: int = Field(2, ge=1, le=5, description="posture-then-phenotype rounds")
+    sliders: list[str] = Field(
+        default_factory=lambda: list(SLIDERS),
+        min_length=1,
+        description="the sliders fitted; the others keep the body's",
+    )
+
+
+@router.post("/api/bodies/fit", response_model=JobStatus, status_code=202)
+def fit_body(request: BodyFitRequest, console: ConsoleDep) -> dict:
+    """Start a background job fitting the phenotype to the footage's first seconds, the
+    posture estimated alongside; poll GET /api/jobs/{id}. Its result: the phenotype, per
+    slider the range the silhouettes do not tell apart, and the similarity per camera of
+    the start and the fitted body; the body is registered as `name`."""
+    job = start_body_fit(
+        console,
+        request.name,
+        request.body,
+        request.dictionary,
+        request.camera_set,
+        request.source,
+        request.profile,
+        request.seconds,
+        request.rounds,
+        request.sliders,
+    )
     return vars(job)
 
 
