@@ -73,18 +73,16 @@ def observed_frames(
 
 @dataclass(frozen=True)
 class BodyFit:
-    """The fitted body, the last round's result, every round's phenotype, and the mean
-    similarity per camera and frame of the start body in the first round (its postures,
-    its frames): the last round's `result.fitted_score` is the fitted body's."""
+    """The fitted body, the last round's result (its `start_score` is the start body's, on
+    the last round's frames and postures, beside the fitted body's) and every round's
+    phenotype."""
 
     body: Body
     result: BodyFitResult
     rounds: tuple[Phenotype, ...]
-    start_score: float
 
     def summary(self) -> dict[str, object]:
         return self.result.summary() | {
-            "start_score": round(self.start_score, 5),
             "rounds": len(self.rounds),
             "hb_m": round(self.body.hb, 4),
             "height_m": round(float(self.body.full.vertices[:, 1].max()), 4),
@@ -123,7 +121,6 @@ def fit_body(
     match_faces = start.match.num_faces
     phenotypes: list[Phenotype] = []
     result: BodyFitResult | None = None
-    start_score = float("nan")
     for r in range(rounds):
         frames = observed_frames(body, d, cameras, config, backgrounds, open_frames(), seconds)
         if not frames:
@@ -138,12 +135,12 @@ def fit_body(
             if progress is not None:
                 progress((r + x) / rounds)
 
-        result = fit_phenotype(model, body, target, frames, body.phenotype, sliders, progress=report)
+        result = fit_phenotype(
+            model, body, target, frames, body.phenotype, sliders, baseline=start.phenotype, progress=report
+        )
         phenotypes.append(result.phenotype)
-        if r == 0:
-            start_score = result.start_score
         fitted = model.body(result.phenotype, match_faces)
         d = for_body(d, fitted.skeleton, fitted.hb / body.hb)
         body = fitted
     assert result is not None
-    return BodyFit(body, result, tuple(phenotypes), start_score)
+    return BodyFit(body, result, tuple(phenotypes))

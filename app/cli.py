@@ -208,7 +208,7 @@ def body_fit(
     r = fitted.result
     typer.echo(
         f"body {out}: height {summary['height_m']} m, hb {summary['hb_m']} m; similarity per camera "
-        f"{fitted.start_score:.4f} with the start body, {r.fitted_score:.4f} fitted ({r.frames} posture frames)"
+        f"{r.start_score:.4f} with the start body, {r.fitted_score:.4f} fitted ({r.frames} posture frames)"
     )
     for s in r.sliders:
         typer.echo(f"  {s.name:<12} {s.value:.3f}   not told apart from {s.low:.2f}..{s.high:.2f}")

@@ -60,7 +60,8 @@ class SliderFit:
 @dataclass(frozen=True)
 class BodyFitResult:
     """The fitted phenotype, each slider's certainty, and the mean similarity per camera
-    and frame of the start body and of the fitted one (same frames, same postures)."""
+    and frame of the baseline (start) body and of the fitted one (same frames, same
+    postures)."""
 
     phenotype: Phenotype
     sliders: tuple[SliderFit, ...]
@@ -204,6 +205,7 @@ def fit_phenotype(
     grids: Sequence[float] = (0.1, 0.025),
     certainty_step: float = 0.05,
     scale: float = 1.0,
+    baseline: Phenotype | None = None,
     progress: Callable[[float], None] | None = None,
 ) -> BodyFitResult:
     """Coordinate descent over `sliders` from `start` (module docstring).
@@ -217,6 +219,8 @@ def fit_phenotype(
             the previous step either side of the best.
         certainty_step: the grid of the sweep that says how sure each slider is.
         scale: the matching resolution of the fit over the cameras' (`frame_scores`).
+        baseline: the phenotype the result's `start_score` is of (default: `start`), on the
+            same frames and postures as the fitted one's.
         progress: called with the fraction done.
     """
     if not frames:
@@ -264,6 +268,6 @@ def fit_phenotype(
         while hi < len(values) - 1 and same[hi + 1]:
             hi += 1
         fits.append(SliderFit(name, now, float(values[lo]), float(values[hi])))
-    pair = [candidate(model, transfer, start), candidate(model, transfer, current)]
+    pair = [candidate(model, transfer, baseline or start), candidate(model, transfer, current)]
     both = _scores(frames, pair, hb, scale).mean(axis=0)
     return BodyFitResult(current, tuple(fits), float(both[0]), float(both[1]), len(frames))

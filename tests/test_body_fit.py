@@ -77,7 +77,7 @@ def test_the_body_fit_recovers_a_known_phenotype_from_synthetic_footage(console_
     assert abs(got.height - 0.5) <= 0.05, got
     assert abs(got.weight - 0.5) <= 0.15, got
     assert got.gender == start.phenotype.gender and got.age == start.phenotype.age  # not fitted: kept
-    assert fitted.result.fitted_score > fitted.start_score
+    assert fitted.result.fitted_score > fitted.result.start_score
     for s in fitted.result.sliders:
         assert s.low <= 0.5 <= s.high, s  # the truth lies in the range it is not sure about
     assert abs(fitted.body.hb - body.hb) < 0.03

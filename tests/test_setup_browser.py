@@ -1,7 +1,7 @@
 """The "your own stage" page (/setup) end to end in real headless Chromium (issue 31): the
 demo stage's footage uploaded through the page (a file that is no video refused first, with
-the camera named), the empty stage shown, a body previewed from the sliders, then a show
-made from the choices, which runs."""
+the camera named), the empty stage shown, a body previewed from the sliders, the coverage
+checked, a body fitted to the footage, then a show made from the choices, which runs."""
 
 from __future__ import annotations
 
@@ -78,6 +78,14 @@ def test_your_own_stage_step_by_step(tmp_path: Path, console_stage: Stage) -> No
             page.wait_for_selector("#cov-table:not([hidden])", timeout=30000)
             assert "arm.bvh" in (page.text_content("#cov-table") or "")
             assert page.get_attribute("#cov-histogram", "src").startswith("data:image/png;base64,")  # type: ignore[union-attr]
+            # The body fitted to the footage's first seconds: a job, its sliders listed, the
+            # new body chosen for the show.
+            page.fill("#fit-seconds", "1.5")
+            page.fill("#fit-name", "fitted")
+            page.click("#fit-go")
+            page.wait_for_function("document.querySelector('#ok-body').textContent === '✓ fitted'", timeout=240000)
+            assert page.locator("#fit-result li").count() == 7  # the fit's scores, then six sliders
+            assert "not tell" in (page.text_content("#fit-result") or "")
             page.select_option("#profile", "paper")
             assert not page.is_disabled("#start")
             page.click("#start")
@@ -86,6 +94,7 @@ def test_your_own_stage_step_by_step(tmp_path: Path, console_stage: Stage) -> No
             browser.close()
         (show,) = server.client.get("/api/shows").json()
         assert show["state"] in ("starting", "running") and show["config"]["profile"] == "paper"
+        assert show["config"]["body"] == "fitted"
         paths = show["config"]["source"]["paths"]
         assert all(Path(p).parent == data / "footage" / "rehearsal" for p in paths.values()), paths
         assert show["config"]["source"]["backgrounds"].keys() == paths.keys()  # the empty stage uploaded with it

@@ -208,6 +208,40 @@ async function checkCoverage() {
   } catch (e) { say(e.message, true); }
 }
 
+async function fitBody() {
+  if (!chosen.body || !chosen.dictionary) { say("choose the body and its dictionary first: the fit starts from them", true); return; }
+  if (!chosen.source || chosen.source.kind !== "recorded") {
+    say("the fit reads recorded footage: upload footage of her walking in (step 2)", true); return;
+  }
+  const request = {
+    name: $("fit-name").value, body: chosen.body, dictionary: chosen.dictionary, camera_set: chosen.cameraSet,
+    source: chosen.source, seconds: Number($("fit-seconds").value), profile: $("profile").value || "best",
+  };
+  try {
+    let job = await (await api("/api/bodies/fit", {
+      method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(request),
+    })).json();
+    $("fit-progress").hidden = false;
+    say("fitting the body: the estimator runs over the first seconds, then the sliders are searched…");
+    while (job.state === "running") {
+      await new Promise((r) => setTimeout(r, 1000));
+      job = await (await api(`/api/jobs/${job.id}`)).json();
+      $("fit-progress").value = job.progress;
+    }
+    if (job.state !== "done") throw new Error(job.message || "the body fit failed");
+    const r = job.result;
+    $("fit-result").replaceChildren(
+      el("li", { textContent: `similarity per camera ${r.start_score.toFixed(3)} with ${request.body}, ` +
+        `${r.fitted_score.toFixed(3)} fitted (${r.frames} posture frames); height ${r.height_m} m` }),
+      ...Object.entries(r.sliders).map(([k, v]) => el("li", {
+        textContent: `${k} ${v.value.toFixed(3)} (the silhouettes do not tell ${v.low.toFixed(2)}..${v.high.toFixed(2)} apart)` })));
+    await loadLists();
+    $("body").value = r.name;
+    useBody();
+    say(`body ${r.name} fitted and chosen; for the closest match, build the dictionary again for it`);
+  } catch (e) { say(e.message, true); }
+}
+
 async function createAndStart() {
   const spec = {
     name: $("show-name").value, body: chosen.body, dictionary: chosen.dictionary, camera_set: chosen.cameraSet,
@@ -241,6 +275,7 @@ $("body-use").onclick = useBody;
 $("dictionary-use").onclick = useDictionary;
 $("dict-build").onclick = buildDictionary;
 $("cov-check").onclick = checkCoverage;
+$("fit-go").onclick = fitBody;
 $("start").onclick = createAndStart;
 bindToken(() => loadLists().catch((e) => say(e.message, true)));
 loadLists().catch((e) => say(e.message, true));
