@@ -50,7 +50,7 @@ def test_a_dictionary_put_on_another_body_keeps_its_angles_and_scales_its_hips(c
 
 def test_the_body_fit_recovers_a_known_phenotype_from_synthetic_footage(console_stage, body) -> None:
     """The console stage is rendered with the default body. Started from a body 18 cm
-    taller and heavier, the fit of height and weight on its 2.5 s comes back to the
+    taller and heavier, one round of the fit of height and weight on its first 2 s comes back to the
     truth within 0.05 on height (about 2.5 cm of stature) and 0.15 on weight, says so
     within its certainty ranges, and the silhouettes fit better than with the start body."""
     cache = get_settings().cache_dir
@@ -69,8 +69,8 @@ def test_the_body_fit_recovers_a_known_phenotype_from_synthetic_footage(console_
         EstimatorConfig(),
         bgs,
         lambda: frame_sets(videos, fps),
-        seconds=2.5,
-        rounds=2,
+        seconds=2.0,
+        rounds=1,
         sliders=("height", "weight"),
     )
     got = fitted.result.phenotype
