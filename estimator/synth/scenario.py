@@ -276,17 +276,22 @@ def append_blended(first: Motion, second: Motion, blend_frames: int, turn_deg: f
     return Motion(np.concatenate(rots), np.concatenate(roots), first.frame_time, f"{first.source};{second.source}")
 
 
-def cross_fade_frames(cfg: BvhMotionConfig, fps: float) -> np.ndarray:
+def cross_fade_frames(cfg: BvhMotionConfig, fps: float, base_dir: Path = Path(".")) -> np.ndarray:
     """(F,) bool over the frames of the performance `motion_for` makes at `fps`: True where
     a segment is cross-faded in over the previous one's end (`append_blended`). Counted from
     the segments' time ranges as `motion_for` cuts them, so every segment's `end_s` must lie
-    within its recording (`motion_for` clips it otherwise)."""
+    within its recording (`motion_for` clips it otherwise); a segment without one plays to
+    the recording's end, whose length is read from the file (relative to `base_dir`)."""
     nb = round(cfg.blend_s * fps)
     inside: list[bool] = []
     for k, seg in enumerate(cfg.segments):
         if seg.end_s is None:
-            raise ValueError(f"BVH segment {seg.path} has no end_s: its length needs the recording")
-        n = round(seg.end_s * fps) - round(seg.start_s * fps)
+            src = read_bvh(_resolve(seg.path, base_dir), unit=seg.unit)
+            # As Motion.resample counts the frames of the recording at `fps`.
+            end = int(np.floor((src.num_frames - 1) * src.frame_time * fps + 1e-9)) + 1
+        else:
+            end = round(seg.end_s * fps)
+        n = end - round(seg.start_s * fps)
         overlap = min(nb, len(inside) - 1, n - 1) if k and nb > 0 else 0
         # The previous part's last `overlap` frames become the cross-fade; the rest of this part follows.
         inside[len(inside) - overlap :] = [True] * overlap
