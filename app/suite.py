@@ -506,6 +506,23 @@ def fit_suite_body(
     )
 
 
+def _fit_one(args: tuple[str, str, str, dict[str, Any], float, str, str]) -> dict[str, Any]:
+    """A suite worker: the body fit of one subject (`fit_suite_body`), saved; its summary."""
+    footage, start_path, dict_path, estimator, heading, cache_dir, out = args
+    from estimator.body import Body
+
+    fitted = fit_suite_body(
+        Path(footage),
+        Body.load(start_path),
+        Path(dict_path),
+        EstimatorConfig.model_validate(estimator),
+        heading,
+        Path(cache_dir),
+    )
+    fitted.body.save(out)
+    return fitted.summary()
+
+
 class WorkFolderBusyError(RuntimeError):
     """Another `vfs evaluate-suite` holds the work folder."""
 
@@ -562,7 +579,7 @@ def run_suite(
     with work_folder_lock(work):
         from app.cache import cached_body
         from app.evaluate import evaluate_files
-        from estimator.body import Phenotype
+        from estimator.body import Body, Phenotype
         from estimator.dictionary import build_dictionary
         from estimator.evaluation import format_table, table_rows
         from estimator.skeleton import DEFAULT_POSTURE_JOINTS
@@ -643,13 +660,22 @@ def run_suite(
             if bodies == "fitted":
                 first = mine[0]
                 start_dict = ensure_dictionary(subj, body, first if protocol == "varied-copies" else None, tag)
-                fitted = fit_suite_body(
-                    work / first.name, body, start_dict, estimator_cfg, start_heading[first.name], cache_dir
-                )
-                body, tag = fitted.body, "_fitted-body"
                 body_paths[subj] = work / f"body_fitted_{subj}.npz"
-                body.save(body_paths[subj])
-                summary = fitted.summary() | {"true_phenotype": asdict(bc.phenotype()), "fitted_on": first.name}
+                # In a child: the fit runs the estimator (numba's threads), and a parent
+                # whose threads run must not fork the estimating workers afterwards.
+                fit_job = (
+                    str(work / first.name),
+                    str(cached_body(cache_dir, Phenotype(), bc.match_faces)[1]),
+                    str(start_dict),
+                    estimator_cfg.model_dump(mode="json"),
+                    start_heading[first.name],
+                    str(cache_dir),
+                    str(body_paths[subj]),
+                )
+                with ProcessPoolExecutor(1) as pool:
+                    summary = pool.submit(_fit_one, fit_job).result()
+                body, tag = Body.load(body_paths[subj]), "_fitted-body"
+                summary |= {"true_phenotype": asdict(bc.phenotype()), "fitted_on": first.name}
                 body_paths[subj].with_suffix(".json").write_text(json.dumps(summary, indent=2) + "\n")
                 echo(
                     f"{subj}: body fitted on the first {BODY_FIT_SECONDS:g} s of {first.name}: "
