@@ -143,7 +143,7 @@ def body_fit(
     from app.cache import anny_model_path, cached_body
     from app.console.demo import DEMO_SCENARIO, demo_dictionary
     from app.profiles import ProfileError, chosen_profile
-    from app.video import VIDEO_SUFFIXES, frame_sets, read_frames
+    from app.video import VIDEO_SUFFIXES, background_clip, frame_sets, read_frames
     from estimator.body import Phenotype, PhenotypeModel, body_cache_key
     from estimator.camera import CameraSet, CameraSetError
     from estimator.synth.scenario import load_scenario
@@ -160,17 +160,13 @@ def body_fit(
     backgrounds: dict[str, list] = {}
     for c in cams.cameras:
         found = [footage / f"{c.name}{s}" for s in VIDEO_SUFFIXES if (footage / f"{c.name}{s}").is_file()]
-        bg = [
-            footage / f"background_{c.name}{s}"
-            for s in VIDEO_SUFFIXES
-            if (footage / f"background_{c.name}{s}").is_file()
-        ]
         if not found:
             raise _fail(f"--footage {footage}: no video of camera {c.name} ({c.name}.mkv)")
-        if not bg:
+        bg = background_clip(found[0], c.name)
+        if bg is None:
             raise _fail(f"--footage {footage}: no empty-stage video of camera {c.name} (background_{c.name}.mkv)")
         videos[c.name] = found[0]
-        backgrounds[c.name] = read_frames(bg[0], chosen.config.silhouette.background_frames)
+        backgrounds[c.name] = read_frames(bg, chosen.config.silhouette.background_frames)
     start = _load_body(body) if body is not None else cached_body(settings.cache_dir, Phenotype())[0]
     if dictionary is not None:
         d = _load_dictionary(dictionary)

@@ -127,3 +127,25 @@ def test_the_console_fits_a_body_as_a_job_and_registers_it(tmp_path: Path, conso
             "fitted" in bodies
             and bodies["fitted"]["meta"]["phenotype"]["height"] == job["result"]["phenotype"]["height"]
         )
+
+
+def test_vfs_body_fit_names_what_is_missing(tmp_path: Path, console_stage) -> None:
+    """A footage folder that is not there, or one without a camera's empty stage: exit 2,
+    naming the folder and the camera, before anything is built."""
+    import shutil
+
+    from typer.testing import CliRunner
+
+    from app.cli import app
+
+    cams = str(console_stage.footage / "cameras.json")
+    runner = CliRunner()
+    r = runner.invoke(app, ["body", "fit", "--footage", str(tmp_path / "none"), "--cameras", cams, "--out", "b.npz"])
+    assert r.exit_code == 2 and "no such folder" in r.output
+    only_videos = tmp_path / "walk-in"
+    only_videos.mkdir()
+    for c in console_stage.cameras.cameras:
+        shutil.copy(console_stage.footage / f"{c.name}.mkv", only_videos)
+    r = runner.invoke(app, ["body", "fit", "--footage", str(only_videos), "--cameras", cams, "--out", "b.npz"])
+    assert r.exit_code == 2 and "no empty-stage video of camera cam0 (background_cam0.mkv)" in r.output
+    assert not (tmp_path / "b.npz").exists()

@@ -166,6 +166,17 @@ function useDictionary() {
   mark("dictionary", true, chosen.dictionary);
 }
 
+// A background job polled once a second until it ends, its progress shown on `bar`.
+async function finished(job, bar) {
+  bar.hidden = false;
+  while (job.state === "running") {
+    await new Promise((r) => setTimeout(r, 1000));
+    job = await (await api(`/api/jobs/${job.id}`)).json();
+    bar.value = job.progress;
+  }
+  return job;
+}
+
 async function buildDictionary() {
   if (!chosen.body) { fail("dictionary", new Error("choose the body first: the recordings are retargeted onto it")); return; }
   const form = new FormData();
@@ -173,13 +184,7 @@ async function buildDictionary() {
   form.append("body", chosen.body);
   for (const f of $("dict-files").files) form.append("files", f, f.name);
   try {
-    let job = await (await api("/api/dictionaries", { method: "POST", body: form })).json();
-    $("dict-progress").hidden = false;
-    while (job.state === "running") {
-      await new Promise((r) => setTimeout(r, 1000));
-      job = await (await api(`/api/jobs/${job.id}`)).json();
-      $("dict-progress").value = job.progress;
-    }
+    const job = await finished(await (await api("/api/dictionaries", { method: "POST", body: form })).json(), $("dict-progress"));
     if (job.state !== "done") throw new Error(job.message || "the dictionary build failed");
     await loadLists();
     $("dictionary").value = $("dict-name").value;
@@ -218,16 +223,11 @@ async function fitBody() {
     source: chosen.source, seconds: Number($("fit-seconds").value), profile: $("profile").value || "best",
   };
   try {
-    let job = await (await api("/api/bodies/fit", {
+    const started = await (await api("/api/bodies/fit", {
       method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(request),
     })).json();
-    $("fit-progress").hidden = false;
     say("fitting the body: the estimator runs over the first seconds, then the sliders are searched…");
-    while (job.state === "running") {
-      await new Promise((r) => setTimeout(r, 1000));
-      job = await (await api(`/api/jobs/${job.id}`)).json();
-      $("fit-progress").value = job.progress;
-    }
+    const job = await finished(started, $("fit-progress"));
     if (job.state !== "done") throw new Error(job.message || "the body fit failed");
     const r = job.result;
     $("fit-result").replaceChildren(
