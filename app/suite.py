@@ -606,6 +606,8 @@ def run_suite(
             own, _ = cached_body(cache_dir, bc.phenotype(), bc.match_faces)
             start_heading[t.name] = heading_deg(motion_for(t, own.skeleton, own.hb, Path(".")).local_rotations[0, 0])
 
+        retargeted: dict[str, dict[Path, Motion]] = {}  # subject + body tag -> the shared recordings on her rig
+
         def ensure_dictionary(subj: str, body: Body, t: Scenario | None, tag: str) -> Path:
             """The dictionary of subject `subj` (of test `t` under varied-copies) for `body`,
             built unless the cached one was made the same way."""
@@ -630,8 +632,11 @@ def run_suite(
                 takes = rehearsal_files(suite.held_out)
                 motions = list(retargeted_sources(takes, body.skeleton, suite.dictionary.fps).values())
             elif t is not None:
-                sources = retargeted_sources(shared_recordings(suite), body.skeleton, suite.dictionary.fps)
-                motions = recorded_dictionary_motions(suite, body, t, sources)
+                # Retargeted once per body: every tested sequence of hers cuts her own parts out.
+                key = subj + tag
+                if key not in retargeted:
+                    retargeted[key] = retargeted_sources(shared_recordings(suite), body.skeleton, suite.dictionary.fps)
+                motions = recorded_dictionary_motions(suite, body, t, retargeted[key])
             else:
                 motions = []
                 for sc in suite.scenarios:
