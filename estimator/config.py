@@ -247,6 +247,27 @@ class BeyondConfig(_Frozen):
         description="with arm_donors, the arms of the winner and of this many - 1 best other local candidates "
         "are recombined, and the best result kept (1: the winner's alone; each base costs the donors again)",
     )
+    arm_spread: int = Field(
+        0,
+        ge=0,
+        description="with arm_donors, each arm is also tried with the arms of this many prototypes spread over "
+        "every arm in the dictionary (farthest apart), then with the arm_near arms nearest the best so far: an "
+        "arm that moves on its own (a wave begun while she walks) is in no local candidate (two views per arm; "
+        "0: off)",
+    )
+    arm_near: int = Field(
+        12,
+        ge=0,
+        description="with arm_spread, how many of the dictionary's arms nearest the best arm so far are tried "
+        "after the spread ones, each more than arm_near_spacing_m from the others (0: the spread ones alone)",
+    )
+    arm_near_spacing_m: float = Field(
+        0.03,
+        gt=0,
+        le=0.5,
+        description="metres: with arm_near, the least distance between two arms tried (their joints, relative to "
+        "the shoulder): larger reaches further from the best arm, smaller looks closer",
+    )
     refine_steps_deg: tuple[float, ...] = Field(
         (),
         description="after the search (and arm recombination), each of refine_joints is turned by +- each of "

@@ -16,9 +16,17 @@ from estimator.config import EstimatorConfig
 from estimator.dictionary import build_dictionary
 from estimator.heading import turn_root
 from estimator.pipeline import Pipeline
-from estimator.posture.beyond import blend, recombine_arms, recombine_bases, refine_turns
+from estimator.posture.beyond import blend, dictionary_arms, recombine_arms, recombine_bases, refine_turns
 from estimator.posture.blend import blended_postures
-from estimator.posture.limbs import best_turns, limb_chains, turned_joints, with_limb
+from estimator.posture.limbs import (
+    best_turns,
+    limb_chains,
+    limb_shapes,
+    nearest_limbs,
+    spread_limbs,
+    turned_joints,
+    with_limb,
+)
 from estimator.posture.render.raster import RasterRenderer
 from estimator.posture.scoring import FrameScorer, FrameSearch, PostureFit
 from estimator.posture.search import SearchResult
@@ -286,3 +294,69 @@ def test_distinct_limbs_leave_out_donors_with_the_same_arm() -> None:
     # 2 deg: the current arm; 31: the 30-deg donor's; joint 3 is not of the chain.
     assert kept.tolist() == [1, 4]
     assert distinct_limbs(current, donors, chain, 0.0).tolist() == [0, 1, 2, 4]
+
+
+def test_limb_shapes_see_the_limb_alone(body) -> None:
+    """A limb's shape is where its joints lie relative to the limb root's parent: the rest
+    posture's offsets, and the same whatever the torso does; turning the limb moves it."""
+    sk = body.skeleton
+    left, _ = limb_chains(sk)
+    rest = np.tile([1.0, 0.0, 0.0, 0.0], (sk.num_joints, 1))
+    shape = limb_shapes(sk, rest[None], left)[0].reshape(-1, 3)
+    parent = sk.parents[int(left[0])]
+    rest_pos = sk.rest_positions()
+    np.testing.assert_allclose(shape, rest_pos[left] - rest_pos[parent], atol=1e-12)
+    bent = rest.copy()
+    for name in ("Hips", "Spine", "Spine1", "LeftUpLeg"):
+        bent[sk.index(name)] = Rotation.from_euler("xz", [25, -15], degrees=True).as_quat(scalar_first=True)
+    np.testing.assert_allclose(limb_shapes(sk, bent[None], left)[0].reshape(-1, 3), shape, atol=1e-12)
+    raised = rest.copy()
+    raised[sk.index("LeftArm")] = Rotation.from_euler("z", 80, degrees=True).as_quat(scalar_first=True)
+    moved = limb_shapes(sk, raised[None], left)[0].reshape(-1, 3)
+    assert np.linalg.norm(moved[-1] - shape[-1]) > 0.2
+    with pytest.raises(ValueError, match="rotations"):
+        limb_shapes(sk, rest[None, :5], left)
+
+
+def test_spread_limbs_take_the_farthest_and_nearest_limbs_keep_apart() -> None:
+    """Farthest-point sampling: the middle row first, then the far corners; shapes equal to
+    one taken are not taken again. The nearest: by distance, leaving out the target's own
+    and those within the spacing of a row taken."""
+    shapes = np.array([[0.0, 0.0], [1.0, 0.0], [-1.0, 0.0], [0.1, 0.0], [0.0, 0.5], [-1.0, 0.0]])
+    assert spread_limbs(shapes, 3).tolist() == [0, 1, 2]
+    assert spread_limbs(shapes, 10).tolist() == [0, 1, 2, 4, 3]  # row 5 equals row 2
+    assert spread_limbs(shapes, 0).size == 0
+    near = nearest_limbs(shapes, np.array([1.0, 0.0]), 3, 0.05)
+    assert near.tolist() == [3, 0, 4]  # row 1 is the target itself
+    assert nearest_limbs(shapes, np.array([0.0, 0.0]), 3, 0.2).tolist() == [4, 1, 2]  # 3 is within 0.2 of it, 5 of 2
+    with pytest.raises(ValueError, match="target"):
+        nearest_limbs(shapes, np.zeros(3), 2, 0.05)
+
+
+def test_the_dictionarys_arms_reach_an_arm_no_local_candidate_holds(staged) -> None:
+    """Observed: prototype a with the left arm of b, the prototype whose left arm is the
+    furthest from a's. No local donor is offered; the spread and nearest arms of the whole
+    dictionary bring the winner's left hand to within a few centimetres of b's, and a
+    winner that is what she does stays as it is."""
+    pipe, rig, bgs = staged
+    config = EstimatorConfig.model_validate({"beyond": {"arm_spread": 8, "arm_near": 8}})
+    wide = Pipeline(pipe.body, pipe.dictionary, rig, config, bgs)
+    left, _ = wide.index.arm_chains
+    shapes = wide.index.arm_shapes[0]
+    a = 0
+    b = int(np.argmax(np.linalg.norm(shapes - shapes[a], axis=1)))
+    area = rig.areas[0]
+    g = np.array([float(np.mean(area.x_range)), pipe.body.hb, float(np.mean(area.z_range))])
+    root = np.array([g[0], pipe.dictionary.root_height[a], g[2]])
+    rot = pipe.dictionary.rotations
+    observed = with_limb(rot[a], rot[[b]], left)[0]
+    start = PostureFit(prototype=a, yaw=0.0, score=0.0, camera_scores={}, shifts_px={})
+    fit = dictionary_arms(_scorer(wide, g, area, _observed(wide, rig, observed, root)), start, 8, 0.03)
+    assert fit.prototype == a and fit.rotations is not None
+    hand = limb_shapes(pipe.body.skeleton, fit.rotations[None], left)[0][-3:]
+    assert np.linalg.norm(hand - shapes[b][-3:]) < 0.25 * np.linalg.norm(shapes[a][-3:] - shapes[b][-3:])
+    np.testing.assert_array_equal(
+        fit.rotations[~np.isin(np.arange(len(observed)), left)], rot[a][~np.isin(np.arange(len(observed)), left)]
+    )
+    kept = dictionary_arms(_scorer(wide, g, area, _observed(wide, rig, rot[a], root)), start, 8, 0.03)
+    assert kept.rotations is None

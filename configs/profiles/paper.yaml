@@ -73,6 +73,9 @@ beyond:  # beyond the paper: postures between and across the dictionary's (all o
   arm_donors: 0
   arm_distinct_deg: 0.0
   arm_bases: 1
+  arm_spread: 0
+  arm_near: 12
+  arm_near_spacing_m: 0.03
   refine_steps_deg: []
   refine_joints: [LeftArm, LeftForeArm, RightArm, RightForeArm]
   clear_score: 1.0

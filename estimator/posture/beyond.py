@@ -4,6 +4,8 @@
 * `blend`: the winner slerped towards the best other local candidates (estimator/posture/blend.py);
 * `recombine_bases`: the winner's arms (and those of the best runners-up) swapped for
   other candidates' (`recombine_arms`, estimator/posture/limbs.py);
+* `dictionary_arms`: each arm swapped for arms from all over the dictionary, coarse to
+  fine (estimator/posture/limbs.py);
 * `refine_turns`: single joints turned while the score rises (estimator/posture/limbs.py).
 
 Each takes the frame's `FrameScorer` and the fit so far, and returns a fit that scores at
@@ -18,7 +20,14 @@ import numpy as np
 
 from estimator.heading import turn_root
 from estimator.posture.blend import blended_postures
-from estimator.posture.limbs import best_turns, distinct_limbs, turned_joints, with_limb
+from estimator.posture.limbs import (
+    best_turns,
+    distinct_limbs,
+    limb_shapes,
+    nearest_limbs,
+    turned_joints,
+    with_limb,
+)
 from estimator.posture.scoring import FrameScorer, FrameSearch, LocalSearch, PostureFit, by_score
 from estimator.posture.search import SearchResult
 
@@ -102,6 +111,33 @@ def recombine_bases(
     return scorer.refit(fits[best], rows[best], float(scores[best]), per_cam[best])
 
 
+def dictionary_arms(scorer: FrameScorer, fit: PostureFit, near: int, spacing_m: float) -> PostureFit:
+    """`fit` with each arm in turn replaced by the best of the arms spread over the
+    dictionary (`SearchIndex.arm_spread`), then by the best of the `near` arms nearest the
+    best so far (`nearest_limbs`), where one scores higher than keeping it. Each set holds
+    the current posture as its first row, since scores compare only within a set."""
+    index = scorer.index
+    current = scorer.rotations_of(fit)
+    last = None
+    for chain, shapes, spread in zip(index.arm_chains, index.arm_shapes, index.arm_spread, strict=True):
+        for stage in ("spread", "near"):
+            if stage == "spread":
+                donors = spread
+            else:
+                target = limb_shapes(scorer.skeleton, current[None], chain)[0]
+                donors = nearest_limbs(shapes, target, near, spacing_m) if near > 0 else spread[:0]
+            if donors.size == 0:
+                continue
+            rows = np.concatenate([current[None], with_limb(current, scorer.dictionary.rotations[donors], chain)])
+            scores, per_cam = scorer.score_postures(rows, *_repeated(fit, len(rows)))
+            best = int(np.argmax(scores))  # the first of equals: the current arm stays on a tie
+            current = rows[best]
+            last = (float(scores[best]), per_cam[best])
+    if last is None:
+        return fit
+    return scorer.refit(fit, current, *last)
+
+
 def refine_turns(scorer: FrameScorer, fit: PostureFit, steps_deg: tuple[float, ...]) -> PostureFit:
     """`fit` with the joints of `SearchIndex.refine_joints` turned, step by step of
     `steps_deg`, wherever that raises the summed score."""
@@ -144,6 +180,8 @@ def beyond_dictionary(scorer: FrameScorer, fit: PostureFit, local: LocalSearch) 
         fit = blend(scorer, fit, local, cfg.blend_candidates, cfg.blend_fractions)
     if cfg.arm_donors > 0:
         fit = recombine_bases(scorer, fit, local, cfg.arm_donors, cfg.arm_bases, cfg.arm_distinct_deg)
+    if cfg.arm_spread > 0:
+        fit = dictionary_arms(scorer, fit, cfg.arm_near, cfg.arm_near_spacing_m)
     if cfg.refine_steps_deg:
         fit = refine_turns(scorer, fit, cfg.refine_steps_deg)
     return fit

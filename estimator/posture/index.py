@@ -24,7 +24,7 @@ from estimator.config import EstimatorConfig
 from estimator.dictionary import PostureDictionary
 from estimator.fileformat import load_npz, save_npz
 from estimator.heading import root_heading, turn_about_vertical
-from estimator.posture.limbs import limb_chains
+from estimator.posture.limbs import limb_chains, limb_shapes, spread_limbs
 from estimator.posture.render import SilhouetteRenderer, make_renderer
 from estimator.posture.render.fused import FusedScorer
 from estimator.posture.search import coarse_clusters, successor_table
@@ -152,6 +152,10 @@ class SearchIndex:
         cluster_reps: (k,) prototype index of each cluster's representative.
         cluster_labels: (P,) cluster of each prototype.
         arm_chains: per arm, the indices of its joints (estimator/posture/limbs.py).
+        arm_shapes: per arm, (P, 3 n) metres, its joints in each prototype relative to
+            the shoulder's parent (`limb_shapes`).
+        arm_spread: per arm, (<= beyond.arm_spread,) prototypes whose arms are spread over
+            all of the dictionary's (`spread_limbs`).
         refine_joints: (n,) indices of `beyond.refine_joints`.
         initial_prototype: the recording's first posture (the show's standing start).
     """
@@ -169,6 +173,8 @@ class SearchIndex:
     cluster_reps: np.ndarray
     cluster_labels: np.ndarray
     arm_chains: list[np.ndarray]
+    arm_shapes: list[np.ndarray]
+    arm_spread: list[np.ndarray]
     refine_joints: np.ndarray
     initial_prototype: int
 
@@ -216,6 +222,7 @@ class SearchIndex:
             reps,
             labels,
             refine,
+            config.beyond.arm_spread,
         )
 
     @staticmethod
@@ -231,9 +238,14 @@ class SearchIndex:
         reps: np.ndarray,
         labels: np.ndarray,
         refine: np.ndarray,
+        arm_spread: int,
     ) -> SearchIndex:
         """The index from its stored parts, plus what is cheap to derive from them."""
         verts = mesh.proto_vertices
+        chains = limb_chains(body.skeleton)
+        # Only the dictionary's arms search needs the arms' shapes (a forward kinematics of
+        # every prototype per arm).
+        shapes = [limb_shapes(body.skeleton, dictionary.rotations, c) for c in chains] if arm_spread > 0 else []
         horizontal = np.linalg.norm(verts[..., [0, 2]], axis=-1)
         idx = body.skeleton.indices(dictionary.posture_joints)
         seq_R = matrix_from_quat_wxyz(dictionary.sequence_rotations)
@@ -250,7 +262,9 @@ class SearchIndex:
             successors=successors,
             cluster_reps=reps,
             cluster_labels=labels,
-            arm_chains=limb_chains(body.skeleton),
+            arm_chains=chains,
+            arm_shapes=shapes,
+            arm_spread=[spread_limbs(sh, arm_spread) for sh in shapes],
             refine_joints=refine,
             initial_prototype=int(dictionary.sequence_labels[0]),
         )
@@ -307,6 +321,7 @@ class SearchIndex:
             a["cluster_reps"],
             a["cluster_labels"],
             _checked_refine_joints(body, config),
+            config.beyond.arm_spread,
         )
 
 

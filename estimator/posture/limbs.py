@@ -8,6 +8,11 @@ and legs in another, or in none. Two steps after the search change the winner's 
   arm (its local rotations from the shoulder down, so it hangs from the winner's own
   torso) of each of the best-scoring other candidates of the local search, and the
   variant that scores best is kept;
+* **the dictionary's arms** (`beyond.arm_spread`): the local candidates hold the arms of
+  postures near the winner's, so an arm that moves on its own (a wave begun while she
+  still walks) is in none of them. Each arm is therefore also tried with a few arms spread
+  over every arm the dictionary holds (`spread_limbs`), then with those nearest the best
+  (`nearest_limbs`): a coarse-to-fine search in the space of the arm alone;
 * **refinement** (`search.refine_steps_deg`): each of a few joints is turned about its
   local axes by a shrinking step, keeping the turns that raise the score.
 
@@ -20,7 +25,13 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from estimator.skeleton import Skeleton, check_shape, matrix_from_quat_wxyz, quat_wxyz_from_matrix
+from estimator.skeleton import (
+    Skeleton,
+    check_shape,
+    forward_kinematics,
+    matrix_from_quat_wxyz,
+    quat_wxyz_from_matrix,
+)
 
 #: The joints whose subtrees are the arms, in the order they are recombined.
 ARM_ROOTS: tuple[str, ...] = ("LeftShoulder", "RightShoulder")
@@ -33,6 +44,56 @@ def limb_chains(skeleton: Skeleton, roots: tuple[str, ...] = ARM_ROOTS) -> list[
         j = skeleton.index(name)
         chains.append(np.array([j, *skeleton.descendants(j)], dtype=np.int64))
     return chains
+
+
+def limb_shapes(skeleton: Skeleton, rotations: np.ndarray, chain: np.ndarray) -> np.ndarray:
+    """(B, 3 n) metres: where the n joints of `chain` lie for each of the B postures'
+    local rotations (B, J, 4) wxyz, relative to the limb's root's parent and in its frame:
+    the limb's shape alone, whatever the torso does. Comparable across postures because
+    with_limb carries a limb over by exactly these local rotations."""
+    check_shape("rotations", rotations, (None, skeleton.num_joints, 4))
+    B, J = rotations.shape[0], skeleton.num_joints
+    R = np.broadcast_to(np.eye(3), (B, J, 3, 3)).copy()
+    R[:, chain] = matrix_from_quat_wxyz(rotations[:, chain])
+    _, pos = forward_kinematics(skeleton, R, np.zeros((B, 3)))
+    parent = skeleton.parents[int(chain[0])]
+    return (pos[:, chain] - pos[:, parent : parent + 1]).reshape(B, -1)
+
+
+def spread_limbs(shapes: np.ndarray, count: int) -> np.ndarray:
+    """(<= count,) rows of `shapes` (B, D) spread over all of them: farthest-point
+    sampling, the first the row nearest their mean, each next the row furthest from those
+    taken (Euclidean). Deterministic."""
+    check_shape("shapes", shapes, (None, None))
+    if count <= 0 or shapes.shape[0] == 0:
+        return np.zeros(0, np.int64)
+    taken = [int(np.argmin(np.linalg.norm(shapes - shapes.mean(axis=0), axis=1)))]
+    nearest = np.linalg.norm(shapes - shapes[taken[0]], axis=1)
+    while len(taken) < min(count, shapes.shape[0]):
+        far = int(np.argmax(nearest))
+        if nearest[far] <= 0:
+            break  # every shape left equals one taken
+        taken.append(far)
+        nearest = np.minimum(nearest, np.linalg.norm(shapes - shapes[far], axis=1))
+    return np.array(taken, np.int64)
+
+
+def nearest_limbs(shapes: np.ndarray, target: np.ndarray, count: int, spacing_m: float) -> np.ndarray:
+    """(<= count,) rows of `shapes` (B, D) near `target` (D,), nearest first, each more
+    than `spacing_m` from the target and from every row taken before it: neighbouring
+    prototypes are a recording's consecutive frames and often hold the same limb."""
+    check_shape("shapes", shapes, (None, None))
+    check_shape("target", target, (shapes.shape[1],))
+    dist = np.linalg.norm(shapes - target, axis=1)
+    order = np.argsort(dist, kind="stable")
+    order = order[dist[order] > spacing_m]
+    taken: list[int] = []
+    for row in order:
+        if len(taken) == count:
+            break
+        if not taken or np.linalg.norm(shapes[taken] - shapes[row], axis=1).min() > spacing_m:
+            taken.append(int(row))
+    return np.array(taken, np.int64)
 
 
 def with_limb(base: np.ndarray, donors: np.ndarray, chain: np.ndarray) -> np.ndarray:
