@@ -636,12 +636,27 @@ def evaluate_suite(
             "dictionary.varied: parts; the default varies the sequence as performed); give it its own --work"
         ),
     ] = False,
+    sequences: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--sequences",
+            help="estimate and tabulate only these sequences (repeat the option; names as in the tables' files, "
+            "e.g. H-M3-seq0): a quick study; the tables go to table_every<N>_partial.json",
+        ),
+    ] = None,
 ) -> None:
     """Render (cached), estimate and tabulate the benchmark suite (paper Table 1) under a
     protocol (configs/suite.yaml; docs/estimation.md, "The benchmark suite"): take-held-out
     when the shared rehearsal takes exist, and the table's title names the protocol."""
     from app.profiles import chosen_profile
-    from app.suite import PROTOCOLS, WorkFolderBusyError, choose_protocol, load_suite, run_suite
+    from app.suite import (
+        PROTOCOLS,
+        UnknownSequenceError,
+        WorkFolderBusyError,
+        choose_protocol,
+        load_suite,
+        run_suite,
+    )
 
     if bodies not in ("true", "default", "fitted"):
         raise _fail(f"--bodies {bodies!r}: choose true, default or fitted")
@@ -679,8 +694,9 @@ def evaluate_suite(
             chosen.config,
             f"{chosen.name} v{chosen.version}",
             cast("Bodies", bodies),
+            sequences,
         )
-    except (FileNotFoundError, WorkFolderBusyError) as exc:
+    except (FileNotFoundError, WorkFolderBusyError, UnknownSequenceError) as exc:
         raise _fail(str(exc)) from None
 
 

@@ -338,7 +338,10 @@ def _estimate_one(args: tuple[str, str, str, str, int, float, dict[str, Any]]) -
     cams = CameraSet.load(folder / "cameras.json")
     bgs = {c.name: read_frames(folder / f"background_{c.name}.mkv", 30) for c in cams.cameras}
     names = body.skeleton.names
-    with open(out_path, "w") as f:
+    # Written aside and moved into place: an interrupted run leaves the last whole file,
+    # and a work folder copied with hard links (cp -al) keeps the original's estimates.
+    part = Path(out_path).with_suffix(".part")
+    with open(part, "w") as f:
         res = run_estimation(
             body,
             d,
@@ -351,6 +354,7 @@ def _estimate_one(args: tuple[str, str, str, str, int, float, dict[str, Any]]) -
             lambda e: _write(f, estimate_record(e, names)),
             observe="inline",  # the workers are the parallelism (every plan gives the same estimates)
         )
+    part.replace(out_path)
     return {"footage": foot, "estimates": out_path, **res}
 
 
@@ -523,6 +527,10 @@ def _fit_one(args: tuple[str, str, str, dict[str, Any], float, str, str]) -> dic
     return fitted.summary()
 
 
+class UnknownSequenceError(ValueError):
+    """A sequence asked for by name that the suite's protocol does not have."""
+
+
 class WorkFolderBusyError(RuntimeError):
     """Another `vfs evaluate-suite` holds the work folder."""
 
@@ -567,6 +575,7 @@ def run_suite(
     estimator: EstimatorConfig | None = None,
     profile: str = "paper v1",
     bodies: Bodies = "true",
+    sequences: list[str] | None = None,
 ) -> dict[int, list[Any]]:
     """Render, build dictionaries, estimate; returns per interval the table rows, under
     `protocol` (see the module's docstring; `choose_protocol` picks one whose data exists).
@@ -574,8 +583,11 @@ def run_suite(
     and initial_heading_deg are replaced by the interval and each sequence's start heading;
     `profile` names them in the tables' titles. `bodies`: which body estimates each
     subject (`Bodies`); the estimates and tables of other than her own are kept apart
-    (`_default-body`, `_fitted-body` in their names).
-    Raises WorkFolderBusyError when another run holds `work`."""
+    (`_default-body`, `_fitted-body` in their names). `sequences`: estimate and tabulate
+    only these (names as in the table, e.g. H-M3-seq0; a study of a few sequences), and
+    write the tables as `table_every<N>_partial.json`, naming them.
+    Raises WorkFolderBusyError when another run holds `work`, UnknownSequenceError for a
+    sequence name the protocol does not have."""
     with work_folder_lock(work):
         from app.cache import cached_body
         from app.evaluate import evaluate_files
@@ -588,6 +600,15 @@ def run_suite(
         title = describe_protocol(suite, protocol)
         echo(f"suite {suite.name}, protocol {title}")
         tests = suite_sequences(suite, protocol)
+        if sequences:
+            unknown = sorted(set(sequences) - {t.name for t in tests})
+            if unknown:
+                raise UnknownSequenceError(
+                    f"--sequences: {', '.join(unknown)} not in the {protocol} suite; its sequences: "
+                    + ", ".join(t.name for t in tests)
+                )
+            tests = [t for t in tests if t.name in sequences]
+            echo(f"only {len(tests)} of its sequences: {', '.join(t.name for t in tests)}")
         for bc in suite.subjects.values():
             cached_body(cache_dir, bc.phenotype(), bc.match_faces)  # build bodies once, before forking
         jobs = [(t.model_dump(), str(work / t.name), str(cache_dir)) for t in tests]
@@ -696,6 +717,7 @@ def run_suite(
         tables: dict[int, list[Any]] = {}
         estimator_json = estimator_cfg.model_dump(mode="json")
         suffix = "" if bodies == "true" else f"_{bodies}-body"
+        partial = "_partial" if sequences else ""
         for every in intervals:
             est_jobs = []
             for t in tests:
@@ -731,7 +753,8 @@ def run_suite(
                 f"{suite.stage.fps:g} fps input; {speed.describe()} ({workers} worker processes)"
             )
             echo(format_table(rows))
-            (work / f"table_every{every}{suffix}.json").write_text(
+            table = work / f"table_every{every}{suffix}{partial}.json"
+            table.with_suffix(".part").write_text(
                 json.dumps(
                     {
                         "protocol": protocol,
@@ -740,10 +763,12 @@ def run_suite(
                         "bodies": bodies,
                         "every": every,
                         "speed": speed.__dict__,
+                        "sequences": [t.name for t in tests],
                         "rows": [r.__dict__ for r in rows],
                     },
                     indent=2,
                 )
                 + "\n"
             )
+            table.with_suffix(".part").replace(table)  # a hard-linked copy's table stays the original's
         return tables

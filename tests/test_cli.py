@@ -9,7 +9,7 @@ import pytest
 from typer.testing import CliRunner
 
 from app.cli import app
-from estimator.config import ConfigError, load_config
+from estimator.config import ConfigError, EstimatorConfig, load_config
 from tests.conftest import REPO
 
 runner = CliRunner()
@@ -123,14 +123,23 @@ def test_the_arms_ablation_adds_only_arm_recombination() -> None:
     assert got == outlines.model_copy(update={"beyond": outlines.beyond.model_copy(update={"arm_donors": 30})})
 
 
-def test_the_best_profile_adds_only_blending_to_the_arms_ablation() -> None:
-    """configs/profiles/best.yaml (the suite's best measured settings) is
-    configs/ablations/arms.yaml plus `beyond.blend_candidates` 5 alone."""
+def test_the_profiles_and_ablations_add_one_step_each() -> None:
+    """Each measured step is one file: configs/ablations/blend.yaml is
+    configs/ablations/arms.yaml plus blending (`beyond.blend_candidates` 5, the best
+    profile's version 1); spread.yaml adds the dictionary's arms (`beyond.arm_spread` 24,
+    `arm_near` 12); configs/profiles/best.yaml adds the searched start."""
     from tests.conftest import REPO
 
+    def beyond(cfg: EstimatorConfig, **changes: object) -> EstimatorConfig:
+        return cfg.model_copy(update={"beyond": cfg.beyond.model_copy(update=changes)})
+
     arms = load_config(REPO / "configs" / "ablations" / "arms.yaml")
-    got = load_config(REPO / "configs" / "profiles" / "best.yaml")
-    assert got == arms.model_copy(update={"beyond": arms.beyond.model_copy(update={"blend_candidates": 5})})
+    blend = load_config(REPO / "configs" / "ablations" / "blend.yaml")
+    spread = load_config(REPO / "configs" / "ablations" / "spread.yaml")
+    assert blend == beyond(arms, blend_candidates=5)
+    assert spread == beyond(blend, arm_spread=24, arm_near=12)
+    best = load_config(REPO / "configs" / "profiles" / "best.yaml")
+    assert best == spread.model_copy(update={"initial_posture": "search"})
 
 
 def test_evaluate_suite_checks_its_estimator_config_before_any_work(tmp_path: Path) -> None:
@@ -176,6 +185,18 @@ def test_evaluate_suite_refuses_a_work_folder_another_run_holds(tmp_path: Path) 
         holder.wait()
     with work_folder_lock(work):  # free again once its holder is gone, however it ended
         pass
+
+
+def test_evaluate_suite_names_the_sequences_it_has(tmp_path: Path) -> None:
+    """--sequences with a name the protocol lacks: exit 2 naming it and the suite's own,
+    before anything is rendered."""
+    work = tmp_path / "work"
+    r = runner.invoke(
+        app, ["evaluate-suite", "--work", str(work), "--procedural", "--sequences", "S-M1-seq0", "--sequences", "X-M9"]
+    )
+    assert r.exit_code == 2, r.output
+    assert "X-M9 not in the procedural suite" in r.output and "H-M4-seq1" in r.output
+    assert sorted(p.name for p in work.iterdir()) == [".suite.lock"]
 
 
 def test_evaluate_suite_vary_parts_reaches_the_suite(tmp_path: Path, monkeypatch) -> None:

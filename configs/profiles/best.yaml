@@ -1,15 +1,18 @@
 # Profile "best": the settings with the fewest failure frames measured on the recorded
 # suite (docs/results.md has the figures; docs/estimation.md, "Beyond the dictionary",
-# says how each step works). Beyond the paper: the intersection over union with the
-# outlines' contour term, then after the search the winner blended (every joint and the
-# heading slerped part of the way towards each of the best other local candidates) and its
-# arms recombined with those of the best other candidates. A posture frame costs several
-# times the paper profile's.
+# says how each step works). Beyond the paper: the show's first posture searched over the
+# whole dictionary (she may walk in, not stand still); the intersection over union with the
+# outlines' contour term; then after the search the winner blended (every joint and the
+# heading slerped part of the way towards each of the best other local candidates), its
+# arms recombined with those of the best other candidates, and each arm tried with arms
+# from all over the dictionary, coarse to fine. A posture frame costs several times the
+# paper profile's; the searched start costs one slow first posture frame.
 #   vfs estimate ... --profile best
 # Everything not named here keeps its default (configs/profiles/paper.yaml).
 profile:
-  version: 1
-  description: "fewest failure frames measured: IoU with the contour term, blending and arm recombination"
+  version: 2
+  description: "fewest failure frames measured: searched start, IoU with the contour term, blending, arms from the candidates and the whole dictionary"
+initial_posture: search
 search:
   similarity: iou
   contour_weight: 0.5
@@ -18,3 +21,5 @@ beyond:
   blend_candidates: 5
   blend_fractions: [0.25, 0.5, 0.75]
   arm_donors: 30
+  arm_spread: 24
+  arm_near: 12
