@@ -62,6 +62,18 @@ def blend(
     return scorer.refit(fit, rows[best], float(scores[best]), per_cam[best])
 
 
+def _best_limb(
+    scorer: FrameScorer, fit: PostureFit, current: np.ndarray, donors: np.ndarray, chain: np.ndarray
+) -> tuple[np.ndarray, float, dict[str, tuple[float, np.ndarray]]]:
+    """The best-scoring of `current` (J, 4) and `current` with the limb `chain` of each of
+    `donors` (K, J, 4), scored as one set with `current` first (the first of equals: the
+    current limb stays on a tie): its rotations, score and per-camera scores."""
+    rows = np.concatenate([current[None], with_limb(current, donors, chain)])
+    scores, per_cam = scorer.score_postures(rows, *_repeated(fit, len(rows)))
+    best = int(np.argmax(scores))
+    return rows[best], float(scores[best]), per_cam[best]
+
+
 def arm_donors(fsr: FrameSearch, result: SearchResult, winner: int, count: int) -> np.ndarray:
     """The `count` best-scoring prototypes of the local search other than `winner`."""
     protos = [int(fsr.candidates[pos]) for pos in by_score(result)]
@@ -80,11 +92,8 @@ def recombine_arms(scorer: FrameScorer, fit: PostureFit, donors: np.ndarray, dis
         arms = donor_rotations
         if distinct_deg > 0:
             arms = donor_rotations[distinct_limbs(current, donor_rotations, chain, math.radians(distinct_deg))]
-        rows = np.concatenate([current[None], with_limb(current, arms, chain)])
-        scores, per_cam = scorer.score_postures(rows, *_repeated(fit, len(rows)))
-        best = int(np.argmax(scores))  # the first of equals: the current arm stays on a tie
-        current = rows[best]
-    return scorer.refit(fit, current, float(scores[best]), per_cam[best])
+        current, score, per_cam = _best_limb(scorer, fit, current, arms, chain)
+    return scorer.refit(fit, current, score, per_cam)
 
 
 def recombine_bases(
@@ -114,28 +123,20 @@ def recombine_bases(
 def dictionary_arms(scorer: FrameScorer, fit: PostureFit, near: int, spacing_m: float) -> PostureFit:
     """`fit` with each arm in turn replaced by the best of the arms spread over the
     dictionary (`SearchIndex.arm_spread`), then by the best of the `near` arms nearest the
-    best so far (`nearest_limbs`), where one scores higher than keeping it. Each set holds
-    the current posture as its first row, since scores compare only within a set."""
+    best so far (`nearest_limbs`), where one scores higher than keeping it."""
     index = scorer.index
+    rotations = scorer.dictionary.rotations
     current = scorer.rotations_of(fit)
-    last = None
+    result = fit
     for chain, shapes, spread in zip(index.arm_chains, index.arm_shapes, index.arm_spread, strict=True):
-        for stage in ("spread", "near"):
-            if stage == "spread":
-                donors = spread
-            else:
-                target = limb_shapes(scorer.skeleton, current[None], chain)[0]
-                donors = nearest_limbs(shapes, target, near, spacing_m) if near > 0 else spread[:0]
-            if donors.size == 0:
-                continue
-            rows = np.concatenate([current[None], with_limb(current, scorer.dictionary.rotations[donors], chain)])
-            scores, per_cam = scorer.score_postures(rows, *_repeated(fit, len(rows)))
-            best = int(np.argmax(scores))  # the first of equals: the current arm stays on a tie
-            current = rows[best]
-            last = (float(scores[best]), per_cam[best])
-    if last is None:
-        return fit
-    return scorer.refit(fit, current, *last)
+        current, score, per_cam = _best_limb(scorer, fit, current, rotations[spread], chain)
+        if near > 0:
+            target = limb_shapes(scorer.skeleton, current[None], chain)[0]
+            closest = nearest_limbs(shapes, target, near, spacing_m)
+            if closest.size:
+                current, score, per_cam = _best_limb(scorer, fit, current, rotations[closest], chain)
+        result = scorer.refit(fit, current, score, per_cam)
+    return result
 
 
 def refine_turns(scorer: FrameScorer, fit: PostureFit, steps_deg: tuple[float, ...]) -> PostureFit:
