@@ -754,7 +754,8 @@ def run_suite(
             )
             echo(format_table(rows))
             table = work / f"table_every{every}{suffix}{partial}.json"
-            table.with_suffix(".part").write_text(
+            aside = table.with_suffix(".part")
+            aside.write_text(
                 json.dumps(
                     {
                         "protocol": protocol,
@@ -770,5 +771,5 @@ def run_suite(
                 )
                 + "\n"
             )
-            table.with_suffix(".part").replace(table)  # a hard-linked copy's table stays the original's
+            aside.replace(table)  # a hard-linked copy's table stays the original's
         return tables

@@ -250,7 +250,8 @@ class BeyondConfig(_Frozen):
     arm_spread: int = Field(
         0,
         ge=0,
-        description="with arm_donors, each arm is also tried with the arms of this many prototypes spread over "
+        description="after the search (and arm recombination), each arm is also tried with the arms of this many "
+        "prototypes spread over "
         "every arm in the dictionary (farthest apart), then with the arm_near arms nearest the best so far: an "
         "arm that moves on its own (a wave begun while she walks) is in no local candidate (two views per arm; "
         "0: off)",

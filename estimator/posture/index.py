@@ -238,14 +238,14 @@ class SearchIndex:
         reps: np.ndarray,
         labels: np.ndarray,
         refine: np.ndarray,
-        arm_spread: int,
+        arm_spread_count: int,
     ) -> SearchIndex:
         """The index from its stored parts, plus what is cheap to derive from them."""
         verts = mesh.proto_vertices
         chains = limb_chains(body.skeleton)
         # Only the dictionary's arms search needs the arms' shapes (a forward kinematics of
         # every prototype per arm).
-        shapes = [limb_shapes(body.skeleton, dictionary.rotations, c) for c in chains] if arm_spread > 0 else []
+        shapes = [limb_shapes(body.skeleton, dictionary.rotations, c) for c in chains] if arm_spread_count > 0 else []
         horizontal = np.linalg.norm(verts[..., [0, 2]], axis=-1)
         idx = body.skeleton.indices(dictionary.posture_joints)
         seq_R = matrix_from_quat_wxyz(dictionary.sequence_rotations)
@@ -264,7 +264,7 @@ class SearchIndex:
             cluster_labels=labels,
             arm_chains=chains,
             arm_shapes=shapes,
-            arm_spread=[spread_limbs(sh, arm_spread) for sh in shapes],
+            arm_spread=[spread_limbs(sh, arm_spread_count) for sh in shapes],
             refine_joints=refine,
             initial_prototype=int(dictionary.sequence_labels[0]),
         )
