@@ -215,7 +215,9 @@ def test_a_throttled_camera_raises_an_alarm_on_the_dashboard(tmp_path: Path, sta
     data = tmp_path / "data"
     store = Store(data / "vfs.sqlite")
     stage.register(store)
-    spec = stage.show_spec(loop=True)
+    # The paper's profile keeps the estimator light, so the drill's alarm is the throttle's
+    # and not the show falling behind on a loaded machine (which raises its own red line).
+    spec = stage.show_spec(loop=True) | {"profile": "paper"}
     spec["source"]["throttle"] = {"cam1": 50.0}
     show_id = store.create_show("drill", spec)
     store.close()
@@ -226,8 +228,9 @@ def test_a_throttled_camera_raises_an_alarm_on_the_dashboard(tmp_path: Path, sta
             browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
             page = browser.new_page(viewport={"width": 1400, "height": 1400})
             page.goto(server.page_url("/"))
-            page.wait_for_selector("#alarms li.red", timeout=60000)
-            line = page.text_content("#alarms li.red") or ""
+            cam1 = "#alarms li.red:has-text('cam1 delivers')"
+            page.wait_for_selector(cam1, timeout=60000)
+            line = page.text_content(cam1) or ""
             assert line.startswith("cam1 delivers") and "of 100 fps: check its cable" in line, line
             assert page.get_attribute(".plot[data-panel='rate']", "class") == "plot red"
             assert page.locator("#plot-rate canvas").count() == 1 and page.locator("#plot-score canvas").count() == 1
