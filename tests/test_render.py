@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -171,17 +172,22 @@ def _triangle_union(px: np.ndarray, faces: np.ndarray, H: int, W: int) -> tuple[
     nothing. Also the pixel centres lying exactly on such a triangle's boundary (ties)."""
     want = np.zeros((H, W), bool)
     ties = np.zeros((H, W), bool)
-    y, x = np.mgrid[0:H, 0:W].astype(np.float64)
     for a, b, c in faces:
         (ax, ay), (bx, by), (cx, cy) = (px[i].astype(np.float64) for i in (a, b, c))
         if not (bx - ax) * (cy - ay) - (by - ay) * (cx - ax) > 0:
             continue
+        # Only the pixel centres within the triangle's bounding box can be inside it.
+        x0, x1 = max(math.ceil(min(ax, bx, cx)), 0), min(math.floor(max(ax, bx, cx)), W - 1)
+        y0, y1 = max(math.ceil(min(ay, by, cy)), 0), min(math.floor(max(ay, by, cy)), H - 1)
+        if x0 > x1 or y0 > y1:
+            continue
+        y, x = np.mgrid[y0 : y1 + 1, x0 : x1 + 1].astype(np.float64)
         w0 = (bx - ax) * (y - ay) - (by - ay) * (x - ax)
         w1 = (cx - bx) * (y - by) - (cy - by) * (x - bx)
         w2 = (ax - cx) * (y - cy) - (ay - cy) * (x - cx)
         inside = (w0 >= 0) & (w1 >= 0) & (w2 >= 0)
-        want |= inside
-        ties |= inside & ((w0 == 0) | (w1 == 0) | (w2 == 0))
+        want[y0 : y1 + 1, x0 : x1 + 1] |= inside
+        ties[y0 : y1 + 1, x0 : x1 + 1] |= inside & ((w0 == 0) | (w1 == 0) | (w2 == 0))
     return want, ties
 
 

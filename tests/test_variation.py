@@ -3,6 +3,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from app.suite import untested_parts
@@ -104,10 +105,13 @@ def test_recorded_suite_dictionaries_never_hold_tested_frames(body) -> None:
         [sources[p].local_rotations[round(a * 60) : round(b * 60)] for p, rs in spans.items() for a, b in rs]
         + [performed.local_rotations, performed.resample(suite.dictionary.fps).local_rotations]
     )
+    # The nearest tested frame of each varied one, by the largest rotation component's
+    # difference (the root's joint left out): a copy would lie within rounding of one.
+    tree = cKDTree(tested[:, 1:].reshape(len(tested), -1))
     for m in motions:
         if "(variation)" in m.source:
-            d = np.abs(m.local_rotations[:, None, 1:] - tested[None, :, 1:]).max(axis=(2, 3, 4))
-            assert d.min() > 1e-6
+            nearest, _ = tree.query(m.local_rotations[:, 1:].reshape(m.num_frames, -1), p=np.inf)
+            assert nearest.min() > 1e-6, m.source
 
 
 def _nearest_deg(performed: Motion, motions: list[Motion], joints: list[int]) -> np.ndarray:

@@ -39,10 +39,12 @@ class BoardRenderer:
         self.texture = (30 + pattern.astype(np.float32) * (200 / 255)).astype(np.float32)
         self.margin_px = 0.5 * PX_PER_SQUARE
         self.rng = np.random.default_rng(seed)
-        self._rays: dict[str, np.ndarray] = {}
+        self._rays: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self._walls: dict[str, np.ndarray] = {}
 
-    def _camera_rays(self, cam: Camera) -> np.ndarray:
-        """(H*s, W*s, 3) unit-depth rays in the camera frame of the supersampled pixels."""
+    def _camera_rays(self, cam: Camera) -> tuple[np.ndarray, np.ndarray]:
+        """x and y, each (H*s, W*s) float64, of the unit-depth rays (z = 1) in the camera
+        frame of the supersampled pixels."""
         if cam.name not in self._rays:
             W, H = cam.size_wh
             s = SUPERSAMPLE
@@ -52,31 +54,42 @@ class BoardRenderer:
             pts = np.stack([uu.ravel(), vv.ravel()], axis=1).astype(np.float64)[:, None, :]
             crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10)
             norm = cv2.undistortPoints(pts, cam.K, cam.dist, None, None, None, crit).reshape(H * s, W * s, 2)
-            self._rays[cam.name] = np.concatenate([norm, np.ones((H * s, W * s, 1))], axis=2)
+            self._rays[cam.name] = (np.ascontiguousarray(norm[..., 0]), np.ascontiguousarray(norm[..., 1]))
         return self._rays[cam.name]
+
+    def _background(self, cam: Camera) -> np.ndarray:
+        """(H*s, W*s) float32: a smooth grey gradient (a wall), different per camera; the
+        same for every view, so made once per camera."""
+        if cam.name not in self._walls:
+            W, H = cam.size_wh
+            s = SUPERSAMPLE
+            yy, xx = np.mgrid[0 : H * s, 0 : W * s].astype(np.float32)
+            self._walls[cam.name] = 95 + 35 * np.sin(xx / (W * s) * 2.1 + len(cam.name)) * np.cos(yy / (H * s) * 1.7)
+        return self._walls[cam.name]
 
     def render(self, cam: Camera, pose: BoardPose, noise_sigma: float = 1.5) -> np.ndarray:
         """(H, W) uint8: the board over a shaded background, with sensor noise."""
         W, H = cam.size_wh
-        s = SUPERSAMPLE
-        rays = self._camera_rays(cam)
-        # Ray origin and direction in the board frame.
+        x, y = self._camera_rays(cam)
+        # Ray origin and directions in the board frame; a direction's z is 1 in the camera
+        # frame, so each board-frame component is x * R[k, 0] + y * R[k, 1] + R[k, 2]
+        # (scalar passes over the pixels: far cheaper than an (N, 3) matrix product).
         R_bc = pose.R.T @ cam.R.T
         o_b = pose.R.T @ (cam.center_world - pose.t)
-        d_b = rays @ R_bc.T
         with np.errstate(divide="ignore", invalid="ignore"):
-            lam = -o_b[2] / d_b[..., 2]
-        hit = o_b[None, None, :2] + lam[..., None] * d_b[..., :2]
+            lam = -o_b[2] / (x * R_bc[2, 0] + y * R_bc[2, 1] + R_bc[2, 2])
         scale = PX_PER_SQUARE / self.board.square_m
-        map_x = (self.margin_px + hit[..., 0] * scale - 0.5).astype(np.float32)
-        map_y = (self.margin_px + hit[..., 1] * scale - 0.5).astype(np.float32)
+        offset = self.margin_px - 0.5
+
+        def board_px(k: int) -> np.ndarray:
+            """The hits' k-th board coordinate in texture pixels, float32."""
+            return (offset + scale * (o_b[k] + lam * (x * R_bc[k, 0] + y * R_bc[k, 1] + R_bc[k, 2]))).astype(np.float32)
+
+        map_x, map_y = board_px(0), board_px(1)
         bad = ~np.isfinite(lam) | (lam <= 0)
         map_x[bad] = -1e6
-        # Background: a smooth grey gradient (a wall), different per camera.
-        yy, xx = np.mgrid[0 : H * s, 0 : W * s].astype(np.float32)
-        bg = 95 + 35 * np.sin(xx / (W * s) * 2.1 + len(cam.name)) * np.cos(yy / (H * s) * 1.7)
         big = cv2.remap(self.texture, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=-1)
-        big = np.where(big < 0, bg, big)
+        big = np.where(big < 0, self._background(cam), big)
         img = cv2.resize(big, (W, H), interpolation=cv2.INTER_AREA)
         img = img + self.rng.normal(0.0, noise_sigma, img.shape)
         return np.clip(np.rint(img), 0, 255).astype(np.uint8)
