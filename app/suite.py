@@ -423,18 +423,20 @@ def retargeted_sources(files: list[Path], skeleton: Skeleton, fps: float) -> dic
 
 @dataclass(frozen=True)
 class SuiteSpeed:
-    """How fast one interval's run went: the median over posture frames of the posture
-    fit's time (ms), and the median over sequences of the pipeline's frames per second
-    against the cameras' rate (the real-time factor: 1 keeps up)."""
+    """How fast one interval's run went: the median and the mean over posture frames of the
+    posture fit's time (ms; with `beyond.clear_score` the two differ, and the mean is what
+    a show's fit must keep up with), and the median over sequences of the pipeline's frames
+    per second against the cameras' rate (the real-time factor: 1 keeps up)."""
 
     posture_ms: float
     pipeline_fps: float
     realtime_factor: float
+    posture_mean_ms: float
 
     def describe(self) -> str:
         return (
-            f"posture fit median {self.posture_ms:.1f} ms a posture frame, pipeline median "
-            f"{self.pipeline_fps:.1f} fps = {self.realtime_factor:.2f}x real time"
+            f"posture fit median {self.posture_ms:.1f} ms (mean {self.posture_mean_ms:.1f}) a posture frame, "
+            f"pipeline median {self.pipeline_fps:.1f} fps = {self.realtime_factor:.2f}x real time"
         )
 
 
@@ -449,7 +451,9 @@ def suite_speed(estimates: list[Path], pipeline_fps: list[float], camera_fps: fl
                 if r.get("posture_estimated") and "posture" in r.get("timings_ms", {}):
                     posture.append(r["timings_ms"]["posture"])
     fps = float(np.median(pipeline_fps)) if pipeline_fps else float("nan")
-    return SuiteSpeed(float(np.median(posture)) if posture else float("nan"), fps, fps / camera_fps)
+    if not posture:
+        return SuiteSpeed(float("nan"), fps, fps / camera_fps, float("nan"))
+    return SuiteSpeed(float(np.median(posture)), fps, fps / camera_fps, float(np.mean(posture)))
 
 
 def suite_sequences(suite: SuiteConfig, protocol: Protocol) -> list[Scenario]:

@@ -21,7 +21,7 @@ The large dictionary: the shared rehearsal takes 001-008 of all nine contents wh
 rehearsals with every joint jittered to about 4,000 prototypes. Its motions are not the
 demo's choreography, so it measures the cost of a dictionary that size, not accuracy.
 
-    .venv/bin/python bench/live.py [--seconds 10] [--cameras 2 4] [--profiles paper best] [--quick]
+    .venv/bin/python bench/live.py [--seconds 10] [--cameras 2 4] [--profiles paper best FILE.yaml]
 """
 
 from __future__ import annotations
@@ -205,13 +205,28 @@ def fmt(r: dict[str, Any]) -> str:
     )
 
 
+def profile_fields(profile: str) -> dict[str, Any]:
+    """The show spec's fields for `profile`: a profile's name, or for a YAML file its
+    settings as the config body (stored under the file's name)."""
+    if not profile.endswith((".yaml", ".yml")):
+        return {"profile": profile}
+    from estimator.config import load_config
+
+    return {"config": load_config(Path(profile)).model_dump(mode="json")}
+
+
 def main() -> None:
     passive_openmp_threads()
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=10.0, help="measured window per run")
     ap.add_argument("--warmup", type=float, default=4.0, help="seconds after the start before measuring")
     ap.add_argument("--cameras", type=int, nargs="*", default=[2, 4])
-    ap.add_argument("--profiles", nargs="*", default=["paper", "best"])
+    ap.add_argument(
+        "--profiles",
+        nargs="*",
+        default=["paper", "best"],
+        help="profile names, or YAML files of estimator settings (sent as the show's config body)",
+    )
     ap.add_argument("--dictionaries", nargs="*", default=["demo", "large"])
     ap.add_argument("--json", type=Path, help="also write the figures as JSON")
     args = ap.parse_args()
@@ -237,7 +252,9 @@ def main() -> None:
             for n in args.cameras:
                 for dictionary in args.dictionaries:
                     for profile in args.profiles:
-                        base = specs[n] | {"dictionary": dictionary, "profile": profile}
+                        chosen = profile_fields(profile)
+                        base = {k: v for k, v in specs[n].items() if k not in ("profile", "config")}
+                        base |= {"dictionary": dictionary} | chosen
                         scheduled = base | {"posture_every": 1, "max_posture_every": 4, "plan": "auto"}
                         baseline = base | {"posture_every": 1, "max_posture_every": 1, "plan": "inline"}
                         row: dict[str, Any] = {"cameras": n, "dictionary": dictionary, "profile": profile}

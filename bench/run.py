@@ -9,8 +9,10 @@ Prints the machine (CPU, cores, load before and after) and one table:
      what the contour term (search.contour_weight) does to the views per second;
   b. posture estimation per frame (p50/p95/p99 ms), 2 cameras, n = 60, t = 3, k = 3,
      +-4 px, posture on every frame; baseline: the same with the unfused renderer path;
-     and configs/ablations/arms.yaml's arm recombination and the best profile's blending
-     (configs/profiles/best.yaml) against configs/ablations/outlines.yaml;
+     and configs/ablations/arms.yaml's arm recombination, the best profile
+     (configs/profiles/best.yaml) and configs/ablations/gated.yaml (its steps beyond the
+     dictionary only where the winner is in doubt) against configs/ablations/outlines.yaml,
+     each mean also against the paper profile's;
   c. tracking per camera-frame and foreground per frame (ms);
   d. end to end: real-time factor (frames processed per second / 100, frames preloaded)
      with posture every 4th frame and every frame, as `vfs estimate` runs it
@@ -590,6 +592,7 @@ def _bench_pipeline(
     fused_cfg = EstimatorConfig(posture_every=1)
     unfused_cfg = EstimatorConfig.model_validate({"posture_every": 1, "search": {"fused": False}})
     default_timings: list[dict] = []
+    paper_mean = math.nan  # the paper profile's posture frame (fused, procedural dictionary)
     for name, d in dictionaries:
         results = {}
         for label, cfg in (("fused (default)", fused_cfg), ("unfused raster (baseline)", unfused_cfg)):
@@ -602,13 +605,18 @@ def _bench_pipeline(
             post = [t["posture"] for t in timings]
             what = f"posture per frame, {label}, {name} dictionary ({d.num_prototypes} prototypes)"
             row("b", what, pct(post), f"{base / np.median(post):.1f}x baseline p50")
-        default_timings = default_timings or results["fused (default)"]
+        if not default_timings:
+            default_timings = results["fused (default)"]
+            paper_mean = float(np.mean([t["posture"] for t in default_timings]))
     # Beyond the paper: the outlines' settings, and those with arm recombination and blending, against them.
     repo = Path(__file__).resolve().parents[1]
     files = {
         "outlines": "ablations/outlines.yaml",
         "with arm recombination": "ablations/arms.yaml",
-        "with blending and arm recombination (the best profile)": "profiles/best.yaml",
+        "with blending, arm recombination, the dictionary's arms and the searched start (the best profile)": (
+            "profiles/best.yaml"
+        ),
+        "the same only where the winner is in doubt": "ablations/gated.yaml",
     }
     beyond = {}
     for label, file in files.items():
@@ -619,7 +627,16 @@ def _bench_pipeline(
     for label, file in files.items():
         post = [t["posture"] for t in beyond[label]]
         what = f"posture per frame, configs/{file} ({label}), procedural dictionary"
-        row("b", what, pct(post), f"{np.median(post) / base:.2f}x the outlines' p50")
+        # The mean too: where the steps beyond the dictionary run only on some frames, the
+        # median hides them, and the mean is what a show's fit must keep up with.
+        mean = float(np.mean(post))
+        row(
+            "b",
+            what,
+            pct(post),
+            f"{np.median(post) / base:.2f}x the outlines' p50; mean {mean:.1f} ms, {mean / paper_mean:.2f}x the "
+            "paper profile's mean",
+        )
     t = default_timings
     C = len(cams.cameras)
     row("c", "tracking per camera-frame", pct([x["tracking"] / C for x in t]))

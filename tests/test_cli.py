@@ -127,7 +127,8 @@ def test_the_profiles_and_ablations_add_one_step_each() -> None:
     """Each measured step is one file: configs/ablations/blend.yaml is
     configs/ablations/arms.yaml plus blending (`beyond.blend_candidates` 5, the best
     profile's version 1); spread.yaml adds the dictionary's arms (`beyond.arm_spread` 24,
-    `arm_near` 12); configs/profiles/best.yaml adds the searched start."""
+    `arm_near` 12); configs/profiles/best.yaml adds the searched start; gated.yaml runs the
+    best profile's steps beyond the dictionary only where the winner is in doubt."""
     from tests.conftest import REPO
 
     def beyond(cfg: EstimatorConfig, **changes: object) -> EstimatorConfig:
@@ -140,6 +141,7 @@ def test_the_profiles_and_ablations_add_one_step_each() -> None:
     assert spread == beyond(blend, arm_spread=24, arm_near=12)
     best = load_config(REPO / "configs" / "profiles" / "best.yaml")
     assert best == spread.model_copy(update={"initial_posture": "search"})
+    assert load_config(REPO / "configs" / "ablations" / "gated.yaml") == beyond(best, clear_score=0.8)
 
 
 def test_evaluate_suite_checks_its_estimator_config_before_any_work(tmp_path: Path) -> None:
