@@ -207,7 +207,7 @@ def fmt(r: dict[str, Any]) -> str:
 
 def profile_fields(profile: str) -> dict[str, Any]:
     """The show spec's fields for `profile`: a profile's name, or for a YAML file its
-    settings as the config body (stored under the file's name)."""
+    settings as the config body (the console stores the show as a custom profile)."""
     if not profile.endswith((".yaml", ".yml")):
         return {"profile": profile}
     from estimator.config import load_config
@@ -252,9 +252,8 @@ def main() -> None:
             for n in args.cameras:
                 for dictionary in args.dictionaries:
                     for profile in args.profiles:
-                        chosen = profile_fields(profile)
-                        base = {k: v for k, v in specs[n].items() if k not in ("profile", "config")}
-                        base |= {"dictionary": dictionary} | chosen
+                        stage = {k: v for k, v in specs[n].items() if k not in ("profile", "config")}
+                        base = stage | {"dictionary": dictionary} | profile_fields(profile)
                         scheduled = base | {"posture_every": 1, "max_posture_every": 4, "plan": "auto"}
                         baseline = base | {"posture_every": 1, "max_posture_every": 1, "plan": "inline"}
                         row: dict[str, Any] = {"cameras": n, "dictionary": dictionary, "profile": profile}
