@@ -52,6 +52,7 @@ from app.console.settings import Settings, get_settings  # noqa: E402
 from app.console.store import Store  # noqa: E402
 from app.schedule import compiled_runtime, describe_runtime, passive_openmp_threads  # noqa: E402
 from estimator.body import Body, Phenotype  # noqa: E402
+from estimator.config import load_config  # noqa: E402
 from estimator.dictionary import build_dictionary  # noqa: E402
 from estimator.skeleton import DEFAULT_POSTURE_JOINTS  # noqa: E402
 
@@ -210,8 +211,6 @@ def profile_fields(profile: str) -> dict[str, Any]:
     settings as the config body (the console stores the show as a custom profile)."""
     if not profile.endswith((".yaml", ".yml")):
         return {"profile": profile}
-    from estimator.config import load_config
-
     return {"config": load_config(Path(profile)).model_dump(mode="json")}
 
 

@@ -251,10 +251,9 @@ class BeyondConfig(_Frozen):
         0,
         ge=0,
         description="after the search (and arm recombination), each arm is also tried with the arms of this many "
-        "prototypes spread over "
-        "every arm in the dictionary (farthest apart), then with the arm_near arms nearest the best so far: an "
-        "arm that moves on its own (a wave begun while she walks) is in no local candidate (two views per arm; "
-        "0: off)",
+        "prototypes spread over every arm in the dictionary (farthest apart), then with the arm_near arms nearest "
+        "the best so far: an arm that moves on its own (a wave begun while she walks) is in no local candidate "
+        "(two views per arm; 0: off)",
     )
     arm_near: int = Field(
         12,
