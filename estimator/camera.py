@@ -38,6 +38,14 @@ class CameraModel(BaseModel):
     dist: Annotated[list[Finite], Field(min_length=4, max_length=14)] = Field(default_factory=lambda: [0.0] * 5)
     R: Annotated[list[Row3], Field(min_length=3, max_length=3)]
     t: Vec3
+    node: str | None = Field(
+        None,
+        min_length=1,
+        max_length=64,
+        pattern=r"^[A-Za-z0-9_.:-]+$",
+        description="the machine the camera is wired to, for a show spread over machines "
+        "(a Ray resource that machine's node was started with); absent: anywhere",
+    )
 
     @field_validator("image_size")
     @classmethod
@@ -128,6 +136,8 @@ class Camera:
         dist: (N,) float64 OpenCV distortion coefficients k1 k2 p1 p2 [k3 ...].
         R: (3, 3) float64 world-to-camera rotation.
         t: (3,) float64 metres, world-to-camera translation.
+        node: the machine the camera is wired to (a Ray resource of its node, app/cluster/),
+            or None: any machine.
     """
 
     name: str
@@ -137,6 +147,7 @@ class Camera:
     dist: np.ndarray
     R: np.ndarray
     t: np.ndarray
+    node: str | None = None
 
     def __post_init__(self) -> None:
         for attr, shape in (("K", (3, 3)), ("R", (3, 3)), ("t", (3,))):
@@ -269,6 +280,7 @@ class CameraSet:
                     "R": c.R.tolist(),
                     "t": c.t.tolist(),
                 }
+                | ({} if c.node is None else {"node": c.node})
                 for c in self.cameras
             ],
             "areas": [
@@ -301,6 +313,7 @@ class CameraSet:
                 np.array(c.dist),
                 np.array(c.R),
                 np.array(c.t),
+                c.node,
             )
             for c in m.cameras
         )

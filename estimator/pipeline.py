@@ -153,7 +153,7 @@ class Pipeline:
         dt = 0.0 if self._last_t is None else max(0.0, fs.t - self._last_t)
         self._last_t = fs.t
         for n, offset in obs.started.items():
-            self.offsets[n] = offset
+            self.offsets[n] = np.array(offset, dtype=np.float64)  # own copy: `_refine` moves it in place
         g, area = self.locate(states, dt)
         t3 = time.perf_counter()
         timings["position"] = (t3 - t2) * 1e3

@@ -53,7 +53,7 @@ def reframe(cams: CameraSet, T_new_old: np.ndarray) -> CameraSet:
     moved = []
     for c in cams.cameras:
         T = rigid(c.R, c.t) @ T_old_new
-        moved.append(Camera(c.name, c.size_wh, c.fps, c.K, c.dist, T[:3, :3], T[:3, 3]))
+        moved.append(Camera(c.name, c.size_wh, c.fps, c.K, c.dist, T[:3, :3], T[:3, 3], c.node))
     return CameraSet(tuple(moved), ())
 
 

@@ -52,7 +52,7 @@ def pose_from_scene_points(
             f"camera {camera}: no pose puts {MIN_SCENE_POINTS} of the {len(names)} points within {RANSAC_PX:g} px of "
             "their pixels: check the lens (intrinsics), the units (metres) and which pixel belongs to which point"
         )
-    keep = inliers.ravel()
+    keep = inliers.ravel().astype(np.intp)
     rvec, tvec = cv2.solvePnPRefineLM(obj[keep], img[keep], K, dist, rvec, tvec)
     R = cv2.Rodrigues(rvec)[0]
     t = tvec.ravel()

@@ -200,6 +200,8 @@ class FrameScorer:
         margin = cfg.shift_px + 1
         views = []
         for n in self.area.cameras:
+            if n not in small:
+                continue  # no silhouette from this camera this frame (a worker restarting)
             cam = self.cameras.cameras.camera(n)
             pack = self.cameras.packs[n]
             px = project_scaled(box, cam, s) if pack is None else project_points(box, pack)

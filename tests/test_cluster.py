@@ -1,0 +1,234 @@
+"""The show spread over machines (app/cluster/): what a camera worker sends, the same
+estimates as one process on the six-camera runway, and the faults (a camera worker or the
+fitter killed mid-show). The Ray tests run a local cluster of two simulated nodes
+(`ray.cluster_utils.Cluster`) with the cameras pinned to them."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app.cluster.payload import CameraResult, camera_result, observation_of
+from estimator.body import Body
+from estimator.camera import CameraSet
+from estimator.config import EstimatorConfig
+from estimator.dictionary import PostureDictionary
+from estimator.frames import Estimate, FrameSet, Observation
+from estimator.tracking import TrackState
+from tests.conftest import needs_gl
+
+REPO = Path(__file__).resolve().parent.parent
+RUNWAY_PIECE = REPO / "configs" / "scenarios" / "runway_6cams_handover.yaml"
+
+
+def _observation(mask: np.ndarray) -> Observation:
+    state = TrackState(True, np.array([3.0, 4.0]), (1.0, 2.0, 5.0, 6.0), np.array([0.5, 0.0]), 12, np.ones((12, 2)))
+    return Observation(
+        FrameSet(7, 0.07, {}), {"c": mask}, {"c": mask}, {"c": state}, {"c": np.array([1.0, -1.0])}, {"foreground": 2.0}
+    )
+
+
+def test_a_camera_result_carries_the_silhouette_in_its_box_and_no_tracked_points() -> None:
+    mask = np.zeros((120, 160), bool)
+    mask[30:90, 70:95] = True
+    mask[50, 60] = True
+    r = camera_result(_observation(mask), "c", done_ts=1.0)
+    assert r.mask_box == (60, 30, 95, 90)
+    assert np.array_equal(r.mask(), mask)
+    assert r.state.points_px is None and r.state.num_points == 12
+    assert r.payload_bytes < 400  # the box's bits (35 x 60 / 8) and the tracker's numbers
+    empty = camera_result(_observation(np.zeros((120, 160), bool)), "c", done_ts=1.0)
+    assert empty.mask_box == (0, 0, 0, 0) and not empty.mask().any()
+    obs = observation_of(7, 0.07, [r])
+    assert np.array_equal(obs.matching_masks["c"], mask) and obs.started["c"].tolist() == [1.0, -1.0]
+    with pytest.raises(ValueError, match="sent frame 7 for frame set 8"):
+        observation_of(8, 0.08, [r])
+    with pytest.raises(ValueError, match="mask_bits must be"):
+        CameraResult("c", 7, 0.07, np.zeros(3, np.uint8), (120, 160), (60, 30, 95, 90), r.state, None, {}, 1.0)
+
+
+@dataclass(frozen=True)
+class Runway:
+    body: Body
+    dictionary: PostureDictionary
+    cameras: CameraSet
+    config: EstimatorConfig
+    backgrounds: dict[str, list[np.ndarray]]
+    frames: dict[str, list[np.ndarray]]
+    footage: dict[str, Path]
+    reference: list[Estimate]
+
+    @property
+    def count(self) -> int:
+        return len(self.frames[self.cameras.names[0]])
+
+    def frame_sets(self) -> Iterator[tuple[int, float, float]]:
+        return ((k, k / 100.0, time.time()) for k in range(self.count))
+
+
+@pytest.fixture(scope="module")
+def runway(body: Body, tmp_path_factory: pytest.TempPathFactory) -> Runway:
+    """The six-camera runway piece (a walk from area 0 into area 1), its dictionary from
+    rehearsals, and the single-process pipeline's estimates of every frame set."""
+    from app.console.demo import demo_dictionary
+    from app.profiles import load_profile
+    from app.synth import render_scenario
+    from app.video import VIDEO_EXT, read_frames
+    from estimator.pipeline import Pipeline
+    from estimator.synth.scenario import load_scenario
+
+    folder = tmp_path_factory.mktemp("runway")
+    scenario, base = load_scenario(RUNWAY_PIECE)
+    render_scenario(scenario, base, body, folder / "footage")
+    dictionary = PostureDictionary.load(demo_dictionary(body, scenario, base, folder / "dictionary.npz"))
+    loaded = CameraSet.load(folder / "footage" / "cameras.json")
+    # Half the cameras wired to each simulated node, as a crew would write it in the camera set.
+    cameras = CameraSet(
+        tuple(replace(c, node="node_a" if i % 2 == 0 else "node_b") for i, c in enumerate(loaded.cameras)),
+        loaded.areas,
+    )
+    config = load_profile("paper").config
+    f = folder / "footage"
+    backgrounds = {
+        n: read_frames(f / f"background_{n}{VIDEO_EXT}", config.silhouette.background_frames) for n in cameras.names
+    }
+    frames = {n: read_frames(f / f"{n}{VIDEO_EXT}") for n in cameras.names}
+    pipe = Pipeline(body, dictionary, cameras, config, backgrounds)
+    reference = [
+        pipe.update(FrameSet(k, k / 100.0, {n: frames[n][k] for n in cameras.names}))
+        for k in range(len(frames["cam0"]))
+    ]
+    footage = {n: f / f"{n}{VIDEO_EXT}" for n in cameras.names}
+    return Runway(body, dictionary, cameras, config, backgrounds, frames, footage, reference)
+
+
+@pytest.fixture(scope="module")
+def ray_cluster() -> Iterator[None]:
+    """A local Ray cluster of two simulated nodes, "node_a" (the head) and "node_b"."""
+    ray = pytest.importorskip("ray")
+    from ray.cluster_utils import Cluster
+
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "resources": {"node_a": 1}})
+    cluster.add_node(num_cpus=1, resources={"node_b": 1})
+    ray.init(address=cluster.address, include_dashboard=False, log_to_driver=False)
+    try:
+        yield
+    finally:
+        ray.shutdown()
+        cluster.shutdown()
+
+
+def _same(a: Estimate, b: Estimate) -> bool:
+    def eq(x: np.ndarray | None, y: np.ndarray | None) -> bool:
+        return (x is None and y is None) or (x is not None and y is not None and np.array_equal(x, y))
+
+    return (
+        a.frame == b.frame
+        and a.area == b.area
+        and a.posture_index == b.posture_index
+        and a.posture_estimated == b.posture_estimated
+        and eq(a.position, b.position)
+        and eq(a.rotations, b.rotations)
+        and eq(a.joints, b.joints)
+        and eq(a.smoothed_joints, b.smoothed_joints)
+        and a.tracking.keys() == b.tracking.keys()
+        and all(eq(a.tracking[n], b.tracking[n]) for n in a.tracking)
+    )
+
+
+@needs_gl
+def test_the_cluster_gives_the_single_process_estimates_on_the_runway(runway: Runway, ray_cluster: None) -> None:
+    """Six camera workers over two nodes (each camera on the node the camera set names) and a
+    fitter: every frame set's estimate equals the single-process pipeline's, hand-over from
+    area 0 to area 1 included, and a camera-frame costs about a kB."""
+    from app.cluster.runner import ClusterPipeline
+
+    with ClusterPipeline(
+        runway.body,
+        runway.dictionary,
+        runway.cameras,
+        runway.config,
+        runway.backgrounds,
+        runway.footage,
+        camera_wait_s=None,
+        fitter_node="node_b",
+    ) as cp:
+        placed = cp.placement()
+        got = list(cp.estimates(runway.frame_sets()))
+    assert placed == {c.name: [c.node] for c in runway.cameras.cameras} | {"fitter": ["node_b"]}
+    assert [g.frame for g in got] == list(range(runway.count))
+    assert all(g.estimate is not None and not g.missing for g in got)
+    differ = [g.frame for g, r in zip(got, runway.reference, strict=True) if not _same(g.estimate, r)]  # type: ignore[arg-type]
+    assert differ == []
+    areas = [r.area for r in runway.reference]
+    assert "area0" in areas and "area1" in areas and areas.index("area1") > areas.index("area0")
+    per_camera = np.mean([g.payload_bytes for g in got]) / len(runway.cameras.cameras)
+    assert 0 < per_camera < 4000
+
+
+@needs_gl
+def test_a_killed_camera_worker_is_back_within_two_seconds_and_the_show_goes_on(
+    runway: Runway, ray_cluster: None
+) -> None:
+    from app.cluster.runner import ClusterPipeline
+
+    with ClusterPipeline(
+        runway.body, runway.dictionary, runway.cameras, runway.config, runway.backgrounds, runway.footage
+    ) as cp:
+        pid = cp.worker_pids()["cam1"]
+        killed_at: float | None = None
+        frames = []
+        for g in cp.estimates(_paced(runway.count, 50.0)):
+            if g.frame == 30:
+                os.kill(pid, signal.SIGKILL)
+                killed_at = time.time()
+            frames.append((g, time.time()))
+        new_pid = cp.worker_pids()["cam1"]
+    assert new_pid != pid
+    assert all(g.estimate is not None for g, _ in frames)  # the show never stopped
+    without = [g.frame for g, _ in frames if "cam1" in g.missing]
+    assert without and min(without) >= 30
+    back = [at for g, at in frames if g.frame > max(without)]
+    assert killed_at is not None and back and back[0] - killed_at < 2.0
+    # While cam1 was down its area ran on cam0 and the facing cameras: the position went on.
+    assert all(g.estimate.position is not None for g, _ in frames if g.frame in without)  # type: ignore[union-attr]
+
+
+@needs_gl
+def test_a_killed_fitter_restarts_with_a_reinitialisation(runway: Runway, ray_cluster: None) -> None:
+    from app.cluster.runner import ClusterPipeline
+
+    with ClusterPipeline(
+        runway.body, runway.dictionary, runway.cameras, runway.config, runway.backgrounds, runway.footage
+    ) as cp:
+        pid = cp.fitter_pid()
+        out = []
+        for g in cp.estimates(_paced(runway.count, 50.0)):
+            if g.frame == 30:
+                os.kill(pid, signal.SIGKILL)
+            out.append((g, time.time()))
+        assert cp.fitter_pid() != pid
+    lost = [g.frame for g, _ in out if g.estimate is None]
+    restarted = [g.frame for g, _ in out if g.fitter_restarted and g.estimate is not None]
+    assert lost and restarted and restarted[0] == max(lost) + 1
+    assert [g.frame for g, _ in out] == list(range(runway.count))  # every frame set accounted for
+    # The first estimate after the restart starts afresh: it is a posture frame.
+    first = next(g for g, _ in out if g.frame == restarted[0])
+    assert first.estimate is not None and first.estimate.posture_estimated
+
+
+def _paced(count: int, fps: float) -> Iterator[tuple[int, float, float]]:
+    """Frame sets released at `fps` (a show's clock), as (frame, t, capture_ts)."""
+    start = time.time()
+    for k in range(count):
+        wait = start + k / fps - time.time()
+        if wait > 0:
+            time.sleep(wait)
+        yield k, k / 100.0, time.time()
