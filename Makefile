@@ -10,7 +10,7 @@ STAMP := $(VENV)/.installed
 DEBIAN_PACKAGES := libosmesa6 libgl1 chromium
 export PYOPENGL_PLATFORM ?= osmesa
 
-.PHONY: install system-deps js-deps test lint typecheck pytest demo bench bench-stream bench-live bench-console bench-first-frame clean
+.PHONY: install system-deps js-deps test lint typecheck pytest demo bench bench-stream bench-live bench-cluster bench-console bench-first-frame clean
 
 system-deps:
 	@if ! ldconfig -p | grep -q libOSMesa || ! command -v chromium >/dev/null; then \
@@ -37,7 +37,7 @@ lint: install
 
 typecheck: install
 	$(BIN)/mypy
-	$(BIN)/mypy bench/run.py bench/oracle.py bench/pose_stream.py bench/live.py bench/calibration.py bench/diagnose.py bench/video.py bench/depth_errors.py bench/crossfades.py bench/console_load.py bench/compare_estimates.py bench/first_frame.py bench/worst_frames.py
+	$(BIN)/mypy bench/run.py bench/oracle.py bench/pose_stream.py bench/live.py bench/calibration.py bench/diagnose.py bench/video.py bench/depth_errors.py bench/crossfades.py bench/console_load.py bench/compare_estimates.py bench/first_frame.py bench/worst_frames.py bench/cluster.py
 
 # The glTF tests' JavaScript (Khronos validator, three.js), pinned in tests/js/package.json;
 # without node and npm those tests skip and say why.
@@ -68,6 +68,12 @@ bench-stream: install
 # each beside the same show run one update after the other; prepares the demo stages once.
 bench-live: install
 	$(BIN)/python bench/live.py
+
+# The show spread over machines (issue 32): Ray's hops, the payload per camera-frame, frame
+# sets per second with 2, 4 and 6 cameras beside the single-process console, and how many
+# machines six cameras at 100 fps need; renders the whole-runway footage once (minutes).
+bench-cluster: install
+	$(BIN)/python bench/cluster.py
 
 # The console under load (issue 27): a 520 s show's exports, GET /api/shows at 100 requests/s
 # during the demo show, beside its frame rate; --checkout PATH measures another commit.

@@ -836,12 +836,40 @@ def serve_cmd(
         list[str] | None,
         typer.Option(help="also send every show's pose as Live Link JSON to HOST:PORT (repeatable; port 54321)"),
     ] = None,
+    cluster: Annotated[
+        str | None,
+        typer.Option(
+            help="spread every show over a Ray cluster: auto (a local one) or ADDRESS of `ray start --head` "
+            "(docs/cluster.md); default: this machine alone"
+        ),
+    ] = None,
 ) -> None:
     """The operator console: REST API, /ws/pose, dashboard and 3D view (settings from VFS_* environment
     variables: VFS_HOST, VFS_PORT, VFS_VIEWER_PORT, VFS_DATA_DIR, VFS_DATABASE, VFS_TOKEN, VFS_NO_TOKEN,
-    VFS_ALLOWED_HOSTS, VFS_CACHE_DIR). Without VFS_TOKEN the console uses its own token, generated on the first
-    start into <data_dir>/console-token and printed in the dashboard URL."""
-    _serve(get_settings(), viewer, demo, time.time(), cameras, _targets(vmc, livelink))
+    VFS_ALLOWED_HOSTS, VFS_CACHE_DIR, VFS_CLUSTER). Without VFS_TOKEN the console uses its own token, generated on
+    the first start into <data_dir>/console-token and printed in the dashboard URL."""
+    settings = get_settings()
+    if cluster is not None:
+        settings = settings.model_copy(update={"cluster": cluster})
+    if settings.cluster is not None:
+        _join_cluster(settings.cluster)
+    _serve(settings, viewer, demo, time.time(), cameras, _targets(vmc, livelink))
+
+
+def _join_cluster(address: str) -> None:
+    """Join the Ray cluster before the console starts, so that a wrong address or a missing
+    Ray stops `vfs serve` with its reason instead of failing the first show."""
+    try:
+        from app.cluster.runner import connect
+    except ImportError:
+        raise _fail(
+            "--cluster needs Ray: pip install '.[cluster]' (or pip install ray) into the console's environment"
+        ) from None
+    try:
+        info = connect(address)
+    except ConnectionError as exc:
+        raise _fail(str(exc)) from None
+    typer.echo(f"cluster:     Ray at {address}: {info['nodes']} node(s), {info['cpus']:g} CPUs")
 
 
 @app.command("synth-board")

@@ -62,6 +62,24 @@ def build_stage(body: Body, folder: Path) -> Stage:
     return Stage(body_path, dictionary, footage, CameraSet.load(footage / "cameras.json"))
 
 
+def estimate_records(stage: Stage, out: Path, profile: str, every: int) -> list[dict]:
+    """The records `vfs estimate` writes for the stage's footage with `profile`, posture every
+    `every`-th frame (what a lossless replay through the console must store)."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from app.cli import app
+
+    videos = [str(stage.footage / f"{c.name}{VIDEO_EXT}") for c in stage.cameras.cameras]
+    args = ["estimate", "--body", str(stage.body_path), "--dictionary", str(stage.dictionary_path)]
+    args += ["--cameras", str(stage.footage / "cameras.json"), "--out", str(out), "--profile", profile]
+    args += ["--posture-every", str(every), *[x for v in videos for x in ("--videos", v)]]
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 0, r.output
+    return [json.loads(line) for line in out.read_text().splitlines()]
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

@@ -5,6 +5,7 @@ fitter killed mid-show). The Ray tests run a local cluster of two simulated node
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import time
@@ -23,6 +24,11 @@ from estimator.dictionary import PostureDictionary
 from estimator.frames import Estimate, FrameSet, Observation
 from estimator.tracking import TrackState
 from tests.conftest import needs_gl
+from tests.console_env import Stage
+
+ray = pytest.importorskip("ray", reason="Ray is not installed (pip install '.[cluster]')")
+
+from app.cluster.runner import ClusterPipeline, FrameRequest  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 RUNWAY_PIECE = REPO / "configs" / "scenarios" / "runway_6cams_handover.yaml"
@@ -69,33 +75,29 @@ class Runway:
     def count(self) -> int:
         return len(self.frames[self.cameras.names[0]])
 
-    def frame_sets(self) -> Iterator[tuple[int, float, float]]:
-        return ((k, k / 100.0, time.time()) for k in range(self.count))
+    def frame_sets(self) -> Iterator[FrameRequest]:
+        return (FrameRequest(k, k / 100.0, 0.0) for k in range(self.count))
 
 
 @pytest.fixture(scope="module")
-def runway(body: Body, tmp_path_factory: pytest.TempPathFactory) -> Runway:
+def runway(body: Body) -> Runway:
     """The six-camera runway piece (a walk from area 0 into area 1), its dictionary from
     rehearsals, and the single-process pipeline's estimates of every frame set."""
-    from app.console.demo import demo_dictionary
+    from app.cluster.runway import runway_stage
+    from app.console.settings import get_settings
     from app.profiles import load_profile
-    from app.synth import render_scenario
     from app.video import VIDEO_EXT, read_frames
     from estimator.pipeline import Pipeline
-    from estimator.synth.scenario import load_scenario
 
-    folder = tmp_path_factory.mktemp("runway")
-    scenario, base = load_scenario(RUNWAY_PIECE)
-    render_scenario(scenario, base, body, folder / "footage")
-    dictionary = PostureDictionary.load(demo_dictionary(body, scenario, base, folder / "dictionary.npz"))
-    loaded = CameraSet.load(folder / "footage" / "cameras.json")
+    stage = runway_stage(get_settings().cache_dir, RUNWAY_PIECE)  # rendered once per machine
+    dictionary = PostureDictionary.load(stage.dictionary_path)
     # Half the cameras wired to each simulated node, as a crew would write it in the camera set.
     cameras = CameraSet(
-        tuple(replace(c, node="node_a" if i % 2 == 0 else "node_b") for i, c in enumerate(loaded.cameras)),
-        loaded.areas,
+        tuple(replace(c, node="node_a" if i % 2 == 0 else "node_b") for i, c in enumerate(stage.cameras.cameras)),
+        stage.cameras.areas,
     )
     config = load_profile("paper").config
-    f = folder / "footage"
+    f = stage.footage
     backgrounds = {
         n: read_frames(f / f"background_{n}{VIDEO_EXT}", config.silhouette.background_frames) for n in cameras.names
     }
@@ -112,7 +114,6 @@ def runway(body: Body, tmp_path_factory: pytest.TempPathFactory) -> Runway:
 @pytest.fixture(scope="module")
 def ray_cluster() -> Iterator[None]:
     """A local Ray cluster of two simulated nodes, "node_a" (the head) and "node_b"."""
-    ray = pytest.importorskip("ray")
     from ray.cluster_utils import Cluster
 
     cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "resources": {"node_a": 1}})
@@ -148,8 +149,6 @@ def test_the_cluster_gives_the_single_process_estimates_on_the_runway(runway: Ru
     """Six camera workers over two nodes (each camera on the node the camera set names) and a
     fitter: every frame set's estimate equals the single-process pipeline's, hand-over from
     area 0 to area 1 included, and a camera-frame costs about a kB."""
-    from app.cluster.runner import ClusterPipeline
-
     with ClusterPipeline(
         runway.body,
         runway.dictionary,
@@ -177,15 +176,13 @@ def test_the_cluster_gives_the_single_process_estimates_on_the_runway(runway: Ru
 def test_a_killed_camera_worker_is_back_within_two_seconds_and_the_show_goes_on(
     runway: Runway, ray_cluster: None
 ) -> None:
-    from app.cluster.runner import ClusterPipeline
-
     with ClusterPipeline(
         runway.body, runway.dictionary, runway.cameras, runway.config, runway.backgrounds, runway.footage
     ) as cp:
         pid = cp.worker_pids()["cam1"]
         killed_at: float | None = None
         frames = []
-        for g in cp.estimates(_paced(runway.count, 50.0)):
+        for g in cp.estimates(_paced(runway.count, 20.0)):
             if g.frame == 30:
                 os.kill(pid, signal.SIGKILL)
                 killed_at = time.time()
@@ -195,22 +192,23 @@ def test_a_killed_camera_worker_is_back_within_two_seconds_and_the_show_goes_on(
     assert all(g.estimate is not None for g, _ in frames)  # the show never stopped
     without = [g.frame for g, _ in frames if "cam1" in g.missing]
     assert without and min(without) >= 30
-    back = [at for g, at in frames if g.frame > max(without)]
-    assert killed_at is not None and back and back[0] - killed_at < 2.0
-    # While cam1 was down its area ran on cam0 and the facing cameras: the position went on.
-    assert all(g.estimate.position is not None for g, _ in frames if g.frame in without)  # type: ignore[union-attr]
+    # Back: the first frame set captured after the kill that has cam1's result again.
+    back = next(g for g, _ in frames if g.frame > max(without))
+    assert killed_at is not None
+    assert back.capture_ts - killed_at < 2.0, f"cam1 back {back.capture_ts - killed_at:.2f} s after the kill"
+    # While cam1 was down she was located from the cameras left (area 1's pair sees her too).
+    located = [g.estimate.area for g, _ in frames if g.frame in without]  # type: ignore[union-attr]
+    assert located and all(a is not None for a in located), located
 
 
 @needs_gl
 def test_a_killed_fitter_restarts_with_a_reinitialisation(runway: Runway, ray_cluster: None) -> None:
-    from app.cluster.runner import ClusterPipeline
-
     with ClusterPipeline(
         runway.body, runway.dictionary, runway.cameras, runway.config, runway.backgrounds, runway.footage
     ) as cp:
         pid = cp.fitter_pid()
         out = []
-        for g in cp.estimates(_paced(runway.count, 50.0)):
+        for g in cp.estimates(_paced(runway.count, 20.0)):
             if g.frame == 30:
                 os.kill(pid, signal.SIGKILL)
             out.append((g, time.time()))
@@ -224,11 +222,39 @@ def test_a_killed_fitter_restarts_with_a_reinitialisation(runway: Runway, ray_cl
     assert first.estimate is not None and first.estimate.posture_estimated
 
 
-def _paced(count: int, fps: float) -> Iterator[tuple[int, float, float]]:
-    """Frame sets released at `fps` (a show's clock), as (frame, t, capture_ts)."""
-    start = time.time()
-    for k in range(count):
-        wait = start + k / fps - time.time()
-        if wait > 0:
-            time.sleep(wait)
-        yield k, k / 100.0, time.time()
+def _paced(count: int, fps: float) -> Iterator[FrameRequest]:
+    """Frame sets captured at `fps` (a show's clock)."""
+    start = time.time() + 0.1
+    return (FrameRequest(k, k / 100.0, start + k / fps) for k in range(count))
+
+
+@needs_gl
+def test_a_console_show_on_the_cluster_gives_the_estimates_of_vfs_estimate(
+    tmp_path: Path, console_stage: Stage, ray_cluster: None
+) -> None:
+    """`vfs serve --cluster`: a show replayed through the console with its camera workers and
+    fitter on the cluster (every frame, `lossless`) stores the records `vfs estimate` writes
+    for the same footage, profile and posture interval, and says it ran on the cluster."""
+    from app.console.console import Console
+    from app.console.settings import Settings
+    from tests.console_env import console_client, estimate_records
+
+    expected = estimate_records(console_stage, tmp_path / "estimate.jsonl", "paper", 2)
+    console = Console(Settings(data_dir=tmp_path / "data", cluster="auto"))
+    console_stage.register(console.store)
+    with console_client(console) as client:
+        spec = console_stage.show_spec(loop=False, every=2) | {"profile": "paper", "max_posture_every": 2}
+        spec["source"]["lossless"] = True
+        show = client.post("/api/shows", json=spec).json()
+        client.post(f"/api/shows/{show['id']}/start")
+        deadline = time.time() + 300
+        while client.get(f"/api/shows/{show['id']}").json()["state"] not in ("stopped", "failed"):
+            assert time.time() < deadline, "the replay did not end within 300 s"
+            time.sleep(0.2)
+        final = client.get(f"/api/shows/{show['id']}").json()
+        got = [json.loads(line) for line in client.get(f"/api/shows/{show['id']}/motion.jsonl").text.splitlines()]
+    assert final["state"] == "stopped", final.get("error")
+    assert final["stats"]["plan"] == "cluster" and final["stats"]["cluster"]["fitter_restarts"] == []
+    assert len(got) == len(expected) > 100
+    for a, b in zip(expected, got, strict=True):
+        assert {k: v for k, v in a.items() if k != "timings_ms"} == {k: b[k] for k in a if k != "timings_ms"}

@@ -18,7 +18,7 @@ from app.profiles import load_profile, profile_names
 from app.schedule import PostureRate
 from estimator.posture.fit import PostureFitter
 from tests.conftest import needs_gl
-from tests.console_env import Stage, console_client
+from tests.console_env import Stage, console_client, estimate_records
 
 
 def test_posture_rate_degrades_when_the_fit_is_slow_and_recovers() -> None:
@@ -147,18 +147,7 @@ def test_a_lossless_replay_gives_the_estimates_of_vfs_estimate(tmp_path: Path, s
     """The footage replayed through the console (every frame, `lossless`, the best profile,
     posture every 2nd frame) gives the records `vfs estimate` writes for the same footage,
     profile and interval, frame for frame."""
-    from typer.testing import CliRunner
-
-    from app.cli import app
-
-    out = tmp_path / "estimate.jsonl"
-    videos = [str(stage.footage / f"{c.name}.mkv") for c in stage.cameras.cameras]
-    args = ["estimate", "--body", str(stage.body_path), "--dictionary", str(stage.dictionary_path)]
-    args += ["--cameras", str(stage.footage / "cameras.json"), "--out", str(out), "--profile", "best"]
-    args += ["--posture-every", "2", *[x for v in videos for x in ("--videos", v)]]
-    r = CliRunner().invoke(app, args)
-    assert r.exit_code == 0, r.output
-    expected = [json.loads(line) for line in out.read_text().splitlines()]
+    expected = estimate_records(stage, tmp_path / "estimate.jsonl", "best", 2)
 
     client, _ = _client(tmp_path, stage)
     with client:

@@ -14,10 +14,11 @@ frames' pipelining hides (the workers observe frame k+1 while frame k is fitted)
 latency, not lost frames, and it keeps Ray's restarts and placement for free.
 
 Faults (Ray restarts a dead actor; its constructor runs again from the same arguments):
-- a camera worker that dies: the fitter fits without its result (it waits at most
-  `camera_wait_s` for it), so the area runs on the cameras left; the restarted worker
-  starts its background model and tracker afresh and reads its footage on from the frame
-  set it is asked for;
+- a camera worker that dies: the fitter fits the frame sets in flight without its result,
+  so the area runs on the cameras left, and the camera moves at once to the spare worker
+  kept warm on its node (Ray's own restart of an actor takes seconds, and calls made to it
+  meanwhile wait for it); the spare starts the camera's background model and tracker
+  afresh. The dead worker, once Ray has restarted it, is the node's next spare;
 - a fitter that dies: the frame sets in flight are lost, the restarted one starts with a
   re-initialisation (its pipeline is new), and `ClusterFrame.fitter_restarted` says where;
 - a node that leaves: Ray restarts its actors on another node where their resources allow,
@@ -29,14 +30,15 @@ from __future__ import annotations
 import logging
 import time
 from collections import deque
-from collections.abc import Iterable, Iterator, Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from contextlib import suppress
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import ray
-from ray.exceptions import GetTimeoutError, RayError, RayTaskError
+from ray.exceptions import ActorDiedError, ActorUnavailableError, GetTimeoutError, RayError, RayTaskError
 
 from app.cluster.actors import CameraWorker, Fitter
 from app.cluster.payload import CameraResult
@@ -49,8 +51,12 @@ from estimator.posture.index import SearchIndex
 
 log = logging.getLogger(__name__)
 
-#: How long the fitter waits for a camera's result before it fits the frame set without it.
-CAMERA_WAIT_S = 1.0
+#: How long the fitter waits for a camera's result before it fits the frame set without it:
+#: longer rides out a slow camera, shorter holds the show back less when one is gone.
+CAMERA_WAIT_S = 0.25
+#: How long it waits for a result from a camera worker that has died (a frame set sent to it
+#: before its death was known), in case it finished that one first.
+DEAD_WAIT_S = 0.02
 #: How long the actors may take to start (imports, footage opened, numba's cached kernels).
 START_TIMEOUT_S = 180.0
 
@@ -82,6 +88,7 @@ class FitResult:
 
     estimate: Estimate
     missing: tuple[str, ...]
+    died: tuple[str, ...]
     worker_done_ts: dict[str, float]
     gathered_ts: float
     done_ts: float
@@ -99,8 +106,14 @@ class CameraWorkerActor:
     def __init__(self, *args: Any) -> None:
         self.worker = CameraWorker(*args)
 
-    def observe(self, frame: int, t: float) -> CameraResult:
-        return self.worker.observe(frame, t)
+    def assign(self, *args: Any) -> int:
+        """Take over a camera (`CameraWorker`'s arguments) from a worker that died: a new
+        background model and tracker in this process, already warm."""
+        self.worker = CameraWorker(*args)
+        return self.worker.warm_up()
+
+    def observe(self, frame: int, t: float, image: np.ndarray | None = None) -> CameraResult:
+        return self.worker.observe(frame, t, image)
 
     def reset(self) -> None:
         self.worker.reset()
@@ -122,24 +135,41 @@ class FitterActor:
     def __init__(self, *args: Any, camera_wait_s: float | None = CAMERA_WAIT_S) -> None:
         self.fitter = Fitter(*args)
         self.camera_wait_s = camera_wait_s
+        #: camera name -> the newest of its workers (numbered from 0) that died.
+        self.dead: dict[str, int] = {}
 
-    def fit(self, frame: int, t: float, refs: Mapping[str, Any], posture_every: int | None = None) -> FitResult:
+    def fit(
+        self,
+        frame: int,
+        t: float,
+        refs: Mapping[str, tuple[int, Any]],
+        posture_every: int | None = None,
+    ) -> FitResult:
+        """The estimate of frame set `frame` from the cameras' results `refs` (camera name ->
+        (the number of the worker it went to, the reference of its result))."""
         results: list[CameraResult] = []
-        missing = []
+        missing, died = [], []
         wait = self.camera_wait_s
         deadline = None if wait is None else time.monotonic() + wait
-        for name, ref in refs.items():
+        for name, (worker, ref) in refs.items():
             try:
                 left = None if deadline is None else max(0.0, deadline - time.monotonic())
+                if worker <= self.dead.get(name, -1):
+                    left = DEAD_WAIT_S if left is None else min(left, DEAD_WAIT_S)
                 results.append(ray.get(ref, timeout=left))
-            except (RayError, GetTimeoutError) as exc:
-                log.info("frame %d: no result from camera %s (%s)", frame, name, type(exc).__name__)
+            except (ActorDiedError, ActorUnavailableError):
+                missing.append(name)
+                died.append(name)
+                self.dead[name] = max(worker, self.dead.get(name, -1))
+            except GetTimeoutError:
+                log.info("frame %d: camera %s was late: fitted without it", frame, name)
                 missing.append(name)
         gathered = time.time()
         est = self.fitter.fit(frame, t, results, posture_every)
         return FitResult(
             est,
             tuple(missing),
+            tuple(died),
             {r.camera: r.done_ts for r in results},
             gathered,
             time.time(),
@@ -154,6 +184,18 @@ class FitterActor:
 
     def node_id(self) -> str:
         return node_id()
+
+
+@dataclass(frozen=True)
+class FrameRequest:
+    """A frame set to estimate: frame number, t (seconds since the take began), capture_ts
+    (`time.time()` when it is captured: not submitted before), and the cameras' images where
+    the caller captured them (None: each worker reads its own footage)."""
+
+    frame: int
+    t: float
+    capture_ts: float
+    images: Mapping[str, np.ndarray] | None = None
 
 
 @dataclass(frozen=True)
@@ -186,7 +228,8 @@ class ClusterPipeline:
     """A camera worker per camera and a fitter, placed by Ray (arguments as `Pipeline`'s).
 
     Args:
-        footage: camera name -> its recorded footage, which that camera's worker reads.
+        footage: camera name -> its recorded footage, which that camera's worker reads;
+            None: the caller sends each frame set's images (`FrameRequest.images`).
         camera_wait_s: how long the fitter waits for a camera's result (None: until it comes,
             or its worker dies: every camera in every fit, as `vfs estimate` does).
 
@@ -201,16 +244,16 @@ class ClusterPipeline:
         cameras: CameraSet,
         config: EstimatorConfig,
         backgrounds: Mapping[str, np.ndarray | Sequence[np.ndarray]],
-        footage: Mapping[str, Path],
+        footage: Mapping[str, Path] | None = None,
         index: SearchIndex | None = None,
         camera_wait_s: float | None = CAMERA_WAIT_S,
         fitter_node: str | None = None,
     ) -> None:
         if not ray.is_initialized():
             raise RuntimeError("not connected to a Ray cluster: call app.cluster.runner.connect first")
-        missing = [n for n in cameras.names if n not in footage]
+        missing = [] if footage is None else [n for n in cameras.names if n not in footage]
         if missing:
-            raise ValueError(f"no footage for cameras {missing}: a camera worker reads its own camera's frames")
+            raise ValueError(f"no footage for cameras {missing}: give every camera's, or none and send the images")
         self.cameras = cameras
         # Ray's handles are typed by the class they wrap; this module calls them only
         # through `.remote`, so they are held as Any.
@@ -225,21 +268,36 @@ class ClusterPipeline:
         # Ray keeps an actor's constructor arguments for its restarts only while someone
         # holds their references: this object does, for as long as the show runs.
         self._held: list[Any] = [cfg_ref, *bg_refs.values(), body_ref, dict_ref, index_ref, backgrounds_ref]
+        #: camera name -> the arguments its worker was made with (a spare takes them over).
+        self._worker_args: dict[str, tuple[Any, ...]] = {}
+        #: node resource (None: unpinned) -> how a worker is started there. A worker is not
+        #: restarted by Ray (calls to an actor Ray restarts wait the seconds that takes);
+        #: this object moves its camera to a spare and starts a new spare instead.
+        self._worker_options: dict[str | None, Any] = {}
         self.workers: dict[str, Any] = {}
+        #: camera name -> the number of its worker (0 first, one more at each take-over).
+        self.worker_number = dict.fromkeys(cameras.names, 0)
+        #: camera name -> the warm-up of a worker that took the camera over and may not be
+        #: ready yet: it gets frame sets once that is done.
+        self._warming: dict[str, Any] = {}
+        #: node resource -> (a warm worker that takes over a camera whose worker died, its warm-up).
+        self.spares: dict[str | None, tuple[Any, Any]] = {}
         for cam in cameras.cameras:
-            placement: dict[str, Any] = (
-                {"resources": {cam.node: 0.001}} if cam.node else {"scheduling_strategy": "SPREAD"}
-            )
-            self.workers[cam.name] = worker_cls.options(
-                num_cpus=0, max_restarts=-1, max_task_retries=0, **placement
-            ).remote(cam, cfg_ref, bg_refs[cam.name], Path(footage[cam.name]))
+            args = (cam, cfg_ref, bg_refs[cam.name], None if footage is None else Path(footage[cam.name]))
+            self._worker_args[cam.name] = args
+            if cam.node not in self._worker_options:
+                placement = {"resources": {cam.node: 0.001}} if cam.node else {"scheduling_strategy": "SPREAD"}
+                self._worker_options[cam.node] = worker_cls.options(num_cpus=0, max_restarts=0, **placement)
+                self._start_spare(cam.name)
+            self.workers[cam.name] = self._worker_options[cam.node].remote(*args)
         fitter_placement = {"resources": {fitter_node: 0.001}} if fitter_node else {}
         self.fitter: Any = fitter_cls.options(
             num_cpus=0, max_restarts=-1, max_task_retries=0, **fitter_placement
         ).remote(body_ref, dict_ref, cameras, cfg_ref, backgrounds_ref, index_ref, camera_wait_s=camera_wait_s)
-        ray.get(
-            [w.warm_up.remote() for w in self.workers.values()] + [self.fitter.pid.remote()], timeout=START_TIMEOUT_S
-        )
+        warm = [w.warm_up.remote() for w in self.workers.values()] + [r for _, r in self.spares.values()]
+        ray.get([*warm, self.fitter.pid.remote()], timeout=START_TIMEOUT_S)
+        #: (frame, camera) where a camera moved to its spare.
+        self.failovers: list[tuple[int, str]] = []
         self.restarting: set[str] = set()
         self.fitter_restarts = 0
 
@@ -263,16 +321,25 @@ class ClusterPipeline:
         """A new performance (a looping recording began again): every part starts afresh."""
         ray.get([w.reset.remote() for w in self.workers.values()] + [self.fitter.reset.remote()])
 
-    def submit(self, frame: int, t: float, posture_every: int | None = None) -> Any:
-        """Start frame set `frame`: every worker observes it, the fitter fits it; returns
-        the reference of its `FitResult`."""
-        refs = {n: w.observe.remote(frame, t) for n, w in self.workers.items()}
+    def submit(
+        self, frame: int, t: float, images: Mapping[str, np.ndarray] | None = None, posture_every: int | None = None
+    ) -> Any:
+        """Start frame set `frame`: every worker observes it (its image from `images`, else
+        from its own footage), the fitter fits it; returns the reference of its `FitResult`
+        and the workers it went to (for `collect`)."""
+        sent_to = self._ready(frame)
+        number = self.worker_number
+        if images is None:
+            refs = {n: (number[n], w.observe.remote(frame, t)) for n, w in sent_to.items()}
+        else:
+            refs = {n: (number[n], w.observe.remote(frame, t, images[n])) for n, w in sent_to.items()}
         # The references go in a dict, so Ray hands them to the fitter unresolved: it
         # gets each one itself and fits without a camera whose worker is down.
-        return self.fitter.fit.remote(frame, t, refs, posture_every)
+        return self.fitter.fit.remote(frame, t, refs, posture_every), sent_to
 
-    def collect(self, frame: int, t: float, capture_ts: float, ref: Any) -> ClusterFrame:
-        """The frame set started by `submit`, once its estimate is back."""
+    def collect(self, frame: int, t: float, capture_ts: float, submitted: tuple[Any, dict[str, Any]]) -> ClusterFrame:
+        """The frame set started by `submit` (what it returned), once its estimate is back."""
+        ref, sent_to = submitted
         try:
             res: FitResult = ray.get(ref)
         except RayTaskError as exc:  # the fit itself failed: a defect or bad input, not a fault
@@ -282,7 +349,10 @@ class ClusterPipeline:
             self.fitter_restarts += 1
             return ClusterFrame(frame, t, capture_ts, None, fitter_restarted=True)
         back = time.time()
-        self.restarting = set(res.missing)
+        not_sent = tuple(n for n in self.cameras.names if n not in sent_to)
+        self.restarting = set(res.died) | set(not_sent)
+        for name in res.died:
+            self._fail_over(name, frame, sent_to[name])
         done = res.worker_done_ts.values()
         slowest = max(done, default=res.gathered_ts)
         hops = {
@@ -292,35 +362,97 @@ class ClusterPipeline:
             "fitter->driver": (back - res.done_ts) * 1e3,
             "total": (back - capture_ts) * 1e3,
         }
-        return ClusterFrame(
-            frame, t, capture_ts, res.estimate, res.missing, False, hops, sum(res.payload_bytes.values())
-        )
+        missing = res.missing + not_sent
+        return ClusterFrame(frame, t, capture_ts, res.estimate, missing, False, hops, sum(res.payload_bytes.values()))
 
-    def estimates(self, frames: Iterable[tuple[int, float, float]], window: int = 4) -> Iterator[ClusterFrame]:
-        """Frame sets (frame, t seconds, capture_ts) through the cluster, in order, at most
-        `window` in flight; a frame set after one the fitter died with is marked
-        `fitter_restarted`."""
+    def _start_spare(self, camera: str) -> None:
+        """A new spare worker on `camera`'s node, warming up (made with that camera's
+        arguments: it takes any camera of the node over with `assign`)."""
+        node = self.cameras.camera(camera).node
+        spare = self._worker_options[node].remote(*self._worker_args[camera])
+        self.spares[node] = (spare, spare.warm_up.remote())
+
+    def _fail_over(self, camera: str, frame: int, dead: Any) -> None:
+        """Move `camera` from the worker `dead` to its node's spare (a new spare starts once
+        it has taken over, so that the two do not share the cores meanwhile); once: the
+        frame sets sent to the dead worker before this report its death too. While
+        the spare is not ready (it was still warming up, or its node has left and it waits
+        for one), the camera gets no frame sets and the fit goes on without it."""
+        if self.workers[camera] is not dead:
+            return
+        node = self.cameras.camera(camera).node
+        log.warning("frame %d: camera %s's worker died; a spare on its node takes over", frame, camera)
+        if node in self.spares:
+            spare, _ = self.spares.pop(node)
+            warm = spare.assign.remote(*self._worker_args[camera])
+        else:  # the node's spare is busy with another camera: a new worker, cold
+            spare = self._worker_options[node].remote(*self._worker_args[camera])
+            warm = spare.warm_up.remote()
+        self.workers[camera] = spare
+        self.worker_number[camera] += 1
+        self._warming[camera] = warm
+        self.failovers.append((frame, camera))
+
+    def _ready(self, frame: int) -> dict[str, Any]:
+        """The cameras' workers that take frame sets now (those that took a camera over once
+        their warm-up is done)."""
+        for camera, warm in list(self._warming.items()):
+            done, _ = ray.wait([warm], timeout=0)
+            if not done:
+                continue
+            del self._warming[camera]
+            try:
+                ray.get(warm)
+            except RayError:  # it died too (its node left): another, which waits for a node
+                self._fail_over(camera, frame, self.workers[camera])
+            else:
+                if self.cameras.camera(camera).node not in self.spares:
+                    self._start_spare(camera)
+        return {n: w for n, w in self.workers.items() if n not in self._warming}
+
+    def estimates(
+        self,
+        frames: Iterable[FrameRequest],
+        window: int | Callable[[], int] = 4,
+        posture_every: Callable[[], int] | None = None,
+    ) -> Iterator[ClusterFrame]:
+        """Frame sets through the cluster, in order, at most `window` in flight (or as many
+        as it says when asked before each submission). A frame set is submitted once
+        `time.time()` reaches its capture_ts (a show's clock; a past one goes at once),
+        with the posture interval `posture_every` says, and every estimate is taken as soon
+        as it is back, also while waiting for the next capture. A frame set after one the
+        fitter died with is marked `fitter_restarted`."""
         inflight: deque[tuple[int, float, float, Any]] = deque()
-        restarted = False
-        for frame, t, capture_ts in frames:
-            inflight.append((frame, t, capture_ts, self.submit(frame, t)))
-            while len(inflight) >= window:
-                got = self.collect(*inflight.popleft())
-                if got.estimate is not None and restarted:
-                    got = ClusterFrame(**{**got.__dict__, "fitter_restarted": True})
-                restarted = got.estimate is None
-                yield got
-        while inflight:
+        after_loss = False
+
+        def take() -> ClusterFrame:
+            nonlocal after_loss
             got = self.collect(*inflight.popleft())
-            if got.estimate is not None and restarted:
-                got = ClusterFrame(**{**got.__dict__, "fitter_restarted": True})
-            restarted = got.estimate is None
-            yield got
+            if got.estimate is not None and after_loss:
+                got = replace(got, fitter_restarted=True)
+            after_loss = got.estimate is None
+            return got
+
+        def ready(timeout_s: float) -> bool:
+            done, _ = ray.wait([inflight[0][3][0]], timeout=max(0.0, timeout_s))
+            return bool(done)
+
+        for req in frames:
+            most = max(1, window() if callable(window) else window)
+            while inflight and (len(inflight) >= most or ready(req.capture_ts - time.time())):
+                yield take()
+            if req.capture_ts > time.time():
+                time.sleep(req.capture_ts - time.time())
+            every = None if posture_every is None else posture_every()
+            inflight.append((req.frame, req.t, req.capture_ts, self.submit(req.frame, req.t, req.images, every)))
+        while inflight:
+            yield take()
 
     def close(self) -> None:
         """Stop every actor (the Ray cluster stays, for a later show)."""
-        for actor in [*self.workers.values(), self.fitter]:
-            ray.kill(actor, no_restart=True)
+        for actor in [*self.workers.values(), *(s for s, _ in self.spares.values()), self.fitter]:
+            with suppress(RayError):
+                ray.kill(actor, no_restart=True)
 
     def __enter__(self) -> ClusterPipeline:
         return self

@@ -286,6 +286,7 @@ class Console:
                 first_record=first_record,
                 first_take=first_take,
                 run=runs,
+                cluster=self.settings.cluster,
             )
         except SourceError as exc:
             self.store.update_show(show_id, state="failed", error=str(exc))

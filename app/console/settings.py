@@ -49,6 +49,12 @@ class Settings(BaseSettings):
         default="",
         description="comma-separated stream URLs a live show may open beside device indices; * allows any",
     )
+    cluster: str | None = Field(
+        default=None,
+        min_length=1,
+        description="run every show's camera workers and fitter on a Ray cluster: 'auto' (a local one) or the "
+        "address of one started with `ray start --head` (docs/cluster.md); unset: this machine alone, no Ray",
+    )
     upload_mb: int = Field(default=1024, ge=1, le=1 << 20, description="largest upload (a zip or the BVH files)")
     upload_unpacked_mb: int = Field(default=4096, ge=1, le=1 << 20, description="largest unpacked zip upload")
     upload_files: int = Field(default=5000, ge=1, le=10**6, description="most files in one upload")

@@ -24,7 +24,7 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import cv2
 import numpy as np
@@ -47,13 +47,16 @@ from app.console.sources import (
 )
 from app.console.store import Store
 from app.records import estimate_record
-from app.schedule import PlannedPipeline, PostureRate, planned_pipeline, thread_plan
+from app.schedule import PostureRate, planned_pipeline, thread_plan
 from app.video import background_clip
 from estimator.body import Body
 from estimator.bump import BumpDetector, BumpState
 from estimator.camera import CameraSet
 from estimator.dictionary import PostureDictionary
 from estimator.frames import Estimate, FrameSet
+
+if TYPE_CHECKING:
+    from app.cluster.live import ClusterRun
 
 log = logging.getLogger(__name__)
 
@@ -248,6 +251,26 @@ class TakeFeed:
         self.taken_at.clear()
 
 
+class PostureIntervalHolder(Protocol):
+    """What the show loop sets the posture interval on, and resets for a new take."""
+
+    posture_every: int
+
+    def reset(self) -> None: ...
+
+
+class ShowPipeline(Protocol):
+    """What the show loop runs its frame sets through: `PlannedPipeline` on one machine,
+    `app.cluster.live.ClusterRun` on a Ray cluster."""
+
+    @property
+    def pipeline(self) -> PostureIntervalHolder: ...
+
+    def estimates(
+        self, frame_sets: Iterator[FrameSet] | TakeFeed, ahead: int | Callable[[], int] | None = None
+    ) -> Iterator[Estimate]: ...
+
+
 class ShowRunner:
     """Runs one show on its own thread until stopped or its footage ends."""
 
@@ -268,11 +291,16 @@ class ShowRunner:
         first_record: int = 0,
         first_take: int = 0,
         run: int = 0,
+        cluster: str | None = None,
     ) -> None:
         """`decoded_cache`: where preloaded footage is kept decoded (app/console/sources.py).
         `first_record`, `first_take`: where this run goes on in the show's stored motion
         (Store.next_run), so that a show run again adds takes and overwrites nothing; `run`
-        counts the show's runs from 0."""
+        counts the show's runs from 0. `cluster`: the Ray cluster ("auto" or an address)
+        whose camera workers and fitter estimate the frame sets (app/cluster/); None: this
+        machine's scheduler."""
+        self.cluster = cluster
+        self._cluster_run: ClusterRun | None = None
         self.show_id = show_id
         self.first_record, self.first_take, self.run = first_record, first_take, run
         self.spec = spec
@@ -356,7 +384,7 @@ class ShowRunner:
         self.starting = {"step": step, "percent": round(min(max(percent, 0.0), 100.0), 1)}
         log.info("show %d starting: %s (%.0f%%)", self.show_id, step, percent)
 
-    def _warm_up(self, run: PlannedPipeline, begin: float) -> None:
+    def _warm_up(self, run: ShowPipeline, begin: float) -> None:
         """Run the pipeline over the footage's first frame sets (a live camera's newest) and
         forget them: numba's kernels compile (or load from their cache on disk), the body and
         the dictionary are touched, before the show says it runs. The sources are rewound."""
@@ -400,6 +428,8 @@ class ShowRunner:
                 state = "ended"
             elif th.stats.captured == 0:
                 state = "waiting"
+            elif self._cluster_run is not None and name in self._cluster_run.restarting:
+                state = "restarting"  # its camera worker died; Ray starts it again
             else:
                 state = "tracking" if tracked else "searching"
             cams.append(
@@ -435,7 +465,8 @@ class ShowRunner:
             "posture_every": self.rate.every,
             "posture_every_target": self.spec.posture_every,
             "posture_rate_changes": self.rate.changes,
-            "plan": self.plan.observe,
+            "plan": "cluster" if self.cluster is not None else self.plan.observe,
+            "cluster": None if self._cluster_run is None else self._cluster_status(self._cluster_run),
             "skipped": self._assembler.skipped if self._assembler else 0,
             "outputs": [
                 t.model_dump()
@@ -450,6 +481,24 @@ class ShowRunner:
             "area": None if est is None else est.area,
             "cameras": cams,
         }
+
+    def _cluster_status(self, run: ClusterRun) -> dict[str, Any]:
+        return {
+            "address": self.cluster,
+            "restarting": sorted(run.restarting),
+            "fitter_restarts": list(run.restarts),
+            "lost_frame_sets": len(run.lost),
+        }
+
+    def _pipeline(self, index: Any) -> Any:
+        """The context that runs the frame sets: this machine's scheduler, or the cluster."""
+        if self.cluster is None:
+            return planned_pipeline(
+                self.body, self.dictionary, self.cameras, self.config, self.backgrounds, self.plan, index
+            )
+        from app.cluster.live import cluster_run
+
+        return cluster_run(self.cluster, self.body, self.dictionary, self.cameras, self.config, self.backgrounds, index)
 
     # ----------------------------------------------------------------- the loop
 
@@ -495,10 +544,10 @@ class ShowRunner:
                 max_backlog_s=None if self.lossless else MAX_BACKLOG_S,
                 recorded_fps=fps if recorded else None,
             )
-            self._step("threads and the observing process", 45)
-            with planned_pipeline(
-                self.body, self.dictionary, self.cameras, self.config, self.backgrounds, self.plan, index
-            ) as run:
+            self._step("threads and the observing process" if self.cluster is None else "the cluster's actors", 45)
+            with self._pipeline(index) as run:
+                if self.cluster is not None:
+                    self._cluster_run = run
                 self._step("warming up", 55)
                 self._warm_up(run, 55)
                 start_ts = time.time() + 0.05
@@ -544,6 +593,8 @@ class ShowRunner:
                             "take": take,
                             "posture_every": run.pipeline.posture_every,
                         }
+                        if self._cluster_run is not None and est.frame in self._cluster_run.restarts:
+                            record["fitter_restarted"] = True  # a re-initialisation starts here
                         pending.append(record)
                         self.frames += 1
                         self.latest = ShowFrame(got.frame_set.images, est, record, got.capture_ts)

@@ -1,0 +1,242 @@
+"""The show spread over machines with Ray (issue 32), run by `make bench-cluster` (not a
+test: it measures this machine).
+
+On the whole-runway footage (configs/scenarios/runway_6cams.yaml, rendered once into the
+cache), frames [0, --frames): she walks through area 0 into area 1. For 2 cameras (area
+0's pair), 4 (areas 0 and 1) and 6 (all three areas), with the chosen profile and posture
+on every frame:
+
+  single    frame sets per second of the single-process console's scheduler
+            (`app.schedule.planned_pipeline` with `thread_plan` for this machine), fed as
+            fast as it takes them, the frames decoded beforehand (as the console preloads
+            recorded footage)
+  cluster   the same frame sets through `app.cluster.runner.ClusterPipeline` on a local Ray
+            cluster (this machine; a camera worker per camera that decodes its own footage,
+            one fitter), fed as fast as it takes them (at most --window in flight)
+  hops      the cluster again, frame sets released at half the rate it sustained (so that
+            no queue grows), p50 / p99 ms: capture -> worker (decode, foreground and
+            tracking of the slowest camera), worker -> fitter (its result to the fitter's
+            having them all), the fit, fitter -> driver (the estimate back), capture ->
+            estimate in all
+  payload   bytes a camera-frame carries to the fitter, mean and max
+
+Then the projection: the cost of one camera-frame (decode, foreground, tracking) and of one
+fit (posture every frame), each alone on this machine, and from them how many machines of
+this kind (cores as here) six cameras at 100 fps with posture on every frame need.
+
+    .venv/bin/python bench/cluster.py [--frames 400] [--cameras 2 4 6] [--profile paper] [--json OUT]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from app.cluster.actors import CameraWorker, Fitter  # noqa: E402
+from app.cluster.runway import runway_stage  # noqa: E402
+from app.console.settings import get_settings  # noqa: E402
+from app.profiles import load_profile  # noqa: E402
+from app.schedule import (  # noqa: E402
+    compiled_runtime,
+    describe_runtime,
+    passive_openmp_threads,
+    planned_pipeline,
+    thread_plan,
+)
+from app.video import read_frames  # noqa: E402
+from bench.live import machine  # noqa: E402
+from estimator.dictionary import PostureDictionary  # noqa: E402
+from estimator.frames import FrameSet  # noqa: E402
+from estimator.posture.index import SearchIndex  # noqa: E402
+
+#: The cameras of each size of rig: the pairs of the first areas.
+RIGS = {2: ["cam0", "cam1"], 4: ["cam0", "cam1", "cam2", "cam3"], 6: [f"cam{i}" for i in range(6)]}
+CAMERA_FPS = 100.0
+
+
+def log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def pct(values: list[float], q: float) -> float:
+    return float(np.percentile(values, q)) if values else float("nan")
+
+
+def single_process(run_args: tuple[Any, ...], frames: dict[str, list[np.ndarray]], count: int) -> float:
+    """Frame sets per second of the console's own scheduler, as fast as it goes."""
+    body, dictionary, cams, cfg, backgrounds, index = run_args
+    plan = thread_plan(os.cpu_count() or 1, len(cams.cameras))
+    sets = (FrameSet(k, k / CAMERA_FPS, {n: frames[n][k] for n in cams.names}) for k in range(count))
+    with planned_pipeline(body, dictionary, cams, cfg, backgrounds, plan, index) as run:
+        run.pipeline.update(FrameSet(0, 0.0, {n: frames[n][0] for n in cams.names}))  # compiled kernels
+        run.pipeline.reset()
+        t0 = time.perf_counter()
+        done = sum(1 for _ in run.estimates(sets))
+        return done / (time.perf_counter() - t0)
+
+
+def cluster_runs(
+    run_args: tuple[Any, ...], footage: dict[str, Path], count: int, window: int
+) -> tuple[float, dict[str, tuple[float, float]], list[int], int]:
+    """The cluster's sustained frame sets per second, its hops when paced at half that, the
+    payload of each camera-frame, and the frame sets that missed a camera."""
+    from app.cluster.runner import ClusterPipeline, FrameRequest
+
+    body, dictionary, cams, cfg, backgrounds, index = run_args
+    with ClusterPipeline(body, dictionary, cams, cfg, backgrounds, footage, index, camera_wait_s=None) as cp:
+        t0 = time.perf_counter()
+        got = list(cp.estimates((FrameRequest(k, k / CAMERA_FPS, 0.0) for k in range(count)), window))
+        fps = len(got) / (time.perf_counter() - t0)
+        cp.reset()
+        rate = fps / 2
+        start = time.time() + 0.2
+        paced = (FrameRequest(k, k / CAMERA_FPS, start + k / rate) for k in range(count))
+        paced_got = list(cp.estimates(paced, window))
+    keys = ("capture->worker", "worker->fitter", "fit", "fitter->driver", "total")
+    hops = {k: (pct([g.hops_ms[k] for g in paced_got], 50), pct([g.hops_ms[k] for g in paced_got], 99)) for k in keys}
+    payload = [g.payload_bytes // len(cams.cameras) for g in got]
+    missed = sum(1 for g in got + paced_got if g.missing)
+    return fps, hops, payload, missed
+
+
+def costs_alone(
+    run_args: tuple[Any, ...], footage: dict[str, Path], count: int
+) -> tuple[float, float, dict[str, float]]:
+    """ms per camera-frame (decode, foreground, tracking: one worker, one camera) and ms per
+    frame of the fit (posture every frame) from those results, each alone in this process."""
+    body, dictionary, cams, cfg, backgrounds, index = run_args
+    per_camera = []
+    results: dict[str, list[Any]] = {}
+    for name in cams.names:
+        worker = CameraWorker(cams.camera(name), cfg, np.asarray(backgrounds[name]), footage[name])
+        worker.warm_up()
+        t0 = time.perf_counter()
+        results[name] = [worker.observe(k, k / CAMERA_FPS) for k in range(count)]
+        per_camera.append((time.perf_counter() - t0) * 1e3 / count)
+    fitter = Fitter(body, dictionary, cams, cfg, backgrounds, index)
+    fitter.fit(0, 0.0, [results[n][0] for n in cams.names])  # compiled kernels
+    fitter.reset()
+    posture = []
+    t0 = time.perf_counter()
+    for k in range(count):
+        est = fitter.fit(k, k / CAMERA_FPS, [results[n][k] for n in cams.names])
+        if est.posture_estimated:
+            posture.append(est.timings_ms["posture"])
+    fit_ms = (time.perf_counter() - t0) * 1e3 / count
+    stages = {"posture p50": pct(posture, 50), "posture p99": pct(posture, 99)}
+    return float(np.mean(per_camera)), fit_ms, stages
+
+
+def projection(camera_ms: float, fit_ms: float, cores: int, cameras: int = 6) -> str:
+    """How many machines of `cores` cores hold `cameras` cameras at 100 fps with posture on
+    every frame, from the costs measured alone."""
+    period_ms = 1e3 / CAMERA_FPS
+    camera_cores = cameras * camera_ms / period_ms
+    fit_cores = fit_ms / period_ms
+    lines = [
+        f"  cameras: {cameras} x {camera_ms:.1f} ms a frame at {CAMERA_FPS:g} fps = {camera_cores:.2f} cores",
+        f"  fit:     {fit_ms:.1f} ms a frame set = {fit_cores:.2f} cores, on one machine (frames in order)",
+    ]
+    camera_machines = math.ceil(camera_cores / cores)
+    if fit_ms <= period_ms:
+        total = math.ceil((camera_cores + fit_cores) / cores)
+        lines.append(
+            f"  -> {max(total, camera_machines)} machine(s) of {cores} cores "
+            f"({camera_machines} for the cameras alone), before Ray's own processes and the console"
+        )
+    else:
+        every = math.ceil(fit_ms / period_ms)
+        lines.append(
+            f"  -> not by adding machines: one fit takes {fit_ms:.1f} ms, more than the {period_ms:g} ms between "
+            f"frame sets, and the fit of one performer runs its frames in order on one machine. The cameras "
+            f"alone need {camera_machines} machine(s); posture on every frame needs a fit under {period_ms:g} ms "
+            f"(the fit's compiled kernels on more cores, or a cheaper profile); at this cost about every "
+            f"{every}th frame"
+        )
+    return "\n".join(lines)
+
+
+def main() -> None:
+    passive_openmp_threads()
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--frames", type=int, default=400, help="frame sets per run (from the start of the runway)")
+    ap.add_argument("--cameras", type=int, nargs="*", default=[2, 4, 6], choices=sorted(RIGS))
+    ap.add_argument("--profile", default="paper", help="estimator profile (name or YAML file)")
+    ap.add_argument("--window", type=int, default=6, help="frame sets in flight in the cluster")
+    ap.add_argument("--json", type=Path, help="also write the figures as JSON")
+    args = ap.parse_args()
+    print(f"machine: {machine()}")
+    print(f"compiled: {describe_runtime(compiled_runtime())}")
+    stage = runway_stage(get_settings().cache_dir, echo=log)
+    dictionary = PostureDictionary.load(stage.dictionary_path)
+    cfg = load_profile(args.profile).config.model_copy(update={"posture_every": 1})
+    n_bg = cfg.silhouette.background_frames
+    names = stage.cameras.names
+    backgrounds = {n: read_frames(stage.background(n), n_bg) for n in names}
+    frames = {n: read_frames(stage.video(n), args.frames) for n in names}
+    count = min(args.frames, len(frames[names[0]]))
+    index = SearchIndex.build(stage.body, dictionary, cfg)
+    import ray
+
+    from app.cluster.runner import connect
+
+    info = connect("auto")
+    print(f"ray {ray.__version__}: {info['nodes']} node(s), {info['cpus']:g} CPUs (a local cluster on this machine)")
+    print(
+        f"\nrunway footage, frames 0-{count - 1}, profile {args.profile}, posture every frame, "
+        f"{dictionary.num_prototypes} prototypes"
+    )
+    results: dict[str, Any] = {"machine": machine(), "profile": args.profile, "frames": count, "rigs": {}}
+    for n in args.cameras:
+        cams = stage.cameras.subset(RIGS[n])
+        run_args = (stage.body, dictionary, cams, cfg, {c: backgrounds[c] for c in cams.names}, index)
+        log(f"bench cluster: {n} cameras, single process ...")
+        single = single_process(run_args, frames, count)
+        log(f"bench cluster: {n} cameras, cluster ...")
+        fps, hops, payload, missed = cluster_runs(run_args, {c: stage.video(c) for c in cams.names}, count, args.window)
+        results["rigs"][n] = {"single_fps": single, "cluster_fps": fps, "hops_ms": hops, "missed": missed}
+        results["rigs"][n]["payload_bytes"] = {"mean": float(np.mean(payload)), "max": int(max(payload))}
+        print(f"{n} cameras: cluster {fps:.1f} frame sets/s, single process {single:.1f} (x{fps / single:.2f})")
+        print(
+            "  hops at half that rate, p50 / p99 ms: "
+            + ", ".join(f"{k} {a:.1f} / {b:.1f}" for k, (a, b) in hops.items())
+        )
+        print(
+            f"  payload per camera-frame: mean {np.mean(payload):.0f} B, max {max(payload)} B; "
+            f"frame sets missing a camera: {missed}"
+        )
+    cams6 = stage.cameras
+    log("bench cluster: costs alone ...")
+    run_args = (stage.body, dictionary, cams6, cfg, backgrounds, index)
+    camera_ms, fit_ms, stages = costs_alone(run_args, {c: stage.video(c) for c in names}, count)
+    results["camera_ms"], results["fit_ms"], results["posture_ms"] = camera_ms, fit_ms, stages
+    cores = os.cpu_count() or 1
+    print(
+        f"\ncosts alone (6 cameras, frames 0-{count - 1}): a camera-frame {camera_ms:.1f} ms (decode, foreground, "
+        f"tracking); a fit {fit_ms:.1f} ms a frame set (posture p50 {stages['posture p50']:.1f}, "
+        f"p99 {stage_fmt(stages['posture p99'])} ms)"
+    )
+    print("projection, six cameras at 100 fps, posture on every frame:")
+    print(projection(camera_ms, fit_ms, cores))
+    print(f"machine at the end: {machine()}")
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=2) + "\n")
+
+
+def stage_fmt(v: float) -> str:
+    return "-" if math.isnan(v) else f"{v:.1f}"
+
+
+if __name__ == "__main__":
+    main()
