@@ -12,6 +12,7 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -112,7 +113,7 @@ def runway(body: Body) -> Runway:
 
 
 @pytest.fixture(scope="module")
-def ray_cluster() -> Iterator[None]:
+def ray_cluster() -> Iterator[Any]:
     """A local Ray cluster of two simulated nodes, "node_a" (the head) and "node_b"."""
     from ray.cluster_utils import Cluster
 
@@ -120,7 +121,7 @@ def ray_cluster() -> Iterator[None]:
     cluster.add_node(num_cpus=1, resources={"node_b": 1})
     ray.init(address=cluster.address, include_dashboard=False, log_to_driver=False)
     try:
-        yield
+        yield cluster
     finally:
         ray.shutdown()
         cluster.shutdown()
@@ -145,7 +146,7 @@ def _same(a: Estimate, b: Estimate) -> bool:
 
 
 @needs_gl
-def test_the_cluster_gives_the_single_process_estimates_on_the_runway(runway: Runway, ray_cluster: None) -> None:
+def test_the_cluster_gives_the_single_process_estimates_on_the_runway(runway: Runway, ray_cluster: Any) -> None:
     """Six camera workers over two nodes (each camera on the node the camera set names) and a
     fitter: every frame set's estimate equals the single-process pipeline's, hand-over from
     area 0 to area 1 included, and a camera-frame costs about a kB."""
@@ -174,10 +175,17 @@ def test_the_cluster_gives_the_single_process_estimates_on_the_runway(runway: Ru
 
 @needs_gl
 def test_a_killed_camera_worker_is_back_within_two_seconds_and_the_show_goes_on(
-    runway: Runway, ray_cluster: None
+    runway: Runway, ray_cluster: Any
 ) -> None:
+    # Every camera waited for, so that cam1 is missing only while its worker is gone.
     with ClusterPipeline(
-        runway.body, runway.dictionary, runway.cameras, runway.config, runway.backgrounds, runway.footage
+        runway.body,
+        runway.dictionary,
+        runway.cameras,
+        runway.config,
+        runway.backgrounds,
+        runway.footage,
+        camera_wait_s=None,
     ) as cp:
         pid = cp.worker_pids()["cam1"]
         killed_at: float | None = None
@@ -202,7 +210,7 @@ def test_a_killed_camera_worker_is_back_within_two_seconds_and_the_show_goes_on(
 
 
 @needs_gl
-def test_a_killed_fitter_restarts_with_a_reinitialisation(runway: Runway, ray_cluster: None) -> None:
+def test_a_killed_fitter_restarts_with_a_reinitialisation(runway: Runway, ray_cluster: Any) -> None:
     with ClusterPipeline(
         runway.body, runway.dictionary, runway.cameras, runway.config, runway.backgrounds, runway.footage
     ) as cp:
@@ -230,7 +238,7 @@ def _paced(count: int, fps: float) -> Iterator[FrameRequest]:
 
 @needs_gl
 def test_a_console_show_on_the_cluster_gives_the_estimates_of_vfs_estimate(
-    tmp_path: Path, console_stage: Stage, ray_cluster: None
+    tmp_path: Path, console_stage: Stage, ray_cluster: Any
 ) -> None:
     """`vfs serve --cluster`: a show replayed through the console with its camera workers and
     fitter on the cluster (every frame, `lossless`) stores the records `vfs estimate` writes
@@ -258,3 +266,33 @@ def test_a_console_show_on_the_cluster_gives_the_estimates_of_vfs_estimate(
     assert len(got) == len(expected) > 100
     for a, b in zip(expected, got, strict=True):
         assert {k: v for k, v in a.items() if k != "timings_ms"} == {k: b[k] for k in a if k != "timings_ms"}
+
+
+@needs_gl
+def test_a_node_that_leaves_takes_its_cameras_and_the_show_goes_on(runway: Runway, ray_cluster: Any) -> None:
+    """Area 2's cameras (cam4, cam5) wired to a third machine that leaves mid-show: their
+    workers go with it, the fit goes on with the cameras left, every frame set is estimated."""
+    node_c = ray_cluster.add_node(num_cpus=1, resources={"node_c": 1})
+    ray_cluster.wait_for_nodes()
+    cams = CameraSet(
+        tuple(replace(c, node="node_c") if c.name in ("cam4", "cam5") else c for c in runway.cameras.cameras),
+        runway.cameras.areas,
+    )
+    # Every camera waited for, so that a camera is missing only where its worker is gone.
+    with ClusterPipeline(
+        runway.body, runway.dictionary, cams, runway.config, runway.backgrounds, runway.footage, camera_wait_s=None
+    ) as cp:
+        assert cp.placement()["cam4"] == ["node_c"]
+        got = []
+        for g in cp.estimates(_paced(runway.count, 20.0)):
+            if g.frame == 30:
+                ray_cluster.remove_node(node_c)
+            got.append(g)
+    assert [g.frame for g in got] == list(range(runway.count))
+    assert all(g.estimate is not None for g in got)
+    gone = [g.frame for g in got if {"cam4", "cam5"} <= set(g.missing)]
+    assert gone and gone[-1] == runway.count - 1  # they stay gone with their machine
+    others = [(g.frame, g.missing) for g in got if not set(g.missing) <= {"cam4", "cam5"}]
+    assert others == []  # nobody else is missing
+    after = [g.estimate for g in got if g.frame > gone[0]]
+    assert all(e is not None and e.area is not None for e in after)  # she is still located
