@@ -21,10 +21,13 @@ on every frame:
   payload   bytes a camera-frame carries to the fitter, mean and max
 
 Then the projection: the cost of one camera-frame (decode, foreground, tracking) and of one
-fit (posture every frame), each alone on this machine, and from them how many machines of
-this kind (cores as here) six cameras at 100 fps with posture on every frame need.
+fit (posture every frame), each alone on this machine; what Ray and the driver add to each
+call (the widest rig's cluster run was CPU-bound: its cores' time per frame set less those
+costs); and from them how many machines of this kind (cores as here) six cameras at 100 fps
+with posture on every frame need.
 
-    .venv/bin/python bench/cluster.py [--frames 400] [--cameras 2 4 6] [--profile paper] [--json OUT]
+    .venv/bin/python bench/cluster.py [--frames 400] [--cameras 2 4 6] [--profile paper]
+        [--dictionary runway|large] [--json OUT]
 """
 
 from __future__ import annotations
@@ -55,7 +58,7 @@ from app.schedule import (  # noqa: E402
     thread_plan,
 )
 from app.video import read_frames  # noqa: E402
-from bench.live import machine  # noqa: E402
+from bench.live import large_dictionary, machine  # noqa: E402
 from estimator.dictionary import PostureDictionary  # noqa: E402
 from estimator.frames import FrameSet  # noqa: E402
 from estimator.posture.index import SearchIndex  # noqa: E402
@@ -138,22 +141,33 @@ def costs_alone(
     return float(np.mean(per_camera)), fit_ms, stages
 
 
-def projection(camera_ms: float, fit_ms: float, cores: int, cameras: int = 6) -> str:
+def overhead_per_task_ms(cores: int, cluster_fps: float, cameras: int, camera_ms: float, fit_ms: float) -> float:
+    """CPU ms that Ray (its processes, the calls, the transfers) and the driver add to each
+    call, from a run fed as fast as it went on this machine: the cores' time per frame set,
+    less what the cameras and the fit cost alone, over the calls of a frame set (one per
+    camera and the fit)."""
+    spent_ms = cores * 1e3 / cluster_fps
+    return max(0.0, spent_ms - (cameras * camera_ms + fit_ms)) / (cameras + 1)
+
+
+def projection(camera_ms: float, fit_ms: float, overhead_ms: float, cores: int, cameras: int = 6) -> str:
     """How many machines of `cores` cores hold `cameras` cameras at 100 fps with posture on
-    every frame, from the costs measured alone."""
+    every frame, from the costs measured alone and Ray's overhead per call."""
     period_ms = 1e3 / CAMERA_FPS
-    camera_cores = cameras * camera_ms / period_ms
-    fit_cores = fit_ms / period_ms
+    camera_cores = cameras * (camera_ms + overhead_ms) / period_ms
+    fit_cores = (fit_ms + overhead_ms) / period_ms
     lines = [
-        f"  cameras: {cameras} x {camera_ms:.1f} ms a frame at {CAMERA_FPS:g} fps = {camera_cores:.2f} cores",
-        f"  fit:     {fit_ms:.1f} ms a frame set = {fit_cores:.2f} cores, on one machine (frames in order)",
+        f"  cameras: {cameras} x ({camera_ms:.1f} ms + {overhead_ms:.1f} ms Ray) a frame at {CAMERA_FPS:g} fps "
+        f"= {camera_cores:.2f} cores",
+        f"  fit:     {fit_ms:.1f} ms + {overhead_ms:.1f} ms Ray a frame set = {fit_cores:.2f} cores, on one machine "
+        "(frames in order)",
     ]
     camera_machines = math.ceil(camera_cores / cores)
     if fit_ms <= period_ms:
         total = math.ceil((camera_cores + fit_cores) / cores)
         lines.append(
-            f"  -> {max(total, camera_machines)} machine(s) of {cores} cores "
-            f"({camera_machines} for the cameras alone), before Ray's own processes and the console"
+            f"  -> {max(total, camera_machines)} machine(s) of {cores} cores ({camera_machines} for the cameras "
+            "alone), if Ray's cost per call stays what it is here"
         )
     else:
         every = math.ceil(fit_ms / period_ms)
@@ -174,12 +188,23 @@ def main() -> None:
     ap.add_argument("--cameras", type=int, nargs="*", default=[2, 4, 6], choices=sorted(RIGS))
     ap.add_argument("--profile", default="paper", help="estimator profile (name or YAML file)")
     ap.add_argument("--window", type=int, default=6, help="frame sets in flight in the cluster")
+    ap.add_argument(
+        "--dictionary",
+        choices=["runway", "large"],
+        default="runway",
+        help="the runway's own (rehearsals of its choreography) or bench-live's of about 4,000 prototypes "
+        "(its motions are not the runway's: it measures the cost of a dictionary that size, not accuracy)",
+    )
     ap.add_argument("--json", type=Path, help="also write the figures as JSON")
     args = ap.parse_args()
     print(f"machine: {machine()}")
     print(f"compiled: {describe_runtime(compiled_runtime())}")
     stage = runway_stage(get_settings().cache_dir, echo=log)
-    dictionary = PostureDictionary.load(stage.dictionary_path)
+    if args.dictionary == "large":
+        path = large_dictionary(stage.body, get_settings().cache_dir / "bench" / "dictionary_live_large.npz")
+    else:
+        path = stage.dictionary_path
+    dictionary = PostureDictionary.load(path)
     cfg = load_profile(args.profile).config.model_copy(update={"posture_every": 1})
     n_bg = cfg.silhouette.background_frames
     names = stage.cameras.names
@@ -216,9 +241,8 @@ def main() -> None:
             f"  payload per camera-frame: mean {np.mean(payload):.0f} B, max {max(payload)} B; "
             f"frame sets missing a camera: {missed}"
         )
-    cams6 = stage.cameras
     log("bench cluster: costs alone ...")
-    run_args = (stage.body, dictionary, cams6, cfg, backgrounds, index)
+    run_args = (stage.body, dictionary, stage.cameras, cfg, backgrounds, index)
     camera_ms, fit_ms, stages = costs_alone(run_args, {c: stage.video(c) for c in names}, count)
     results["camera_ms"], results["fit_ms"], results["posture_ms"] = camera_ms, fit_ms, stages
     cores = os.cpu_count() or 1
@@ -227,8 +251,15 @@ def main() -> None:
         f"tracking); a fit {fit_ms:.1f} ms a frame set (posture p50 {stages['posture p50']:.1f}, "
         f"p99 {stage_fmt(stages['posture p99'])} ms)"
     )
+    widest = max(results["rigs"])
+    overhead = overhead_per_task_ms(cores, results["rigs"][widest]["cluster_fps"], widest, camera_ms, fit_ms)
+    results["ray_overhead_ms_per_call"] = overhead
+    print(
+        f"Ray and the driver, from the {widest}-camera cluster run: {overhead:.1f} ms of CPU a call "
+        f"({cores} cores / its frame sets per second, less the costs alone, over {widest + 1} calls a frame set)"
+    )
     print("projection, six cameras at 100 fps, posture on every frame:")
-    print(projection(camera_ms, fit_ms, cores))
+    print(projection(camera_ms, fit_ms, overhead, cores))
     print(f"machine at the end: {machine()}")
     if args.json:
         args.json.write_text(json.dumps(results, indent=2) + "\n")
