@@ -20,6 +20,10 @@ on every frame:
             estimate in all
   payload   bytes a camera-frame carries to the fitter, mean and max
 
+Then one hop between two actors Ray placed, a camera-frame's payload at six cameras' rate,
+over Ray's actor calls (as the cameras' results go) and over a ZeroMQ socket between the
+same actors: the payloads' age at the receiver and the machine's CPU per payload.
+
 Then the projection: the cost of one camera-frame (decode, foreground, tracking) and of one
 fit (posture every frame), each alone on this machine; what Ray and the driver add to each
 call (the widest rig's cluster run was CPU-bound: its cores' time per frame set less those
@@ -141,6 +145,94 @@ def costs_alone(
     return float(np.mean(per_camera)), fit_ms, stages
 
 
+class Producer:
+    """One end of the transport comparison (a Ray actor): makes camera-sized payloads."""
+
+    def __init__(self) -> None:
+        self.sock: Any = None
+
+    def make(self, size: int) -> np.ndarray:
+        out = np.zeros(size, np.uint8)
+        out[:8] = np.frombuffer(np.float64(time.time()).tobytes(), np.uint8)
+        return out
+
+    def bind(self) -> str:
+        import zmq
+
+        self.sock = zmq.Context.instance().socket(zmq.PUSH)
+        port = self.sock.bind_to_random_port("tcp://127.0.0.1")
+        return f"tcp://127.0.0.1:{port}"
+
+    def push(self, count: int, size: int, rate_hz: float) -> None:
+        start = time.time()
+        for k in range(count):
+            wait = start + k / rate_hz - time.time()
+            if wait > 0:
+                time.sleep(wait)
+            self.sock.send(self.make(size), copy=False)
+
+
+class Consumer:
+    """The other end: takes payloads and says how old each one was (ms)."""
+
+    def take(self, payload: np.ndarray) -> float:
+        return (time.time() - float(np.frombuffer(payload[:8].tobytes(), np.float64)[0])) * 1e3
+
+    def pull(self, address: str, count: int) -> list[float]:
+        import zmq
+
+        sock: Any = zmq.Context.instance().socket(zmq.PULL)
+        sock.connect(address)
+        ages = [self.take(np.frombuffer(sock.recv(), np.uint8)) for _ in range(count)]
+        sock.close()
+        return ages
+
+
+def transports(count: int, size: int, rate_hz: float) -> dict[str, dict[str, float]]:
+    """One hop between two actors Ray placed, `count` payloads of `size` bytes at `rate_hz`:
+    over Ray's actor calls (the producer's result handed to the consumer by reference, as
+    the cameras' results go to the fitter) and over a ZeroMQ PUSH/PULL socket between the
+    same two actors. Age p50 / p99 ms at the consumer, and CPU seconds of this machine
+    (all its processes, Ray's included) per thousand payloads."""
+    import ray
+
+    out = {}
+    producer: Any = ray.remote(Producer).options(num_cpus=0).remote()
+    consumer: Any = ray.remote(Consumer).options(num_cpus=0).remote()
+    ray.get(consumer.take.remote(producer.make.remote(size)))
+    for name in ("ray", "zmq"):
+        cpu0 = machine_cpu_s()
+        t0 = time.time()
+        if name == "ray":
+            ages_refs = []
+            for k in range(count):
+                wait = t0 + k / rate_hz - time.time()
+                if wait > 0:
+                    time.sleep(wait)
+                ages_refs.append(consumer.take.remote(producer.make.remote(size)))
+            ages = ray.get(ages_refs)
+        else:
+            address = ray.get(producer.bind.remote())
+            pulled = consumer.pull.remote(address, count)
+            time.sleep(0.2)  # the consumer connects before the first payload
+            ray.get(producer.push.remote(count, size, rate_hz))
+            ages = ray.get(pulled)
+        cpu = machine_cpu_s() - cpu0
+        out[name] = {"p50": pct(ages, 50), "p99": pct(ages, 99), "cpu_s_per_1000": cpu / count * 1e3}
+    for actor in (producer, consumer):
+        ray.kill(actor)
+    return out
+
+
+def machine_cpu_s() -> float:
+    """CPU seconds every process of this machine has used since boot (/proc/stat: Ray's
+    raylet, GCS and workers are no children of this process)."""
+    with open("/proc/stat") as f:
+        fields = f.readline().split()[1:]
+    busy = sum(int(v) for i, v in enumerate(fields[:8]) if i not in (3, 4))  # not idle, iowait
+    return busy / os.sysconf("SC_CLK_TCK")
+
+
 def overhead_per_task_ms(cores: int, cluster_fps: float, cameras: int, camera_ms: float, fit_ms: float) -> float:
     """CPU ms that Ray (its processes, the calls, the transfers) and the driver add to each
     call, from a run fed as fast as it went on this machine: the cores' time per frame set,
@@ -195,6 +287,9 @@ def main() -> None:
         help="the runway's own (rehearsals of its choreography) or bench-live's of about 4,000 prototypes "
         "(its motions are not the runway's: it measures the cost of a dictionary that size, not accuracy)",
     )
+    ap.add_argument("--transport-payloads", type=int, default=3000, help="payloads in the transport comparison")
+    ap.add_argument("--transport-bytes", type=int, default=1000, help="bytes a payload (about a camera-frame's)")
+    ap.add_argument("--transport-rate", type=float, default=600.0, help="payloads a second")
     ap.add_argument("--json", type=Path, help="also write the figures as JSON")
     args = ap.parse_args()
     print(f"machine: {machine()}")
@@ -241,6 +336,17 @@ def main() -> None:
             f"  payload per camera-frame: mean {np.mean(payload):.0f} B, max {max(payload)} B; "
             f"frame sets missing a camera: {missed}"
         )
+    log("bench cluster: transports ...")
+    hop = transports(args.transport_payloads, args.transport_bytes, args.transport_rate)
+    results["transports"] = hop
+    print(
+        f"\none hop between two actors, {args.transport_payloads} payloads of {args.transport_bytes} B at "
+        f"{args.transport_rate:g} a second (six cameras at 100 fps), age at the receiver p50 / p99 ms, "
+        "CPU s of the machine per 1,000:"
+    )
+    for name, label in (("ray", "Ray actor calls"), ("zmq", "ZeroMQ PUSH/PULL")):
+        h = hop[name]
+        print(f"  {label:18s} {h['p50']:.2f} / {h['p99']:.2f} ms, {h['cpu_s_per_1000']:.2f} CPU s")
     log("bench cluster: costs alone ...")
     run_args = (stage.body, dictionary, stage.cameras, cfg, backgrounds, index)
     camera_ms, fit_ms, stages = costs_alone(run_args, {c: stage.video(c) for c in names}, count)

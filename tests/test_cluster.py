@@ -222,6 +222,9 @@ def test_a_killed_fitter_restarts_with_a_reinitialisation(runway: Runway, ray_cl
             out.append((g, time.time()))
         assert cp.fitter_pid() != pid
     lost = [g.frame for g, _ in out if g.estimate is None]
+    # Only the frame sets in flight with it are lost (at most the window of 4); those sent
+    # while Ray restarted it wait and are estimated by the new one.
+    assert 0 < len(lost) <= 4, lost
     restarted = [g.frame for g, _ in out if g.fitter_restarted and g.estimate is not None]
     assert lost and restarted and restarted[0] == max(lost) + 1
     assert [g.frame for g, _ in out] == list(range(runway.count))  # every frame set accounted for
