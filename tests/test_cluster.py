@@ -77,7 +77,9 @@ class Runway:
         return len(self.frames[self.cameras.names[0]])
 
     def frame_sets(self) -> Iterator[FrameRequest]:
-        return (FrameRequest(k, k / 100.0, 0.0) for k in range(self.count))
+        """Every frame set with its images, as the console sends a live show's."""
+        names = self.cameras.names
+        return (FrameRequest(k, k / 100.0, 0.0, {n: self.frames[n][k] for n in names}) for k in range(self.count))
 
 
 @pytest.fixture(scope="module")
@@ -156,7 +158,7 @@ def test_the_cluster_gives_the_single_process_estimates_on_the_runway(runway: Ru
         runway.cameras,
         runway.config,
         runway.backgrounds,
-        runway.footage,
+        None,  # the images go with each frame set
         camera_wait_s=None,
         fitter_node="node_b",
     ) as cp:

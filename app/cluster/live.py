@@ -2,9 +2,10 @@
 (app/console/show.py) runs in place of `app.schedule.planned_pipeline`.
 
 The console keeps its capture threads, the frame-set assembler, the latency rule, the camera
-health and the overlays as on one machine, and sends each frame set's images to the camera
-workers (Ray's object store: shared memory on one machine, the network between machines).
-The workers observe, the fitter fits, the estimates come back in order. The show loop sets
+health and the overlays as on one machine. For recorded videos each camera worker reads its
+own camera's frames (the console sends the frame numbers); for live cameras the console
+sends each frame set's images (Ray's object store: shared memory on one machine, the network
+between machines). The workers observe, the fitter fits, the estimates come back in order. The show loop sets
 the posture interval on `run.pipeline` as it does on one machine, and each frame set is
 sent with the interval in force.
 """
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
+from pathlib import Path
 
 import numpy as np
 
@@ -45,8 +47,9 @@ class ClusterRun:
     `PlannedPipeline.estimates`. A frame set the fitter died with yields no estimate;
     `restarts` lists the frames where the fitter began again with a re-initialisation."""
 
-    def __init__(self, cluster: ClusterPipeline, posture_every: int) -> None:
+    def __init__(self, cluster: ClusterPipeline, posture_every: int, send_images: bool = True) -> None:
         self.cluster = cluster
+        self.send_images = send_images
         self.pipeline = PostureInterval(cluster, posture_every)
         self.restarts: list[int] = []
         self.lost: list[int] = []
@@ -61,7 +64,8 @@ class ClusterRun:
     ) -> Iterator[Estimate]:
         """The estimates of `frame_sets`, in order, after a reset (a new performance)."""
         self.cluster.reset()
-        requests = (FrameRequest(fs.frame, fs.t, 0.0, fs.images) for fs in frame_sets)
+        send = self.send_images
+        requests = (FrameRequest(fs.frame, fs.t, 0.0, fs.images if send else None) for fs in frame_sets)
         if ahead is None:
             window: int | Callable[[], int] = DEFAULT_AHEAD + 1
         elif callable(ahead):
@@ -86,9 +90,11 @@ def cluster_run(
     config: EstimatorConfig,
     backgrounds: Mapping[str, np.ndarray | Sequence[np.ndarray]],
     index: SearchIndex | None = None,
+    footage: Mapping[str, Path] | None = None,
 ) -> Iterator[ClusterRun]:
     """The show's actors on the Ray cluster at `address` ("auto": a local one), stopped on
-    leaving the block (the cluster itself stays for the next show)."""
+    leaving the block (the cluster itself stays for the next show). `footage`: camera name
+    -> the recorded video its worker reads (None: the images are sent)."""
     connect(address)
-    with ClusterPipeline(body, dictionary, cameras, config, backgrounds, None, index) as cluster:
-        yield ClusterRun(cluster, config.posture_every)
+    with ClusterPipeline(body, dictionary, cameras, config, backgrounds, footage, index) as cluster:
+        yield ClusterRun(cluster, config.posture_every, send_images=footage is None)

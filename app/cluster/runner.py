@@ -2,8 +2,9 @@
 console's process as the clock that says which frame set is next.
 
 Per frame set the driver (this process) asks every camera worker to observe frame k; each
-worker reads the frame from its own capture and returns a `CameraResult` (a few kB) into
-Ray's object store on its own node. The driver hands the fitter the references, not the
+worker reads the frame from its own footage (or takes the image the driver sends, for a
+camera the console captures) and returns a `CameraResult` (up to about a kB) into Ray's
+object store on its own node. The driver hands the fitter the references, not the
 data, so the results go from the workers' nodes to the fitter's node directly, and gets the
 estimate back. Calls to one actor from one caller run in the order they were made, so the
 fitter fits the frame sets in order while the workers observe the next ones.
@@ -441,8 +442,9 @@ class ClusterPipeline:
             most = max(1, window() if callable(window) else window)
             while inflight and (len(inflight) >= most or ready(req.capture_ts - time.time())):
                 yield take()
-            if req.capture_ts > time.time():
-                time.sleep(req.capture_ts - time.time())
+            wait_s = req.capture_ts - time.time()
+            if wait_s > 0:
+                time.sleep(wait_s)
             every = None if posture_every is None else posture_every()
             inflight.append((req.frame, req.t, req.capture_ts, self.submit(req.frame, req.t, req.images, every)))
         while inflight:

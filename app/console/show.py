@@ -48,7 +48,7 @@ from app.console.sources import (
 from app.console.store import Store
 from app.records import estimate_record
 from app.schedule import PostureRate, planned_pipeline, thread_plan
-from app.video import background_clip
+from app.video import VIDEO_SUFFIXES, background_clip
 from estimator.body import Body
 from estimator.bump import BumpDetector, BumpState
 from estimator.camera import CameraSet
@@ -498,7 +498,29 @@ class ShowRunner:
             )
         from app.cluster.live import cluster_run
 
-        return cluster_run(self.cluster, self.body, self.dictionary, self.cameras, self.config, self.backgrounds, index)
+        return cluster_run(
+            self.cluster,
+            self.body,
+            self.dictionary,
+            self.cameras,
+            self.config,
+            self.backgrounds,
+            index,
+            self._worker_footage(),
+        )
+
+    def _worker_footage(self) -> dict[str, Path] | None:
+        """Recorded videos the cluster's camera workers read themselves (each the frames of
+        its own camera, as a worker on the camera's machine would capture them), so that no
+        image travels; None where the console must send the images: live cameras, image
+        folders, a throttled drill (its frames are not the recording's own numbers)."""
+        src = self.spec.source
+        if not isinstance(src, RecordedSourceSpec) or src.throttle:
+            return None
+        paths = {n: Path(p) for n, p in src.paths.items()}
+        if not all(p.is_file() and p.suffix.lower() in VIDEO_SUFFIXES for p in paths.values()):
+            return None
+        return paths
 
     # ----------------------------------------------------------------- the loop
 
