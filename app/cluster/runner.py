@@ -9,21 +9,24 @@ data, so the results go from the workers' nodes to the fitter's node directly, a
 estimate back. Calls to one actor from one caller run in the order they were made, so the
 fitter fits the frame sets in order while the workers observe the next ones.
 
-Why Ray actor calls and not a ZeroMQ channel between the actors: `make bench-cluster`
-measures what each hop adds. A hop costs about a millisecond on one machine, which the
-frames' pipelining hides (the workers observe frame k+1 while frame k is fitted); it adds
-latency, not lost frames, and it keeps Ray's restarts and placement for free.
+The per-frame data goes over Ray's actor calls, for their placement, ordering and error
+reports (a dead worker's result is an error at once, which the faults below build on).
+`make bench-cluster` measures what that costs against a ZeroMQ socket between the same two
+actors, and the calls are the dearer: their CPU per frame set, not their latency, is what
+limits the frame sets a second on a machine. Moving the cameras' results onto ZeroMQ
+channels between the actors Ray placed is the next step (docs/cluster.md).
 
-Faults (Ray restarts a dead actor; its constructor runs again from the same arguments):
+Faults:
 - a camera worker that dies: the fitter fits the frame sets in flight without its result,
   so the area runs on the cameras left, and the camera moves at once to the spare worker
-  kept warm on its node (Ray's own restart of an actor takes seconds, and calls made to it
-  meanwhile wait for it); the spare starts the camera's background model and tracker
-  afresh. The dead worker, once Ray has restarted it, is the node's next spare;
-- a fitter that dies: the frame sets in flight are lost, the restarted one starts with a
-  re-initialisation (its pipeline is new), and `ClusterFrame.fitter_restarted` says where;
-- a node that leaves: Ray restarts its actors on another node where their resources allow,
-  or keeps them restarting, and the fit goes on with the cameras left.
+  kept warm on its node, which starts the camera's background model and tracker afresh;
+  then a new spare starts there. Workers are not restarted by Ray: its restart of an actor
+  takes seconds here, and calls made to the actor meanwhile wait for it;
+- a fitter that dies: Ray restarts it from the same arguments; the frame sets in flight
+  are lost, the next one starts with a re-initialisation (its pipeline is new), and
+  `ClusterFrame.fitter_restarted` says where;
+- a node that leaves: its workers and its spare go with it; new ones wait for a node with
+  its cameras' resource, and the fit goes on with the cameras left.
 """
 
 from __future__ import annotations
