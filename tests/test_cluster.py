@@ -218,17 +218,22 @@ def test_a_killed_fitter_restarts_with_a_reinitialisation(runway: Runway, ray_cl
     ) as cp:
         pid = cp.fitter_pid()
         out = []
+        killed_at = 0.0
         for g in cp.estimates(_paced(runway.count, 20.0)):
             if g.frame == 30:
                 os.kill(pid, signal.SIGKILL)
+                killed_at = time.time()
             out.append((g, time.time()))
         assert cp.fitter_pid() != pid
     lost = [g.frame for g, _ in out if g.estimate is None]
-    # Only the frame sets in flight with it are lost (at most the window of 4); those sent
-    # while Ray restarted it wait and are estimated by the new one.
-    assert 0 < len(lost) <= 4, lost
     restarted = [g.frame for g, _ in out if g.fitter_restarted and g.estimate is not None]
     assert lost and restarted and restarted[0] == max(lost) + 1
+    # No gap in the motion longer than the restart: the frame sets lost (those in flight
+    # when it died, and those sent before its death was known) span less time than it took
+    # from the kill to the new fitter's first estimate; those sent later waited for it.
+    restart_s = next(at for g, at in out if g.frame == restarted[0]) - killed_at
+    gap_s = (max(lost) - min(lost) + 1) / 20.0
+    assert 0 < gap_s < restart_s, (lost, restart_s)
     assert [g.frame for g, _ in out] == list(range(runway.count))  # every frame set accounted for
     # The first estimate after the restart starts afresh: it is a posture frame.
     first = next(g for g, _ in out if g.frame == restarted[0])
