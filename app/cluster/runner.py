@@ -303,7 +303,6 @@ class ClusterPipeline:
         #: (frame, camera) where a camera moved to its spare.
         self.failovers: list[tuple[int, str]] = []
         self.restarting: set[str] = set()
-        self.fitter_restarts = 0
 
     def placement(self) -> dict[str, list[str]]:
         """Actor ("fitter" or a camera's name) -> the resources its node was started with,
@@ -350,7 +349,6 @@ class ClusterPipeline:
             raise exc.as_instanceof_cause() from None
         except RayError as exc:
             log.warning("frame %d: the fitter died (%s); it restarts", frame, type(exc).__name__)
-            self.fitter_restarts += 1
             return ClusterFrame(frame, t, capture_ts, None, fitter_restarted=True)
         back = time.time()
         not_sent = tuple(n for n in self.cameras.names if n not in sent_to)

@@ -429,7 +429,7 @@ class ShowRunner:
             elif th.stats.captured == 0:
                 state = "waiting"
             elif self._cluster_run is not None and name in self._cluster_run.restarting:
-                state = "restarting"  # its camera worker died; Ray starts it again
+                state = "restarting"  # its camera worker died: a spare takes the camera over
             else:
                 state = "tracking" if tracked else "searching"
             cams.append(
@@ -487,6 +487,7 @@ class ShowRunner:
             "address": self.cluster,
             "restarting": sorted(run.restarting),
             "fitter_restarts": list(run.restarts),
+            "camera_failovers": [[frame, camera] for frame, camera in run.cluster.failovers],
             "lost_frame_sets": len(run.lost),
         }
 
