@@ -50,6 +50,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from live import large_dictionary, machine  # noqa: E402
+
 from app.cluster.actors import CameraWorker, Fitter  # noqa: E402
 from app.cluster.runway import runway_stage  # noqa: E402
 from app.console.settings import get_settings  # noqa: E402
@@ -62,7 +64,6 @@ from app.schedule import (  # noqa: E402
     thread_plan,
 )
 from app.video import read_frames  # noqa: E402
-from bench.live import large_dictionary, machine  # noqa: E402
 from estimator.dictionary import PostureDictionary  # noqa: E402
 from estimator.frames import FrameSet  # noqa: E402
 from estimator.posture.index import SearchIndex  # noqa: E402

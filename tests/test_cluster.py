@@ -288,9 +288,17 @@ def test_a_node_that_leaves_takes_its_cameras_and_the_show_goes_on(runway: Runwa
         tuple(replace(c, node="node_c") if c.name in ("cam4", "cam5") else c for c in runway.cameras.cameras),
         runway.cameras.areas,
     )
-    # Every camera waited for, so that a camera is missing only where its worker is gone.
+    # Every camera waited for, so that a camera is missing only where its worker is gone; the
+    # fitter on the head (a fitter on the machine that leaves restarts elsewhere, as above).
     with ClusterPipeline(
-        runway.body, runway.dictionary, cams, runway.config, runway.backgrounds, runway.footage, camera_wait_s=None
+        runway.body,
+        runway.dictionary,
+        cams,
+        runway.config,
+        runway.backgrounds,
+        runway.footage,
+        camera_wait_s=None,
+        fitter_node="node_a",
     ) as cp:
         assert cp.placement()["cam4"] == ["node_c"]
         got = []

@@ -1,27 +1,21 @@
 """A show spread over machines with Ray: one camera worker per camera, one fitter, the
-console's process as the clock that says which frame set is next.
+console's process (the driver) as the clock that says which frame set is next.
 
-Per frame set the driver (this process) asks every camera worker to observe frame k; each
-worker reads the frame from its own footage (or takes the image the driver sends, for a
-camera the console captures) and returns a `CameraResult` (up to about a kB) into Ray's
-object store on its own node. The driver hands the fitter the references, not the
-data, so the results go from the workers' nodes to the fitter's node directly, and gets the
-estimate back. Calls to one actor from one caller run in the order they were made, so the
-fitter fits the frame sets in order while the workers observe the next ones.
+Ray places the actors (on the node the camera set names for a camera), starts, warms and
+watches them. The frames go over ZeroMQ sockets between them (app/cluster/channels.py):
+per frame set the driver tells the fitter which cameras' results to expect and tells each
+camera worker to observe frame k (with the image, for a camera the console captures; else
+the worker reads its own footage). Each worker sends its `CameraResult` (up to about a kB)
+straight to the fitter, and the fitter sends the estimate back. Every channel is ordered,
+so the fitter fits the frame sets in order while the workers observe the next ones.
 
-The per-frame data goes over Ray's actor calls, for their placement, ordering and error
-reports (a dead worker's result is an error at once, which the faults below build on).
-`make bench-cluster` measures what that costs against a ZeroMQ socket between the same two
-actors, and the calls are the dearer: their CPU per frame set, not their latency, is what
-limits the frame sets a second on a machine. Moving the cameras' results onto ZeroMQ
-channels between the actors Ray placed is the next step (docs/cluster.md).
-
-Faults:
-- a camera worker that dies: the fitter fits the frame sets in flight without its result,
-  so the area runs on the cameras left, and the camera moves at once to the spare worker
-  kept warm on its node, which starts the camera's background model and tracker afresh;
-  then a new spare starts there. Workers are not restarted by Ray: its restart of an actor
-  takes seconds here, and calls made to the actor meanwhile wait for it;
+Each actor runs one long call, `serve`, for the show; Ray reports the death of an actor as
+the failure of that call, which the driver checks between frame sets:
+- a camera worker that dies: the driver tells the fitter, which fits the frame sets in
+  flight without that camera, so the area runs on the cameras left; the camera moves at
+  once to the spare worker kept warm on its node, which starts the camera's background
+  model and tracker afresh; then a new spare starts there. Workers are not restarted by
+  Ray: its restart of an actor takes seconds, and the spare is warm already;
 - a fitter that dies: Ray restarts it from the same arguments; the frame sets in flight
   are lost, the next one starts with a re-initialisation (its pipeline is new), and
   `ClusterFrame.fitter_restarted` says where;
@@ -42,9 +36,10 @@ from typing import Any
 
 import numpy as np
 import ray
-from ray.exceptions import ActorDiedError, ActorUnavailableError, GetTimeoutError, RayError, RayTaskError
+from ray.exceptions import ActorUnavailableError, RayError, RayTaskError
 
 from app.cluster.actors import CameraWorker, Fitter
+from app.cluster.channels import Inbox, Outbox
 from app.cluster.payload import CameraResult
 from estimator.body import Body
 from estimator.camera import CameraSet
@@ -58,11 +53,10 @@ log = logging.getLogger(__name__)
 #: How long the fitter waits for a camera's result before it fits the frame set without it:
 #: longer rides out a slow camera, shorter holds the show back less when one is gone.
 CAMERA_WAIT_S = 0.25
-#: How long it waits for a result from a camera worker that has died (a frame set sent to it
-#: before its death was known), in case it finished that one first.
-DEAD_WAIT_S = 0.02
 #: How long the actors may take to start (imports, footage opened, numba's cached kernels).
 START_TIMEOUT_S = 180.0
+#: How often the driver looks for dead actors while it waits for an estimate.
+WATCH_S = 0.02
 
 
 def connect(address: str) -> dict[str, Any]:
@@ -86,10 +80,21 @@ def connect(address: str) -> dict[str, Any]:
     return {"nodes": len(nodes), "cpus": sum(n["Resources"].get("CPU", 0) for n in nodes)}
 
 
+def node_id() -> str:
+    """The Ray node this process runs on."""
+    return str(ray.get_runtime_context().get_node_id())
+
+
+def node_host() -> str:
+    """This node's address, where its actors bind their inboxes."""
+    return str(ray.util.get_node_ip_address())
+
+
 @dataclass(frozen=True)
 class FitResult:
-    """What the fitter returns for a frame set: the estimate and what the hops cost."""
+    """What the fitter sends back for a frame set: the estimate and what the hops cost."""
 
+    frame: int
     estimate: Estimate
     missing: tuple[str, ...]
     died: tuple[str, ...]
@@ -99,16 +104,16 @@ class FitResult:
     payload_bytes: dict[str, int]
 
 
-def node_id() -> str:
-    """The Ray node this process runs on."""
-    return str(ray.get_runtime_context().get_node_id())
-
-
 class CameraWorkerActor:
-    """A camera worker as a Ray actor (`CameraWorker`'s arguments)."""
+    """A camera worker as a Ray actor (`CameraWorker`'s arguments). Its inbox is bound when
+    it starts; `serve` observes the frames sent there until told to stop."""
 
     def __init__(self, *args: Any) -> None:
         self.worker = CameraWorker(*args)
+        self.inbox = Inbox(node_host())
+
+    def address(self) -> str:
+        return self.inbox.address
 
     def assign(self, *args: Any) -> int:
         """Take over a camera (`CameraWorker`'s arguments) from a worker that died: a new
@@ -116,14 +121,32 @@ class CameraWorkerActor:
         self.worker = CameraWorker(*args)
         return self.worker.warm_up()
 
-    def observe(self, frame: int, t: float, image: np.ndarray | None = None) -> CameraResult:
-        return self.worker.observe(frame, t, image)
-
-    def reset(self) -> None:
-        self.worker.reset()
-
     def warm_up(self) -> int:
         return self.worker.warm_up()
+
+    def serve(self, fitter_address: str, number: int) -> None:
+        """Observe every frame sent to the inbox and send the result to the fitter, as worker
+        `number` of this camera (the fitter tells a dead worker's late results apart)."""
+        out = Outbox(fitter_address)
+        name = self.worker.name
+        try:
+            while True:
+                got = self.inbox.receive(None)
+                if got is None:
+                    continue
+                msg = got[0]
+                if msg[0] == "frame":
+                    _, frame, t, image, take = msg
+                    out.send(("result", name, number, take, self.worker.observe(frame, t, image)))
+                elif msg[0] == "reset":
+                    self.worker.reset()
+                elif msg[0] == "fitter":  # the fitter restarted elsewhere
+                    out.close()
+                    out = Outbox(msg[1])
+                elif msg[0] == "stop":
+                    return
+        finally:
+            out.close()
 
     def pid(self) -> int:
         return self.worker.pid()
@@ -132,56 +155,118 @@ class CameraWorkerActor:
         return node_id()
 
 
+@dataclass
+class _Waiting:
+    """A frame set the fitter has been told of, and the results of it that came."""
+
+    frame: int
+    t: float
+    expected: dict[str, int]
+    posture_every: int | None
+    results: dict[str, tuple[CameraResult, int]] = field(default_factory=dict)
+    since: float | None = None  # when it became the next to fit (monotonic seconds)
+
+
 class FitterActor:
-    """The fitter as a Ray actor: it gets the cameras' results itself (from the references
-    the driver sends), so that they travel from the workers to it directly."""
+    """The fitter as a Ray actor (`Fitter`'s arguments): `serve` fits the frame sets it is
+    told of, in order, from the results the workers send to its inbox."""
 
     def __init__(self, *args: Any, camera_wait_s: float | None = CAMERA_WAIT_S) -> None:
         self.fitter = Fitter(*args)
         self.camera_wait_s = camera_wait_s
-        #: camera name -> the newest of its workers (numbered from 0) that died.
-        self.dead: dict[str, int] = {}
+        self.inbox = Inbox(node_host())
 
-    def fit(
-        self,
-        frame: int,
-        t: float,
-        refs: Mapping[str, tuple[int, Any]],
-        posture_every: int | None = None,
-    ) -> FitResult:
-        """The estimate of frame set `frame` from the cameras' results `refs` (camera name ->
-        (the number of the worker it went to, the reference of its result))."""
-        results: list[CameraResult] = []
-        missing, died = [], []
-        wait = self.camera_wait_s
-        deadline = None if wait is None else time.monotonic() + wait
-        for name, (worker, ref) in refs.items():
-            try:
-                left = None if deadline is None else max(0.0, deadline - time.monotonic())
-                if worker <= self.dead.get(name, -1):
-                    left = DEAD_WAIT_S if left is None else min(left, DEAD_WAIT_S)
-                results.append(ray.get(ref, timeout=left))
-            except (ActorDiedError, ActorUnavailableError):
-                missing.append(name)
-                died.append(name)
-                self.dead[name] = max(worker, self.dead.get(name, -1))
-            except GetTimeoutError:
-                log.info("frame %d: camera %s was late: fitted without it", frame, name)
-                missing.append(name)
+    def address(self) -> str:
+        return self.inbox.address
+
+    def serve(self, driver_address: str) -> None:
+        out = Outbox(driver_address)
+        waiting: deque[_Waiting] = deque()
+        by_frame: dict[int, _Waiting] = {}
+        # Results that came before the driver's word of their frame set (the two travel on
+        # different sockets): frame -> camera -> (worker number, result, bytes).
+        early: dict[int, dict[str, tuple[int, CameraResult, int]]] = {}
+        dead: dict[str, int] = {}  # camera -> the newest of its workers that died
+        fitted = -1  # the last frame fitted: results for it and before are late
+        take = 0  # the performance (one more at each reset): a result of another is stale
+        try:
+            while True:
+                got = self.inbox.receive(self._timeout(waiting))
+                if got is not None:
+                    msg, size = got
+                    kind = msg[0]
+                    if kind == "result":
+                        _, camera, number, of_take, result = msg
+                        if of_take != take:
+                            continue
+                        w = by_frame.get(result.frame)
+                        if w is not None:
+                            if w.expected.get(camera) == number:
+                                w.results[camera] = (result, size)
+                        elif result.frame > fitted:
+                            early.setdefault(result.frame, {})[camera] = (number, result, size)
+                    elif kind == "frame":
+                        w = _Waiting(msg[1], msg[2], dict(msg[3]), msg[4])
+                        for camera, (number, result, size) in early.pop(w.frame, {}).items():
+                            if w.expected.get(camera) == number:
+                                w.results[camera] = (result, size)
+                        waiting.append(w)
+                        by_frame[w.frame] = w
+                    elif kind == "dead":
+                        dead[msg[1]] = max(msg[2], dead.get(msg[1], -1))
+                    elif kind == "reset":
+                        waiting.clear()
+                        by_frame.clear()
+                        early.clear()
+                        fitted, take = -1, msg[1]
+                        self.fitter.reset()
+                    elif kind == "stop":
+                        return
+                while waiting and self._complete(waiting[0], dead):
+                    w = waiting.popleft()
+                    del by_frame[w.frame]
+                    out.send(self._fit(w, dead))
+                    fitted = w.frame
+                    for f in [f for f in early if f <= fitted]:
+                        del early[f]
+        finally:
+            out.close()
+
+    def _timeout(self, waiting: deque[_Waiting]) -> float | None:
+        """Seconds until the next frame set must be fitted with what came (None: no limit)."""
+        if not waiting or self.camera_wait_s is None:
+            return None  # every message wakes it: a result, or a camera's death
+        head = waiting[0]
+        if head.since is None:
+            head.since = time.monotonic()
+        return max(0.0, head.since + self.camera_wait_s - time.monotonic())
+
+    def _complete(self, w: _Waiting, dead: dict[str, int]) -> bool:
+        """Whether `w` can be fitted: every expected camera's result came, or its worker is
+        dead, or the wait is over."""
+        if w.since is None:
+            w.since = time.monotonic()
+        pending = [c for c, n in w.expected.items() if c not in w.results and n > dead.get(c, -1)]
+        if not pending:
+            return True
+        return self.camera_wait_s is not None and time.monotonic() - w.since >= self.camera_wait_s
+
+    def _fit(self, w: _Waiting, dead: dict[str, int]) -> FitResult:
+        results = [r for r, _ in w.results.values()]
+        missing = tuple(c for c in w.expected if c not in w.results)
+        died = tuple(c for c in missing if w.expected[c] <= dead.get(c, -1))
         gathered = time.time()
-        est = self.fitter.fit(frame, t, results, posture_every)
+        est = self.fitter.fit(w.frame, w.t, results, w.posture_every)
         return FitResult(
+            w.frame,
             est,
-            tuple(missing),
-            tuple(died),
+            missing,
+            died,
             {r.camera: r.done_ts for r in results},
             gathered,
             time.time(),
-            {r.camera: r.payload_bytes for r in results},
+            {c: size for c, (_, size) in w.results.items()},
         )
-
-    def reset(self) -> None:
-        self.fitter.reset()
 
     def pid(self) -> int:
         return self.fitter.pid()
@@ -236,6 +321,7 @@ class ClusterPipeline:
             None: the caller sends each frame set's images (`FrameRequest.images`).
         camera_wait_s: how long the fitter waits for a camera's result (None: until it comes,
             or its worker dies: every camera in every fit, as `vfs estimate` does).
+        fitter_node: the Ray resource of the node the fitter runs on (None: any).
 
     A camera whose `node` is set gets its worker on the Ray node started with that
     resource (`ray start --resources '{"<node>": 1}'`); the others are spread over the nodes.
@@ -260,7 +346,8 @@ class ClusterPipeline:
             raise ValueError(f"no footage for cameras {missing}: give every camera's, or none and send the images")
         self.cameras = cameras
         # Ray's handles are typed by the class they wrap; this module calls them only
-        # through `.remote`, so they are held as Any.
+        # through `.remote`, so they are held as Any. Two calls at a time: `serve` runs for
+        # the show, and the small ones (address, pid, node) beside it.
         worker_cls: Any = ray.remote(CameraWorkerActor)
         fitter_cls: Any = ray.remote(FitterActor)
         cfg_ref = ray.put(config)
@@ -274,16 +361,11 @@ class ClusterPipeline:
         self._held: list[Any] = [cfg_ref, *bg_refs.values(), body_ref, dict_ref, index_ref, backgrounds_ref]
         #: camera name -> the arguments its worker was made with (a spare takes them over).
         self._worker_args: dict[str, tuple[Any, ...]] = {}
-        #: node resource (None: unpinned) -> how a worker is started there. A worker is not
-        #: restarted by Ray (calls to an actor Ray restarts wait the seconds that takes);
-        #: this object moves its camera to a spare and starts a new spare instead.
+        #: node resource (None: unpinned) -> how a worker is started there.
         self._worker_options: dict[str | None, Any] = {}
         self.workers: dict[str, Any] = {}
         #: camera name -> the number of its worker (0 first, one more at each take-over).
         self.worker_number = dict.fromkeys(cameras.names, 0)
-        #: camera name -> the warm-up of a worker that took the camera over and may not be
-        #: ready yet: it gets frame sets once that is done.
-        self._warming: dict[str, Any] = {}
         #: node resource -> (a warm worker that takes over a camera whose worker died, its warm-up).
         self.spares: dict[str | None, tuple[Any, Any]] = {}
         for cam in cameras.cameras:
@@ -291,18 +373,129 @@ class ClusterPipeline:
             self._worker_args[cam.name] = args
             if cam.node not in self._worker_options:
                 placement = {"resources": {cam.node: 0.001}} if cam.node else {"scheduling_strategy": "SPREAD"}
-                self._worker_options[cam.node] = worker_cls.options(num_cpus=0, max_restarts=0, **placement)
+                self._worker_options[cam.node] = worker_cls.options(
+                    num_cpus=0, max_restarts=0, max_concurrency=2, **placement
+                )
                 self._start_spare(cam.name)
             self.workers[cam.name] = self._worker_options[cam.node].remote(*args)
         fitter_placement = {"resources": {fitter_node: 0.001}} if fitter_node else {}
         self.fitter: Any = fitter_cls.options(
-            num_cpus=0, max_restarts=-1, max_task_retries=0, **fitter_placement
+            num_cpus=0, max_restarts=-1, max_task_retries=0, max_concurrency=2, **fitter_placement
         ).remote(body_ref, dict_ref, cameras, cfg_ref, backgrounds_ref, index_ref, camera_wait_s=camera_wait_s)
         warm = [w.warm_up.remote() for w in self.workers.values()] + [r for _, r in self.spares.values()]
         ray.get([*warm, self.fitter.pid.remote()], timeout=START_TIMEOUT_S)
+        self.inbox = Inbox(node_host())  # the estimates
+        #: the long call of each actor: its failure is the actor's death.
+        self._serving: dict[Any, tuple[str, str | None]] = {}
+        self._start_fitter()
+        #: camera name -> the channel to its worker.
+        self._to_worker: dict[str, Outbox] = {}
+        for name in cameras.names:
+            self._serve_worker(name)
+        #: camera name -> the take-over of a worker that may not be ready yet: it gets frame
+        #: sets once that is done.
+        self._warming: dict[str, Any] = {}
         #: (frame, camera) where a camera moved to its spare.
         self.failovers: list[tuple[int, str]] = []
         self.restarting: set[str] = set()
+        self._arrived: dict[int, FitResult] = {}
+        self._take = 0  # the performance, one more at each reset
+        self._lost: set[int] = set()
+        self._outstanding: set[int] = set()
+
+    # ----------------------------------------------------------------- the actors
+
+    def _start_fitter(self) -> None:
+        """Open the channel to the fitter and start its `serve` (once, and after each of
+        Ray's restarts of it)."""
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while True:
+            try:
+                address = ray.get(self.fitter.address.remote(), timeout=START_TIMEOUT_S)
+                break
+            except ActorUnavailableError:  # Ray is restarting it: ask again
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(WATCH_S)
+        self._to_fitter = Outbox(address)
+        self._serving[self.fitter.serve.remote(self.inbox.address)] = ("fitter", None)
+
+    def _serve_worker(self, camera: str) -> None:
+        worker = self.workers[camera]
+        old = self._to_worker.get(camera) if hasattr(self, "_to_worker") else None
+        if old is not None:
+            old.close()
+        self._to_worker[camera] = Outbox(ray.get(worker.address.remote(), timeout=START_TIMEOUT_S))
+        ref = worker.serve.remote(self._to_fitter.address, self.worker_number[camera])
+        self._serving[ref] = ("worker", camera)
+
+    def _start_spare(self, camera: str) -> None:
+        """A new spare worker on `camera`'s node, warming up (made with that camera's
+        arguments: it takes any camera of the node over with `assign`)."""
+        node = self.cameras.camera(camera).node
+        spare = self._worker_options[node].remote(*self._worker_args[camera])
+        self.spares[node] = (spare, spare.warm_up.remote())
+
+    def _fail_over(self, camera: str, frame: int) -> None:
+        """Move `camera` to its node's spare (a new spare starts once it has taken over, so
+        that the two do not share the cores meanwhile). While the spare is not ready (it was
+        still warming up, or its node has left and it waits for one), the camera gets no
+        frame sets and the fit goes on without it."""
+        node = self.cameras.camera(camera).node
+        log.warning("frame %d: camera %s's worker died; a spare on its node takes over", frame, camera)
+        self._to_fitter.send(("dead", camera, self.worker_number[camera]))
+        if node in self.spares:
+            spare, _ = self.spares.pop(node)
+            warm = spare.assign.remote(*self._worker_args[camera])
+        else:  # the node's spare is busy with another camera: a new worker, cold
+            spare = self._worker_options[node].remote(*self._worker_args[camera])
+            warm = spare.warm_up.remote()
+        self.workers[camera] = spare
+        self.worker_number[camera] += 1
+        self._warming[camera] = warm
+        self.failovers.append((frame, camera))
+
+    def _watch(self, frame: int) -> None:
+        """Act on the actors that died since the last look, and on take-overs done."""
+        done, _ = ray.wait(list(self._serving), num_returns=len(self._serving), timeout=0)
+        for ref in done:
+            kind, camera = self._serving.pop(ref)
+            try:
+                ray.get(ref)
+                continue  # it stopped as it was told
+            except RayTaskError as exc:  # a defect or bad input in the actor: the show fails with it
+                raise exc.as_instanceof_cause() from None
+            except RayError as exc:
+                log.warning("frame %d: the %s died (%s)", frame, camera or kind, type(exc).__name__)
+            if kind == "fitter":
+                self._fitter_died()
+            elif camera is not None:
+                self._fail_over(camera, frame)
+        for camera, warm in list(self._warming.items()):
+            ready, _ = ray.wait([warm], timeout=0)
+            if not ready:
+                continue
+            del self._warming[camera]
+            try:
+                ray.get(warm)
+            except RayError:  # it died too (its node left): another, which waits for a node
+                self._fail_over(camera, frame)
+                continue
+            self._serve_worker(camera)
+            if self.cameras.camera(camera).node not in self.spares:
+                self._start_spare(camera)
+
+    def _fitter_died(self) -> None:
+        """The frame sets in flight are lost; wait for Ray's restart of the fitter and point
+        the workers at it."""
+        self._lost |= self._outstanding - set(self._arrived)
+        self._to_fitter.close()
+        self._start_fitter()
+        for camera, out in self._to_worker.items():
+            if camera not in self._warming:
+                out.send(("fitter", self._to_fitter.address))
+
+    # ----------------------------------------------------------------- frames
 
     def placement(self) -> dict[str, list[str]]:
         """Actor ("fitter" or a camera's name) -> the resources its node was started with,
@@ -321,42 +514,61 @@ class ClusterPipeline:
         return int(ray.get(self.fitter.pid.remote()))
 
     def reset(self) -> None:
-        """A new performance (a looping recording began again): every part starts afresh."""
-        ray.get([w.reset.remote() for w in self.workers.values()] + [self.fitter.reset.remote()])
+        """A new performance (a looping recording began again): every part starts afresh.
+        Call it with no frame set in flight."""
+        self._take += 1
+        self._to_fitter.send(("reset", self._take))
+        for out in self._to_worker.values():
+            out.send(("reset",))
 
     def submit(
         self, frame: int, t: float, images: Mapping[str, np.ndarray] | None = None, posture_every: int | None = None
-    ) -> Any:
-        """Start frame set `frame`: every worker observes it (its image from `images`, else
-        from its own footage), the fitter fits it; returns the reference of its `FitResult`
-        and the workers it went to (for `collect`)."""
-        sent_to = self._ready(frame)
-        number = self.worker_number
-        if images is None:
-            refs = {n: (number[n], w.observe.remote(frame, t)) for n, w in sent_to.items()}
-        else:
-            refs = {n: (number[n], w.observe.remote(frame, t, images[n])) for n, w in sent_to.items()}
-        # The references go in a dict, so Ray hands them to the fitter unresolved: it
-        # gets each one itself and fits without a camera whose worker is down.
-        return self.fitter.fit.remote(frame, t, refs, posture_every), sent_to
+    ) -> tuple[str, ...]:
+        """Start frame set `frame`: the fitter is told which cameras to wait for, and each of
+        those cameras' workers observes it (its image from `images`, else from its own
+        footage). Returns the cameras it went to."""
+        self._watch(frame)
+        sent = tuple(n for n in self.cameras.names if n not in self._warming)
+        self._to_fitter.send(("frame", frame, t, {n: self.worker_number[n] for n in sent}, posture_every))
+        for n in sent:
+            self._to_worker[n].send(("frame", frame, t, None if images is None else images[n], self._take))
+        self._outstanding.add(frame)
+        return sent
 
-    def collect(self, frame: int, t: float, capture_ts: float, submitted: tuple[Any, dict[str, Any]]) -> ClusterFrame:
-        """The frame set started by `submit` (what it returned), once its estimate is back."""
-        ref, sent_to = submitted
-        try:
-            res: FitResult = ray.get(ref)
-        except RayTaskError as exc:  # the fit itself failed: a defect or bad input, not a fault
-            raise exc.as_instanceof_cause() from None
-        except RayError as exc:
-            log.warning("frame %d: the fitter died (%s); it restarts", frame, type(exc).__name__)
+    def _take_arrivals(self, timeout_s: float) -> None:
+        got = self.inbox.receive(timeout_s)
+        while got is not None:
+            res: FitResult = got[0]
+            if res.frame in self._outstanding:
+                self._arrived[res.frame] = res
+            got = self.inbox.receive(0.0)
+
+    def ready(self, frame: int, timeout_s: float) -> bool:
+        """Whether frame set `frame`'s estimate is back (or lost), waiting at most `timeout_s`."""
+        deadline = time.monotonic() + max(0.0, timeout_s)
+        while True:
+            if frame in self._arrived or frame in self._lost:
+                return True
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return False
+            self._take_arrivals(min(left, WATCH_S))
+            self._watch(frame)
+
+    def collect(self, frame: int, t: float, capture_ts: float, sent: tuple[str, ...]) -> ClusterFrame:
+        """The frame set started by `submit` (`sent`: what it returned), once its estimate is
+        back, or None in its place where the fitter died with it."""
+        while not self.ready(frame, 3600.0):
+            pass
+        self._outstanding.discard(frame)
+        if frame in self._lost:
+            self._lost.discard(frame)
             return ClusterFrame(frame, t, capture_ts, None, fitter_restarted=True)
+        res = self._arrived.pop(frame)
         back = time.time()
-        not_sent = tuple(n for n in self.cameras.names if n not in sent_to)
+        not_sent = tuple(n for n in self.cameras.names if n not in sent)
         self.restarting = set(res.died) | set(not_sent)
-        for name in res.died:
-            self._fail_over(name, frame, sent_to[name])
-        done = res.worker_done_ts.values()
-        slowest = max(done, default=res.gathered_ts)
+        slowest = max(res.worker_done_ts.values(), default=res.gathered_ts)
         hops = {
             "capture->worker": (slowest - capture_ts) * 1e3,
             "worker->fitter": (res.gathered_ts - slowest) * 1e3,
@@ -366,51 +578,6 @@ class ClusterPipeline:
         }
         missing = res.missing + not_sent
         return ClusterFrame(frame, t, capture_ts, res.estimate, missing, False, hops, sum(res.payload_bytes.values()))
-
-    def _start_spare(self, camera: str) -> None:
-        """A new spare worker on `camera`'s node, warming up (made with that camera's
-        arguments: it takes any camera of the node over with `assign`)."""
-        node = self.cameras.camera(camera).node
-        spare = self._worker_options[node].remote(*self._worker_args[camera])
-        self.spares[node] = (spare, spare.warm_up.remote())
-
-    def _fail_over(self, camera: str, frame: int, dead: Any) -> None:
-        """Move `camera` from the worker `dead` to its node's spare (a new spare starts once
-        it has taken over, so that the two do not share the cores meanwhile); once: the
-        frame sets sent to the dead worker before this report its death too. While
-        the spare is not ready (it was still warming up, or its node has left and it waits
-        for one), the camera gets no frame sets and the fit goes on without it."""
-        if self.workers[camera] is not dead:
-            return
-        node = self.cameras.camera(camera).node
-        log.warning("frame %d: camera %s's worker died; a spare on its node takes over", frame, camera)
-        if node in self.spares:
-            spare, _ = self.spares.pop(node)
-            warm = spare.assign.remote(*self._worker_args[camera])
-        else:  # the node's spare is busy with another camera: a new worker, cold
-            spare = self._worker_options[node].remote(*self._worker_args[camera])
-            warm = spare.warm_up.remote()
-        self.workers[camera] = spare
-        self.worker_number[camera] += 1
-        self._warming[camera] = warm
-        self.failovers.append((frame, camera))
-
-    def _ready(self, frame: int) -> dict[str, Any]:
-        """The cameras' workers that take frame sets now (those that took a camera over once
-        their warm-up is done)."""
-        for camera, warm in list(self._warming.items()):
-            done, _ = ray.wait([warm], timeout=0)
-            if not done:
-                continue
-            del self._warming[camera]
-            try:
-                ray.get(warm)
-            except RayError:  # it died too (its node left): another, which waits for a node
-                self._fail_over(camera, frame, self.workers[camera])
-            else:
-                if self.cameras.camera(camera).node not in self.spares:
-                    self._start_spare(camera)
-        return {n: w for n, w in self.workers.items() if n not in self._warming}
 
     def estimates(
         self,
@@ -424,7 +591,7 @@ class ClusterPipeline:
         with the posture interval `posture_every` says, and every estimate is taken as soon
         as it is back, also while waiting for the next capture. A frame set after one the
         fitter died with is marked `fitter_restarted`."""
-        inflight: deque[tuple[int, float, float, Any]] = deque()
+        inflight: deque[tuple[int, float, float, tuple[str, ...]]] = deque()
         after_loss = False
 
         def take() -> ClusterFrame:
@@ -435,13 +602,9 @@ class ClusterPipeline:
             after_loss = got.estimate is None
             return got
 
-        def ready(timeout_s: float) -> bool:
-            done, _ = ray.wait([inflight[0][3][0]], timeout=max(0.0, timeout_s))
-            return bool(done)
-
         for req in frames:
             most = max(1, window() if callable(window) else window)
-            while inflight and (len(inflight) >= most or ready(req.capture_ts - time.time())):
+            while inflight and (len(inflight) >= most or self.ready(inflight[0][0], req.capture_ts - time.time())):
                 yield take()
             wait_s = req.capture_ts - time.time()
             if wait_s > 0:
@@ -453,6 +616,10 @@ class ClusterPipeline:
 
     def close(self) -> None:
         """Stop every actor (the Ray cluster stays, for a later show)."""
+        for out in [*self._to_worker.values(), self._to_fitter]:
+            out.send(("stop",))
+            out.close()
+        self.inbox.close()
         for actor in [*self.workers.values(), *(s for s, _ in self.spares.values()), self.fitter]:
             with suppress(RayError):
                 ray.kill(actor, no_restart=True)
