@@ -25,9 +25,9 @@ over Ray's actor calls (as the cameras' results go) and over a ZeroMQ socket bet
 same actors: the payloads' age at the receiver and the machine's CPU per payload.
 
 Then the projection: the cost of one camera-frame (decode, foreground, tracking) and of one
-fit (posture every frame), each alone on this machine; what Ray and the driver add to each
-call (the widest rig's cluster run was CPU-bound: its cores' time per frame set less those
-costs); and from them how many machines of this kind (cores as here) six cameras at 100 fps
+fit (posture every frame), each alone on this machine; what the cluster and the driver add
+per actor and frame set (the widest rig's cluster run was CPU-bound: its cores' time per
+frame set less those costs); and from them how many machines of this kind (cores as here) six cameras at 100 fps
 with posture on every frame need.
 
     .venv/bin/python bench/cluster.py [--frames 400] [--cameras 2 4 6] [--profile paper]
@@ -235,24 +235,24 @@ def machine_cpu_s() -> float:
 
 
 def overhead_per_task_ms(cores: int, cluster_fps: float, cameras: int, camera_ms: float, fit_ms: float) -> float:
-    """CPU ms that Ray (its processes, the calls, the transfers) and the driver add to each
-    call, from a run fed as fast as it went on this machine: the cores' time per frame set,
-    less what the cameras and the fit cost alone, over the calls of a frame set (one per
-    camera and the fit)."""
+    """CPU ms that the cluster (Ray's processes, the channels, switching between the
+    actors' processes) and the driver add per actor and frame set, from a run fed as fast
+    as it went on this machine: the cores' time per frame set, less what the cameras and
+    the fit cost alone, over the actors (one per camera and the fitter)."""
     spent_ms = cores * 1e3 / cluster_fps
     return max(0.0, spent_ms - (cameras * camera_ms + fit_ms)) / (cameras + 1)
 
 
 def projection(camera_ms: float, fit_ms: float, overhead_ms: float, cores: int, cameras: int = 6) -> str:
     """How many machines of `cores` cores hold `cameras` cameras at 100 fps with posture on
-    every frame, from the costs measured alone and Ray's overhead per call."""
+    every frame, from the costs measured alone and what the cluster adds per actor."""
     period_ms = 1e3 / CAMERA_FPS
     camera_cores = cameras * (camera_ms + overhead_ms) / period_ms
     fit_cores = (fit_ms + overhead_ms) / period_ms
     lines = [
-        f"  cameras: {cameras} x ({camera_ms:.1f} ms + {overhead_ms:.1f} ms Ray) a frame at {CAMERA_FPS:g} fps "
+        f"  cameras: {cameras} x ({camera_ms:.1f} ms + {overhead_ms:.1f} ms cluster) a frame at {CAMERA_FPS:g} fps "
         f"= {camera_cores:.2f} cores",
-        f"  fit:     {fit_ms:.1f} ms + {overhead_ms:.1f} ms Ray a frame set = {fit_cores:.2f} cores, on one machine "
+        f"  fit:     {fit_ms:.1f} ms + {overhead_ms:.1f} ms cluster a frame set = {fit_cores:.2f} cores, on one machine "
         "(frames in order)",
     ]
     camera_machines = math.ceil(camera_cores / cores)
@@ -260,7 +260,7 @@ def projection(camera_ms: float, fit_ms: float, overhead_ms: float, cores: int, 
         total = math.ceil((camera_cores + fit_cores) / cores)
         lines.append(
             f"  -> {max(total, camera_machines)} machine(s) of {cores} cores ({camera_machines} for the cameras "
-            "alone), if Ray's cost per call stays what it is here"
+            "alone), if what the cluster adds stays what it is here"
         )
     else:
         every = math.ceil(fit_ms / period_ms)
@@ -362,8 +362,9 @@ def main() -> None:
     overhead = overhead_per_task_ms(cores, results["rigs"][widest]["cluster_fps"], widest, camera_ms, fit_ms)
     results["ray_overhead_ms_per_call"] = overhead
     print(
-        f"Ray and the driver, from the {widest}-camera cluster run: {overhead:.1f} ms of CPU a call "
-        f"({cores} cores / its frame sets per second, less the costs alone, over {widest + 1} calls a frame set)"
+        f"what the cluster adds (its processes, the channels, the driver), from the {widest}-camera run: "
+        f"{overhead:.1f} ms of CPU an actor and frame set ({cores} cores / its frame sets per second, less "
+        f"the costs alone, over {widest + 1} actors)"
     )
     print("projection, six cameras at 100 fps, posture on every frame:")
     print(projection(camera_ms, fit_ms, overhead, cores))

@@ -30,6 +30,9 @@ import zmq
 #: Messages a socket holds for a peer that does not take them (a dead one) before it drops
 #: new ones: a few seconds of frame sets.
 HIGH_WATER_MARK = 512
+#: The TCP ports the inboxes bind (one per actor and one for the driver), so that a firewall
+#: between the machines can open just these (docs/cluster.md).
+DATA_PORTS = (20000, 20999)
 
 
 class Inbox:
@@ -39,7 +42,7 @@ class Inbox:
         self.sock: Any = zmq.Context.instance().socket(zmq.PULL)
         self.sock.setsockopt(zmq.RCVHWM, HIGH_WATER_MARK)
         self.sock.setsockopt(zmq.LINGER, 0)
-        port: int = self.sock.bind_to_random_port(f"tcp://{host}")
+        port: int = self.sock.bind_to_random_port(f"tcp://{host}", DATA_PORTS[0], DATA_PORTS[1] + 1)
         self.address = f"tcp://{host}:{port}"
         self.poller = zmq.Poller()
         self.poller.register(self.sock, zmq.POLLIN)
