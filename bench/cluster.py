@@ -21,8 +21,8 @@ on every frame:
   payload   bytes a camera-frame carries to the fitter, mean and max
 
 Then one hop between two actors Ray placed, a camera-frame's payload at six cameras' rate,
-over Ray's actor calls (as the cameras' results go) and over a ZeroMQ socket between the
-same actors: the payloads' age at the receiver and the machine's CPU per payload.
+over Ray's actor calls and over a ZeroMQ socket between the same actors (the one the
+cameras' results go over): the payloads' age at the receiver and the machine's CPU per payload.
 
 Then the projection: the cost of one camera-frame (decode, foreground, tracking) and of one
 fit (posture every frame), each alone on this machine; what the cluster and the driver add
@@ -191,9 +191,9 @@ class Consumer:
 
 def transports(count: int, size: int, rate_hz: float) -> dict[str, dict[str, float]]:
     """One hop between two actors Ray placed, `count` payloads of `size` bytes at `rate_hz`:
-    over Ray's actor calls (the producer's result handed to the consumer by reference, as
-    the cameras' results go to the fitter) and over a ZeroMQ PUSH/PULL socket between the
-    same two actors. Age p50 / p99 ms at the consumer, and CPU seconds of this machine
+    over Ray's actor calls (the producer's result handed to the consumer by reference) and
+    over a ZeroMQ PUSH/PULL socket between the same two actors (as the cameras' results go
+    to the fitter). Age p50 / p99 ms at the consumer, and CPU seconds of this machine
     (all its processes, Ray's included) per thousand payloads."""
     import ray
 
@@ -252,8 +252,8 @@ def projection(camera_ms: float, fit_ms: float, overhead_ms: float, cores: int, 
     lines = [
         f"  cameras: {cameras} x ({camera_ms:.1f} ms + {overhead_ms:.1f} ms cluster) a frame at {CAMERA_FPS:g} fps "
         f"= {camera_cores:.2f} cores",
-        f"  fit:     {fit_ms:.1f} ms + {overhead_ms:.1f} ms cluster a frame set = {fit_cores:.2f} cores, on one machine "
-        "(frames in order)",
+        f"  fit:     {fit_ms:.1f} ms + {overhead_ms:.1f} ms cluster a frame set = {fit_cores:.2f} cores, "
+        "on one machine (frames in order)",
     ]
     camera_machines = math.ceil(camera_cores / cores)
     if fit_ms <= period_ms:
