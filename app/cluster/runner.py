@@ -422,7 +422,7 @@ class ClusterPipeline:
 
     def _serve_worker(self, camera: str) -> None:
         worker = self.workers[camera]
-        old = self._to_worker.get(camera) if hasattr(self, "_to_worker") else None
+        old = self._to_worker.get(camera)
         if old is not None:
             old.close()
         self._to_worker[camera] = Outbox(ray.get(worker.address.remote(), timeout=START_TIMEOUT_S))
