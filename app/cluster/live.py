@@ -4,10 +4,10 @@
 The console keeps its capture threads, the frame-set assembler, the latency rule, the camera
 health and the overlays as on one machine. For recorded videos each camera worker reads its
 own camera's frames (the console sends the frame numbers); for live cameras the console
-sends each frame set's images (Ray's object store: shared memory on one machine, the network
-between machines). The workers observe, the fitter fits, the estimates come back in order. The show loop sets
-the posture interval on `run.pipeline` as it does on one machine, and each frame set is
-sent with the interval in force.
+sends each frame set's images over the data channel (app/cluster/channels.py). The workers
+observe, the fitter fits, the estimates come back in order. The show loop sets the posture
+interval on `run.pipeline` as it does on one machine, and each frame set is sent with the
+interval in force.
 """
 
 from __future__ import annotations
