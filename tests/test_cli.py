@@ -232,3 +232,17 @@ def test_evaluate_suite_refuses_an_unknown_or_contradictory_protocol() -> None:
     assert r.exit_code == 2 and "choose one of held-out, varied-copies, procedural" in r.output
     r = runner.invoke(app, ["evaluate-suite", "--protocol", "held-out", "--procedural"])
     assert r.exit_code == 2 and "different protocols: held-out, procedural" in r.output
+
+
+def test_the_console_on_one_machine_imports_no_ray() -> None:
+    """Without --cluster the console runs in one process tree: nothing of Ray (or of the
+    cluster's data channel) is imported on that path."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, app.cli, app.console.server, app.console.console, app.console.show; "
+        "print(sorted(m for m in ('ray', 'zmq', 'app.cluster.runner') if m in sys.modules))"
+    )
+    r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, check=True)
+    assert r.stdout.strip() == "[]", r.stdout + r.stderr
