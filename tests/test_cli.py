@@ -246,3 +246,13 @@ def test_the_console_on_one_machine_imports_no_ray() -> None:
     )
     r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, check=True)
     assert r.stdout.strip() == "[]", r.stdout + r.stderr
+
+
+@pytest.mark.parametrize(
+    ("address", "says"),
+    [("127.0.0.1:1", "no Ray cluster answers at 127.0.0.1:1"), ("headnode", "give the head's HOST:PORT")],
+)
+def test_serve_on_a_cluster_that_is_not_there_stops_with_the_reason(address: str, says: str) -> None:
+    pytest.importorskip("ray", reason="Ray is not installed (pip install '.[cluster]')")
+    r = CliRunner().invoke(app, ["serve", "--cluster", address, "--no-viewer"])
+    assert r.exit_code == 2 and says in r.output, r.output

@@ -26,6 +26,7 @@ the failure of that call, which the driver checks between frame sets:
 from __future__ import annotations
 
 import logging
+import socket
 import time
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
@@ -64,6 +65,8 @@ def connect(address: str) -> dict[str, Any]:
     address of an existing one (`ray start --head` printed it). Returns what Ray says of its
     nodes. A second call in the same process keeps the first connection."""
     if not ray.is_initialized():
+        if address != "auto":
+            _reachable(address)
         try:
             ray.init(
                 address="local" if address == "auto" else address,
@@ -78,6 +81,23 @@ def connect(address: str) -> dict[str, Any]:
             ) from exc
     nodes = [n for n in ray.nodes() if n.get("Alive")]
     return {"nodes": len(nodes), "cpus": sum(n["Resources"].get("CPU", 0) for n in nodes)}
+
+
+def _reachable(address: str, timeout_s: float = 3.0) -> None:
+    """ConnectionError unless `address` (host:port of a Ray head) takes a TCP connection:
+    Ray itself retries an address that does not answer for minutes."""
+    host, sep, port = address.rpartition(":")
+    if not sep or not port.isdigit():
+        raise ConnectionError(
+            f"--cluster {address!r}: give the head's HOST:PORT (`ray start --head` prints it) or auto"
+        )
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as exc:
+        raise ConnectionError(
+            f"no Ray cluster answers at {address} ({exc}): start it with `ray start --head --port {port}` on that "
+            "machine, check the address and that the port is open (docs/cluster.md), or use --cluster auto"
+        ) from None
 
 
 def node_id() -> str:
