@@ -567,13 +567,13 @@ class ClusterPipeline:
         """Whether frame set `frame`'s estimate is back (or lost), waiting at most `timeout_s`."""
         deadline = time.monotonic() + max(0.0, timeout_s)
         while True:
+            left = deadline - time.monotonic()
+            self._take_arrivals(max(0.0, min(left, WATCH_S)))  # at least a look, however short the wait
+            self._watch(frame)
             if frame in self._arrived or frame in self._lost:
                 return True
-            left = deadline - time.monotonic()
             if left <= 0:
                 return False
-            self._take_arrivals(min(left, WATCH_S))
-            self._watch(frame)
 
     def collect(self, frame: int, t: float, capture_ts: float, sent: tuple[str, ...]) -> ClusterFrame:
         """The frame set started by `submit` (`sent`: what it returned), once its estimate is
