@@ -266,12 +266,16 @@ def test_a_console_show_on_the_cluster_gives_the_estimates_of_vfs_estimate(
         show = client.post("/api/shows", json=spec).json()
         client.post(f"/api/shows/{show['id']}/start")
         deadline = time.time() + 300
-        while client.get(f"/api/shows/{show['id']}").json()["state"] not in ("stopped", "failed"):
+        seen_live: dict[str, Any] = {}
+        while (now := client.get(f"/api/shows/{show['id']}").json())["state"] not in ("stopped", "failed"):
             assert time.time() < deadline, "the replay did not end within 300 s"
+            if now.get("live") and now["live"]["state"] == "running":
+                seen_live = now["live"]  # what the dashboard reads while it runs
             time.sleep(0.2)
         final = client.get(f"/api/shows/{show['id']}").json()
         got = [json.loads(line) for line in client.get(f"/api/shows/{show['id']}/motion.jsonl").text.splitlines()]
     assert final["state"] == "stopped", final.get("error")
+    assert seen_live["plan"] == "cluster" and seen_live["cluster"]["address"] == "auto"
     assert final["stats"]["plan"] == "cluster" and final["stats"]["cluster"]["fitter_restarts"] == []
     assert len(got) == len(expected) > 100
     for a, b in zip(expected, got, strict=True):

@@ -45,7 +45,15 @@ class ShowStatus(BaseModel):
     frames: int
     fps: float
     profile: dict[str, Any] = Field(description="the estimator profile the show runs: name and version")
-    plan: str = Field(description="where the cameras' half runs beside the fit: process, thread or inline")
+    plan: str = Field(
+        description="where the cameras' half runs beside the fit: process, thread or inline; cluster: on the "
+        "Ray cluster of `vfs serve --cluster`"
+    )
+    cluster: dict[str, Any] | None = Field(
+        None,
+        description="on a cluster: its address, the cameras whose worker is restarting, the camera failovers "
+        "([frame, camera]), the frames where the fitter began again, the frame sets lost (docs/cluster.md)",
+    )
     posture_every: int = Field(description="the posture interval in force (frame sets per posture estimate)")
     posture_every_target: int = Field(description="the interval asked for; the show degrades from it when behind")
     posture_rate_changes: int = Field(0, description="how often the interval in force changed")
