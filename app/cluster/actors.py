@@ -59,9 +59,6 @@ class FootageReader:
         self._next += 1
         return img
 
-    def close(self) -> None:
-        self._source.close()
-
 
 class CameraWorker:
     """The per-camera half of every frame for one camera.

@@ -320,7 +320,7 @@ class ClusterFrame:
         hops_ms: "capture->worker" (slowest camera, capture to its result), "worker->fitter"
             (the slowest camera's result to the fitter's having them all), "fit",
             "fitter->driver" and "total" (capture to the estimate back here), milliseconds.
-        payload_bytes: the cameras' results, summed.
+        payload_bytes: the bytes of the cameras' result messages, summed.
     """
 
     frame: int
