@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from app.console.outputs import OutputTarget
 from estimator.config import EstimatorConfig
@@ -41,6 +41,21 @@ class RecordedSourceSpec(BaseModel):
         description="camera name -> frames a second it delivers, below the recording's rate: a fault drill (a "
         "camera limited by its cable or exposure), which the dashboard's health panel raises an alarm for",
     )
+
+    @field_validator("paths", "backgrounds")
+    @classmethod
+    def _usable_paths(cls, v: dict[str, str]) -> dict[str, str]:
+        # A control character or a lone surrogate names no usable file: refused here (422),
+        # not by the file system later (a 500).
+        for camera, path in v.items():
+            for text in (camera, path):
+                if any(ord(ch) < 32 for ch in text):
+                    raise ValueError(f"camera {camera!r}: control characters in {text!r}")
+                try:
+                    text.encode("utf-8")
+                except UnicodeEncodeError:
+                    raise ValueError(f"camera {camera!r}: {text!r} is not valid text (a lone surrogate)") from None
+        return v
 
     @model_validator(mode="after")
     def _throttled_cameras_exist(self) -> RecordedSourceSpec:
