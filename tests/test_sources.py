@@ -196,3 +196,13 @@ def test_live_source_opens_a_url_and_stamps_arrival_times(tmp_path: Path) -> Non
     assert all(f is not None and f.capture_ts >= before for f in frames)
     with pytest.raises(SourceError, match="cannot open live camera"):
         LiveSource(str(tmp_path / "nothing.mkv"), 100.0)
+
+
+@pytest.mark.parametrize("paths", [{"cam0": "a\x00b.mkv"}, {"cam\x14": "a.mkv"}, {"cam0": "\ud91b.mkv"}])
+def test_a_recorded_source_with_a_path_no_file_can_have_is_refused_naming_the_camera(paths: dict[str, str]) -> None:
+    from pydantic import ValidationError
+
+    from app.console.show_spec import RecordedSourceSpec
+
+    with pytest.raises(ValidationError, match="camera"):
+        RecordedSourceSpec(kind="recorded", paths=paths)
