@@ -10,7 +10,7 @@ STAMP := $(VENV)/.installed
 DEBIAN_PACKAGES := libosmesa6 libgl1 chromium
 export PYOPENGL_PLATFORM ?= osmesa
 
-.PHONY: install system-deps js-deps test lint typecheck pytest demo bench bench-stream bench-live bench-cluster bench-console bench-first-frame clean
+.PHONY: install system-deps js-deps test lint typecheck pytest demo bench bench-stream bench-live bench-cluster drill-two-hosts bench-console bench-first-frame clean
 
 system-deps:
 	@if ! ldconfig -p | grep -q libOSMesa || ! command -v chromium >/dev/null; then \
@@ -37,7 +37,7 @@ lint: install
 
 typecheck: install
 	$(BIN)/mypy
-	$(BIN)/mypy bench/run.py bench/oracle.py bench/pose_stream.py bench/live.py bench/calibration.py bench/diagnose.py bench/video.py bench/depth_errors.py bench/crossfades.py bench/console_load.py bench/compare_estimates.py bench/first_frame.py bench/worst_frames.py bench/cluster.py
+	$(BIN)/mypy bench/run.py bench/oracle.py bench/pose_stream.py bench/live.py bench/calibration.py bench/diagnose.py bench/video.py bench/depth_errors.py bench/crossfades.py bench/console_load.py bench/compare_estimates.py bench/first_frame.py bench/worst_frames.py bench/cluster.py bench/two_hosts.py
 
 # The glTF tests' JavaScript (Khronos validator, three.js), pinned in tests/js/package.json;
 # without node and npm those tests skip and say why.
@@ -74,6 +74,10 @@ bench-live: install
 # machines six cameras at 100 fps need; renders the whole-runway footage once (minutes).
 bench-cluster: install
 	$(BIN)/python bench/cluster.py
+
+# docs/cluster.md's two machines on this host (root: a network namespace is machine B).
+drill-two-hosts: install
+	bench/two_hosts.sh
 
 # The console under load (issue 27): a 520 s show's exports, GET /api/shows at 100 requests/s
 # during the demo show, beside its frame rate; --checkout PATH measures another commit.

@@ -566,14 +566,18 @@ class ClusterPipeline:
     def ready(self, frame: int, timeout_s: float) -> bool:
         """Whether frame set `frame`'s estimate is back (or lost), waiting at most `timeout_s`."""
         deadline = time.monotonic() + max(0.0, timeout_s)
+        looked = False
         while True:
-            left = deadline - time.monotonic()
-            self._take_arrivals(max(0.0, min(left, WATCH_S)))  # at least a look, however short the wait
+            # What is here first: waiting on the inbox for an estimate already taken would
+            # hold every frame set back by a poll's length when nothing else arrives.
             self._watch(frame)
             if frame in self._arrived or frame in self._lost:
                 return True
-            if left <= 0:
+            left = deadline - time.monotonic()
+            if looked and left <= 0:
                 return False
+            self._take_arrivals(max(0.0, min(left, WATCH_S)))  # at least a look, however short the wait
+            looked = True
 
     def collect(self, frame: int, t: float, capture_ts: float, sent: tuple[str, ...]) -> ClusterFrame:
         """The frame set started by `submit` (`sent`: what it returned), once its estimate is
