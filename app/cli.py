@@ -11,6 +11,7 @@ Every command exits non-zero with a one-paragraph message on bad input.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import math
@@ -870,6 +871,31 @@ def _join_cluster(address: str) -> None:
     except ConnectionError as exc:
         raise _fail(str(exc)) from None
     typer.echo(f"cluster:     Ray at {address}: {info['nodes']} node(s), {info['cpus']:g} CPUs")
+
+
+@app.command("ip-cameras")
+def ip_cameras_cmd(
+    footage: Annotated[Path, typer.Argument(help="a footage folder: <camera>.mkv per camera (vfs synth's layout)")],
+    fps: Annotated[float, typer.Option(help="frames a second each stream sends")] = 100.0,
+    host: Annotated[str, typer.Option(help="the address to serve on (0.0.0.0: every network)")] = "127.0.0.1",
+    port: Annotated[int, typer.Option(help="the TCP port (0: a free one)")] = 8554,
+) -> None:
+    """Serve recorded footage as live IP cameras (MJPEG over HTTP, one stream per camera, all on one
+    clock, looping) until Ctrl-C, to rehearse a live show without cameras: give the URLs it prints
+    as the show's live devices (and list them in VFS_LIVE_SOURCES). JPEG is lossy: for estimates to
+    compare, replay the footage as a recorded show instead."""
+    from app.ip_cameras import IpCameras, footage_videos
+
+    try:
+        videos = footage_videos(footage)
+        cams = IpCameras(videos, fps, host, port)
+    except (ValueError, OSError) as exc:
+        raise _fail(f"ip-cameras: {exc}") from None
+    with cams:
+        typer.echo(f"serving {len(videos)} cameras at {fps:g} fps; a live source for a show:")
+        typer.echo(json.dumps({"kind": "live", "devices": cams.urls}))
+        with contextlib.suppress(KeyboardInterrupt):
+            cams.closed.wait()
 
 
 @app.command("synth-board")

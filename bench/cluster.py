@@ -170,7 +170,7 @@ class Producer:
             wait = start + k / rate_hz - time.time()
             if wait > 0:
                 time.sleep(wait)
-            self.sock.send(self.make(size), copy=False)
+            self.sock.send(self.make(size))  # as app.cluster.channels.Outbox sends
 
 
 class Consumer:

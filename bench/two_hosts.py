@@ -22,6 +22,12 @@ area 0 into area 1; rendered once into the cache) it checks, and prints:
              runs
   kill       kill -9 of a camera worker on B mid-run: every frame set still estimated, the
              camera back within 2 s of the kill
+  live       the six cameras as live IP cameras (app/ip_cameras.py, the piece's footage as
+             MJPEG at 100 fps) served on each machine's own loopback, so that only that
+             machine can open them: each worker opens its camera there, the console
+             assembles the frame sets from the workers' word of each capture under the live
+             show's latency rule. Every frame set sent is estimated, every stream was opened
+             once (by its worker), previews come back, and the link carries no images
 
 Exit 1 when a check fails, with what differed.
 """
@@ -44,43 +50,27 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from app.cluster.runner import ClusterFrame, ClusterPipeline, FrameRequest, connect  # noqa: E402
-from app.cluster.runway import runway_stage  # noqa: E402
+from app.cluster.runway import RunwayStage, runway_stage  # noqa: E402
 from app.console.settings import get_settings  # noqa: E402
 from app.profiles import load_profile  # noqa: E402
 from app.video import read_frames  # noqa: E402
 from estimator.camera import CameraSet  # noqa: E402
+from estimator.config import EstimatorConfig  # noqa: E402
 from estimator.dictionary import PostureDictionary  # noqa: E402
-from estimator.frames import Estimate, FrameSet  # noqa: E402
+from estimator.frames import FrameSet, same_estimates  # noqa: E402
 from estimator.pipeline import Pipeline  # noqa: E402
 
 PIECE = REPO / "configs" / "scenarios" / "runway_6cams_handover.yaml"
 LEFT, RIGHT = "stage-left", "stage-right"
 #: The rate the kill drill releases frame sets at (a show's clock, slow enough for this host).
 DRILL_FPS = 20.0
+#: The live cameras' rate, and how long the live drill runs.
+CAMERA_FPS = 100.0
+LIVE_S = 10.0
 
 
 def log(msg: str) -> None:
     print(msg, flush=True)
-
-
-def same(a: Estimate, b: Estimate) -> bool:
-    """Every number of the two estimates equal."""
-
-    def eq(x: np.ndarray | None, y: np.ndarray | None) -> bool:
-        return (x is None and y is None) or (x is not None and y is not None and np.array_equal(x, y))
-
-    return (
-        a.frame == b.frame
-        and a.area == b.area
-        and a.posture_index == b.posture_index
-        and a.posture_estimated == b.posture_estimated
-        and eq(a.position, b.position)
-        and eq(a.rotations, b.rotations)
-        and eq(a.joints, b.joints)
-        and eq(a.smoothed_joints, b.smoothed_joints)
-        and a.tracking.keys() == b.tracking.keys()
-        and all(eq(a.tracking[n], b.tracking[n]) for n in a.tracking)
-    )
 
 
 def link_bytes(iface: str | None) -> int:
@@ -93,6 +83,82 @@ def link_bytes(iface: str | None) -> int:
 
 def pct(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else float("nan")
+
+
+def live_drill(
+    stage: RunwayStage,
+    dictionary: PostureDictionary,
+    cameras: CameraSet,
+    config: EstimatorConfig,
+    backgrounds: dict[str, list[np.ndarray]],
+    args: argparse.Namespace,
+    failed: list[str],
+) -> None:
+    """The `live` check of the module's docstring."""
+    import ray
+
+    from app.cluster.capture import PREVIEW_S
+    from app.console.show import MAX_BACKLOG_S
+    from app.console.sources import FrameSetAssembler
+    from app.ip_cameras import IpCameras
+
+    class CamerasThere:
+        """IP cameras served on the loopback of the machine this actor runs on."""
+
+        def __init__(self, videos: dict[str, Path]) -> None:
+            self.cams = IpCameras(videos, CAMERA_FPS)
+
+        def urls(self) -> dict[str, str]:
+            return self.cams.urls
+
+        def connections(self) -> dict[str, int]:
+            return self.cams.connections
+
+    videos = {c.name: stage.video(c.name) for c in cameras.cameras}
+    there: Any = ray.remote(num_cpus=0)(CamerasThere)
+    servers = {side: there.options(resources={side: 0.001}).remote(videos) for side in (LEFT, RIGHT)}
+    urls = {side: ray.get(s.urls.remote(), timeout=120) for side, s in servers.items()}
+    live = {c.name: urls[c.node or LEFT][c.name] for c in cameras.cameras}
+    sets = []
+    with ClusterPipeline(
+        stage.body, dictionary, cameras, config, backgrounds, fitter_node=args.fitter, live=live, queue_size=16
+    ) as cp:
+        assembler = FrameSetAssembler(cp.captures, tolerance_s=0.5 / CAMERA_FPS, max_backlog_s=MAX_BACKLOG_S)
+        for cap in cp.captures.values():
+            cap.start()
+        before = link_bytes(args.link)
+        until = time.time() + LIVE_S
+
+        def requests() -> Iterator[FrameRequest]:
+            while time.time() < until and (got := assembler.next(timeout_s=5.0)) is not None:
+                sets.append(got)
+                yield FrameRequest(got.frame_set.frame, got.frame_set.t, got.capture_ts, None, got.captures)
+
+        got = list(cp.estimates(requests(), window=2))
+        crossed = link_bytes(args.link) - before
+        previews = {n: c.newest_preview() is not None for n, c in cp.captures.items()}
+        unmatched = dict(assembler.unmatched)
+    opened = {side: ray.get(s.connections.remote(), timeout=30) for side, s in servers.items()}
+    for s in servers.values():
+        ray.kill(s)
+    by_camera = {c.name: opened[c.node or LEFT][c.name] for c in cameras.cameras}
+    estimated = sum(g.estimate is not None for g in got)
+    located = sum(g.estimate is not None and g.estimate.area is not None for g in got)
+    gone = sum(len(g.missing) for g in got)
+    total = [g.hops_ms["total"] for g in got if "total" in g.hops_ms]
+    log(
+        f"live: {len(got)} frame sets in {LIVE_S:.0f} s (skipped by the latency rule: {assembler.skipped}, "
+        f"unmatched frames {unmatched}), {estimated} estimated, {located} located, {gone} camera-frames gone"
+    )
+    log(f"  capture -> estimate p50 {pct(total, 50):.1f}  p99 {pct(total, 99):.1f} ms")
+    log(f"  streams opened: {by_camera}; previews from {sorted(n for n, p in previews.items() if p)}")
+    if args.link and got:
+        log(
+            f"  link {args.link}: {crossed / len(got) / 1e3:.1f} kB per frame set (both ways, previews every "
+            f"{PREVIEW_S:g} s included)"
+        )
+    if not got or estimated != len(got) or by_camera != dict.fromkeys(cameras.names, 1) or not all(previews.values()):
+        failed.append(f"live: {len(got)} sets, {estimated} estimated, streams {by_camera}, previews {previews}")
 
 
 def main() -> int:
@@ -179,7 +245,11 @@ def main() -> int:
     for read in (False, True):
         what = "read (each worker reads its footage)" if read else "sent (the console sends the images)"
         got, (crossed, _) = run(read, paced if read else asap)
-        differ = [g.frame for g, r in zip(got, reference, strict=True) if g.estimate is None or not same(g.estimate, r)]
+        differ = [
+            g.frame
+            for g, r in zip(got, reference, strict=True)
+            if g.estimate is None or not same_estimates(g.estimate, r)
+        ]
         shown = f" {differ[:10]}" if differ else ""
         log(f"{what}: {count} frame sets, {len(differ)} differ from the single process{shown}")
         if differ or len(got) != count:
@@ -202,6 +272,8 @@ def main() -> int:
     )
     if unestimated or back_s is None or back_s >= 2.0 or not without:
         failed.append(f"kill: unestimated {unestimated[:10]}, missing {without[:10]}, back {back_s}")
+
+    live_drill(stage, dictionary, cameras, config, backgrounds, args, failed)
 
     for f in failed:
         log(f"FAILED: {f}")

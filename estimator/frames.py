@@ -144,3 +144,26 @@ class Estimate:
             v = getattr(self, name)
             if v is not None:
                 check_shape(f"Estimate.{name}", v, (None, 3))
+
+
+def same_estimates(a: Estimate, b: Estimate) -> bool:
+    """Whether two estimates hold the same numbers to the bit (timings aside): frame, area,
+    prototype, posture flag, position, rotations, joints, smoothed joints and every
+    camera's tracked target. How a distributed or replayed run is checked against one
+    process."""
+
+    def eq(x: np.ndarray | None, y: np.ndarray | None) -> bool:
+        return (x is None and y is None) or (x is not None and y is not None and np.array_equal(x, y))
+
+    return (
+        a.frame == b.frame
+        and a.area == b.area
+        and a.posture_index == b.posture_index
+        and a.posture_estimated == b.posture_estimated
+        and eq(a.position, b.position)
+        and eq(a.rotations, b.rotations)
+        and eq(a.joints, b.joints)
+        and eq(a.smoothed_joints, b.smoothed_joints)
+        and a.tracking.keys() == b.tracking.keys()
+        and all(eq(a.tracking[n], b.tracking[n]) for n in a.tracking)
+    )

@@ -256,3 +256,46 @@ def test_serve_on_a_cluster_that_is_not_there_stops_with_the_reason(address: str
     pytest.importorskip("ray", reason="Ray is not installed (pip install '.[cluster]')")
     r = CliRunner().invoke(app, ["serve", "--cluster", address, "--no-viewer"])
     assert r.exit_code == 2 and says in r.output, r.output
+
+
+def test_ip_cameras_serve_footage_as_live_streams_that_a_live_source_opens(tmp_path: Path) -> None:
+    """`vfs ip-cameras FOOTAGE`: every camera's video as an MJPEG stream, and the live source
+    it prints opens in `LiveSource` and delivers that camera's frames; a folder without
+    videos is exit 2 with the reason."""
+    import subprocess
+    import sys
+
+    import numpy as np
+
+    from app.console.sources import LiveSource
+    from app.video import VIDEO_EXT, open_writer
+
+    for name, level in (("cam0", 40), ("cam1", 200)):
+        w = open_writer(tmp_path / f"{name}{VIDEO_EXT}", 100.0, (64, 48))
+        for _ in range(5):
+            w.write(np.full((48, 64), level, np.uint8))
+        w.release()
+    (tmp_path / f"background_cam0{VIDEO_EXT}").write_bytes((tmp_path / f"cam0{VIDEO_EXT}").read_bytes())
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "ip-cameras", str(tmp_path), "--port", "0", "--fps", "50"],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert proc.stdout is not None
+        assert proc.stdout.readline().startswith("serving 2 cameras at 50 fps")
+        source = json.loads(proc.stdout.readline())
+        assert source["kind"] == "live" and sorted(source["devices"]) == ["cam0", "cam1"]
+        for name, level in (("cam0", 40), ("cam1", 200)):
+            live = LiveSource(source["devices"][name], 50.0)
+            img = live.read()
+            live.close()
+            assert img is not None and img.shape == (48, 64) and abs(float(img.mean()) - level) < 3
+    finally:
+        proc.terminate()
+        proc.wait(10)
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    r = runner.invoke(app, ["ip-cameras", str(empty)])
+    assert r.exit_code == 2 and "holds no camera videos" in r.output

@@ -22,7 +22,7 @@ from estimator.body import Body
 from estimator.camera import CameraSet
 from estimator.config import EstimatorConfig
 from estimator.dictionary import PostureDictionary
-from estimator.frames import Estimate, FrameSet, Observation
+from estimator.frames import Estimate, FrameSet, Observation, same_estimates
 from estimator.tracking import TrackState
 from tests.conftest import needs_gl
 from tests.console_env import Stage
@@ -129,24 +129,6 @@ def ray_cluster() -> Iterator[Any]:
         cluster.shutdown()
 
 
-def _same(a: Estimate, b: Estimate) -> bool:
-    def eq(x: np.ndarray | None, y: np.ndarray | None) -> bool:
-        return (x is None and y is None) or (x is not None and y is not None and np.array_equal(x, y))
-
-    return (
-        a.frame == b.frame
-        and a.area == b.area
-        and a.posture_index == b.posture_index
-        and a.posture_estimated == b.posture_estimated
-        and eq(a.position, b.position)
-        and eq(a.rotations, b.rotations)
-        and eq(a.joints, b.joints)
-        and eq(a.smoothed_joints, b.smoothed_joints)
-        and a.tracking.keys() == b.tracking.keys()
-        and all(eq(a.tracking[n], b.tracking[n]) for n in a.tracking)
-    )
-
-
 @needs_gl
 def test_the_cluster_gives_the_single_process_estimates_on_the_runway(runway: Runway, ray_cluster: Any) -> None:
     """Six camera workers over two nodes (each camera on the node the camera set names) and a
@@ -167,7 +149,7 @@ def test_the_cluster_gives_the_single_process_estimates_on_the_runway(runway: Ru
     assert placed == {c.name: [c.node] for c in runway.cameras.cameras} | {"fitter": ["node_b"]}
     assert [g.frame for g in got] == list(range(runway.count))
     assert all(g.estimate is not None and not g.missing for g in got)
-    differ = [g.frame for g, r in zip(got, runway.reference, strict=True) if not _same(g.estimate, r)]  # type: ignore[arg-type]
+    differ = [g.frame for g, r in zip(got, runway.reference, strict=True) if not same_estimates(g.estimate, r)]  # type: ignore[arg-type]
     assert differ == []
     areas = [r.area for r in runway.reference]
     assert "area0" in areas and "area1" in areas and areas.index("area1") > areas.index("area0")
@@ -318,3 +300,152 @@ def test_a_node_that_leaves_takes_its_cameras_and_the_show_goes_on(runway: Runwa
     assert others == []  # nobody else is missing
     after = [g.estimate for g in got if g.frame > gone[0]]
     assert all(e is not None and e.area is not None for e in after)  # she is still located
+
+
+@needs_gl
+def test_live_cameras_are_captured_on_their_workers_and_estimated_as_one_process_would(
+    runway: Runway, ray_cluster: Any
+) -> None:
+    """Area 0's pair as live cameras opened by their workers (each on its own simulated
+    node; the "device" is the camera's footage, which a live source reads as fast as it
+    delivers): the console assembles the frame sets from the workers' word of each capture,
+    names each camera's frame, and no image travels but previews. Every frame set's estimate
+    equals the single-process pipeline's on the same frames."""
+    from app.console.sources import FrameSetAssembler
+    from estimator.pipeline import Pipeline
+
+    cams = runway.cameras.subset(["cam0", "cam1"])
+    backgrounds = {n: runway.backgrounds[n] for n in cams.names}
+    count = runway.count
+    with ClusterPipeline(
+        runway.body,
+        runway.dictionary,
+        cams,
+        runway.config,
+        backgrounds,
+        None,
+        camera_wait_s=None,
+        live={n: str(runway.footage[n]) for n in cams.names},
+        queue_size=count + 8,  # every frame kept: the file delivers faster than the fit takes them
+    ) as cp:
+        assert cp.placement() == {"cam0": ["node_a"], "cam1": ["node_b"], "fitter": cp.placement()["fitter"]}
+        # Pairs in capture order: the "cameras" are files read as fast as they decode.
+        assembler = FrameSetAssembler(cp.captures, tolerance_s=60.0)
+        for cap in cp.captures.values():
+            cap.start()
+        sets = []
+
+        def requests() -> Iterator[FrameRequest]:
+            while (got := assembler.next(timeout_s=30.0)) is not None:
+                sets.append(got)
+                yield FrameRequest(got.frame_set.frame, got.frame_set.t, time.time(), None, got.captures)
+
+        out = list(cp.estimates(requests()))
+        previews = {n: c.newest_preview() for n, c in cp.captures.items()}
+        ended = {n: c.stats.error for n, c in cp.captures.items()}
+    assert len(out) == len(sets) == count  # every frame of both, in pairs
+    assert all(not s.frame_set.images for s in sets)  # the console never held an image
+    assert [s.captures for s in sets] == [{"cam0": (0, k), "cam1": (0, k)} for k in range(count)]
+    assert all(g.estimate is not None and not g.missing for g in out)
+    assert all(e is not None and "stopped delivering" in e for e in ended.values())  # the files ended
+    pipe = Pipeline(runway.body, runway.dictionary, cams, runway.config, backgrounds)
+    for g, s in zip(out, sets, strict=True):
+        fs = s.frame_set
+        images = {n: runway.frames[n][s.captures[n][1]] for n in cams.names}
+        ref = pipe.update(FrameSet(fs.frame, fs.t, images))
+        assert same_estimates(g.estimate, ref), f"frame set {fs.frame} differs"  # type: ignore[arg-type]
+    # Previews of observed frames came back for the overlays.
+    for n, got in previews.items():
+        assert got is not None, f"no preview of {n}"
+        frame, img = got
+        assert img.shape == runway.frames[n][0].shape and 0 <= frame < count
+
+
+@needs_gl
+def test_a_live_camera_that_does_not_open_on_its_machine_stops_the_start_with_the_reason(
+    runway: Runway, ray_cluster: Any, tmp_path: Path
+) -> None:
+    cams = runway.cameras.subset(["cam0", "cam1"])
+    with pytest.raises(
+        RuntimeError, match=r"^camera cam1's worker could not start: cannot open live camera .*nowhere\.mkv'"
+    ):
+        ClusterPipeline(
+            runway.body,
+            runway.dictionary,
+            cams,
+            runway.config,
+            {"cam0": runway.backgrounds["cam0"]},
+            live={"cam0": str(runway.footage["cam0"]), "cam1": str(tmp_path / "nowhere.mkv")},
+        )
+
+
+@needs_gl
+def test_a_live_show_on_the_cluster_captures_each_camera_on_its_worker(
+    tmp_path: Path, console_stage: Stage, ray_cluster: Any
+) -> None:
+    """`vfs serve --cluster` with live cameras (IP cameras streaming MJPEG at 100 fps): each
+    stream is opened once, by its camera's worker, which also takes the empty stage for its
+    background; the console assembles the frame sets, tracks her, stores her motion, and
+    draws the overlays on the previews the workers send."""
+    from app.console.console import Console
+    from app.console.settings import Settings
+    from app.ip_cameras import IpCameras
+    from app.video import VIDEO_EXT
+    from tests.console_env import console_client
+
+    cameras = IpCameras({c: console_stage.footage / f"{c}{VIDEO_EXT}" for c in console_stage.cameras.names})
+    console = Console(Settings(data_dir=tmp_path / "data", cluster="auto", live_sources="*"))
+    console_stage.register(console.store)
+    # Each camera wired to its own machine, as a live camera on a cluster must say.
+    rig = console_stage.cameras
+    wired = CameraSet(tuple(replace(c, node=f"node_{'ab'[i]}") for i, c in enumerate(rig.cameras)), rig.areas)
+    console.store.put_camera_set("test", wired.to_dict())
+    try:
+        with console_client(console) as client:
+            spec = console_stage.show_spec(every=4) | {"profile": "paper"}
+            spec["source"] = {"kind": "live", "devices": cameras.urls}
+            console.store.put_camera_set("unwired", rig.to_dict())
+            unwired = client.post("/api/shows", json=spec | {"camera_set": "unwired"})
+            assert unwired.status_code == 422 and "do not say which machine" in unwired.json()["detail"]
+            probed = dict(cameras.connections)  # the probe opened each stream once, on its machine
+            show = client.post("/api/shows", json=spec).json()
+            assert client.post(f"/api/shows/{show['id']}/start").status_code == 200
+            deadline = time.time() + 240
+            live: dict[str, Any] = {}
+            while not (live.get("state") == "running" and live.get("frames", 0) > 150):
+                assert time.time() < deadline, f"the live show did not run 150 frame sets: {live}"
+                now = client.get(f"/api/shows/{show['id']}").json()
+                assert now["state"] != "failed", now.get("error") or now.get("live", {}).get("error")
+                live = now.get("live") or {}
+                time.sleep(0.3)
+            overlays = {n: client.get(f"/api/cameras/{n}/frame.jpg") for n in console_stage.cameras.names}
+            assert console.runner is not None and console.runner.sources == {}  # no device open here
+            running = live
+            # kill -9 of cam1's worker: the spare on its machine opens the stream and goes on.
+            os.kill(live["cluster"]["worker_pids"]["cam1"], signal.SIGKILL)
+            deadline = time.time() + 60
+            while True:
+                live = client.get(f"/api/shows/{show['id']}").json()["live"]
+                cam1 = next(c for c in live["cameras"] if c["name"] == "cam1")
+                if live["cluster"]["camera_failovers"] and cam1["state"] == "tracking":
+                    break
+                assert time.time() < deadline, f"cam1 did not come back: {live}"
+                time.sleep(0.2)
+            client.post(f"/api/shows/{show['id']}/stop")
+            final = client.get(f"/api/shows/{show['id']}").json()
+            got = [json.loads(line) for line in client.get(f"/api/shows/{show['id']}/motion.jsonl").text.splitlines()]
+    finally:
+        cameras.close()
+    assert final["state"] == "stopped", final.get("error")
+    assert running["plan"] == "cluster"
+    # Each stream opened by the probe at the show's creation and by its worker, cam1's again by
+    # the spare that took it over: never by the console.
+    assert probed == dict.fromkeys(rig.names, 0)
+    assert cameras.connections == {"cam0": 2, "cam1": 3}
+    assert {c["name"]: c["state"] for c in running["cameras"]} == dict.fromkeys(rig.names, "tracking")
+    assert all(c["captured"] > 150 for c in running["cameras"])
+    assert [camera for _, camera in live["cluster"]["camera_failovers"]] == ["cam1"]
+    assert live["cluster"]["worker_pids"]["cam1"] != running["cluster"]["worker_pids"]["cam1"]
+    for n, r in overlays.items():
+        assert r.status_code == 200 and r.headers["content-type"] == "image/jpeg", (n, r.text[:200])
+    assert len(got) > 150 and sum(r["position"] is not None for r in got) > 0.9 * len(got)

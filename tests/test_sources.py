@@ -121,7 +121,7 @@ def test_capture_is_paced_loops_and_stamps_shared_times(tmp_path: Path) -> None:
     th.stop()
     th.join(2)
     frames = []
-    while (f := th.pop()) is not None:
+    while (f := th.frames.pop()) is not None:
         frames.append(f)
     assert len(frames) >= want, len(frames)
     assert reached >= start + (want - 1) / fps  # not faster than real time
@@ -151,7 +151,7 @@ def test_a_full_queue_drops_the_oldest_and_counts(tmp_path: Path) -> None:
     th.join(5)
     s = th.stats
     assert s.ended and s.captured + s.late == 30 and s.dropped == s.captured - 4, s
-    kept = [th.pop() for _ in range(4)]
+    kept = [th.frames.pop() for _ in range(4)]
     assert [f.index for f in kept if f is not None][-1] == 29
 
 
@@ -191,7 +191,7 @@ def test_live_source_opens_a_url_and_stamps_arrival_times(tmp_path: Path) -> Non
     th.start()
     th.join(5)
     assert th.stats.error and "stopped delivering" in th.stats.error  # a live source must not end
-    frames = [th.pop() for _ in range(6)]
+    frames = [th.frames.pop() for _ in range(6)]
     assert [_level(f.image) for f in frames if f is not None] == list(range(6))
     assert all(f is not None and f.capture_ts >= before for f in frames)
     with pytest.raises(SourceError, match="cannot open live camera"):

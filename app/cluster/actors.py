@@ -2,8 +2,9 @@
 makes them actors (app/cluster/runner.py), and tests can use them as they are.
 
 - `CameraWorker`: one camera's capture, foreground and tracking (the per-camera half of a
-  frame, estimator/observer.py), on the machine the camera is wired to. It publishes per
-  frame a `CameraResult` (app/cluster/payload.py).
+  frame, estimator/observer.py), on the machine the camera is wired to: it reads the
+  camera's recorded footage, or captures the live camera there (app/cluster/capture.py),
+  or takes images sent. It publishes per frame a `CameraResult` (app/cluster/payload.py).
 - `Fitter`: one performer's position and posture, smooth motion and joints (the fitting half,
   `Pipeline.fit` and `Pipeline.finish`), from the results of every camera. Its pipeline
   chooses the area she is in and hands her over between areas, as on one machine.
@@ -22,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from app.cluster.capture import WorkerCapture
 from app.cluster.payload import CameraResult, camera_result, observation_of
 from app.console.sources import VideoSource
 from estimator.body import Body
@@ -75,24 +77,54 @@ class CameraWorker:
         self,
         camera: Camera,
         config: EstimatorConfig,
-        background: np.ndarray | Sequence[np.ndarray],
+        background: np.ndarray | Sequence[np.ndarray] | None,
         footage: Path | None = None,
+        live: str | None = None,
+        queue_size: int = 64,
     ) -> None:
+        """`live`: the camera's device index or URL on this machine: the worker captures it
+        (app/cluster/capture.py), and with no `background` it takes the first frames, with
+        the stage empty, as the background (`background()` hands them over).
+        `queue_size`: the frames of a live camera the console may still ask for."""
         self.name = camera.name
-        empty = np.asarray(background, dtype=np.uint8)
+        self.capture = None if live is None else WorkerCapture(camera.name, live, camera.fps, queue_size)
+        if background is None:
+            if self.capture is None:
+                raise ValueError(f"camera {camera.name}: no background, and no live camera to take one from")
+            background = self.capture.background()
+        self.empty_stage = np.asarray(background, dtype=np.uint8)
+        empty = self.empty_stage
+        if empty.shape[-2:] != (camera.size_wh[1], camera.size_wh[0]):
+            where = "its live camera's images" if self.capture is not None else "its background"
+            raise ValueError(
+                f"camera {camera.name}: {where} are {empty.shape[-1]}x{empty.shape[-2]}, "
+                f"the camera set says {camera.size_wh[0]}x{camera.size_wh[1]}"
+            )
         self._empty = np.ascontiguousarray(empty if empty.ndim == 2 else empty[0])
         self.observer = CameraObserver(CameraSet((camera,), ()), config, {camera.name: background})
         self.reader = None if footage is None else FootageReader(footage, camera.fps)
+        self.last_image: np.ndarray = self._empty  # the image observed last
 
-    def observe(self, frame: int, t: float, image: np.ndarray | None = None) -> CameraResult:
+    def observe(
+        self, frame: int, t: float, image: np.ndarray | None = None, capture: tuple[int, int] | None = None
+    ) -> CameraResult | None:
         """Foreground and tracking of frame `frame` (captured at `t` seconds): of `image`,
-        else of the footage's frame `frame`. Frames must come in the order they were captured."""
+        else of the live camera's frame `capture` ((worker number, index): None where that
+        frame is gone), else of the footage's frame `frame`. Frames must come in the order
+        they were captured."""
         t0 = time.perf_counter()
-        if image is None:
+        if image is None and capture is not None:
+            if self.capture is None:
+                raise ValueError(f"camera {self.name}: frame {capture} asked for, and no live camera here")
+            image = self.capture.frame(capture[1])
+            if image is None:
+                return None
+        elif image is None:
             if self.reader is None:
                 raise ValueError(f"camera {self.name}: no footage to read frame {frame} from, and no image sent")
             image = self.reader.frame(frame)
         capture_ms = (time.perf_counter() - t0) * 1e3
+        self.last_image = image
         obs = self.observer.observe(FrameSet(frame, t, {self.name: image}))
         return camera_result(obs, self.name, time.time(), capture_ms)
 
@@ -111,6 +143,11 @@ class CameraWorker:
     def pid(self) -> int:
         """The worker's process id (the fault drills kill it)."""
         return os.getpid()
+
+    def close(self) -> None:
+        """Let the live camera go (another process may open it then)."""
+        if self.capture is not None:
+            self.capture.stop()
 
 
 class Fitter:

@@ -75,7 +75,11 @@ class Outbox:
         if self.sock.closed:
             return False
         try:
-            self.sock.send(pickle.dumps(message, protocol=5), zmq.NOBLOCK, copy=False)
+            # Copied into the message, not lent (copy=False): a large message lent to libzmq
+            # is freed by pyzmq's garbage-collector thread, which the interpreter's exit can
+            # cut off inside libzmq, and that aborts the process. A copy costs far less
+            # than the pickling.
+            self.sock.send(pickle.dumps(message, protocol=5), zmq.NOBLOCK)
         except zmq.Again:
             return False
         return True

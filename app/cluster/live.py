@@ -1,11 +1,15 @@
 """A live show's estimator on a Ray cluster (`vfs serve --cluster`): what the show loop
 (app/console/show.py) runs in place of `app.schedule.planned_pipeline`.
 
-The console keeps its capture threads, the frame-set assembler, the latency rule, the camera
-health and the overlays as on one machine. For recorded videos each camera worker reads its
-own camera's frames (the console sends the frame numbers); for live cameras the console
-sends each frame set's images over the data channel (app/cluster/channels.py). The workers
-observe, the fitter fits, the estimates come back in order. The show loop sets the posture
+The console keeps the frame-set assembler, the latency rule, the camera health and the
+overlays as on one machine. For recorded videos each camera worker reads its own camera's
+frames (the console sends the frame numbers, and decodes the footage too, for its pacing
+and overlays). A live camera is captured by its worker on the machine it is wired to
+(app/cluster/capture.py): the console learns of each frame's capture time, assembles the
+frame sets from those, and names each camera's frame in the set; previews come back for the
+overlays. Image folders and throttle drills are read by the console, which sends the
+images (app/cluster/channels.py). The workers observe, the fitter fits, the estimates come
+back in order. The show loop sets the posture
 interval on `run.pipeline` as it does on one machine, and each frame set is sent with the
 interval in force.
 """
@@ -15,10 +19,13 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from app.cluster.capture import RemoteCapture
 from app.cluster.runner import ClusterPipeline, FrameRequest, connect
+from app.console.show_spec import LiveSourceSpec
 from estimator.body import Body
 from estimator.camera import CameraSet
 from estimator.config import EstimatorConfig
@@ -28,6 +35,9 @@ from estimator.posture.index import SearchIndex
 
 #: Frame sets in flight when the show does not say (its latency rule usually does).
 DEFAULT_AHEAD = 3
+#: How long a camera's probe on its machine may take (a stream that does not answer fails
+#: sooner, app/console/sources.py OPEN_TIMEOUT_MS).
+PROBE_TIMEOUT_S = 60.0
 
 
 class PostureInterval:
@@ -47,12 +57,26 @@ class ClusterRun:
     `PlannedPipeline.estimates`. A frame set the fitter died with yields no estimate;
     `restarts` lists the frames where the fitter began again with a re-initialisation."""
 
-    def __init__(self, cluster: ClusterPipeline, posture_every: int, send_images: bool = True) -> None:
+    def __init__(self, cluster: ClusterPipeline, posture_every: int, reads_footage: bool = False) -> None:
+        """`reads_footage`: the workers read their recorded footage (no image is sent)."""
         self.cluster = cluster
-        self.send_images = send_images
+        self.reads_footage = reads_footage
         self.pipeline = PostureInterval(cluster, posture_every)
         self.restarts: list[int] = []
         self.lost: list[int] = []
+        #: frame set -> each live camera's frame in it, (worker number, index): the show
+        #: loop says, from its assembler (a frame set without images takes these).
+        self.capture_ids: Callable[[int], Mapping[str, tuple[int, int]]] | None = None
+
+    @property
+    def captures(self) -> dict[str, RemoteCapture]:
+        """The live cameras captured on their workers, as the console's assembler reads them."""
+        return self.cluster.captures
+
+    @property
+    def backgrounds(self) -> dict[str, np.ndarray]:
+        """Every camera's empty-stage frames ((N, H, W) uint8), live ones' taken on their workers."""
+        return self.cluster.backgrounds
 
     @property
     def restarting(self) -> set[str]:
@@ -64,8 +88,7 @@ class ClusterRun:
     ) -> Iterator[Estimate]:
         """The estimates of `frame_sets`, in order, after a reset (a new performance)."""
         self.cluster.reset()
-        send = self.send_images
-        requests = (FrameRequest(fs.frame, fs.t, 0.0, fs.images if send else None) for fs in frame_sets)
+        requests = (self._request(fs) for fs in frame_sets)
         if ahead is None:
             window: int | Callable[[], int] = DEFAULT_AHEAD + 1
         elif callable(ahead):
@@ -80,6 +103,15 @@ class ClusterRun:
                 continue
             yield got.estimate
 
+    def _request(self, fs: FrameSet) -> FrameRequest:
+        """A frame set with its images where they are to be sent (a live show's warm-up sends
+        the empty stage), else with the live cameras' frames named, else bare (the workers
+        read their footage)."""
+        if fs.images and not self.reads_footage:
+            return FrameRequest(fs.frame, fs.t, 0.0, fs.images)
+        captures = None if self.capture_ids is None else self.capture_ids(fs.frame)
+        return FrameRequest(fs.frame, fs.t, 0.0, None, captures)
+
 
 @contextmanager
 def cluster_run(
@@ -91,10 +123,44 @@ def cluster_run(
     backgrounds: Mapping[str, np.ndarray | Sequence[np.ndarray]],
     index: SearchIndex | None = None,
     footage: Mapping[str, Path] | None = None,
+    live: Mapping[str, str] | None = None,
+    queue_size: int = 64,
 ) -> Iterator[ClusterRun]:
     """The show's actors on the Ray cluster at `address` ("auto": a local one), stopped on
     leaving the block (the cluster itself stays for the next show). `footage`: camera name
-    -> the recorded video its worker reads (None: the images are sent)."""
+    -> the recorded video its worker reads; `live`: camera name -> the device its worker
+    captures (`ClusterRun.captures`; `queue_size` frames kept for the assembler); neither:
+    the images are sent."""
     connect(address)
-    with ClusterPipeline(body, dictionary, cameras, config, backgrounds, footage, index) as cluster:
-        yield ClusterRun(cluster, config.posture_every, send_images=footage is None)
+    with ClusterPipeline(
+        body, dictionary, cameras, config, backgrounds, footage, index, live=live, queue_size=queue_size
+    ) as cluster:
+        yield ClusterRun(cluster, config.posture_every, reads_footage=footage is not None)
+
+
+def probe_where_wired(address: str, spec: LiveSourceSpec, cameras: CameraSet) -> dict[str, dict[str, Any]]:
+    """`app.console.show.probe_sources` of a live show's cameras, each tried on the machine
+    its camera is wired to (the node its worker opens it on), not on the console's. A live
+    camera without a `node` on a cluster of several machines is an error (ValueError): its
+    device means nothing until it is said which machine it is on."""
+    import ray
+
+    from app.console.show import probe_camera
+
+    connect(address)
+    several = sum(1 for n in ray.nodes() if n.get("Alive")) > 1
+    unplaced = [c.name for c in cameras.cameras if c.node is None]
+    if several and unplaced:
+        raise ValueError(
+            f"live cameras {unplaced} do not say which machine they are wired to: give each its `node` in the "
+            "camera set (docs/cluster.md)"
+        )
+    task: Any = ray.remote(num_cpus=0)(probe_camera)
+    names = sorted(set(spec.devices) | set(cameras.names))
+    refs = {}
+    for name in names:
+        node = cameras.camera(name).node if name in cameras.names else None
+        refs[name] = task.options(**({"resources": {node: 0.001}} if node else {})).remote(
+            name, spec.devices, cameras, spec
+        )
+    return {name: ray.get(ref, timeout=PROBE_TIMEOUT_S) for name, ref in refs.items()}

@@ -4,8 +4,9 @@ console's process (the driver) as the clock that says which frame set is next.
 Ray places the actors (on the node the camera set names for a camera), starts, warms and
 watches them. The frames go over ZeroMQ sockets between them (app/cluster/channels.py):
 per frame set the driver tells the fitter which cameras' results to expect and tells each
-camera worker to observe frame k (with the image, for a camera the console captures; else
-the worker reads its own footage). Each worker sends its `CameraResult` (up to about a kB)
+camera worker to observe frame k: the image sent with it, else the frame of its live camera
+that the set names (captured on the worker's machine, app/cluster/capture.py), else frame k
+of its own footage. Each worker sends its `CameraResult` (up to about a kB)
 straight to the fitter, and the fitter sends the estimate back. Every channel is ordered,
 so the fitter fits the frame sets in order while the workers observe the next ones.
 
@@ -37,9 +38,10 @@ from typing import Any
 
 import numpy as np
 import ray
-from ray.exceptions import ActorUnavailableError, RayError, RayTaskError
+from ray.exceptions import ActorUnavailableError, RayActorError, RayError, RayTaskError
 
 from app.cluster.actors import CameraWorker, Fitter
+from app.cluster.capture import PREVIEW_S, CaptureListener, RemoteCapture, preview_jpeg
 from app.cluster.channels import Inbox, Outbox
 from app.cluster.payload import CameraResult
 from estimator.body import Body
@@ -138,16 +140,25 @@ class CameraWorkerActor:
     def assign(self, *args: Any) -> int:
         """Take over a camera (`CameraWorker`'s arguments) from a worker that died: a new
         background model and tracker in this process, already warm."""
+        self.worker.close()
         self.worker = CameraWorker(*args)
         return self.worker.warm_up()
 
     def warm_up(self) -> int:
         return self.worker.warm_up()
 
+    def background(self) -> np.ndarray:
+        """The camera's empty-stage frames the worker's model started from (a live camera's
+        first frames, taken here)."""
+        return self.worker.empty_stage
+
     def serve(self, fitter_address: str, number: int) -> None:
         """Observe every frame sent to the inbox and send the result to the fitter, as worker
-        `number` of this camera (the fitter tells a dead worker's late results apart)."""
+        `number` of this camera (the fitter tells a dead worker's late results apart). A
+        live camera's frame that is gone is reported as such, so the fit does not wait."""
         out = Outbox(fitter_address)
+        previews: Outbox | None = None
+        last_preview = 0.0
         name = self.worker.name
         try:
             while True:
@@ -156,8 +167,19 @@ class CameraWorkerActor:
                     continue
                 msg = got[0]
                 if msg[0] == "frame":
-                    _, frame, t, image, take = msg
-                    out.send(("result", name, number, take, self.worker.observe(frame, t, image)))
+                    _, frame, t, image, take, capture = msg
+                    result = self.worker.observe(frame, t, image, capture)
+                    if result is None:
+                        out.send(("nothing", name, number, take, frame))
+                        continue
+                    out.send(("result", name, number, take, result))
+                    now = time.monotonic()
+                    if previews is not None and capture is not None and now - last_preview >= PREVIEW_S:
+                        previews.send(("preview", name, number, frame, preview_jpeg(self.worker.last_image)))
+                        last_preview = now
+                elif msg[0] == "capture" and self.worker.capture is not None:  # the show starts
+                    self.worker.capture.start(msg[1], number)
+                    previews = previews or Outbox(msg[1])
                 elif msg[0] == "reset":
                     self.worker.reset()
                 elif msg[0] == "fitter":  # the fitter restarted elsewhere
@@ -167,6 +189,9 @@ class CameraWorkerActor:
                     return
         finally:
             out.close()
+            if previews is not None:
+                previews.close()
+            self.worker.close()
 
     def pid(self) -> int:
         return self.worker.pid()
@@ -185,6 +210,7 @@ class _Waiting:
     posture_every: int | None
     results: dict[str, tuple[CameraResult, int]] = field(default_factory=dict)
     since: float | None = None  # when it became the next to fit (monotonic seconds)
+    absent: set[str] = field(default_factory=set)  # cameras whose worker had no frame for it
 
 
 class FitterActor:
@@ -205,7 +231,7 @@ class FitterActor:
         by_frame: dict[int, _Waiting] = {}
         # Results that came before the driver's word of their frame set (the two travel on
         # different sockets): frame -> camera -> (worker number, result, bytes).
-        early: dict[int, dict[str, tuple[int, CameraResult, int]]] = {}
+        early: dict[int, dict[str, tuple[int, CameraResult | None, int]]] = {}
         dead: dict[str, int] = {}  # camera -> the newest of its workers that died
         fitted = -1  # the last frame fitted: results for it and before are late
         take = 0  # the performance (one more at each reset): a result of another is stale
@@ -225,11 +251,25 @@ class FitterActor:
                                 w.results[camera] = (result, size)
                         elif result.frame > fitted:
                             early.setdefault(result.frame, {})[camera] = (number, result, size)
+                    elif kind == "nothing":  # a live camera's frame that was gone
+                        _, camera, number, of_take, frame = msg
+                        if of_take != take:
+                            continue
+                        w = by_frame.get(frame)
+                        if w is not None:
+                            if w.expected.get(camera) == number:
+                                w.absent.add(camera)
+                        elif frame > fitted:
+                            early.setdefault(frame, {})[camera] = (number, None, 0)
                     elif kind == "frame":
                         w = _Waiting(msg[1], msg[2], dict(msg[3]), msg[4])
-                        for camera, (number, result, size) in early.pop(w.frame, {}).items():
-                            if w.expected.get(camera) == number:
-                                w.results[camera] = (result, size)
+                        for camera, (number, early_result, size) in early.pop(w.frame, {}).items():
+                            if w.expected.get(camera) != number:
+                                continue
+                            if early_result is None:
+                                w.absent.add(camera)
+                            else:
+                                w.results[camera] = (early_result, size)
                         waiting.append(w)
                         by_frame[w.frame] = w
                     elif kind == "dead":
@@ -266,7 +306,7 @@ class FitterActor:
         dead, or the wait is over."""
         if w.since is None:
             w.since = time.monotonic()
-        pending = [c for c, n in w.expected.items() if c not in w.results and n > dead.get(c, -1)]
+        pending = [c for c, n in w.expected.items() if c not in w.results and c not in w.absent and n > dead.get(c, -1)]
         if not pending:
             return True
         return self.camera_wait_s is not None and time.monotonic() - w.since >= self.camera_wait_s
@@ -299,12 +339,16 @@ class FitterActor:
 class FrameRequest:
     """A frame set to estimate: frame number, t (seconds since the take began), capture_ts
     (`time.time()` when it is captured: not submitted before), and the cameras' images where
-    the caller captured them (None: each worker reads its own footage)."""
+    the caller captured them (None: each worker reads its own footage, or takes its live
+    camera's frame that `captures` names)."""
 
     frame: int
     t: float
     capture_ts: float
     images: Mapping[str, np.ndarray] | None = None
+    #: camera -> (worker number, index) of its frame, for cameras captured on their worker
+    #: (`captures`); None: the images, or each worker's footage.
+    captures: Mapping[str, tuple[int, int]] | None = None
 
 
 @dataclass(frozen=True)
@@ -342,6 +386,12 @@ class ClusterPipeline:
         camera_wait_s: how long the fitter waits for a camera's result (None: until it comes,
             or its worker dies: every camera in every fit, as `vfs estimate` does).
         fitter_node: the Ray resource of the node the fitter runs on (None: any).
+        live: camera name -> its device index or URL on the machine it is wired to: its
+            worker captures it there (app/cluster/capture.py), `captures` has its
+            `RemoteCapture` for the console, and `start_capture` starts it. A live camera
+            missing from `backgrounds` takes its first frames, with the stage empty, as its
+            background (`self.backgrounds` has every camera's).
+        queue_size: the frames of a live camera the console keeps (its latency rule's room).
 
     A camera whose `node` is set gets its worker on the Ray node started with that
     resource (`ray start --resources '{"<node>": 1}'`); the others are spread over the nodes.
@@ -358,12 +408,18 @@ class ClusterPipeline:
         index: SearchIndex | None = None,
         camera_wait_s: float | None = CAMERA_WAIT_S,
         fitter_node: str | None = None,
+        live: Mapping[str, str] | None = None,
+        queue_size: int = 64,
     ) -> None:
         if not ray.is_initialized():
             raise RuntimeError("not connected to a Ray cluster: call app.cluster.runner.connect first")
         missing = [] if footage is None else [n for n in cameras.names if n not in footage]
         if missing:
             raise ValueError(f"no footage for cameras {missing}: give every camera's, or none and send the images")
+        live = dict(live or {})
+        no_background = [n for n in cameras.names if n not in backgrounds and n not in live]
+        if no_background:
+            raise ValueError(f"no background for cameras {no_background}")
         self.cameras = cameras
         # Ray's handles are typed by the class they wrap; this module calls them only
         # through `.remote`, so they are held as Any. Two calls at a time: `serve` runs for
@@ -371,40 +427,70 @@ class ClusterPipeline:
         worker_cls: Any = ray.remote(CameraWorkerActor)
         fitter_cls: Any = ray.remote(FitterActor)
         cfg_ref = ray.put(config)
-        bg_refs = {n: ray.put(np.asarray(backgrounds[n])) for n in cameras.names}
-        if index is None:
-            index = SearchIndex.build(body, dictionary, config)
-        body_ref, dict_ref, index_ref = ray.put(body), ray.put(dictionary), ray.put(index)
-        backgrounds_ref = ray.put({n: np.asarray(backgrounds[n]) for n in cameras.names})
-        # Ray keeps an actor's constructor arguments for its restarts only while someone
-        # holds their references: this object does, for as long as the show runs.
-        self._held: list[Any] = [cfg_ref, *bg_refs.values(), body_ref, dict_ref, index_ref, backgrounds_ref]
-        #: camera name -> the arguments its worker was made with (a spare takes them over).
-        self._worker_args: dict[str, tuple[Any, ...]] = {}
+        bg_refs = {n: ray.put(np.asarray(backgrounds[n])) for n in cameras.names if n in backgrounds}
         #: node resource (None: unpinned) -> how a worker is started there.
         self._worker_options: dict[str | None, Any] = {}
-        self.workers: dict[str, Any] = {}
-        #: camera name -> the number of its worker (0 first, one more at each take-over).
-        self.worker_number = dict.fromkeys(cameras.names, 0)
-        #: node resource -> (a warm worker that takes over a camera whose worker died, its warm-up).
-        self.spares: dict[str | None, tuple[Any, Any]] = {}
         for cam in cameras.cameras:
-            args = (cam, cfg_ref, bg_refs[cam.name], None if footage is None else Path(footage[cam.name]))
-            self._worker_args[cam.name] = args
             if cam.node not in self._worker_options:
                 placement = {"resources": {cam.node: 0.001}} if cam.node else {"scheduling_strategy": "SPREAD"}
                 self._worker_options[cam.node] = worker_cls.options(
                     num_cpus=0, max_restarts=0, max_concurrency=2, **placement
                 )
-                self._start_spare(cam.name)
+        self.workers: dict[str, Any] = {}
+        #: node resource -> (a warm worker that takes over a camera whose worker died, its warm-up).
+        self.spares: dict[str | None, tuple[Any, Any]] = {}
+        self.fitter: Any = None
+        for cam in cameras.cameras:
+            read = None if footage is None else Path(footage[cam.name])
+            args = (cam, cfg_ref, bg_refs.get(cam.name), read, live.get(cam.name), queue_size)
             self.workers[cam.name] = self._worker_options[cam.node].remote(*args)
+        # A live camera without an empty-stage clip: its worker took its first frames.
+        taken = [n for n in cameras.names if n not in bg_refs]
+        calls = {f"camera {n}'s worker": self.workers[n].background.remote() for n in taken}
+        for n, got in zip(taken, self._started(calls), strict=True):
+            bg_refs[n] = ray.put(got)
+        self.backgrounds = {n: np.asarray(backgrounds[n]) for n in cameras.names if n in backgrounds} | {
+            n: np.asarray(ray.get(bg_refs[n])) for n in taken
+        }
+        if index is None:
+            index = SearchIndex.build(body, dictionary, config)
+        body_ref, dict_ref, index_ref = ray.put(body), ray.put(dictionary), ray.put(index)
+        backgrounds_ref = ray.put(self.backgrounds)
+        # Ray keeps an actor's constructor arguments for its restarts only while someone
+        # holds their references: this object does, for as long as the show runs.
+        self._held: list[Any] = [cfg_ref, *bg_refs.values(), body_ref, dict_ref, index_ref, backgrounds_ref]
+        #: camera name -> the arguments a worker that takes the camera over is given.
+        self._worker_args: dict[str, tuple[Any, ...]] = {
+            cam.name: (
+                cam,
+                cfg_ref,
+                bg_refs[cam.name],
+                None if footage is None else Path(footage[cam.name]),
+                live.get(cam.name),
+                queue_size,
+            )
+            for cam in cameras.cameras
+        }
+        #: camera name -> the number of its worker (0 first, one more at each take-over).
+        self.worker_number = dict.fromkeys(cameras.names, 0)
+        for cam in cameras.cameras:
+            if cam.node not in self.spares:
+                self._start_spare(cam.name)
         fitter_placement = {"resources": {fitter_node: 0.001}} if fitter_node else {}
-        self.fitter: Any = fitter_cls.options(
+        self.fitter = fitter_cls.options(
             num_cpus=0, max_restarts=-1, max_task_retries=0, max_concurrency=2, **fitter_placement
         ).remote(body_ref, dict_ref, cameras, cfg_ref, backgrounds_ref, index_ref, camera_wait_s=camera_wait_s)
-        warm = [w.warm_up.remote() for w in self.workers.values()] + [r for _, r in self.spares.values()]
-        ray.get([*warm, self.fitter.pid.remote()], timeout=START_TIMEOUT_S)
+        warm = {f"camera {n}'s worker": w.warm_up.remote() for n, w in self.workers.items()}
+        warm |= {f"the spare worker of node {node or '(any)'}": r for node, (_, r) in self.spares.items()}
+        pids = self._started(warm | {"the fitter": self.fitter.pid.remote()})
+        #: camera name -> its worker's process id, as of its start or take-over (the status
+        #: shows it, so that a crew finds the process; the fault drills kill it).
+        self.pids: dict[str, int] = dict(zip(self.workers, pids, strict=False))
         self.inbox = Inbox(node_host())  # the estimates
+        #: camera name -> the console's side of a live camera captured on its worker.
+        self.captures = {n: RemoteCapture(n, queue_size, self.start_capture) for n in live}
+        self._listener = CaptureListener(node_host(), self.captures) if live else None
+        self._capturing: set[str] = set()
         #: the long call of each actor: its failure is the actor's death.
         self._serving: dict[Any, tuple[str, str | None]] = {}
         self._start_fitter()
@@ -448,13 +534,47 @@ class ClusterPipeline:
         self._to_worker[camera] = Outbox(ray.get(worker.address.remote(), timeout=START_TIMEOUT_S))
         ref = worker.serve.remote(self._to_fitter.address, self.worker_number[camera])
         self._serving[ref] = ("worker", camera)
+        if camera in self._capturing and self._listener is not None:  # a take-over of a live camera
+            self._to_worker[camera].send(("capture", self._listener.address))
+
+    def _started(self, calls: Mapping[str, Any]) -> list[Any]:
+        """What the actors' first calls (who -> its call) return, in order; an actor that
+        could not start (a live camera that does not open on its machine) stops the show
+        with who it was and why, and every actor started goes."""
+        deadline = time.monotonic() + START_TIMEOUT_S
+        got = []
+        for who, ref in calls.items():
+            try:
+                got.append(ray.get(ref, timeout=max(1.0, deadline - time.monotonic())))
+            except RayActorError as exc:
+                started = [*self.workers.values(), *(s for s, _ in self.spares.values())]
+                for actor in [*started, self.fitter]:
+                    if actor is not None:
+                        with suppress(RayError):
+                            ray.kill(actor, no_restart=True)
+                # Ray's message carries the actor's traceback; its last line is the reason.
+                lines = [line for line in str(exc).splitlines() if line.strip()]
+                reason = lines[-1].split(": ", 1)[-1] if lines else type(exc).__name__
+                raise RuntimeError(f"{who} could not start: {reason}") from None
+        return got
 
     def _start_spare(self, camera: str) -> None:
         """A new spare worker on `camera`'s node, warming up (made with that camera's
-        arguments: it takes any camera of the node over with `assign`)."""
+        arguments, but without its live camera, which one process at a time can hold: it
+        takes any camera of the node over with `assign`, which opens that one's)."""
         node = self.cameras.camera(camera).node
-        spare = self._worker_options[node].remote(*self._worker_args[camera])
+        cam, cfg, bg, read, _, queue = self._worker_args[camera]
+        spare = self._worker_options[node].remote(cam, cfg, bg, read, None, queue)
         self.spares[node] = (spare, spare.warm_up.remote())
+
+    def start_capture(self, camera: str) -> None:
+        """Start a live camera's capture on its worker (and on the workers that take it
+        over later)."""
+        if self._listener is None:
+            raise ValueError(f"camera {camera} is not a live camera captured on its worker")
+        self._capturing.add(camera)
+        if camera not in self._warming:
+            self._to_worker[camera].send(("capture", self._listener.address))
 
     def _fail_over(self, camera: str, frame: int) -> None:
         """Move `camera` to its node's spare (a new spare starts once it has taken over, so
@@ -497,7 +617,7 @@ class ClusterPipeline:
                 continue
             del self._warming[camera]
             try:
-                ray.get(warm)
+                self.pids[camera] = int(ray.get(warm))
             except RayError:  # it died too (its node left): another, which waits for a node
                 self._fail_over(camera, frame)
                 continue
@@ -542,16 +662,24 @@ class ClusterPipeline:
             out.send(("reset",))
 
     def submit(
-        self, frame: int, t: float, images: Mapping[str, np.ndarray] | None = None, posture_every: int | None = None
+        self,
+        frame: int,
+        t: float,
+        images: Mapping[str, np.ndarray] | None = None,
+        posture_every: int | None = None,
+        captures: Mapping[str, tuple[int, int]] | None = None,
     ) -> tuple[str, ...]:
         """Start frame set `frame`: the fitter is told which cameras to wait for, and each of
-        those cameras' workers observes it (its image from `images`, else from its own
-        footage). Returns the cameras it went to."""
+        those cameras' workers observes it (its image from `images`, else its live camera's
+        frame `captures` names, else its own footage's). With `captures`, a camera it does not
+        name is not in this frame set. Returns the cameras it went to."""
         self._watch(frame)
-        sent = tuple(n for n in self.cameras.names if n not in self._warming)
+        sent = tuple(n for n in self.cameras.names if n not in self._warming and (captures is None or n in captures))
         self._to_fitter.send(("frame", frame, t, {n: self.worker_number[n] for n in sent}, posture_every))
         for n in sent:
-            self._to_worker[n].send(("frame", frame, t, None if images is None else images[n], self._take))
+            image = None if images is None else images[n]
+            capture = None if captures is None else captures.get(n)
+            self._to_worker[n].send(("frame", frame, t, image, self._take, capture))
         self._outstanding.add(frame)
         return sent
 
@@ -634,7 +762,8 @@ class ClusterPipeline:
             if wait_s > 0:
                 time.sleep(wait_s)
             every = None if posture_every is None else posture_every()
-            inflight.append((req.frame, req.t, req.capture_ts, self.submit(req.frame, req.t, req.images, every)))
+            sent = self.submit(req.frame, req.t, req.images, every, req.captures)
+            inflight.append((req.frame, req.t, req.capture_ts, sent))
         while inflight:
             yield take()
 
@@ -644,6 +773,8 @@ class ClusterPipeline:
             out.send(("stop",))
             out.close()
         self.inbox.close()
+        if self._listener is not None:
+            self._listener.close()
         for actor in [*self.workers.values(), *(s for s, _ in self.spares.values()), self.fitter]:
             with suppress(RayError):
                 ray.kill(actor, no_restart=True)

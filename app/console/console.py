@@ -213,7 +213,7 @@ class Console:
             missing = [f"{c}: {p}" for c, p in spec.source.paths.items() if not Path(p).exists()]
             if missing:
                 raise ConsoleError(422, f"footage not found: {', '.join(missing)}", field="source.paths")
-        bad = {n: r["error"] for n, r in probe_sources(spec.source, cams).items() if not r["ok"]}
+        bad = {n: r["error"] for n, r in self._probe(spec.source, cams).items() if not r["ok"]}
         if bad:  # checked now, not when the show starts
             where = "source.paths" if spec.source.kind == "recorded" else "source.devices"
             raise ConsoleError(422, "; ".join(f"camera {n}: {e}" for n, e in bad.items()), field=where)
@@ -224,7 +224,19 @@ class Console:
         operator's source policy."""
         cams = self.camera_set(camera_set)
         self.check_source_allowed(source)
-        return probe_sources(source, cams)
+        return self._probe(source, cams)
+
+    def _probe(self, source: RecordedSourceSpec | LiveSourceSpec, cams: CameraSet) -> dict[str, Any]:
+        """`probe_sources` here, or for live cameras on a cluster, on the machines they are
+        wired to (where their workers will open them)."""
+        if self.settings.cluster is None or not isinstance(source, LiveSourceSpec):
+            return probe_sources(source, cams)
+        from app.cluster.live import probe_where_wired
+
+        try:
+            return probe_where_wired(self.settings.cluster, source, cams)
+        except ValueError as exc:
+            raise ConsoleError(422, str(exc), field="source.devices") from None
 
     def check_source(self, spec: ShowSpec) -> None:
         """422 unless the operator allows the show's footage or cameras (app/console/source_policy.py)."""

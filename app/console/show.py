@@ -24,7 +24,7 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import cv2
 import numpy as np
@@ -35,7 +35,9 @@ from app.console.outputs import OutputTarget, PoseSender
 from app.console.pose_hub import LatestHub, frame_body, hello_message, message_prefix, take_message
 from app.console.show_spec import LiveSourceSpec, RecordedSourceSpec, ShowSpec
 from app.console.sources import (
+    BACKGROUND_FRAMES,
     AssembledSet,
+    CameraCapture,
     CaptureThread,
     FrameSetAssembler,
     FrameSource,
@@ -43,6 +45,7 @@ from app.console.sources import (
     PreloadedSource,
     SourceError,
     decoded_cache_file,
+    first_frames,
     open_recorded,
 )
 from app.console.store import Store
@@ -60,7 +63,6 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-BACKGROUND_FRAMES = 30
 #: Frame sets run through the pipeline (and forgotten) before a show says it runs: enough
 #: for the performer to be found and the posture fit to run a few times, so that every
 #: kernel has compiled; a few seconds warm, the compile itself with an empty cache.
@@ -84,17 +86,36 @@ class ShowFrame:
     capture_ts: float
 
 
-def first_frames(source: FrameSource, n: int, what: str) -> list[np.ndarray]:
-    """Up to `n` frames from the start of `source`; SourceError when it gives none."""
-    frames = []
-    for _ in range(n):
-        img = source.read()
-        if img is None:
-            break
-        frames.append(img)
-    if not frames:
-        raise SourceError(f"{what} gives no frames for a background model")
-    return frames
+@runtime_checkable
+class PreviewSource(Protocol):
+    """A camera whose images stay on its worker's machine (app/cluster/capture.py): a
+    preview of an observed frame comes back now and then."""
+
+    def newest_preview(self) -> tuple[int, np.ndarray] | None:
+        """(frame set, (H, W) uint8 grey image) of the newest preview, or None before one."""
+        ...
+
+
+def background_clips(spec: LiveSourceSpec, cameras: CameraSet) -> dict[str, list[np.ndarray]]:
+    """The empty-stage clips a live show names (the other cameras' backgrounds are taken
+    where they are captured); SourceError names what is wrong."""
+    names = set(cameras.names)
+    if set(spec.devices) != names:
+        raise SourceError(
+            f"the source must name exactly the camera set's cameras {sorted(names)}; got {sorted(spec.devices)}"
+        )
+    backgrounds = {}
+    for cam in cameras.cameras:
+        if cam.name in spec.backgrounds:
+            bg = Path(spec.backgrounds[cam.name])
+            frames = first_frames(open_recorded(bg, cam.fps), BACKGROUND_FRAMES, str(bg))
+            if (frames[0].shape[1], frames[0].shape[0]) != tuple(cam.size_wh):
+                raise SourceError(
+                    f"camera {cam.name}: background {bg} is {frames[0].shape[1]}x{frames[0].shape[0]}, "
+                    f"the camera set says {cam.size_wh[0]}x{cam.size_wh[1]}"
+                )
+            backgrounds[cam.name] = frames
+    return backgrounds
 
 
 def open_sources(
@@ -325,7 +346,14 @@ class ShowRunner:
             ceiling=spec.posture_every if self.lossless else max(spec.max_posture_every, spec.posture_every),
             overlapped=self.plan.pipelined,
         )
-        self.sources, self.backgrounds = open_sources(spec.source, cameras, decoded_cache)
+        # Live cameras on a cluster are opened by their workers, on the machines they are
+        # wired to (app/cluster/capture.py); here only empty-stage clips are read.
+        self.remote_capture = cluster is not None and isinstance(spec.source, LiveSourceSpec)
+        self.sources: dict[str, FrameSource]
+        if isinstance(spec.source, LiveSourceSpec) and self.remote_capture:
+            self.sources, self.backgrounds = {}, background_clips(spec.source, cameras)
+        else:
+            self.sources, self.backgrounds = open_sources(spec.source, cameras, decoded_cache)
         self.state: str = "created"
         self.error: str | None = None
         # While starting: what it is doing and how far (0..100); then seconds from Start to
@@ -339,7 +367,7 @@ class ShowRunner:
         self.started_at: float | None = None
         # Room for the backlog the latency rule allows, and a frame more.
         self._queue_size = max(3, math.ceil(MAX_BACKLOG_S / period) + 2)
-        self._threads: dict[str, CaptureThread] = {}
+        self._threads: dict[str, CameraCapture] = {}
         self._assembler: FrameSetAssembler | None = None
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"show-{show_id}", daemon=True)
@@ -349,10 +377,13 @@ class ShowRunner:
         # Camera health: timestamp skew against the others, and bumps against the background.
         self._skew: dict[str, collections.deque[float]] = {n: collections.deque(maxlen=200) for n in cameras.names}
         self.bumps: dict[str, BumpState] = {}
-        self._bump_detectors = {
-            c.name: BumpDetector(self.backgrounds[c.name][0], c.K, BUMP_THRESHOLD_PX) for c in cameras.cameras
-        }
+        self._bump_detectors: dict[str, BumpDetector] = {}
+        if not self.remote_capture:  # else once the workers have the backgrounds
+            self._watch_bumps()
         self._last_bump_check = 0.0
+        # The last frame sets shown, for an overlay of a camera whose image is a preview
+        # of an earlier one (a live camera captured on its worker's machine).
+        self._recent: collections.deque[ShowFrame] = collections.deque(maxlen=256)
 
     # ----------------------------------------------------------------- control
 
@@ -384,14 +415,25 @@ class ShowRunner:
         self.starting = {"step": step, "percent": round(min(max(percent, 0.0), 100.0), 1)}
         log.info("show %d starting: %s (%.0f%%)", self.show_id, step, percent)
 
+    def _watch_bumps(self) -> None:
+        """A bump detector per camera, against its empty stage."""
+        self._bump_detectors = {
+            c.name: BumpDetector(self.backgrounds[c.name][0], c.K, BUMP_THRESHOLD_PX) for c in self.cameras.cameras
+        }
+
     def _warm_up(self, run: ShowPipeline, begin: float) -> None:
-        """Run the pipeline over the footage's first frame sets (a live camera's newest) and
-        forget them: numba's kernels compile (or load from their cache on disk), the body and
-        the dictionary are touched, before the show says it runs. The sources are rewound."""
+        """Run the pipeline over the footage's first frame sets (a live camera's newest; the
+        empty stage for live cameras captured on their workers) and forget them: numba's
+        kernels compile (or load from their cache on disk), the body and the dictionary are
+        touched, before the show says it runs. The sources are rewound."""
         period = 1.0 / self.cameras.cameras[0].fps
         sets = []
         for i in range(WARM_UP_FRAME_SETS):
-            images = {n: src.read() for n, src in self.sources.items()}
+            images: dict[str, np.ndarray | None]
+            if self.remote_capture:
+                images = {n: bg[i % len(bg)] for n, bg in self.backgrounds.items()}
+            else:
+                images = {n: src.read() for n, src in self.sources.items()}
             if any(img is None for img in images.values()):
                 break
             sets.append(FrameSet(i, i * period, {n: img for n, img in images.items() if img is not None}))
@@ -488,6 +530,7 @@ class ShowRunner:
             "restarting": sorted(run.restarting),
             "fitter_restarts": list(run.restarts),
             "camera_failovers": [[frame, camera] for frame, camera in run.cluster.failovers],
+            "worker_pids": dict(run.cluster.pids),
             "lost_frame_sets": len(run.lost),
         }
 
@@ -508,6 +551,8 @@ class ShowRunner:
             self.backgrounds,
             index,
             self._worker_footage(),
+            live=self.spec.source.devices if isinstance(self.spec.source, LiveSourceSpec) else None,
+            queue_size=self._queue_size,
         )
 
     def _worker_footage(self) -> dict[str, Path] | None:
@@ -561,16 +606,20 @@ class ShowRunner:
                 )
                 for n, s in self.sources.items()
             }
-            self._assembler = FrameSetAssembler(
-                self._threads,
-                tolerance_s=0.5 / fps,
-                max_backlog_s=None if self.lossless else MAX_BACKLOG_S,
-                recorded_fps=fps if recorded else None,
-            )
             self._step("threads and the observing process" if self.cluster is None else "the cluster's actors", 45)
             with self._pipeline(index) as run:
                 if self.cluster is not None:
                     self._cluster_run = run
+                if self.remote_capture:  # the live cameras are captured on their workers
+                    self._threads = dict(run.captures)
+                    self.backgrounds = {n: list(bg) for n, bg in run.backgrounds.items()}
+                    self._watch_bumps()
+                self._assembler = FrameSetAssembler(
+                    self._threads,
+                    tolerance_s=0.5 / fps,
+                    max_backlog_s=None if self.lossless else MAX_BACKLOG_S,
+                    recorded_fps=fps if recorded else None,
+                )
                 self._step("warming up", 55)
                 self._warm_up(run, 55)
                 start_ts = time.time() + 0.05
@@ -580,6 +629,8 @@ class ShowRunner:
                 self.state, self.starting = "running", None
                 self._watcher.start()
                 feed = TakeFeed(self._assembler, self._stop)
+                if self.remote_capture:  # each frame set names the frames its workers hold
+                    run.capture_ids = lambda frame: feed.assembled[frame].captures
                 announced: int | None = None
                 while not feed.ended:
                     for est in run.estimates(feed, None if self.lossless else (lambda: self.rate.ahead)):
@@ -621,6 +672,7 @@ class ShowRunner:
                         pending.append(record)
                         self.frames += 1
                         self.latest = ShowFrame(got.frame_set.images, est, record, got.capture_ts)
+                        self._recent.append(self.latest)
                         if self.on_frame is not None:
                             self.on_frame(self.latest)
                         if done - last_flush >= self.flush_s:
@@ -661,8 +713,19 @@ class ShowRunner:
             self._skew[name].append(ts - mid)
         if now - self._last_bump_check >= BUMP_CHECK_S:
             self._last_bump_check = now
-            for name, img in got.frame_set.images.items():
+            for name, img in self._newest_images(got).items():
                 self.bumps[name] = self._bump_detectors[name].update(img)
+
+    def _newest_images(self, got: AssembledSet) -> dict[str, np.ndarray]:
+        """Each camera's newest image here: the frame set's, or a live camera's newest
+        preview from its worker."""
+        images = dict(got.frame_set.images)
+        for name, cap in self._threads.items():
+            if name not in images and isinstance(cap, PreviewSource):
+                preview = cap.newest_preview()
+                if preview is not None:
+                    images[name] = preview[1]
+        return images
 
     # ----------------------------------------------------------------- overlays
 
@@ -672,10 +735,21 @@ class ShowRunner:
         from app.overlay import silhouette
 
         latest = self.latest
-        if latest is None or camera not in latest.images:
+        if latest is None:
+            return None
+        image = latest.images.get(camera)
+        cap = self._threads.get(camera)
+        if image is None and isinstance(cap, PreviewSource):
+            # A live camera on its worker's machine: its newest preview, with the estimate
+            # of the frame set it came from (a later one if that has gone by).
+            preview = cap.newest_preview()
+            if preview is not None:
+                frame, image = preview
+                latest = next((f for f in reversed(self._recent) if f.estimate.frame == frame), latest)
+        if image is None:
             return None
         cam = self.cameras.camera(camera)
-        img = cv2.cvtColor(latest.images[camera], cv2.COLOR_GRAY2BGR)
+        img = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
         for key, colour in (("smoothed", (0, 220, 255)), ("", (255, 255, 255))):
             mask = silhouette(self.body, latest.record, cam, key)
             if mask is not None:

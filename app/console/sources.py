@@ -15,6 +15,7 @@ import logging
 import os
 import threading
 import time
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
@@ -28,6 +29,8 @@ from estimator.frames import FrameSet
 log = logging.getLogger(__name__)
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm")
+#: Empty-stage frames a camera's background model starts from.
+BACKGROUND_FRAMES = 30
 
 
 class SourceError(ValueError):
@@ -249,6 +252,19 @@ class PreloadedSource(_IndexedSource):
         return np.array(frame) if isinstance(self._frames, np.ndarray) else frame  # a copy off the map
 
 
+def first_frames(source: FrameSource, n: int, what: str) -> list[np.ndarray]:
+    """Up to `n` frames from the start of `source`; SourceError when it gives none."""
+    frames = []
+    for _ in range(n):
+        img = source.read()
+        if img is None:
+            break
+        frames.append(img)
+    if not frames:
+        raise SourceError(f"{what} gives no frames for a background model")
+    return frames
+
+
 def decoded_cache_file(folder: Path, footage: Path) -> Path:
     """Where the decoded frames of `footage` are kept: named by its resolved path, size and
     modification time, so that a changed file is decoded again."""
@@ -280,8 +296,9 @@ class CapturedFrame:
     index: int
     capture_ts: float
     take: int
-    image: np.ndarray
+    image: np.ndarray | None  # None: it stays on the camera worker's machine (app/cluster/capture.py)
     frame: int = 0
+    origin: int = 0  # which capture of the camera took it: a camera worker's number (0 on one machine)
 
 
 @dataclass
@@ -297,6 +314,73 @@ class CaptureStats:
     def fps(self) -> float:
         ts = self.recent_ts
         return (len(ts) - 1) / (ts[-1] - ts[0]) if len(ts) > 1 and ts[-1] > ts[0] else 0.0
+
+
+class FrameQueue:
+    """One camera's captured frames waiting for the show, oldest first, at most `size`: a
+    full queue drops its oldest (counted in `stats.dropped`), so that a slow show loses
+    frames instead of gathering latency. Thread-safe; a capture puts, the assembler takes."""
+
+    def __init__(self, size: int, stats: CaptureStats) -> None:
+        self.size = size
+        self.stats = stats
+        self._queue: collections.deque[CapturedFrame] = collections.deque()
+        self._cond = threading.Condition()
+
+    def put(self, frame: CapturedFrame, wait_while: Callable[[], bool] | None = None) -> None:
+        """Queue `frame` (and count it captured); while the queue is full and `wait_while()`
+        says so, wait for the show to take one first (a lossless replay)."""
+        with self._cond:
+            while wait_while is not None and len(self._queue) >= self.size and wait_while():
+                self._cond.wait(0.1)
+            if len(self._queue) >= self.size:
+                self._queue.popleft()
+                self.stats.dropped += 1
+            self._queue.append(frame)
+            self.stats.captured += 1
+            self.stats.last_ts = frame.capture_ts
+            self.stats.recent_ts.append(frame.capture_ts)
+            self._cond.notify_all()
+
+    def clear(self) -> None:
+        with self._cond:
+            self._queue.clear()
+            self._cond.notify_all()
+
+    def end(self, error: str | None = None) -> None:
+        """No more frames will come (`error`: why, where it is a fault)."""
+        with self._cond:
+            if error is not None:
+                self.stats.error = error
+            self.stats.ended = True
+            self._cond.notify_all()
+
+    def wake(self) -> None:
+        """Wake whoever waits on the queue (a capture asked to stop)."""
+        with self._cond:
+            self._cond.notify_all()
+
+    def peek(self) -> CapturedFrame | None:
+        with self._cond:
+            return self._queue[0] if self._queue else None
+
+    def pop(self) -> CapturedFrame | None:
+        with self._cond:
+            frame = self._queue.popleft() if self._queue else None
+            self._cond.notify_all()
+            return frame
+
+    def newest_ts(self) -> float | None:
+        """Capture time of the newest frame waiting in the queue."""
+        with self._cond:
+            return self._queue[-1].capture_ts if self._queue else None
+
+    def wait_for_frame(self, timeout: float) -> bool:
+        """Whether a frame waits, after waiting at most `timeout` for one (not once ended)."""
+        with self._cond:
+            if not self._queue and not self.stats.ended:
+                self._cond.wait(timeout)
+            return bool(self._queue)
 
 
 class CaptureThread(threading.Thread):
@@ -322,10 +406,14 @@ class CaptureThread(threading.Thread):
         queue_size: int = 8,
         lossless: bool = False,
         deliver_fps: float | None = None,
+        on_capture: Callable[[CapturedFrame], None] | None = None,
+        on_end: Callable[[CaptureStats], None] | None = None,
     ) -> None:
         """`deliver_fps`: a recorded camera that hands over only this many of its frames a
         second (a fault drill: a camera limited by its cable or exposure); the others are
-        read and not delivered."""
+        read and not delivered. `on_capture`: called on this thread with each frame as it
+        is queued; `on_end`: with the figures once it has stopped (a camera worker tells
+        the console, app/cluster/capture.py)."""
         super().__init__(name=f"capture-{camera}", daemon=True)
         self.deliver_share = None if deliver_fps is None else min(deliver_fps / source.fps, 1.0)
         self.camera = camera
@@ -334,10 +422,10 @@ class CaptureThread(threading.Thread):
         self.lossless = lossless and not source.live
         self.start_ts = start_ts
         self.stats = CaptureStats()
-        self._queue: collections.deque[CapturedFrame] = collections.deque()
-        self._size = queue_size
-        self._cond = threading.Condition()
+        self.frames = FrameQueue(queue_size, self.stats)
         self._halt = threading.Event()
+        self.on_capture = on_capture
+        self.on_end = on_end
 
     def run(self) -> None:
         index, take, take_start, period = 0, 0, 0, 1.0 / self.source.fps
@@ -379,48 +467,49 @@ class CaptureThread(threading.Thread):
             self.stats.error = str(exc)
         finally:
             self.source.close()
-            with self._cond:
-                self.stats.ended = True
-                self._cond.notify_all()
+            self.frames.end()
+            if self.on_end is not None:
+                self.on_end(self.stats)
 
     def _put(self, frame: CapturedFrame) -> None:
-        with self._cond:
-            while self.lossless and len(self._queue) >= self._size and not self._halt.is_set():
-                self._cond.wait(0.1)  # a lossless replay waits for the show to take a frame
-            if len(self._queue) >= self._size:
-                self._queue.popleft()
-                self.stats.dropped += 1
-            self._queue.append(frame)
-            self.stats.captured += 1
-            self.stats.last_ts = frame.capture_ts
-            self.stats.recent_ts.append(frame.capture_ts)
-            self._cond.notify_all()
+        # a lossless replay waits for the show to take a frame
+        self.frames.put(frame, (lambda: not self._halt.is_set()) if self.lossless else None)
+        if self.on_capture is not None:
+            self.on_capture(frame)
 
-    def peek(self) -> CapturedFrame | None:
-        with self._cond:
-            return self._queue[0] if self._queue else None
-
-    def pop(self) -> CapturedFrame | None:
-        with self._cond:
-            frame = self._queue.popleft() if self._queue else None
-            self._cond.notify_all()
-            return frame
-
-    def newest_ts(self) -> float | None:
-        """Capture time of the newest frame waiting in the queue."""
-        with self._cond:
-            return self._queue[-1].capture_ts if self._queue else None
-
-    def wait_for_frame(self, timeout: float) -> bool:
-        with self._cond:
-            if not self._queue and not self.stats.ended:
-                self._cond.wait(timeout)
-            return bool(self._queue)
+    @property
+    def absent(self) -> bool:
+        """Never: a camera here that stops delivering ends the show (`stats`)."""
+        return False
 
     def stop(self) -> None:
         self._halt.set()
-        with self._cond:
-            self._cond.notify_all()
+        self.frames.wake()
+
+
+class CameraCapture(Protocol):
+    """One camera's capture as the frame-set assembler and the show read it: a
+    `CaptureThread` on this machine, or an `app.cluster.capture.RemoteCapture` for a camera
+    captured on its worker's machine."""
+
+    camera: str
+    stats: CaptureStats
+    start_ts: float
+    frames: FrameQueue  # what the assembler takes
+
+    @property
+    def ident(self) -> int | None: ...
+
+    @property
+    def absent(self) -> bool:
+        """Left out of the frame sets for now (a capture here never is)."""
+        ...
+
+    def start(self) -> None: ...
+
+    def stop(self) -> None: ...
+
+    def join(self, timeout: float | None = None) -> None: ...
 
 
 @dataclass(frozen=True)
@@ -431,12 +520,16 @@ class AssembledSet:
     capture_ts: float  # seconds, time.time(): the latest capture time among the cameras
     take: int
     camera_ts: dict[str, float]  # each camera's own capture time of its frame in the set
+    # each camera's frame in the set as its capture numbered it: (origin, index) of
+    # `CapturedFrame` (a camera worker takes its frame by these, app/cluster/capture.py)
+    captures: dict[str, tuple[int, int]] = field(default_factory=dict)
 
 
 class FrameSetAssembler:
     """Pairs the cameras' frames by capture time: a set is formed when every camera has a
     frame within `tolerance_s` of the oldest head; older frames that have no partner are
-    dropped and counted per camera (`unmatched`).
+    dropped and counted per camera (`unmatched`). A camera whose capture is `absent` (on a
+    cluster, a camera worker gone quiet) is left out of the sets until it delivers again.
 
     The latency rule of a live show (`max_backlog_s`): a complete set older than the newest
     complete one by more than this is skipped (counted in `skipped`), so that the show works
@@ -451,7 +544,7 @@ class FrameSetAssembler:
 
     def __init__(
         self,
-        threads: dict[str, CaptureThread],
+        threads: Mapping[str, CameraCapture],
         tolerance_s: float,
         max_backlog_s: float | None = None,
         recorded_fps: float | None = None,
@@ -468,20 +561,24 @@ class FrameSetAssembler:
         self._frame = 0
 
     def ended(self) -> bool:
-        return any(t.stats.ended and t.peek() is None for t in self.threads.values())
+        return any(t.stats.ended and t.frames.peek() is None for t in self.threads.values())
 
     def next(self, timeout_s: float = 0.5) -> AssembledSet | None:
         """The next complete frame set, or None when none formed within the timeout."""
         deadline = time.time() + timeout_s
         while time.time() < deadline:
             heads = {}
-            for name, th in self.threads.items():
-                if not th.wait_for_frame(max(0.0, deadline - time.time())):
+            present = self.present()
+            if not present:
+                time.sleep(min(0.01, max(0.0, deadline - time.time())))
+                continue
+            for name, th in present.items():
+                if not th.frames.wait_for_frame(max(0.0, deadline - time.time())):
                     break
-                head = th.peek()
+                head = th.frames.peek()
                 if head is not None:
                     heads[name] = head
-            if len(heads) < len(self.threads):
+            if len(heads) < len(present):
                 if self.ended():
                     return None
                 continue
@@ -489,15 +586,15 @@ class FrameSetAssembler:
             stale = [n for n, h in heads.items() if h.capture_ts < newest - self.tolerance_s]
             if stale:
                 for n in stale:  # no partner can come for these any more
-                    self.threads[n].pop()
+                    self.threads[n].frames.pop()
                     self.unmatched[n] += 1
                 continue
-            frames = {n: self.threads[n].pop() for n in heads}
+            frames = {n: self.threads[n].frames.pop() for n in heads}
             got = {n: f for n, f in frames.items() if f is not None}
             if self.max_backlog_s is not None and self._newer_than(newest + self.max_backlog_s):
                 self.skipped += 1  # a complete set this much newer waits: skip to it
                 continue
-            images = {n: f.image for n, f in got.items()}
+            images = {n: f.image for n, f in got.items() if f.image is not None}
             take = max(f.take for f in got.values())
             if self._t0 is None:
                 self._t0 = newest
@@ -507,14 +604,20 @@ class FrameSetAssembler:
             else:
                 fs = FrameSet(self._frame, newest - self._t0, images)
             self._frame += 1
-            return AssembledSet(fs, newest, take, {n: f.capture_ts for n, f in got.items()})
+            captures = {n: (f.origin, f.index) for n, f in got.items()}
+            return AssembledSet(fs, newest, take, {n: f.capture_ts for n, f in got.items()}, captures)
         return None
+
+    def present(self) -> dict[str, CameraCapture]:
+        """The cameras a frame set is made of now: all, but those whose capture says it is
+        `absent` (a camera worker gone quiet while a spare takes over, app/cluster/capture.py)."""
+        return {n: th for n, th in self.threads.items() if not th.absent}
 
     def _newer_than(self, ts: float) -> bool:
         """Whether every camera holds a frame captured after `ts` (a complete set newer
         than it can be formed)."""
-        for th in self.threads.values():
-            newest = th.newest_ts()
+        for th in self.present().values():
+            newest = th.frames.newest_ts()
             if newest is None or newest <= ts:
                 return False
         return True

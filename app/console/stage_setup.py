@@ -103,6 +103,13 @@ def stage_backgrounds(console: Console, camera_set: str, source: RecordedSourceS
     frames. Per camera a snapshot of the median image."""
     cams = console.camera_set(camera_set)
     console.check_source_allowed(source)
+    if console.settings.cluster is not None and isinstance(source, LiveSourceSpec):
+        raise ConsoleError(
+            422,
+            "on a cluster each live camera is opened on the machine it is wired to, and its worker takes the empty "
+            "stage when the show starts: leave the show's backgrounds out (docs/cluster.md)",
+            field="source",
+        )
     try:
         sources, frames = open_sources(source, cams)
     except SourceError as exc:

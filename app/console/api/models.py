@@ -52,7 +52,8 @@ class ShowStatus(BaseModel):
     cluster: dict[str, Any] | None = Field(
         None,
         description="on a cluster: its address, the cameras whose worker is restarting, the camera failovers "
-        "([frame, camera]), the frames where the fitter began again, the frame sets lost (docs/cluster.md)",
+        "([frame, camera]), the frames where the fitter began again, the frame sets lost, each camera worker's "
+        "process id (docs/cluster.md)",
     )
     posture_every: int = Field(description="the posture interval in force (frame sets per posture estimate)")
     posture_every_target: int = Field(description="the interval asked for; the show degrades from it when behind")
