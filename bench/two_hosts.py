@@ -63,7 +63,7 @@ from estimator.pipeline import Pipeline  # noqa: E402
 PIECE = REPO / "configs" / "scenarios" / "runway_6cams_handover.yaml"
 LEFT, RIGHT = "stage-left", "stage-right"
 #: The rate the kill drill releases frame sets at (a show's clock, slow enough for this host).
-DRILL_FPS = 20.0
+DRILL_FPS = 10.0
 #: The live cameras' rate, and how long the live drill runs.
 CAMERA_FPS = 100.0
 LIVE_S = 10.0

@@ -164,3 +164,41 @@ def probe_where_wired(address: str, spec: LiveSourceSpec, cameras: CameraSet) ->
             name, spec.devices, cameras, spec
         )
     return {name: ray.get(ref, timeout=PROBE_TIMEOUT_S) for name, ref in refs.items()}
+
+
+def empty_stage_where_wired(address: str, spec: LiveSourceSpec, cameras: CameraSet) -> dict[str, list[np.ndarray]]:
+    """Each live camera's first BACKGROUND_FRAMES frames (the empty stage), captured on the
+    machine its camera is wired to and brought here, as `open_sources` takes them on one
+    machine. SourceError names a camera that does not open or delivers nothing."""
+    import ray
+
+    from app.console.sources import BACKGROUND_FRAMES, LiveSource, SourceError, first_frames
+
+    def capture(name: str, device: str, fps: float, size_wh: tuple[int, int]) -> list[np.ndarray]:
+        source = LiveSource(device, fps)
+        try:
+            frames = first_frames(source, BACKGROUND_FRAMES, f"live camera {name}")
+        finally:
+            source.close()
+        h, w = frames[0].shape
+        if (w, h) != tuple(size_wh):
+            raise SourceError(f"images are {w}x{h}, the camera set says {size_wh[0]}x{size_wh[1]}")
+        return frames
+
+    if set(spec.devices) != set(cameras.names):
+        raise SourceError(
+            f"the source must name exactly the camera set's cameras {sorted(cameras.names)}; got {sorted(spec.devices)}"
+        )
+    connect(address)
+    task: Any = ray.remote(num_cpus=0)(capture)
+    refs = {}
+    for cam in cameras.cameras:
+        where = {"resources": {cam.node: 0.001}} if cam.node else {}
+        refs[cam.name] = task.options(**where).remote(cam.name, spec.devices[cam.name], cam.fps, cam.size_wh)
+    got = {}
+    for name, ref in refs.items():
+        try:
+            got[name] = ray.get(ref, timeout=PROBE_TIMEOUT_S)
+        except ray.exceptions.RayTaskError as exc:
+            raise SourceError(f"camera {name}: {exc.cause}") from None
+    return got

@@ -103,19 +103,18 @@ def stage_backgrounds(console: Console, camera_set: str, source: RecordedSourceS
     frames. Per camera a snapshot of the median image."""
     cams = console.camera_set(camera_set)
     console.check_source_allowed(source)
-    if console.settings.cluster is not None and isinstance(source, LiveSourceSpec):
-        raise ConsoleError(
-            422,
-            "on a cluster each live camera is opened on the machine it is wired to, and its worker takes the empty "
-            "stage when the show starts: leave the show's backgrounds out (docs/cluster.md)",
-            field="source",
-        )
     try:
-        sources, frames = open_sources(source, cams)
+        if console.settings.cluster is not None and isinstance(source, LiveSourceSpec):
+            # On a cluster each live camera is opened on the machine it is wired to.
+            from app.cluster.live import empty_stage_where_wired
+
+            frames = empty_stage_where_wired(console.settings.cluster, source, cams)
+        else:
+            sources, frames = open_sources(source, cams)
+            for s in sources.values():
+                s.close()
     except SourceError as exc:
         raise ConsoleError(422, f"source: {exc}", field="source") from None
-    for s in sources.values():
-        s.close()
     spec = source
     if isinstance(source, LiveSourceSpec):
         folder = console.settings.data_dir / "backgrounds" / time.strftime("%Y%m%d-%H%M%S")
