@@ -6,6 +6,8 @@ cache), frames [0, --frames): she walks through area 0 into area 1. For 2 camera
 0's pair), 4 (areas 0 and 1) and 6 (all three areas), with the chosen profile and posture
 on every frame:
 
+  equal     the frame sets whose estimates the cluster and the single process give to the
+            bit (`--frames 2258` runs the whole runway, down and back, three areas)
   single    frame sets per second of the single-process console's scheduler
             (`app.schedule.planned_pipeline` with `thread_plan` for this machine), fed as
             fast as it takes them, the frames decoded beforehand (as the console preloads
@@ -65,7 +67,7 @@ from app.schedule import (  # noqa: E402
 )
 from app.video import read_frames  # noqa: E402
 from estimator.dictionary import PostureDictionary  # noqa: E402
-from estimator.frames import FrameSet  # noqa: E402
+from estimator.frames import Estimate, FrameSet, same_estimates  # noqa: E402
 from estimator.posture.index import SearchIndex  # noqa: E402
 
 #: The cameras of each size of rig: the pairs of the first areas.
@@ -81,8 +83,11 @@ def pct(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else float("nan")
 
 
-def single_process(run_args: tuple[Any, ...], frames: dict[str, list[np.ndarray]], count: int) -> float:
-    """Frame sets per second of the console's own scheduler, as fast as it goes."""
+def single_process(
+    run_args: tuple[Any, ...], frames: dict[str, list[np.ndarray]], count: int
+) -> tuple[float, list[Estimate]]:
+    """Frame sets per second of the console's own scheduler, as fast as it goes, and its
+    estimates."""
     body, dictionary, cams, cfg, backgrounds, index = run_args
     plan = thread_plan(os.cpu_count() or 1, len(cams.cameras))
     sets = (FrameSet(k, k / CAMERA_FPS, {n: frames[n][k] for n in cams.names}) for k in range(count))
@@ -90,15 +95,16 @@ def single_process(run_args: tuple[Any, ...], frames: dict[str, list[np.ndarray]
         run.pipeline.update(FrameSet(0, 0.0, {n: frames[n][0] for n in cams.names}))  # compiled kernels
         run.pipeline.reset()
         t0 = time.perf_counter()
-        done = sum(1 for _ in run.estimates(sets))
-        return done / (time.perf_counter() - t0)
+        estimates = list(run.estimates(sets))
+        return len(estimates) / (time.perf_counter() - t0), estimates
 
 
 def cluster_runs(
     run_args: tuple[Any, ...], footage: dict[str, Path], count: int, window: int
-) -> tuple[float, dict[str, tuple[float, float]], list[int], int]:
+) -> tuple[float, dict[str, tuple[float, float]], list[int], int, list[Estimate | None]]:
     """The cluster's sustained frame sets per second, its hops when paced at half that, the
-    payload of each camera-frame, and the frame sets that missed a camera."""
+    payload of each camera-frame, the frame sets that missed a camera, and the estimates of
+    the run as fast as it goes."""
     from app.cluster.runner import ClusterPipeline, FrameRequest
 
     body, dictionary, cams, cfg, backgrounds, index = run_args
@@ -115,7 +121,7 @@ def cluster_runs(
     hops = {k: (pct([g.hops_ms[k] for g in paced_got], 50), pct([g.hops_ms[k] for g in paced_got], 99)) for k in keys}
     payload = [g.payload_bytes // len(cams.cameras) for g in got]
     missed = sum(1 for g in got + paced_got if g.missing)
-    return fps, hops, payload, missed
+    return fps, hops, payload, missed, [g.estimate for g in got]
 
 
 def costs_alone(
@@ -323,12 +329,20 @@ def main() -> None:
         cams = stage.cameras.subset(RIGS[n])
         run_args = (stage.body, dictionary, cams, cfg, {c: backgrounds[c] for c in cams.names}, index)
         log(f"bench cluster: {n} cameras, single process ...")
-        single = single_process(run_args, frames, count)
+        single, reference = single_process(run_args, frames, count)
         log(f"bench cluster: {n} cameras, cluster ...")
-        fps, hops, payload, missed = cluster_runs(run_args, {c: stage.video(c) for c in cams.names}, count, args.window)
+        footage = {c: stage.video(c) for c in cams.names}
+        fps, hops, payload, missed, estimates = cluster_runs(run_args, footage, count, args.window)
+        equal = sum(e is not None and same_estimates(e, r) for e, r in zip(estimates, reference, strict=True))
+        areas = sorted({r.area for r in reference if r.area is not None})
         results["rigs"][n] = {"single_fps": single, "cluster_fps": fps, "hops_ms": hops, "missed": missed}
+        results["rigs"][n]["equal_estimates"] = equal
         results["rigs"][n]["payload_bytes"] = {"mean": float(np.mean(payload)), "max": int(max(payload))}
         print(f"{n} cameras: cluster {fps:.1f} frame sets/s, single process {single:.1f} (x{fps / single:.2f})")
+        print(
+            f"  estimates equal to the single process's on {equal} of {count} frame sets "
+            f"(areas she was in: {', '.join(areas)})"
+        )
         print(
             "  hops at half that rate, p50 / p99 ms: "
             + ", ".join(f"{k} {a:.1f} / {b:.1f}" for k, (a, b) in hops.items())

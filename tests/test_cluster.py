@@ -408,10 +408,17 @@ def test_a_live_show_on_the_cluster_captures_each_camera_on_its_worker(
             unwired = client.post("/api/shows", json=spec | {"camera_set": "unwired"})
             assert unwired.status_code == 422 and "do not say which machine" in unwired.json()["detail"]
             refused = dict(cameras.connections)
-            # The setup page's "empty stage": captured on the cameras' machines, kept here as clips.
-            empty = client.post("/api/sources/background", json={"camera_set": "test", "source": spec["source"]}).json()
-            assert sorted(empty["source"]["backgrounds"]) == sorted(empty["snapshots"]) == list(rig.names)
-            spec["source"] = empty["source"]
+            # The setup page's "empty stage", captured on the cameras' machines and kept here as
+            # clips, while the cameras see the empty stage (streams of the stage's empty clips).
+            with IpCameras({c: console_stage.footage / f"background_{c}{VIDEO_EXT}" for c in rig.names}) as stage:
+                empty_source = {"kind": "live", "devices": stage.urls}
+                empty = client.post("/api/sources/background", json={"camera_set": "test", "source": empty_source})
+                opened_empty = dict(stage.connections)
+            assert empty.status_code == 200, empty.text
+            kept = empty.json()["source"]["backgrounds"]
+            assert sorted(kept) == sorted(empty.json()["snapshots"]) == list(rig.names)
+            assert opened_empty == dict.fromkeys(rig.names, 1)
+            spec["source"] = {"kind": "live", "devices": cameras.urls, "backgrounds": kept}
             show = client.post("/api/shows", json=spec).json()
             assert client.post(f"/api/shows/{show['id']}/start").status_code == 200
             deadline = time.time() + 240
@@ -442,10 +449,10 @@ def test_a_live_show_on_the_cluster_captures_each_camera_on_its_worker(
         cameras.close()
     assert final["state"] == "stopped", final.get("error")
     assert running["plan"] == "cluster"
-    # Each stream opened for the empty stage, by the probe at the show's creation and by its
-    # worker (all on the camera's machine), cam1's again by the spare that took it over.
+    # Each stream opened by the probe at the show's creation and by its worker (both on the
+    # camera's machine), cam1's again by the spare that took it over.
     assert refused == dict.fromkeys(rig.names, 0)
-    assert cameras.connections == {"cam0": 3, "cam1": 4}
+    assert cameras.connections == {"cam0": 2, "cam1": 3}
     assert {c["name"]: c["state"] for c in running["cameras"]} == dict.fromkeys(rig.names, "tracking")
     assert all(c["captured"] > 150 for c in running["cameras"])
     assert [camera for _, camera in live["cluster"]["camera_failovers"]] == ["cam1"]

@@ -17,7 +17,7 @@ console's overlays and bump check (`CaptureListener` takes them in).
 
 The messages on the console's capture inbox (app/cluster/channels.py):
   ("captured", camera, worker number, index, capture_ts, take, frame)
-  ("ended", camera, worker number, error or None)     the device stopped delivering
+  ("ended", camera, worker number, error)     the device failed or stopped delivering
   ("preview", camera, worker number, frame set, JPEG bytes)
 """
 
@@ -89,7 +89,8 @@ class WorkerCapture:
             out.send(("captured", self.camera, number, f.index, f.capture_ts, f.take, f.frame))
 
         def ended(stats: CaptureStats) -> None:
-            out.send(("ended", self.camera, number, stats.error))
+            if stats.error is not None:  # a fault; a capture told to stop says nothing
+                out.send(("ended", self.camera, number, stats.error))
 
         self.thread = CaptureThread(
             self.camera,

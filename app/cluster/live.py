@@ -138,23 +138,32 @@ def cluster_run(
         yield ClusterRun(cluster, config.posture_every, reads_footage=footage is not None)
 
 
-def probe_where_wired(address: str, spec: LiveSourceSpec, cameras: CameraSet) -> dict[str, dict[str, Any]]:
-    """`app.console.show.probe_sources` of a live show's cameras, each tried on the machine
-    its camera is wired to (the node its worker opens it on), not on the console's. A live
-    camera without a `node` on a cluster of several machines is an error (ValueError): its
-    device means nothing until it is said which machine it is on."""
+def _where_wired(address: str, cameras: CameraSet) -> None:
+    """Join the cluster; SourceError where it has several machines and a live camera does
+    not say which one it is wired to (its device means nothing until it does)."""
     import ray
 
-    from app.console.show import probe_camera
+    from app.console.sources import SourceError
 
     connect(address)
     several = sum(1 for n in ray.nodes() if n.get("Alive")) > 1
     unplaced = [c.name for c in cameras.cameras if c.node is None]
     if several and unplaced:
-        raise ValueError(
+        raise SourceError(
             f"live cameras {unplaced} do not say which machine they are wired to: give each its `node` in the "
             "camera set (docs/cluster.md)"
         )
+
+
+def probe_where_wired(address: str, spec: LiveSourceSpec, cameras: CameraSet) -> dict[str, dict[str, Any]]:
+    """`app.console.show.probe_sources` of a live show's cameras, each tried on the machine
+    its camera is wired to (the node its worker opens it on), not on the console's. A live
+    camera without a `node` on a cluster of several machines is a SourceError."""
+    import ray
+
+    from app.console.show import probe_camera
+
+    _where_wired(address, cameras)
     task: Any = ray.remote(num_cpus=0)(probe_camera)
     names = sorted(set(spec.devices) | set(cameras.names))
     refs = {}
@@ -189,7 +198,7 @@ def empty_stage_where_wired(address: str, spec: LiveSourceSpec, cameras: CameraS
         raise SourceError(
             f"the source must name exactly the camera set's cameras {sorted(cameras.names)}; got {sorted(spec.devices)}"
         )
-    connect(address)
+    _where_wired(address, cameras)
     task: Any = ray.remote(num_cpus=0)(capture)
     refs = {}
     for cam in cameras.cameras:

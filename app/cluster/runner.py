@@ -447,11 +447,9 @@ class ClusterPipeline:
         # A live camera without an empty-stage clip: its worker took its first frames.
         taken = [n for n in cameras.names if n not in bg_refs]
         calls = {f"camera {n}'s worker": self.workers[n].background.remote() for n in taken}
-        for n, got in zip(taken, self._started(calls), strict=True):
-            bg_refs[n] = ray.put(got)
-        self.backgrounds = {n: np.asarray(backgrounds[n]) for n in cameras.names if n in backgrounds} | {
-            n: np.asarray(ray.get(bg_refs[n])) for n in taken
-        }
+        took = {n: np.asarray(got) for n, got in zip(taken, self._started(calls), strict=True)}
+        bg_refs |= {n: ray.put(got) for n, got in took.items()}
+        self.backgrounds = {n: np.asarray(backgrounds[n]) for n in cameras.names if n in backgrounds} | took
         if index is None:
             index = SearchIndex.build(body, dictionary, config)
         body_ref, dict_ref, index_ref = ray.put(body), ray.put(dictionary), ray.put(index)
