@@ -382,7 +382,8 @@ class ShowRunner:
             self._watch_bumps()
         self._last_bump_check = 0.0
         # The last frame sets shown, for an overlay of a camera whose image is a preview
-        # of an earlier one (a live camera captured on its worker's machine).
+        # of an earlier one (live cameras captured on their workers' machines; elsewhere the
+        # frame sets hold the images, which this would keep for nothing).
         self._recent: collections.deque[ShowFrame] = collections.deque(maxlen=256)
 
     # ----------------------------------------------------------------- control
@@ -672,7 +673,8 @@ class ShowRunner:
                         pending.append(record)
                         self.frames += 1
                         self.latest = ShowFrame(got.frame_set.images, est, record, got.capture_ts)
-                        self._recent.append(self.latest)
+                        if self.remote_capture:  # its overlays pair previews with these
+                            self._recent.append(self.latest)
                         if self.on_frame is not None:
                             self.on_frame(self.latest)
                         if done - last_flush >= self.flush_s:
