@@ -25,7 +25,7 @@ import numpy as np
 
 from app.cluster.capture import WorkerCapture
 from app.cluster.payload import CameraResult, camera_result, observation_of
-from app.console.sources import VideoSource
+from app.console.sources import VideoSource, size_mismatch
 from estimator.body import Body
 from estimator.camera import Camera, CameraSet
 from estimator.config import EstimatorConfig
@@ -94,12 +94,9 @@ class CameraWorker:
             background = self.capture.background()
         self.empty_stage = np.asarray(background, dtype=np.uint8)
         empty = self.empty_stage
-        if empty.shape[-2:] != (camera.size_wh[1], camera.size_wh[0]):
-            where = "its live camera's images" if self.capture is not None else "its background"
-            raise ValueError(
-                f"camera {camera.name}: {where} are {empty.shape[-1]}x{empty.shape[-2]}, "
-                f"the camera set says {camera.size_wh[0]}x{camera.size_wh[1]}"
-            )
+        wrong = size_mismatch(empty, camera.size_wh, "its live camera's images are" if live else "its background is")
+        if wrong:
+            raise ValueError(f"camera {camera.name}: {wrong}")
         self._empty = np.ascontiguousarray(empty if empty.ndim == 2 else empty[0])
         self.observer = CameraObserver(CameraSet((camera,), ()), config, {camera.name: background})
         self.reader = None if footage is None else FootageReader(footage, camera.fps)

@@ -181,7 +181,7 @@ def empty_stage_where_wired(address: str, spec: LiveSourceSpec, cameras: CameraS
     machine. SourceError names a camera that does not open or delivers nothing."""
     import ray
 
-    from app.console.sources import BACKGROUND_FRAMES, LiveSource, SourceError, first_frames
+    from app.console.sources import BACKGROUND_FRAMES, LiveSource, SourceError, first_frames, size_mismatch
 
     def capture(name: str, device: str, fps: float, size_wh: tuple[int, int]) -> list[np.ndarray]:
         source = LiveSource(device, fps)
@@ -189,9 +189,9 @@ def empty_stage_where_wired(address: str, spec: LiveSourceSpec, cameras: CameraS
             frames = first_frames(source, BACKGROUND_FRAMES, f"live camera {name}")
         finally:
             source.close()
-        h, w = frames[0].shape
-        if (w, h) != tuple(size_wh):
-            raise SourceError(f"images are {w}x{h}, the camera set says {size_wh[0]}x{size_wh[1]}")
+        wrong = size_mismatch(frames[0], size_wh)
+        if wrong:
+            raise SourceError(wrong)
         return frames
 
     if set(spec.devices) != set(cameras.names):

@@ -47,6 +47,7 @@ from app.console.sources import (
     decoded_cache_file,
     first_frames,
     open_recorded,
+    size_mismatch,
 )
 from app.console.store import Store
 from app.records import estimate_record
@@ -109,11 +110,9 @@ def background_clips(spec: LiveSourceSpec, cameras: CameraSet) -> dict[str, list
         if cam.name in spec.backgrounds:
             bg = Path(spec.backgrounds[cam.name])
             frames = first_frames(open_recorded(bg, cam.fps), BACKGROUND_FRAMES, str(bg))
-            if (frames[0].shape[1], frames[0].shape[0]) != tuple(cam.size_wh):
-                raise SourceError(
-                    f"camera {cam.name}: background {bg} is {frames[0].shape[1]}x{frames[0].shape[0]}, "
-                    f"the camera set says {cam.size_wh[0]}x{cam.size_wh[1]}"
-                )
+            wrong = size_mismatch(frames[0], cam.size_wh, f"background {bg} is")
+            if wrong:
+                raise SourceError(f"camera {cam.name}: {wrong}")
             backgrounds[cam.name] = frames
     return backgrounds
 
@@ -156,12 +155,9 @@ def open_sources(
                     backgrounds[cam.name] = first_frames(open_recorded(bg, cam.fps), BACKGROUND_FRAMES, str(bg))
                 else:
                     backgrounds[cam.name] = first_frames(src, BACKGROUND_FRAMES, f"live camera {cam.name}")
-            first = backgrounds[cam.name][0]
-            if (first.shape[1], first.shape[0]) != tuple(cam.size_wh):
-                raise SourceError(
-                    f"camera {cam.name}: images are {first.shape[1]}x{first.shape[0]}, the camera set says "
-                    f"{cam.size_wh[0]}x{cam.size_wh[1]}"
-                )
+            wrong = size_mismatch(backgrounds[cam.name][0], cam.size_wh)
+            if wrong:
+                raise SourceError(f"camera {cam.name}: {wrong}")
             sources[cam.name] = src
     except Exception:
         for s in sources.values():
@@ -215,10 +211,7 @@ def probe_camera(
         result["error"] = str(exc)
         return result
     result["size"] = [int(img.shape[1]), int(img.shape[0])]
-    if tuple(result["size"]) != tuple(cam.size_wh):
-        result["error"] = (
-            f"images are {img.shape[1]}x{img.shape[0]}, the camera set says {cam.size_wh[0]}x{cam.size_wh[1]}"
-        )
+    result["error"] = size_mismatch(img, cam.size_wh)
     small = cv2.resize(img, (160, max(1, round(160 * img.shape[0] / img.shape[1]))))
     ok, jpeg = cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY, 70])
     result["snapshot"] = base64.b64encode(jpeg.tobytes()).decode() if ok else None

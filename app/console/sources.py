@@ -252,6 +252,15 @@ class PreloadedSource(_IndexedSource):
         return np.array(frame) if isinstance(self._frames, np.ndarray) else frame  # a copy off the map
 
 
+def size_mismatch(image: np.ndarray, size_wh: tuple[int, int], what: str = "images are") -> str | None:
+    """Where `image` ((..., H, W)) is not the camera set's `size_wh` (w, h): "<what> WxH, the
+    camera set says wxh"; None where it is."""
+    h, w = image.shape[-2:]
+    if (w, h) == tuple(size_wh):
+        return None
+    return f"{what} {w}x{h}, the camera set says {size_wh[0]}x{size_wh[1]}"
+
+
 def first_frames(source: FrameSource, n: int, what: str) -> list[np.ndarray]:
     """Up to `n` frames from the start of `source`; SourceError when it gives none."""
     frames = []
