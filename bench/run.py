@@ -10,8 +10,9 @@ Prints the machine (CPU, cores, load before and after) and one table:
   b. posture estimation per frame (p50/p95/p99 ms), 2 cameras, n = 60, t = 3, k = 3,
      +-4 px, posture on every frame; baseline: the same with the unfused renderer path;
      and configs/ablations/arms.yaml's arm recombination, the best profile
-     (configs/profiles/best.yaml) and configs/ablations/gated.yaml (its steps beyond the
-     dictionary only where the winner is in doubt) against configs/ablations/outlines.yaml,
+     (configs/profiles/best.yaml), configs/ablations/gated.yaml (its steps beyond the
+     dictionary only where the winner is in doubt) and configs/ablations/carried.yaml (its
+     arms searched in full every 0.1 s, carried between) against configs/ablations/outlines.yaml,
      each mean also against the paper profile's;
   c. tracking per camera-frame and foreground per frame (ms);
   d. end to end: real-time factor (frames processed per second / 100, frames preloaded)
@@ -25,7 +26,7 @@ Prints the machine (CPU, cores, load before and after) and one table:
   e. scaling of the posture stage with cameras (2, 4, 6), dictionary size and n;
   f. dictionary build time for about 3600 input postures;
   g. candidate selection by d1 against numpy eq. 1, forward kinematics of one posture, and
-     skinning a set of postures (matmuls against the same sums as einsums).
+     skinning a set of postures (compiled, against the same sums as numpy matmuls).
 Footage, body and dictionaries are built once into $VFS_CACHE_DIR/bench (a few minutes).
 """
 
@@ -617,6 +618,7 @@ def _bench_pipeline(
             "profiles/best.yaml"
         ),
         "the same only where the winner is in doubt": "ablations/gated.yaml",
+        "the same with the arms searched in full every 0.1 s and carried between": "ablations/carried.yaml",
     }
     beyond = {}
     for label, file in files.items():
@@ -836,7 +838,7 @@ def bench_selection(body: Body) -> None:
     fk = min(timeit.repeat(lambda: forward_kinematics(body.skeleton, R, root), number=1000, repeat=5))
     row("g", "forward kinematics of one posture", f"{fk:.3f} ms")
     # Skinning a set of postures beyond the dictionary (arm recombination: 31 per arm),
-    # against the same sums written as einsums (how estimator.body.skin wrote them before).
+    # compiled, against the same sums as numpy matmuls (how estimator.body.skin wrote them before).
     from estimator.body import skin, skinning_transforms
 
     mesh = body.match
@@ -844,20 +846,20 @@ def bench_selection(body: Body) -> None:
     rots = matrix_from_quat_wxyz(rng.normal(size=(31, body.skeleton.num_joints, 4)))
     roots = np.zeros((31, 3))
 
-    def einsum_skin() -> np.ndarray:
+    def matmul_skin() -> np.ndarray:
         A, b = skinning_transforms(body.skeleton, rots, roots)
         M = np.concatenate([A, b[..., None]], axis=-1).reshape(31, -1, 12)
-        Mv = np.einsum("vj,bjk->bvk", mesh.weights, M).reshape(31, -1, 3, 4)
-        return np.einsum("bvik,vk->bvi", Mv[..., :3], mesh.vertices) + Mv[..., 3]
+        Mv = np.matmul(mesh.weights, M).reshape(31, -1, 3, 4)
+        return (Mv[..., :3] @ mesh.vertices[:, :, None])[..., 0] + Mv[..., 3]
 
-    np.testing.assert_allclose(skin(mesh, body.skeleton, rots, roots), einsum_skin(), atol=1e-9)
+    np.testing.assert_allclose(skin(mesh, body.skeleton, rots, roots), matmul_skin(), atol=1e-9)
     ours = min(timeit.repeat(lambda: skin(mesh, body.skeleton, rots, roots), number=20, repeat=5)) / 20 * 1e3
-    base = min(timeit.repeat(einsum_skin, number=20, repeat=5)) / 20 * 1e3
+    base = min(timeit.repeat(matmul_skin, number=20, repeat=5)) / 20 * 1e3
     row(
         "g",
         f"skinning 31 postures, matching mesh ({len(mesh.vertices)} vertices)",
         f"{ours:.2f} ms",
-        f"einsum sums (baseline) {base:.2f} ms",
+        f"numpy matmuls (baseline) {base:.2f} ms",
     )
 
 

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numba import njit, prange
 
 from estimator.fileformat import load_npz, save_npz
 from estimator.skeleton import Skeleton, check_shape, forward_kinematics
@@ -183,14 +184,48 @@ def skin(mesh: SkinnedMesh, skeleton: Skeleton, local_rotations: np.ndarray, roo
         (B, V, 3) float64 metres, world frame.
     """
     A, b = skinning_transforms(skeleton, local_rotations, root_positions)
-    B, J = A.shape[:2]
-    # Blend the 3x4 joint matrices per vertex, then apply. Both as matmuls (BLAS): much
-    # faster than the same sums as einsums (bench row g), which matters for the
-    # postures beyond the dictionary (estimator/posture/limbs.py, blend.py), skinned on every
-    # posture frame.
-    M = np.concatenate([A, b[..., None]], axis=-1).reshape(B, J, 12)
-    Mv = np.matmul(mesh.weights, M).reshape(B, -1, 3, 4)
-    return (Mv[..., :3] @ mesh.vertices[:, :, None])[..., 0] + Mv[..., 3]
+    check_shape("mesh.weights", mesh.weights, (mesh.vertices.shape[0], A.shape[1]))
+    out = np.empty((A.shape[0], mesh.vertices.shape[0], 3))
+    _blend_skin(
+        np.ascontiguousarray(mesh.weights, dtype=np.float64),
+        np.ascontiguousarray(mesh.vertices, dtype=np.float64),
+        np.ascontiguousarray(A),
+        np.ascontiguousarray(b),
+        out,
+    )
+    return out
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _blend_skin(weights: np.ndarray, vertices: np.ndarray, A: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
+    """out[k, v] = sum_j weights[v, j] (A[k, j] vertices[v] + b[k, j]), posture by posture
+    on every core. Compiled because numpy's batched 3x3 products per vertex cost more than
+    the silhouettes they are drawn for (the postures beyond the dictionary are skinned on
+    every posture frame); a vertex's few non-zero weights are the only ones summed."""
+    B, J = A.shape[0], A.shape[1]
+    V = vertices.shape[0]
+    for k in prange(B):
+        for v in range(V):
+            m00 = m01 = m02 = m10 = m11 = m12 = m20 = m21 = m22 = t0 = t1 = t2 = 0.0
+            for j in range(J):
+                w = weights[v, j]
+                if w != 0.0:
+                    m00 += w * A[k, j, 0, 0]
+                    m01 += w * A[k, j, 0, 1]
+                    m02 += w * A[k, j, 0, 2]
+                    m10 += w * A[k, j, 1, 0]
+                    m11 += w * A[k, j, 1, 1]
+                    m12 += w * A[k, j, 1, 2]
+                    m20 += w * A[k, j, 2, 0]
+                    m21 += w * A[k, j, 2, 1]
+                    m22 += w * A[k, j, 2, 2]
+                    t0 += w * b[k, j, 0]
+                    t1 += w * b[k, j, 1]
+                    t2 += w * b[k, j, 2]
+            x, y, z = vertices[v, 0], vertices[v, 1], vertices[v, 2]
+            out[k, v, 0] = m00 * x + m01 * y + m02 * z + t0
+            out[k, v, 1] = m10 * x + m11 * y + m12 * z + t1
+            out[k, v, 2] = m20 * x + m21 * y + m22 * z + t2
 
 
 # --------------------------------------------------------------------------- building

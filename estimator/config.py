@@ -279,6 +279,14 @@ class BeyondConfig(_Frozen):
         min_length=1,
         description="the joints refine_steps_deg turns (names of the body's rig)",
     )
+    full_every_s: float = Field(
+        0.0,
+        ge=0,
+        description="seconds between the full searches of arm_donors and arm_spread; on the posture frames "
+        "between, each arm starts from the last posture frame's arm and only the arm_near arms nearest it are "
+        "tried (a few views instead of tens): cheaper, but an arm that jumps further than its near arms between "
+        "two posture frames waits for the next full search (0: the full search on every posture frame)",
+    )
     clear_score: float = Field(
         1.0,
         ge=-1,

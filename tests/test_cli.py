@@ -128,7 +128,8 @@ def test_the_profiles_and_ablations_add_one_step_each() -> None:
     configs/ablations/arms.yaml plus blending (`beyond.blend_candidates` 5, the best
     profile's version 1); spread.yaml adds the dictionary's arms (`beyond.arm_spread` 24,
     `arm_near` 12); configs/profiles/best.yaml adds the searched start; gated.yaml runs the
-    best profile's steps beyond the dictionary only where the winner is in doubt."""
+    best profile's steps beyond the dictionary only where the winner is in doubt; carried.yaml
+    runs their arms' full search once every 0.1 s and carries the arms between."""
     from tests.conftest import REPO
 
     def beyond(cfg: EstimatorConfig, **changes: object) -> EstimatorConfig:
@@ -142,6 +143,7 @@ def test_the_profiles_and_ablations_add_one_step_each() -> None:
     best = load_config(REPO / "configs" / "profiles" / "best.yaml")
     assert best == spread.model_copy(update={"initial_posture": "search"})
     assert load_config(REPO / "configs" / "ablations" / "gated.yaml") == beyond(best, clear_score=0.8)
+    assert load_config(REPO / "configs" / "ablations" / "carried.yaml") == beyond(best, full_every_s=0.1)
 
 
 def test_evaluate_suite_checks_its_estimator_config_before_any_work(tmp_path: Path) -> None:

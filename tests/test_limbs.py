@@ -16,8 +16,16 @@ from estimator.config import EstimatorConfig
 from estimator.dictionary import build_dictionary
 from estimator.heading import turn_root
 from estimator.pipeline import Pipeline
-from estimator.posture.beyond import blend, dictionary_arms, recombine_arms, recombine_bases, refine_turns
+from estimator.posture.beyond import (
+    blend,
+    carried_arms,
+    dictionary_arms,
+    recombine_arms,
+    recombine_bases,
+    refine_turns,
+)
 from estimator.posture.blend import blended_postures
+from estimator.posture.fit import PostureFitter
 from estimator.posture.limbs import (
     best_turns,
     limb_chains,
@@ -333,11 +341,12 @@ def test_spread_limbs_take_the_farthest_and_nearest_limbs_keep_apart() -> None:
         nearest_limbs(shapes, np.zeros(3), 2, 0.05)
 
 
-def test_the_dictionarys_arms_reach_an_arm_no_local_candidate_holds(staged) -> None:
-    """Observed: prototype a with the left arm of b, the prototype whose left arm is the
-    furthest from a's. No local donor is offered; the spread and nearest arms of the whole
-    dictionary bring the winner's left hand to within a few centimetres of b's, and a
-    winner that is what she does stays as it is."""
+@pytest.fixture(scope="module")
+def far_arm(staged):
+    """Prototype a (0) with the left arm of b, the prototype whose left arm is the furthest
+    from a's, on a pipeline with the dictionary's arms on: (pipeline, left chain, a, b,
+    scorer of a frame that observes a with b's arm, scorer of one that observes a itself,
+    that posture, a's fit)."""
     pipe, rig, bgs = staged
     config = EstimatorConfig.model_validate({"beyond": {"arm_spread": 8, "arm_near": 8}})
     wide = Pipeline(pipe.body, pipe.dictionary, rig, config, bgs)
@@ -351,12 +360,49 @@ def test_the_dictionarys_arms_reach_an_arm_no_local_candidate_holds(staged) -> N
     rot = pipe.dictionary.rotations
     observed = with_limb(rot[a], rot[[b]], left)[0]
     start = PostureFit(prototype=a, yaw=0.0, score=0.0, camera_scores={}, shifts_px={})
-    fit = dictionary_arms(_scorer(wide, g, area, _observed(wide, rig, observed, root)), start, 8, 0.03)
+    hybrid = _scorer(wide, g, area, _observed(wide, rig, observed, root))
+    itself = _scorer(wide, g, area, _observed(wide, rig, rot[a], root))
+    return wide, left, a, b, hybrid, itself, observed, start
+
+
+def test_the_dictionarys_arms_reach_an_arm_no_local_candidate_holds(far_arm) -> None:
+    """Observed: prototype a with the left arm of b. No local donor is offered; the spread
+    and nearest arms of the whole dictionary bring the winner's left hand to within a few
+    centimetres of b's, and a winner that is what she does stays as it is."""
+    wide, left, a, b, hybrid, itself, observed, start = far_arm
+    shapes, rot = wide.index.arm_shapes[0], wide.dictionary.rotations
+    fit = dictionary_arms(hybrid, start, 8, 0.03)
     assert fit.prototype == a and fit.rotations is not None
-    hand = limb_shapes(pipe.body.skeleton, fit.rotations[None], left)[0][-3:]
+    hand = limb_shapes(wide.body.skeleton, fit.rotations[None], left)[0][-3:]
     assert np.linalg.norm(hand - shapes[b][-3:]) < 0.25 * np.linalg.norm(shapes[a][-3:] - shapes[b][-3:])
     np.testing.assert_array_equal(
         fit.rotations[~np.isin(np.arange(len(observed)), left)], rot[a][~np.isin(np.arange(len(observed)), left)]
     )
-    kept = dictionary_arms(_scorer(wide, g, area, _observed(wide, rig, rot[a], root)), start, 8, 0.03)
+    kept = dictionary_arms(itself, start, 8, 0.03)
     assert kept.rotations is None
+
+
+def test_carried_arms_start_from_the_last_posture_frames_arm(far_arm) -> None:
+    """Observed: prototype a with the left arm of b, as the last posture frame found it. The
+    winner a takes the carried arm exactly (its rest unchanged); carried from a fit that
+    holds a's own arm, the winner stays as it is."""
+    _, _, a, _, hybrid, itself, observed, start = far_arm
+    last = PostureFit(prototype=a, yaw=0.0, score=0.0, camera_scores={}, shifts_px={}, rotations=observed)
+    fit = carried_arms(hybrid, start, last, 8, 0.03)
+    assert fit.prototype == a and fit.rotations is not None
+    np.testing.assert_array_equal(fit.rotations, observed)
+    kept = carried_arms(itself, start, start, 8, 0.03)
+    assert kept.rotations is None
+
+
+def test_the_full_search_beyond_the_dictionary_runs_every_full_every_s() -> None:
+    """The first posture frame and one every `beyond.full_every_s` run the full search;
+    those between carry the last fit; 0 (the default) never carries; a reset starts over."""
+    last = PostureFit(prototype=0, yaw=0.0, score=1.0, camera_scores={}, shifts_px={})
+    fitter = PostureFitter(EstimatorConfig.model_validate({"beyond": {"full_every_s": 0.1}}))
+    carried = [fitter.carried_from(None if t == 0 else last, t / 100) for t in range(0, 24, 4)]
+    assert [c is None for c in carried] == [True, False, False, True, False, False]
+    fitter.reset()
+    assert fitter.carried_from(last, 0.24) is None
+    never = PostureFitter(EstimatorConfig())
+    assert all(never.carried_from(last, t / 100) is None for t in range(5))

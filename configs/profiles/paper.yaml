@@ -78,6 +78,7 @@ beyond:  # beyond the paper: postures between and across the dictionary's (all o
   arm_near_spacing_m: 0.03
   refine_steps_deg: []
   refine_joints: [LeftArm, LeftForeArm, RightArm, RightForeArm]
+  full_every_s: 0.0
   clear_score: 1.0
 smoothing:
   start_d1_deg: 25.0

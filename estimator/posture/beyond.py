@@ -6,6 +6,8 @@
   other candidates' (`recombine_arms`, estimator/posture/limbs.py);
 * `dictionary_arms`: each arm swapped for arms from all over the dictionary, coarse to
   fine (estimator/posture/limbs.py);
+* `carried_arms`: between the full searches (`beyond.full_every_s`), each arm started from
+  the last posture frame's arm instead, and fine only;
 * `refine_turns`: single joints turned while the score rises (estimator/posture/limbs.py).
 
 Each takes the frame's `FrameScorer` and the fit so far, and returns a fit that scores at
@@ -120,16 +122,19 @@ def recombine_bases(
     return scorer.refit(fits[best], rows[best], float(scores[best]), per_cam[best])
 
 
-def dictionary_arms(scorer: FrameScorer, fit: PostureFit, near: int, spacing_m: float) -> PostureFit:
-    """`fit` with each arm in turn replaced by the best of the arms spread over the
-    dictionary (`SearchIndex.arm_spread`), then by the best of the `near` arms nearest the
-    best so far (`nearest_limbs`), where one scores higher than keeping it."""
+def arm_search(
+    scorer: FrameScorer, fit: PostureFit, coarse: list[np.ndarray], near: int, spacing_m: float
+) -> PostureFit:
+    """`fit` with each arm in turn (`SearchIndex.arm_chains`) replaced by the best of that
+    arm's `coarse` postures (K, J, 4) wxyz (only their arm is read), then by the best of the
+    `near` dictionary arms nearest the best so far (`nearest_limbs`), where one scores
+    higher than keeping it: a coarse-to-fine search in the space of the arm alone."""
     index = scorer.index
     rotations = scorer.dictionary.rotations
     current = scorer.rotations_of(fit)
     result = fit
-    for chain, shapes, spread in zip(index.arm_chains, index.arm_shapes, index.arm_spread, strict=True):
-        current, score, per_cam = _best_limb(scorer, fit, current, rotations[spread], chain)
+    for chain, shapes, start in zip(index.arm_chains, index.arm_shapes, coarse, strict=True):
+        current, score, per_cam = _best_limb(scorer, fit, current, start, chain)
         if near > 0:
             target = limb_shapes(scorer.skeleton, current[None], chain)[0]
             closest = nearest_limbs(shapes, target, near, spacing_m)
@@ -137,6 +142,22 @@ def dictionary_arms(scorer: FrameScorer, fit: PostureFit, near: int, spacing_m: 
                 current, score, per_cam = _best_limb(scorer, fit, current, rotations[closest], chain)
         result = scorer.refit(fit, current, score, per_cam)
     return result
+
+
+def dictionary_arms(scorer: FrameScorer, fit: PostureFit, near: int, spacing_m: float) -> PostureFit:
+    """`arm_search` starting from the arms spread over the dictionary
+    (`SearchIndex.arm_spread`): an arm that moves on its own is found wherever it is."""
+    rotations = scorer.dictionary.rotations
+    return arm_search(scorer, fit, [rotations[spread] for spread in scorer.index.arm_spread], near, spacing_m)
+
+
+def carried_arms(scorer: FrameScorer, fit: PostureFit, last: PostureFit, near: int, spacing_m: float) -> PostureFit:
+    """`arm_search` starting from the arms of the last posture frame's fit `last`: at the
+    cameras' rate an arm moves little between posture frames, so the arm found there and
+    the dictionary's arms nearest it stand in for the search over every arm and the local
+    candidates' arms."""
+    previous = scorer.rotations_of(last)[None]
+    return arm_search(scorer, fit, [previous for _ in scorer.index.arm_chains], near, spacing_m)
 
 
 def refine_turns(scorer: FrameScorer, fit: PostureFit, steps_deg: tuple[float, ...]) -> PostureFit:
@@ -171,18 +192,25 @@ def in_doubt(fit: PostureFit, clear_score: float) -> bool:
     return fit.score / len(fit.camera_scores) < clear_score
 
 
-def beyond_dictionary(scorer: FrameScorer, fit: PostureFit, local: LocalSearch) -> PostureFit:
+def beyond_dictionary(
+    scorer: FrameScorer, fit: PostureFit, local: LocalSearch, carried_from: PostureFit | None = None
+) -> PostureFit:
     """The steps `beyond.*` turns on, in order: blending, arm recombination, refinement;
-    none where the winner is clear (`beyond.clear_score`)."""
+    none where the winner is clear (`beyond.clear_score`). With `carried_from` (the last
+    posture frame's fit, between the full searches of `beyond.full_every_s`), the arms start
+    from its arms (`carried_arms`) instead of the candidates' and the dictionary's."""
     cfg = scorer.config.beyond
     if not in_doubt(fit, cfg.clear_score):
         return fit
     if cfg.blend_candidates > 0:
         fit = blend(scorer, fit, local, cfg.blend_candidates, cfg.blend_fractions)
-    if cfg.arm_donors > 0:
-        fit = recombine_bases(scorer, fit, local, cfg.arm_donors, cfg.arm_bases, cfg.arm_distinct_deg)
-    if cfg.arm_spread > 0:
-        fit = dictionary_arms(scorer, fit, cfg.arm_near, cfg.arm_near_spacing_m)
+    if carried_from is not None and (cfg.arm_donors > 0 or cfg.arm_spread > 0):
+        fit = carried_arms(scorer, fit, carried_from, cfg.arm_near, cfg.arm_near_spacing_m)
+    else:
+        if cfg.arm_donors > 0:
+            fit = recombine_bases(scorer, fit, local, cfg.arm_donors, cfg.arm_bases, cfg.arm_distinct_deg)
+        if cfg.arm_spread > 0:
+            fit = dictionary_arms(scorer, fit, cfg.arm_near, cfg.arm_near_spacing_m)
     if cfg.refine_steps_deg:
         fit = refine_turns(scorer, fit, cfg.refine_steps_deg)
     return fit

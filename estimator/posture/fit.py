@@ -10,10 +10,11 @@ function over the frame's `FrameScorer`:
 2. now and then the whole-dictionary pass (`best_representatives`, then `search_clusters`,
    possibly split over two posture frames), so that a lost track recovers;
 3. the heading around the winner (`refine_heading`);
-4. the steps beyond the dictionary (estimator/posture/beyond.py).
+4. the steps beyond the dictionary (estimator/posture/beyond.py), their arms started from
+   the last posture's between their full searches.
 
-The fitter keeps only the schedule of the whole-dictionary pass; the last posture is the
-caller's (`previous`).
+The fitter keeps only the schedules of the whole-dictionary pass and of the full searches
+beyond the dictionary; the last posture is the caller's (`previous`).
 """
 
 from __future__ import annotations
@@ -184,6 +185,8 @@ class PostureFitter:
         #: The representatives a split whole-dictionary pass scored on the last posture
         #: frame; their clusters' members are searched on this one.
         self.pending_representatives: np.ndarray | None = None
+        #: When the steps beyond the dictionary last ran their full search (`beyond.full_every_s`).
+        self.last_full_t: float | None = None
 
     def estimate(self, scorer: FrameScorer, previous: PostureFit | None, now: float) -> PostureFit:
         """Best posture at the scorer's G: (prototype, yaw, perhaps rotations beyond the
@@ -218,5 +221,18 @@ class PostureFitter:
                 searched_all = True
         fit = refine_heading(scorer, fit, searched_all)
         if local is not None:
-            fit = beyond.beyond_dictionary(scorer, fit, local)
+            fit = beyond.beyond_dictionary(scorer, fit, local, self.carried_from(previous, now))
         return fit
+
+    def carried_from(self, previous: PostureFit | None, now: float) -> PostureFit | None:
+        """The fit whose arms this posture frame's steps beyond the dictionary start from
+        (`beyond.full_every_s`), or None where their full search is due (and then its time
+        is noted)."""
+        every = self.config.beyond.full_every_s
+        if every <= 0 or previous is None:
+            self.last_full_t = now
+            return None
+        if self.last_full_t is None or now - self.last_full_t >= every - 1e-9:
+            self.last_full_t = now
+            return None
+        return previous

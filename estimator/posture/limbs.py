@@ -23,6 +23,7 @@ what the arm changes.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 from scipy.spatial.transform import Rotation
 
 from estimator.skeleton import (
@@ -84,16 +85,39 @@ def nearest_limbs(shapes: np.ndarray, target: np.ndarray, count: int, spacing_m:
     prototypes are a recording's consecutive frames and often hold the same limb."""
     check_shape("shapes", shapes, (None, None))
     check_shape("target", target, (shapes.shape[1],))
+    shapes = np.ascontiguousarray(shapes, dtype=np.float64)
     dist = np.linalg.norm(shapes - target, axis=1)
     order = np.argsort(dist, kind="stable")
     order = order[dist[order] > spacing_m]
-    taken: list[int] = []
+    return _spaced(shapes, order, count, spacing_m)
+
+
+@njit(cache=True, nogil=True)
+def _spaced(shapes: np.ndarray, order: np.ndarray, count: int, spacing_m: float) -> np.ndarray:
+    """The first `count` rows of `order` each more than `spacing_m` from every row taken
+    before it. Compiled: in a large dictionary most rows near the target lie within the
+    spacing of one taken, and a numpy call per row tried cost more than the views the arms
+    are scored with."""
+    taken = np.empty(min(count, order.size), np.int64)
+    n = 0
+    limit = spacing_m * spacing_m
+    D = shapes.shape[1]
     for row in order:
-        if len(taken) == count:
+        if n == taken.size:
             break
-        if not taken or np.linalg.norm(shapes[taken] - shapes[row], axis=1).min() > spacing_m:
-            taken.append(int(row))
-    return np.array(taken, np.int64)
+        far = True
+        for i in range(n):
+            d = 0.0
+            for k in range(D):
+                e = shapes[taken[i], k] - shapes[row, k]
+                d += e * e
+            if d <= limit:
+                far = False
+                break
+        if far:
+            taken[n] = row
+            n += 1
+    return taken[:n]
 
 
 def with_limb(base: np.ndarray, donors: np.ndarray, chain: np.ndarray) -> np.ndarray:
