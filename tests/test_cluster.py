@@ -433,12 +433,19 @@ def test_a_live_show_on_the_cluster_captures_each_camera_on_its_worker(
             assert console.runner is not None and console.runner.sources == {}  # no device open here
             running = live
             # kill -9 of cam1's worker: the spare on its machine opens the stream and goes on.
-            os.kill(live["cluster"]["worker_pids"]["cam1"], signal.SIGKILL)
+            killed = live["cluster"]["worker_pids"]["cam1"]
+            os.kill(killed, signal.SIGKILL)
             deadline = time.time() + 60
+            # Back: the spare has taken over (its process in the status), and cam1's frames
+            # captured since then are tracked (the state read before would be the dead one's).
+            taken_over: int | None = None  # cam1's frames captured when the spare had taken over
             while True:
                 live = client.get(f"/api/shows/{show['id']}").json()["live"]
                 cam1 = next(c for c in live["cameras"] if c["name"] == "cam1")
-                if live["cluster"]["camera_failovers"] and cam1["state"] == "tracking":
+                if taken_over is None:
+                    if live["cluster"]["camera_failovers"] and live["cluster"]["worker_pids"]["cam1"] != killed:
+                        taken_over = cam1["captured"]
+                elif cam1["captured"] != taken_over and cam1["state"] == "tracking":
                     break
                 assert time.time() < deadline, f"cam1 did not come back: {live}"
                 time.sleep(0.2)

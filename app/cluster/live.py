@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from app.cluster.capture import RemoteCapture
-from app.cluster.runner import ClusterPipeline, FrameRequest, connect
+from app.cluster.runner import CAMERA_WAIT_S, ClusterPipeline, FrameRequest, connect
 from app.console.show_spec import LiveSourceSpec
 from estimator.body import Body
 from estimator.camera import CameraSet
@@ -125,15 +125,26 @@ def cluster_run(
     footage: Mapping[str, Path] | None = None,
     live: Mapping[str, str] | None = None,
     queue_size: int = 64,
+    camera_wait_s: float | None = CAMERA_WAIT_S,
 ) -> Iterator[ClusterRun]:
     """The show's actors on the Ray cluster at `address` ("auto": a local one), stopped on
     leaving the block (the cluster itself stays for the next show). `footage`: camera name
     -> the recorded video its worker reads; `live`: camera name -> the device its worker
     captures (`ClusterRun.captures`; `queue_size` frames kept for the assembler); neither:
-    the images are sent."""
+    the images are sent. `camera_wait_s`: how long the fitter waits for a camera's result
+    (None: until it comes or its worker is dead)."""
     connect(address)
     with ClusterPipeline(
-        body, dictionary, cameras, config, backgrounds, footage, index, live=live, queue_size=queue_size
+        body,
+        dictionary,
+        cameras,
+        config,
+        backgrounds,
+        footage,
+        index,
+        live=live,
+        queue_size=queue_size,
+        camera_wait_s=camera_wait_s,
     ) as cluster:
         yield ClusterRun(cluster, config.posture_every, reads_footage=footage is not None)
 

@@ -535,6 +535,7 @@ class ShowRunner:
                 self.body, self.dictionary, self.cameras, self.config, self.backgrounds, self.plan, index
             )
         from app.cluster.live import cluster_run
+        from app.cluster.runner import CAMERA_WAIT_S
 
         return cluster_run(
             self.cluster,
@@ -547,6 +548,9 @@ class ShowRunner:
             self._worker_footage(),
             live=self.spec.source.devices if isinstance(self.spec.source, LiveSourceSpec) else None,
             queue_size=self._queue_size,
+            # A lossless replay estimates every frame set whole: the fitter waits for each
+            # camera's result until it comes or its worker is dead, however loaded the host.
+            camera_wait_s=None if self.lossless else CAMERA_WAIT_S,
         )
 
     def _worker_footage(self) -> dict[str, Path] | None:
