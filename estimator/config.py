@@ -287,6 +287,13 @@ class BeyondConfig(_Frozen):
         "tried (a few views instead of tens): cheaper, but an arm that jumps further than its near arms between "
         "two posture frames waits for the next full search (0: the full search on every posture frame)",
     )
+    carry_within_s: float = Field(
+        0.015,
+        ge=0,
+        description="with full_every_s, the arms are carried only from a posture frame at most this many seconds "
+        "before: further apart an arm may have moved past its near arms, and the full search runs (at 100 fps the "
+        "default carries on every frame and not at every 2nd or 4th; larger carries further, cheaper and riskier)",
+    )
     clear_score: float = Field(
         1.0,
         ge=-1,

@@ -127,9 +127,11 @@ def test_the_profiles_and_ablations_add_one_step_each() -> None:
     """Each measured step is one file: configs/ablations/blend.yaml is
     configs/ablations/arms.yaml plus blending (`beyond.blend_candidates` 5, the best
     profile's version 1); spread.yaml adds the dictionary's arms (`beyond.arm_spread` 24,
-    `arm_near` 12); configs/profiles/best.yaml adds the searched start; gated.yaml runs the
-    best profile's steps beyond the dictionary only where the winner is in doubt; carried.yaml
-    runs their arms' full search once every 0.1 s and carries the arms between."""
+    `arm_near` 12); the best profile's version 2 adds the searched start, and
+    configs/profiles/best.yaml (version 3) runs the arms' full search once every 0.1 s on
+    consecutive posture frames and carries the arms between; gated.yaml runs version 2's
+    steps beyond the dictionary only where the winner is in doubt; carried.yaml carries the
+    arms at any posture interval."""
     from tests.conftest import REPO
 
     def beyond(cfg: EstimatorConfig, **changes: object) -> EstimatorConfig:
@@ -141,9 +143,10 @@ def test_the_profiles_and_ablations_add_one_step_each() -> None:
     assert blend == beyond(arms, blend_candidates=5)
     assert spread == beyond(blend, arm_spread=24, arm_near=12)
     best = load_config(REPO / "configs" / "profiles" / "best.yaml")
-    assert best == spread.model_copy(update={"initial_posture": "search"})
-    assert load_config(REPO / "configs" / "ablations" / "gated.yaml") == beyond(best, clear_score=0.8)
-    assert load_config(REPO / "configs" / "ablations" / "carried.yaml") == beyond(best, full_every_s=0.1)
+    v2 = spread.model_copy(update={"initial_posture": "search"})
+    assert best == beyond(v2, full_every_s=0.1)
+    assert load_config(REPO / "configs" / "ablations" / "gated.yaml") == beyond(v2, clear_score=0.8)
+    assert load_config(REPO / "configs" / "ablations" / "carried.yaml") == beyond(best, carry_within_s=1.0)
 
 
 def test_evaluate_suite_checks_its_estimator_config_before_any_work(tmp_path: Path) -> None:

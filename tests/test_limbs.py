@@ -396,13 +396,20 @@ def test_carried_arms_start_from_the_last_posture_frames_arm(far_arm) -> None:
 
 
 def test_the_full_search_beyond_the_dictionary_runs_every_full_every_s() -> None:
-    """The first posture frame and one every `beyond.full_every_s` run the full search;
-    those between carry the last fit; 0 (the default) never carries; a reset starts over."""
+    """On consecutive posture frames the first and one every `beyond.full_every_s` run the
+    full search, those between carry the last fit; posture frames further apart than
+    `beyond.carry_within_s` always run it; 0 (the default) never carries; a reset starts
+    over."""
     last = PostureFit(prototype=0, yaw=0.0, score=1.0, camera_scores={}, shifts_px={})
     fitter = PostureFitter(EstimatorConfig.model_validate({"beyond": {"full_every_s": 0.1}}))
-    carried = [fitter.carried_from(None if t == 0 else last, t / 100) for t in range(0, 24, 4)]
+    carried = [fitter.carried_from(None if t == 0 else last, t / 100) for t in range(14)]
+    assert [c is None for c in carried] == [True] + [False] * 9 + [True] + [False] * 3
+    every_4th = [fitter.carried_from(last, t / 100) for t in range(16, 40, 4)]
+    assert all(c is None for c in every_4th)
+    wider = PostureFitter(EstimatorConfig.model_validate({"beyond": {"full_every_s": 0.1, "carry_within_s": 1.0}}))
+    carried = [wider.carried_from(None if t == 0 else last, t / 100) for t in range(0, 24, 4)]
     assert [c is None for c in carried] == [True, False, False, True, False, False]
-    fitter.reset()
-    assert fitter.carried_from(last, 0.24) is None
+    wider.reset()
+    assert wider.carried_from(last, 0.24) is None
     never = PostureFitter(EstimatorConfig())
     assert all(never.carried_from(last, t / 100) is None for t in range(5))

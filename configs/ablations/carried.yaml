@@ -1,9 +1,9 @@
 # Ablation, kept for comparison (docs/experiments.md, "The arms carried"): the best
-# profile (version 2) with arm recombination and the dictionary's arms in full only once
-# every 0.1 s; on the posture frames between, each arm starts from the last posture
-# frame's arm and only its nearest dictionary arms are tried. Cheaper on every posture
-# frame between the full searches; an arm that jumps further than its near arms between
-# two posture frames waits up to 0.1 s to be found.
+# profile with its arms carried at any posture interval, not only between consecutive
+# posture frames: arm recombination and the dictionary's arms in full only once every
+# 0.1 s, and on the posture frames between, each arm starts from the last posture frame's
+# arm and only its nearest dictionary arms are tried. Cheaper with posture every 4th frame
+# too; an arm that moves past its near arms in the 40 ms between waits up to 0.1 s.
 #   vfs estimate ... --config configs/ablations/carried.yaml
 initial_posture: search
 search:
@@ -17,3 +17,4 @@ beyond:
   arm_spread: 24
   arm_near: 12
   full_every_s: 0.1
+  carry_within_s: 1.0

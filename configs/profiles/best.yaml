@@ -5,13 +5,17 @@
 # outlines' contour term; then after the search the winner blended (every joint and the
 # heading slerped part of the way towards each of the best other local candidates), its
 # arms recombined with those of the best other candidates, and each arm tried with arms
-# from all over the dictionary, coarse to fine. A posture frame costs several times the
-# paper profile's; the searched start costs one slow first posture frame.
+# from all over the dictionary, coarse to fine. On consecutive posture frames (posture on
+# every frame) those arm searches run in full once every 0.1 s, and between, each arm
+# starts from the last frame's and only its nearest dictionary arms are tried; with
+# posture every 2nd or 4th frame they run in full on every posture frame. A posture frame
+# costs several times the paper profile's; the searched start costs one slow first
+# posture frame.
 #   vfs estimate ... --profile best
 # Everything not named here keeps its default (configs/profiles/paper.yaml).
 profile:
-  version: 2
-  description: "fewest failure frames measured: searched start, IoU with the contour term, blending, arms from the candidates and the whole dictionary"
+  version: 3
+  description: "fewest failure frames measured: searched start, IoU with the contour term, blending, arms from the candidates and the whole dictionary, carried between consecutive posture frames"
 initial_posture: search
 search:
   similarity: iou
@@ -23,3 +27,4 @@ beyond:
   arm_donors: 30
   arm_spread: 24
   arm_near: 12
+  full_every_s: 0.1

@@ -79,6 +79,7 @@ beyond:  # beyond the paper: postures between and across the dictionary's (all o
   refine_steps_deg: []
   refine_joints: [LeftArm, LeftForeArm, RightArm, RightForeArm]
   full_every_s: 0.0
+  carry_within_s: 0.015
   clear_score: 1.0
 smoothing:
   start_d1_deg: 25.0

@@ -187,6 +187,8 @@ class PostureFitter:
         self.pending_representatives: np.ndarray | None = None
         #: When the steps beyond the dictionary last ran their full search (`beyond.full_every_s`).
         self.last_full_t: float | None = None
+        #: The last posture frame's time (the arms are carried only from a recent one).
+        self.last_posture_t: float | None = None
 
     def estimate(self, scorer: FrameScorer, previous: PostureFit | None, now: float) -> PostureFit:
         """Best posture at the scorer's G: (prototype, yaw, perhaps rotations beyond the
@@ -226,13 +228,15 @@ class PostureFitter:
 
     def carried_from(self, previous: PostureFit | None, now: float) -> PostureFit | None:
         """The fit whose arms this posture frame's steps beyond the dictionary start from
-        (`beyond.full_every_s`), or None where their full search is due (and then its time
-        is noted)."""
-        every = self.config.beyond.full_every_s
-        if every <= 0 or previous is None:
+        (`beyond.full_every_s`, `beyond.carry_within_s`), or None where their full search is
+        due (and then its time is noted)."""
+        cfg = self.config.beyond
+        last, self.last_posture_t = self.last_posture_t, now
+        recent = last is not None and now - last <= cfg.carry_within_s + 1e-9
+        if cfg.full_every_s <= 0 or previous is None or not recent:
             self.last_full_t = now
             return None
-        if self.last_full_t is None or now - self.last_full_t >= every - 1e-9:
+        if self.last_full_t is None or now - self.last_full_t >= cfg.full_every_s - 1e-9:
             self.last_full_t = now
             return None
         return previous
