@@ -592,6 +592,13 @@ def _bench_pipeline(
         row("b", "posture per frame, shared-recordings dictionary", "skipped", f"no {shared}")
     fused_cfg = EstimatorConfig(posture_every=1)
     unfused_cfg = EstimatorConfig.model_validate({"posture_every": 1, "search": {"fused": False}})
+    # Every kernel the rows run compiled (or loaded from the cache) before any is timed: a
+    # cold cache would put seconds of compiling into the first row's mean.
+    repo = Path(__file__).resolve().parents[1]
+    warm = {k: v[:10] for k, v in videos.items()}
+    for cfg in (unfused_cfg, load_config(repo / "configs" / "profiles" / "best.yaml")):
+        every_frame = cfg.model_copy(update={"posture_every": 1})
+        run_clip(Pipeline(body, dictionary, cams, every_frame, bgs, map_cameras), warm, fps)
     default_timings: list[dict] = []
     paper_mean = math.nan  # the paper profile's posture frame (fused, procedural dictionary)
     for name, d in dictionaries:
@@ -610,15 +617,13 @@ def _bench_pipeline(
             default_timings = results["fused (default)"]
             paper_mean = float(np.mean([t["posture"] for t in default_timings]))
     # Beyond the paper: the outlines' settings, and those with arm recombination and blending, against them.
-    repo = Path(__file__).resolve().parents[1]
     files = {
         "outlines": "ablations/outlines.yaml",
         "with arm recombination": "ablations/arms.yaml",
-        "with blending, arm recombination, the dictionary's arms and the searched start (the best profile)": (
-            "profiles/best.yaml"
-        ),
-        "the same only where the winner is in doubt": "ablations/gated.yaml",
-        "the same with the arms searched in full every 0.1 s and carried between": "ablations/carried.yaml",
+        "with blending, arm recombination, the dictionary's arms, the searched start and the arms carried between "
+        "consecutive posture frames (the best profile)": "profiles/best.yaml",
+        "the best profile's version 2 (no arms carried) only where the winner is in doubt": "ablations/gated.yaml",
+        "the best profile with its arms carried at any posture interval": "ablations/carried.yaml",
     }
     beyond = {}
     for label, file in files.items():
