@@ -131,7 +131,7 @@ def test_the_profiles_and_ablations_add_one_step_each() -> None:
     configs/profiles/best.yaml (version 3) runs the arms' full search once every 0.1 s on
     consecutive posture frames and carries the arms between; gated.yaml runs version 2's
     steps beyond the dictionary only where the winner is in doubt; carried.yaml carries the
-    arms at any posture interval."""
+    arms at any posture interval, and carried_often.yaml searches them in full twice as often."""
     from tests.conftest import REPO
 
     def beyond(cfg: EstimatorConfig, **changes: object) -> EstimatorConfig:
@@ -146,7 +146,9 @@ def test_the_profiles_and_ablations_add_one_step_each() -> None:
     v2 = spread.model_copy(update={"initial_posture": "search"})
     assert best == beyond(v2, full_every_s=0.1)
     assert load_config(REPO / "configs" / "ablations" / "gated.yaml") == beyond(v2, clear_score=0.8)
-    assert load_config(REPO / "configs" / "ablations" / "carried.yaml") == beyond(best, carry_within_s=1.0)
+    carried = load_config(REPO / "configs" / "ablations" / "carried.yaml")
+    assert carried == beyond(best, carry_within_s=1.0)
+    assert load_config(REPO / "configs" / "ablations" / "carried_often.yaml") == beyond(carried, full_every_s=0.05)
 
 
 def test_evaluate_suite_checks_its_estimator_config_before_any_work(tmp_path: Path) -> None:
