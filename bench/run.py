@@ -10,9 +10,9 @@ Prints the machine (CPU, cores, load before and after) and one table:
   b. posture estimation per frame (p50/p95/p99 ms), 2 cameras, n = 60, t = 3, k = 3,
      +-4 px, posture on every frame; baseline: the same with the unfused renderer path;
      and configs/ablations/arms.yaml's arm recombination, the best profile
-     (configs/profiles/best.yaml), configs/ablations/gated.yaml (its steps beyond the
-     dictionary only where the winner is in doubt) and configs/ablations/carried.yaml (its
-     arms searched in full every 0.1 s, carried between) against configs/ablations/outlines.yaml,
+     (configs/profiles/best.yaml), configs/ablations/gated.yaml (version 2's steps beyond
+     the dictionary only where the winner is in doubt) and configs/ablations/carried.yaml
+     (the arms carried at any posture interval) against configs/ablations/outlines.yaml,
      each mean also against the paper profile's;
   c. tracking per camera-frame and foreground per frame (ms);
   d. end to end: real-time factor (frames processed per second / 100, frames preloaded)
