@@ -548,6 +548,10 @@ def work_folder_lock(work: Path) -> Iterator[None]:
     it ends, so a killed run never leaves the folder locked."""
     work.mkdir(parents=True, exist_ok=True)
     path = work / ".suite.lock"
+    if path.exists() and path.stat().st_nlink > 1:
+        # A folder copied with hard links (cp -al) shares the lock file of the one it was
+        # copied from, and the flock with it: this folder gets a lock file of its own.
+        path.unlink()
     with open(path, "a+") as f:
         try:
             fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)

@@ -12,7 +12,7 @@ package; where that data comes from is the caller's business (see `app.cache`).
 from __future__ import annotations
 
 import logging
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -66,6 +66,9 @@ class SkinnedMesh:
     vertices: np.ndarray
     faces: np.ndarray
     weights: np.ndarray
+    # Made from `weights` (`skin`'s kernel): each vertex's non-zero weights and their joints.
+    _influence_joints: np.ndarray = field(init=False, repr=False, compare=False)
+    _influence_weights: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         v = np.asarray(self.vertices, dtype=np.float64)
@@ -82,6 +85,11 @@ class SkinnedMesh:
         object.__setattr__(self, "vertices", v)
         object.__setattr__(self, "faces", f)
         object.__setattr__(self, "weights", w)
+        # In joint order, padded with zero weights: skinning sums a handful per vertex
+        # instead of testing all J.
+        order = np.argsort(w == 0.0, axis=1, kind="stable")[:, : max(int((w != 0.0).sum(axis=1).max(initial=0)), 1)]
+        object.__setattr__(self, "_influence_joints", np.ascontiguousarray(order, dtype=np.int64))
+        object.__setattr__(self, "_influence_weights", np.ascontiguousarray(np.take_along_axis(w, order, axis=1)))
 
     @property
     def num_vertices(self) -> int:
@@ -187,7 +195,8 @@ def skin(mesh: SkinnedMesh, skeleton: Skeleton, local_rotations: np.ndarray, roo
     check_shape("mesh.weights", mesh.weights, (mesh.vertices.shape[0], A.shape[1]))
     out = np.empty((A.shape[0], mesh.vertices.shape[0], 3))
     _blend_skin(
-        np.ascontiguousarray(mesh.weights, dtype=np.float64),
+        mesh._influence_joints,
+        mesh._influence_weights,
         np.ascontiguousarray(mesh.vertices, dtype=np.float64),
         np.ascontiguousarray(A),
         np.ascontiguousarray(b),
@@ -197,19 +206,23 @@ def skin(mesh: SkinnedMesh, skeleton: Skeleton, local_rotations: np.ndarray, roo
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _blend_skin(weights: np.ndarray, vertices: np.ndarray, A: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
-    """out[k, v] = sum_j weights[v, j] (A[k, j] vertices[v] + b[k, j]), posture by posture
-    on every core. Compiled because numpy's batched 3x3 products per vertex cost more than
-    the silhouettes they are drawn for (the postures beyond the dictionary are skinned on
-    every posture frame); a vertex's few non-zero weights are the only ones summed."""
-    B, J = A.shape[0], A.shape[1]
-    V = vertices.shape[0]
+def _blend_skin(
+    joints: np.ndarray, weights: np.ndarray, vertices: np.ndarray, A: np.ndarray, b: np.ndarray, out: np.ndarray
+) -> None:
+    """out[k, v] = sum_i weights[v, i] (A[k, j] vertices[v] + b[k, j]), j = joints[v, i],
+    over each vertex's non-zero weights in joint order, posture by posture on every core.
+    Compiled because numpy's batched 3x3 products per vertex cost more than the silhouettes
+    they are drawn for (the postures beyond the dictionary are skinned on every posture
+    frame)."""
+    B = A.shape[0]
+    V, K = joints.shape
     for k in prange(B):
         for v in range(V):
             m00 = m01 = m02 = m10 = m11 = m12 = m20 = m21 = m22 = t0 = t1 = t2 = 0.0
-            for j in range(J):
-                w = weights[v, j]
+            for i in range(K):
+                w = weights[v, i]
                 if w != 0.0:
+                    j = joints[v, i]
                     m00 += w * A[k, j, 0, 0]
                     m01 += w * A[k, j, 0, 1]
                     m02 += w * A[k, j, 0, 2]

@@ -61,6 +61,24 @@ def test_batch_skinning_equals_one_by_one(body) -> None:
         np.testing.assert_allclose(batch[i], skin(body.match, body.skeleton, R[i : i + 1], root[i : i + 1])[0])
 
 
+@pytest.mark.parametrize("mesh_name", ["full", "match"])
+def test_skinning_equals_the_sum_over_every_joint(body, mesh_name: str) -> None:
+    """The kernel sums each vertex's non-zero weights only: the same vertices as the
+    weighted sum over all joints of the joints' affine maps."""
+    from estimator.body import skinning_transforms
+
+    mesh = getattr(body, mesh_name)
+    rng = np.random.default_rng(4)
+    R, root = _rest(body, 2)
+    R[:, 1:] = Rotation.from_rotvec(rng.normal(0, 0.4, (2 * 30, 3))).as_matrix().reshape(2, 30, 3, 3)
+    A, b = skinning_transforms(body.skeleton, R, root)
+    every_joint = np.einsum("vj,kjab,vb->kva", mesh.weights, A, mesh.vertices) + np.einsum(
+        "vj,kja->kva", mesh.weights, b
+    )
+    assert ((mesh.weights > 0).sum(axis=1) > 1).any()  # vertices that blend several joints
+    np.testing.assert_allclose(skin(mesh, body.skeleton, R, root), every_joint, rtol=0, atol=1e-9)
+
+
 def test_save_load_round_trip(body, tmp_path: Path) -> None:
     p = tmp_path / "b.npz"
     body.save(p)

@@ -196,6 +196,25 @@ def test_evaluate_suite_refuses_a_work_folder_another_run_holds(tmp_path: Path) 
         pass
 
 
+def test_a_work_folder_copied_with_hard_links_has_a_lock_of_its_own(tmp_path: Path) -> None:
+    """`cp -al` (the way to keep a work folder's renders for another run) links the lock
+    file too: a run in the copy takes a lock of its own, while the original stays held."""
+    import os
+
+    from app.suite import WorkFolderBusyError, work_folder_lock
+
+    original, copy = tmp_path / "w", tmp_path / "w-copy"
+    with work_folder_lock(original):
+        pass
+    copy.mkdir()
+    os.link(original / ".suite.lock", copy / ".suite.lock")
+    with work_folder_lock(original):
+        with work_folder_lock(copy):  # not refused: the copy's lock is no longer the original's
+            assert (copy / ".suite.lock").stat().st_nlink == 1
+        with pytest.raises(WorkFolderBusyError), work_folder_lock(original):  # still held by this run
+            pass
+
+
 def test_evaluate_suite_names_the_sequences_it_has(tmp_path: Path) -> None:
     """--sequences with a name the protocol lacks: exit 2 naming it and the suite's own,
     before anything is rendered."""

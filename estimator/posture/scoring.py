@@ -25,7 +25,7 @@ from estimator.heading import turn_about_vertical, yaw_matrices
 from estimator.observer import matching_size_wh
 from estimator.posture.contour import observed_contour_distance
 from estimator.posture.index import MatchingMesh, SearchIndex
-from estimator.posture.render.fused import FusedScorer, pack_camera, project_points
+from estimator.posture.render.fused import FusedScorer, FusedViews, pack_camera, project_points
 from estimator.posture.render.fused import supports as fused_supports
 from estimator.posture.render.projection import project_scaled
 from estimator.posture.search import SearchResult, exhaustive_search, orthographic_joints
@@ -150,6 +150,11 @@ class FrameScorer:
     small_masks: dict[str, np.ndarray] | None = None
     scored: set[int] | None = None
     _contours: dict[str, np.ndarray] | None = field(default=None, init=False, repr=False)
+    #: The observations packed for the fused scorer, per set of windows R: the steps after
+    #: the search score many small sets, most of them in windows an earlier set had.
+    _packed: dict[tuple[tuple[str, tuple[int, int, int, int]], ...], FusedViews] = field(
+        default_factory=dict, init=False, repr=False
+    )
 
     # ------------------------------------------------------------------ observed
     def matching_masks(self) -> dict[str, np.ndarray]:
@@ -262,16 +267,19 @@ class FrameScorer:
             distances = self.observed_contours()
             contours = [distances[cam.name][y : y + h, x : x + w] for cam, (x, y, w, h), _ in views]
         if fused is not None and views:
-            packed = FusedScorer.views(
-                [v[0] for v in views],
-                s,
-                [v[1] for v in views],
-                [v[2] for v in views],
-                cfg.shift_px,
-                [self.cameras.packs[v[0].name] for v in views],
-                cfg.similarity,
-                None if contours is None else (contours, cfg.contour_px, cfg.contour_weight),
-            )
+            key = tuple((cam.name, roi) for cam, roi, _ in views)
+            packed = self._packed.get(key)
+            if packed is None:
+                packed = self._packed[key] = FusedScorer.views(
+                    [v[0] for v in views],
+                    s,
+                    [v[1] for v in views],
+                    [v[2] for v in views],
+                    cfg.shift_px,
+                    [self.cameras.packs[v[0].name] for v in views],
+                    cfg.similarity,
+                    None if contours is None else (contours, cfg.contour_px, cfg.contour_weight),
+                )
             offsets = self.root_offsets(protos)
             scorer = fused
 

@@ -175,16 +175,17 @@ def _neighbours(x: np.ndarray, y: int, w: int) -> tuple:
 
 
 @njit(cache=True, nogil=True)
-def _dilate(x: np.ndarray, rows: np.ndarray, last: np.uint64) -> None:
+def _dilate_rows(x: np.ndarray, rows: np.ndarray, last: np.uint64, lo: int, hi: int) -> None:
     """x := x dilated by the 3x3 square, clipped to the window (`last`: the last word's
-    pixels inside it); `rows` is scratch of x's shape."""
+    pixels inside it), where x is empty outside rows lo..hi: only rows lo - 1 .. hi + 1
+    change. `rows` is scratch of x's shape, empty outside the rows it was written."""
     H, nw = x.shape
-    for y in range(H):
+    for y in range(lo, hi + 1):
         for w in range(nw):
             left, right = _neighbours(x, y, w)
             rows[y, w] = x[y, w] | left | right
         rows[y, nw - 1] &= last
-    for y in range(H):
+    for y in range(max(lo - 1, 0), min(hi + 2, H)):
         for w in range(nw):
             v = rows[y, w]
             if y > 0:
@@ -198,12 +199,20 @@ def _dilate(x: np.ndarray, rows: np.ndarray, last: np.uint64) -> None:
 def _contour_term(bits: np.ndarray, bands: np.ndarray, outline_o: float, ix: int, iy: int, width: int) -> float:
     """`estimator.posture.contour`'s e of one candidate's bits at the shift of indices (ix, iy)
     against the observed bands (tau, rows, words) of `pack_bands`: band k holds the
-    window's pixels within k of the observed outline, band 0 the outline."""
+    window's pixels within k of the observed outline, band 0 the outline.
+
+    The sums over k of the two directions' hits, counted where they can change: a word of
+    the candidate's outline inside band k is inside every band after it (the bands are
+    nested), and the outline dilated k times is empty more than k rows from the outline's
+    rows, so neither is read further."""
     H, nw = bits.shape
     tau = bands.shape[0]
     one = np.uint64(1)
     last = ~np.uint64(0) if width % 64 == 0 else (one << np.uint64(width % 64)) - one
-    edge = np.empty((H, nw), np.uint64)
+    edge = np.zeros((H, nw), np.uint64)
+    first_row, last_row = H, -1
+    outline_p = 0
+    near_p = 0
     for y in range(H):
         for w in range(nw):
             v = bits[y, w]
@@ -212,24 +221,34 @@ def _contour_term(bits: np.ndarray, bands: np.ndarray, outline_o: float, ix: int
                 up = bits[y - 1, w] if y > 0 else np.uint64(0)
                 down = bits[y + 1, w] if y + 1 < H else np.uint64(0)
                 v &= ~(left & right & up & down)
-            edge[y, w] = v
-    grown = edge.copy()
-    scratch = np.empty((H, nw), np.uint64)
-    outline_p = 0
-    near_p = 0
+                if v:
+                    edge[y, w] = v
+                    first_row = min(first_row, y)
+                    last_row = y
+                    n = _popcount(v)
+                    outline_p += n
+                    for k in range(tau):
+                        hit = v & _band_word(bands[k], y + iy, w, ix)
+                        if hit == v:  # inside band k, so inside every band after it
+                            near_p += (tau - k) * n
+                            break
+                        near_p += _popcount(hit)
     near_o = 0
-    for y in range(H):
-        for w in range(nw):
-            outline_p += _popcount(edge[y, w])
-    observed = bands[0]
-    for k in range(tau):
-        if k > 0:
-            _dilate(grown, scratch, last)
-        band = bands[k]
+    if last_row >= 0:
+        observed = np.empty((H, nw), np.uint64)  # the observed outline at this shift
         for y in range(H):
             for w in range(nw):
-                near_p += _popcount(edge[y, w] & _band_word(band, y + iy, w, ix))
-                near_o += _popcount(grown[y, w] & _band_word(observed, y + iy, w, ix))
+                observed[y, w] = _band_word(bands[0], y + iy, w, ix)
+        grown = edge.copy()
+        scratch = np.zeros((H, nw), np.uint64)
+        lo, hi = first_row, last_row
+        for k in range(tau):
+            if k > 0:
+                _dilate_rows(grown, scratch, last, lo, hi)
+                lo, hi = max(lo - 1, 0), min(hi + 1, H - 1)
+            for y in range(lo, hi + 1):
+                for w in range(nw):
+                    near_o += _popcount(grown[y, w] & observed[y, w])
     return contour_score_from_hits(float(near_p), float(outline_p), float(near_o), outline_o, tau)
 
 
