@@ -62,7 +62,7 @@ def _frames(path: Path, wanted: set[int]) -> dict[int, np.ndarray]:
     return out
 
 
-def _outside_px(outside_distance: np.ndarray, pixel: np.ndarray) -> float:
+def outside_px(outside_distance: np.ndarray, pixel: np.ndarray) -> float:
     """Pixels from `pixel` to the silhouette (0 inside; inf off the image or behind the camera)."""
     if not np.all(np.isfinite(pixel)):
         return float("inf")
@@ -114,7 +114,7 @@ def failure_frames(
         for f, failed in posture_frames.items():
             hands = np.array([truth[f]["joints"][j] for j in HANDS])
             lost_on[failed].append(
-                any(_outside_px(masks[c.name][f], px) > LOST_PX for c in cams for px in c.project(hands))
+                any(outside_px(masks[c.name][f], px) > LOST_PX for c in cams for px in c.project(hands))
             )
     out: list[Row] = []
     for f, true_m, est_m, joint, e in found:
@@ -123,8 +123,8 @@ def failure_frames(
         lost: bool | None = None
         if inside:
             views = [c for c, s in zip(cams, seen, strict=True) if s >= SEEN_M]
-            true_out = [_outside_px(masks[c.name][f], c.project(true_m[None])[0]) for c in views]
-            est_out = [_outside_px(masks[c.name][f], c.project(est_m[None])[0]) for c in views]
+            true_out = [outside_px(masks[c.name][f], c.project(true_m[None])[0]) for c in views]
+            est_out = [outside_px(masks[c.name][f], c.project(est_m[None])[0]) for c in views]
             hidden = max(true_out + est_out, default=0.0) == 0.0  # no view that sees it: hidden too
             lost = max(true_out, default=0.0) > LOST_PX
         out.append((joint, e, float(seen.max()), hidden, lost))

@@ -206,7 +206,7 @@ def _gain(frame: np.ndarray, grid: np.ndarray, step: int) -> float:
 
 
 @njit(cache=True, nogil=True)
-def _difference(
+def changed_against_background(
     frame: np.ndarray, background: np.ndarray, gain: float, threshold: float, roi: tuple, out: np.ndarray
 ) -> tuple:
     """out[y - y0, x - x0] = 255 where |frame - gain * background| > threshold * gain, over
@@ -242,7 +242,7 @@ def _difference(
 
 
 @njit(cache=True, nogil=True)
-def _not_shadow(
+def clear_shadows(
     frame: np.ndarray,
     background: np.ndarray,
     changed: np.ndarray,
@@ -336,7 +336,9 @@ def foreground_mask(
     if gain is None:
         gain = estimate_gain(frame, background)
     fg8 = np.empty((ry1 - ry0, rx1 - rx0), np.uint8)
-    bx0, by0, bx1, by1 = _difference(frame, background, gain, config.threshold, (rx0, ry0, rx1, ry1), fg8)
+    bx0, by0, bx1, by1 = changed_against_background(
+        frame, background, gain, config.threshold, (rx0, ry0, rx1, ry1), fg8
+    )
     out = np.zeros((H, W), bool)
     if bx1 < 0:
         return Foreground(out, gain, None, None)
@@ -368,7 +370,7 @@ def _refine(
     # in front of the floor has its own texture instead. Compiled without the GIL, so the
     # cameras' threads run side by side.
     m: np.ndarray = np.empty(changed.shape, np.uint8)
-    _not_shadow(
+    clear_shadows(
         frame,
         background,
         changed,

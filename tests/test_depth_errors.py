@@ -21,12 +21,12 @@ def test_outside_distance_of_a_projected_joint() -> None:
     the camera (a NaN projection)."""
     import cv2
 
-    from bench.depth_errors import _outside_px
+    from bench.depth_errors import outside_px
 
     mask = np.zeros((20, 30), bool)
     mask[5:10, 5:10] = True
     dist = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    assert _outside_px(dist, np.array([7.2, 6.8])) == 0.0
-    assert abs(_outside_px(dist, np.array([14.0, 7.0])) - 5.0) < 0.1
-    assert _outside_px(dist, np.array([40.0, 7.0])) == float("inf")
-    assert _outside_px(dist, np.array([np.nan, np.nan])) == float("inf")
+    assert outside_px(dist, np.array([7.2, 6.8])) == 0.0
+    assert abs(outside_px(dist, np.array([14.0, 7.0])) - 5.0) < 0.1
+    assert outside_px(dist, np.array([40.0, 7.0])) == float("inf")
+    assert outside_px(dist, np.array([np.nan, np.nan])) == float("inf")

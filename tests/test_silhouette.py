@@ -5,7 +5,14 @@ import numpy as np
 import pytest
 
 from estimator.config import SilhouetteConfig
-from estimator.silhouette import BackgroundModel, _difference, _not_shadow, downscale_mask, estimate_gain, gain_grid
+from estimator.silhouette import (
+    BackgroundModel,
+    changed_against_background,
+    clear_shadows,
+    downscale_mask,
+    estimate_gain,
+    gain_grid,
+)
 
 
 def test_shadow_suppressed_dark_object_kept_and_gain_divided_out() -> None:
@@ -128,7 +135,7 @@ def test_compiled_shadow_test_equals_a_box_filter_reference() -> None:
     gain = 1.02
     changed = (np.abs(frame8 / gain - floor) > cfg.threshold).astype(np.uint8) * 255
     got = np.empty(changed.shape, np.uint8)
-    _not_shadow(
+    clear_shadows(
         frame8,
         floor,
         changed,
@@ -178,7 +185,7 @@ def test_difference_mask_and_box_equal_numpy() -> None:
     for roi in [(0, 0, 160, 120), (50, 30, 140, 110), (60, 45, 70, 50), (0, 0, 20, 20)]:
         x0, y0, x1, y1 = roi
         out = np.empty((y1 - y0, x1 - x0), np.uint8)
-        box = _difference(frame, background, gain, threshold, roi, out)
+        box = changed_against_background(frame, background, gain, threshold, roi, out)
         win = np.abs(frame[y0:y1, x0:x1].astype(np.float32) - background[y0:y1, x0:x1] * np.float32(gain))
         want = win > np.float32(threshold * gain)
         assert np.array_equal(out > 0, want) and set(np.unique(out)) <= {0, 255}
