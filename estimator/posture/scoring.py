@@ -151,7 +151,7 @@ class FrameScorer:
     scored: set[int] | None = None
     _contours: dict[str, np.ndarray] | None = field(default=None, init=False, repr=False)
     #: The observations packed for the fused scorer, per set of windows R: the steps after
-    #: the search score many small sets, most of them in windows an earlier set had.
+    #: the search score many small sets, some of them in windows an earlier set had.
     _packed: dict[tuple[tuple[str, tuple[int, int, int, int]], ...], FusedViews] = field(
         default_factory=dict, init=False, repr=False
     )
