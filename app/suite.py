@@ -601,7 +601,7 @@ def run_suite(
         from app.evaluate import evaluate_files
         from estimator.body import Body, Phenotype
         from estimator.dictionary import build_dictionary
-        from estimator.evaluation import format_table, table_rows
+        from estimator.evaluation import FAILURE_THRESHOLD_M, format_table, table_rows
         from estimator.skeleton import DEFAULT_POSTURE_JOINTS
         from estimator.synth.scenario import motion_for
 
@@ -751,7 +751,7 @@ def run_suite(
             for t, job in zip(tests, est_jobs, strict=True):
                 subj, sc, _ = t.name.split("-")
                 gt = Path(job[0]) / "ground_truth.jsonl"
-                res = evaluate_files(t.name, Path(job[3]), gt, DEFAULT_POSTURE_JOINTS, 0.15)
+                res = evaluate_files(t.name, Path(job[3]), gt, DEFAULT_POSTURE_JOINTS, FAILURE_THRESHOLD_M)
                 results.setdefault(f"{subj}-{sc}", []).append(res)
             rows = table_rows(results)
             tables[every] = rows

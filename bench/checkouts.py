@@ -58,9 +58,8 @@ def child(root: Path, out: Path, configs: list[str]) -> None:
     with ThreadPoolExecutor(max_workers=2) as pool:
         for name in configs:
             cfg = load_config(root / "configs" / name).model_copy(update={"posture_every": 1})
-            warm = Pipeline(body, dictionary, cams, cfg, backgrounds, pool.map)
-            for f in range(10):
-                warm.update(FrameSet(f, f / fps, {k: v[f] for k, v in videos.items()}))
+            warm = {k: v[:10] for k, v in videos.items()}  # compiles what the timed run calls
+            bench.run_clip(Pipeline(body, dictionary, cams, cfg, backgrounds, pool.map), warm, fps)
             pipe = Pipeline(body, dictionary, cams, cfg, backgrounds, pool.map)
             posture, rows = [], []
             for f in range(n):

@@ -54,7 +54,7 @@ from estimator.body import skin
 from estimator.camera import CameraSet
 from estimator.config import ConfigError, EstimatorConfig, load_config
 from estimator.dictionary import PostureDictionary
-from estimator.evaluation import errors_at_heading
+from estimator.evaluation import FAILURE_THRESHOLD_M, errors_at_heading
 from estimator.frames import FrameSet
 from estimator.heading import root_heading, turn_root
 from estimator.pipeline import Pipeline
@@ -200,7 +200,7 @@ def diagnose(
         gt = np.array([truth[f]["joints"][n] for n in DEFAULT_POSTURE_JOINTS])
         est = e.joints[pj]
         error = np.linalg.norm(est - gt, axis=1)
-        kind = "failure" if error.max() > 0.15 else "other"
+        kind = "failure" if error.max() > FAILURE_THRESHOLD_M else "other"
         truth_higher[kind] += 1
         truth_higher[f"{kind}_truth_higher"] += rec["truth_score"] > rec["winner_score"]
         for part in SWAPS:
@@ -209,9 +209,9 @@ def diagnose(
             continue
         worst[DEFAULT_POSTURE_JOINTS[int(np.argmax(error))]] += 1
         relative = np.linalg.norm((est - est[:1]) - (gt - gt[:1]), axis=1).max()
-        if relative <= 0.15:
+        if relative <= FAILURE_THRESHOLD_M:
             causes["position"] += 1
-        elif rec["oracle_error_m"] > 0.15:
+        elif rec["oracle_error_m"] > FAILURE_THRESHOLD_M:
             causes["dictionary"] += 1
         elif rec["winner_score"] >= rec["oracle_score"]:
             causes["similarity"] += 1

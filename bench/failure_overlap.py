@@ -21,10 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from app.records import read_jsonl
+from estimator.evaluation import FAILURE_THRESHOLD_M
 from estimator.skeleton import DEFAULT_POSTURE_JOINTS
-
-#: The suite's failure rule (app/suite.py): a posture joint further off than this, metres.
-THRESHOLD_M = 0.15
 
 
 def joint_errors(estimates: Path, truth: dict[int, dict[str, list[float]]]) -> dict[int, np.ndarray]:
@@ -63,7 +61,7 @@ def main() -> None:
         first = joint_errors(args.work / seq / name, truth)
         second = joint_errors(args.other / seq / name, truth)
         for f in sorted(first.keys() & second.keys()):
-            a, b = bool(first[f].max() > THRESHOLD_M), bool(second[f].max() > THRESHOLD_M)
+            a, b = bool(first[f].max() > FAILURE_THRESHOLD_M), bool(second[f].max() > FAILURE_THRESHOLD_M)
             group = {(True, True): "both", (True, False): "only the first", (False, True): "only the second"}.get(
                 (a, b), "neither"
             )

@@ -22,6 +22,7 @@ from app.evaluate import evaluate_files
 from app.overlay import draw_overlays
 from app.records import read_jsonl
 from estimator.body import Body
+from estimator.evaluation import FAILURE_THRESHOLD_M
 from estimator.skeleton import DEFAULT_POSTURE_JOINTS
 
 
@@ -31,7 +32,9 @@ def main() -> None:
     ap.add_argument("--every", type=int, default=1, help="the posture interval whose estimates to read")
     ap.add_argument("--suffix", default="", help="the estimates' suffix: _default-body or _fitted-body")
     ap.add_argument("--count", type=int, default=3)
-    ap.add_argument("--threshold", type=float, default=0.15, help="metres: a failure frame's largest joint error")
+    ap.add_argument(
+        "--threshold", type=float, default=FAILURE_THRESHOLD_M, help="metres: a failure frame's largest joint error"
+    )
     ap.add_argument("--out", type=Path, default=Path("/tmp/worst_frames"))
     args = ap.parse_args()
     name = f"estimates_every{args.every}{args.suffix}.jsonl"

@@ -87,7 +87,8 @@ class SkinnedMesh:
         object.__setattr__(self, "weights", w)
         # In joint order, padded with zero weights: skinning sums a handful per vertex
         # instead of testing all J.
-        order = np.argsort(w == 0.0, axis=1, kind="stable")[:, : max(int((w != 0.0).sum(axis=1).max(initial=0)), 1)]
+        most = max(int((w != 0.0).sum(axis=1).max(initial=0)), 1)
+        order = np.argsort(w == 0.0, axis=1, kind="stable")[:, :most]
         object.__setattr__(self, "_influence_joints", np.ascontiguousarray(order, dtype=np.int64))
         object.__setattr__(self, "_influence_weights", np.ascontiguousarray(np.take_along_axis(w, order, axis=1)))
 

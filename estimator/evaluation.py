@@ -21,6 +21,9 @@ import numpy as np
 from estimator.heading import turn_about_vertical
 from estimator.skeleton import check_shape
 
+#: Metres: a frame fails where a posture joint is further off than this (the rules above).
+FAILURE_THRESHOLD_M = 0.15
+
 
 @dataclass(frozen=True)
 class SequenceResult:
@@ -47,7 +50,7 @@ def evaluate_sequence(
     estimated_joints: np.ndarray,
     truth_joints: np.ndarray,
     posture_every: int,
-    threshold_m: float = 0.15,
+    threshold_m: float = FAILURE_THRESHOLD_M,
 ) -> SequenceResult:
     """Score one sequence.
 
