@@ -26,6 +26,7 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 from scipy.optimize import least_squares
+from scipy.sparse import csr_matrix
 from scipy.spatial.transform import Rotation
 
 from estimator.calibration.board import BoardDetection, BoardSpec
@@ -203,20 +204,6 @@ def calibrate_extrinsics(
     return replace(ext, poses=moved)
 
 
-def _sparsity(n_cams: int, n_params: int, obs: list[tuple[int, slice | None, int]], NI: int) -> np.ndarray:
-    """Which parameters each residual depends on: its camera's lens and pose, its view's board."""
-    rows = sum(2 * n for _, _, n in obs)
-    A = np.zeros((rows, n_params), dtype=bool)
-    r = 0
-    for ci, board_params, n in obs:
-        A[r : r + 2 * n, NI * ci : NI * ci + NI] = True
-        A[r : r + 2 * n, NI * n_cams + 6 * ci : NI * n_cams + 6 * ci + 6] = True
-        if board_params is not None:
-            A[r : r + 2 * n, board_params] = True
-        r += 2 * n
-    return A
-
-
 def _yaw(a: float) -> np.ndarray:
     c, s = np.cos(a), np.sin(a)
     return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
@@ -298,25 +285,76 @@ def _refine(
             res.append((proj.reshape(-1, 2) - det.corners).ravel())
         return np.concatenate(res)
 
-    # Residuals depend on few parameters each: finite differences only where they do.
     start = (NI + 6) * len(cams)
     where: dict[int, slice] = {}
     for v in views:
         where[v] = slice(start, start + sizes[v])
         start += sizes[v]
-    pattern = _sparsity(
-        len(cams), start, [(cams.index(c), where.get(v), len(detections[c][v].ids)) for c, v in obs], NI
-    )
+    n_params = start
+    r_floorboard = cv2.Rodrigues(R_WORLD_FLOORBOARD)[0]
+    r_floor, t_floor = cv2.Rodrigues(T_world_floor[:3, :3])[0], T_world_floor[:3, 3].reshape(3, 1)
+
+    def board_pose(x: np.ndarray, v: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """View v's board -> world as (rvec, tvec) and their derivative (6, its parameters)."""
+        if v == floor_view:
+            return r_floor, t_floor, np.zeros((6, 0))
+        p = x[where[v]]
+        if sizes[v] == 6:
+            return p[:3].reshape(3, 1), p[3:].reshape(3, 1), np.eye(6)
+        # A floor board: R_WORLD_FLOORBOARD, then a turn of p[2] about +Y and a move to (p[0], 0, p[1]).
+        r, t, _, _, dr_dr2, _, _, _, _, dt_dt2 = cv2.composeRT(
+            r_floorboard, np.zeros((3, 1)), np.array([[0.0], [p[2]], [0.0]]), np.array([[p[0]], [0.0], [p[1]]])
+        )
+        d = np.zeros((6, 3))
+        d[:3, 2] = dr_dr2[:, 1]
+        d[3:, 0], d[3:, 1] = dt_dt2[:, 0], dt_dt2[:, 2]
+        return r, t, d
+
+    def jacobian(x: np.ndarray) -> csr_matrix:
+        """The residuals' derivatives from projectPoints' own Jacobian, chained through the
+        composition of board and camera poses (composeRT): exact, and one projection per
+        view instead of one per parameter as finite differences need."""
+        lens, _, _ = unpack(x)
+        cam_x = x[NI * len(cams) :]
+        rows, cols, vals = [], [], []
+        r0 = 0
+        for c, v in obs:
+            det = detections[c][v]
+            ci = cams.index(c)
+            rb, tb, db = board_pose(x, v)
+            rc, tc = cam_x[6 * ci : 6 * ci + 3].reshape(3, 1), cam_x[6 * ci + 3 : 6 * ci + 6].reshape(3, 1)
+            r, t, dr_drb, dr_dtb, dr_drc, dr_dtc, dt_drb, dt_dtb, dt_drc, dt_dtc = cv2.composeRT(rb, tb, rc, tc)
+            _, J = cv2.projectPoints(obj[det.ids], r, t, *lens[c])
+            J_pose = J[:, :6]  # d residual / d (rvec, tvec) of board -> camera
+            blocks = [J_pose @ np.block([[dr_drc, dr_dtc], [dt_drc, dt_dtc]])]
+            block_cols = [np.arange(NI * len(cams) + 6 * ci, NI * len(cams) + 6 * ci + 6)]
+            if c not in fixed_lenses:
+                blocks.append(J[:, 6 : 6 + NI])  # fx fy cx cy, then the distortion in NI's order
+                block_cols.append(np.arange(NI * ci, NI * ci + NI))
+            if db.shape[1]:
+                blocks.append(J_pose @ np.block([[dr_drb, dr_dtb], [dt_drb, dt_dtb]]) @ db)
+                block_cols.append(np.arange(where[v].start, where[v].stop))
+            block, col = np.hstack(blocks), np.concatenate(block_cols)
+            n_rows = block.shape[0]
+            rows.append(np.repeat(np.arange(r0, r0 + n_rows), len(col)))
+            cols.append(np.tile(col, n_rows))
+            vals.append(block.ravel())
+            r0 += n_rows
+        return csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(r0, n_params))
+
     sol = least_squares(
         residuals,
         pack(),
-        jac_sparsity=pattern,
+        jac=jacobian,
         loss="soft_l1",
         f_scale=2.0,
         x_scale="jac",
         max_nfev=300,
         xtol=1e-10,
-        ftol=1e-9,
+        # A step that gains less than a millionth of the cost ends it: past that, the steps
+        # crawl along directions the views barely fix, moving camera centres by a fraction
+        # of their error without changing the reprojection error.
+        ftol=1e-6,
     )
     log.info(
         "bundle adjustment: %s after %d evaluations, cost %.3g -> %.3g",
