@@ -7,6 +7,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
+from scipy.spatial import cKDTree
 
 from estimator.dictionary import PostureDictionary, build_dictionary, greedy_cluster
 from estimator.skeleton import DEFAULT_POSTURE_JOINTS, d1, wrap_angle
@@ -72,7 +73,10 @@ def test_shared_dictionary(body) -> None:
 
     motions = [retarget(read_bvh(p), body.skeleton).resample(60.0) for p in shared_bvh_files()]
     d = build_dictionary(body.skeleton, motions, DEFAULT_POSTURE_JOINTS, math.radians(7))
-    pair = d1(d.vectors[:, None], d.vectors[None])
-    np.fill_diagonal(pair, np.inf)
-    assert (pair > math.radians(7)).all()
+    # No two prototypes within 7 degrees in d1 (eq. 1): d1 is the Chebyshev distance on the
+    # torus of angles, so a periodic k-d tree finds every closer pair without the 1848 x 1848
+    # table of differences.
+    on_torus = np.mod(d.vectors, 2 * np.pi)
+    on_torus[on_torus >= 2 * np.pi] = 0.0  # np.mod rounds a tiny negative angle up to 2 pi
+    assert not cKDTree(on_torus, boxsize=2 * np.pi).query_pairs(math.radians(7), p=np.inf)
     assert d.num_prototypes < sum(m.num_frames for m in motions)
