@@ -6,7 +6,9 @@ import math
 import os
 import signal
 import time
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -92,23 +94,45 @@ class ComparingFitter:
         return self.inner.estimate(scorer, previous, now)
 
 
-def _run(body, d, folder: Path, every: int) -> tuple[list, Pipeline]:
+def _pipeline(body, d, folder: Path, every: int, fitter: ComparingFitter | None = None) -> Pipeline:
+    """A fresh pipeline on the clip's cameras and empty-stage frames, posture every `every`."""
     cams = CameraSet.load(folder / "cameras.json")
     bgs = {c.name: read_frames(folder / f"background_{c.name}.mkv", 30) for c in cams.cameras}
-    config = EstimatorConfig(posture_every=every)
-    pipe = Pipeline(body, d, cams, config, bgs, fitter=ComparingFitter(config))
-    videos = {c.name: read_frames(folder / f"{c.name}.mkv") for c in cams.cameras}
-    ests = [
-        pipe.update(FrameSet(f, f / 100.0, {n: v[f] for n, v in videos.items()})) for f in range(len(videos["cam0"]))
-    ]
-    return ests, pipe
+    return Pipeline(body, d, cams, EstimatorConfig(posture_every=every), bgs, fitter=fitter)
+
+
+@dataclass(frozen=True)
+class SerialRun:
+    """The clip estimated one update after the other, the reference the other loops must give."""
+
+    estimates: list
+    agree: list[bool]  # per posture frame after the first: tree search == exhaustive search
+
+
+@pytest.fixture(scope="module")
+def serial_runs(body, clip) -> Callable[[int], SerialRun]:
+    """The serial run at a posture interval, made once per interval in this module: several
+    tests compare their loop against the same reference, and each run costs seconds."""
+    folder, d = clip
+    runs: dict[int, SerialRun] = {}
+
+    def run(every: int) -> SerialRun:
+        if every not in runs:
+            fitter = ComparingFitter(EstimatorConfig(posture_every=every))
+            pipe = _pipeline(body, d, folder, every, fitter)
+            ests = [pipe.update(fs) for fs in _clip_frame_sets(folder, pipe.cameras)]
+            runs[every] = SerialRun(ests, list(fitter.agree))
+        return runs[every]
+
+    return run
 
 
 @needs_gl
-def test_walk_in_initialisation_search_and_accuracy(body, clip) -> None:
-    folder, d = clip
+def test_walk_in_initialisation_search_and_accuracy(body, clip, serial_runs) -> None:
+    folder, _ = clip
     gt = read_jsonl(folder / "ground_truth.jsonl")
-    ests, pipe = _run(body, d, folder, every=2)
+    serial = serial_runs(2)
+    ests = serial.estimates
 
     # Entering: both cameras see more than the silhouette area that starts tracking.
     cams = CameraSet.load(folder / "cameras.json")
@@ -123,8 +147,7 @@ def test_walk_in_initialisation_search_and_accuracy(body, clip) -> None:
     assert started - entered <= 50, (entered, started)
 
     # The two-level search finds the exhaustive optimum over the same candidates.
-    agree = pipe.fitter.agree  # type: ignore[attr-defined]
-    assert np.mean(agree) >= 0.95, np.mean(agree)
+    assert np.mean(serial.agree) >= 0.95, np.mean(serial.agree)
 
     # And the estimates are right: after the first second in view, joints within 15 cm.
     share = _failure_share(body, gt, ests, started + 100)
@@ -196,15 +219,14 @@ def test_first_free_runs_once_and_hands_on_errors() -> None:
 
 
 @needs_gl
-def test_pipelined_estimates_equal_one_update_after_the_other(body, clip) -> None:
+def test_pipelined_estimates_equal_one_update_after_the_other(body, clip, serial_runs) -> None:
     """Observing frame t+1 on another thread while frame t is fitted, and finishing frame
     t-1 (smooth motion, joints) on whichever is free first (how `vfs estimate` runs),
     changes no estimate."""
     folder, d = clip
-    ests, pipe = _run(body, d, folder, every=1)
-    videos = {c.name: read_frames(folder / f"{c.name}.mkv") for c in pipe.cameras.cameras}
-    pipe.reset()
-    sets = (FrameSet(f, f / 100.0, {n: v[f] for n, v in videos.items()}) for f in range(len(videos["cam0"])))
+    ests = serial_runs(1).estimates
+    pipe = _pipeline(body, d, folder, every=1)
+    sets = iter(_clip_frame_sets(folder, pipe.cameras))
     with ThreadPoolExecutor(max_workers=1) as observer:
         again = list(pipelined(pipe, sets, observer))
     assert sum(e.posture_estimated for e in ests) > 200
@@ -232,13 +254,14 @@ def _clip_frame_sets(folder: Path, cams: CameraSet) -> list[FrameSet]:
 
 
 @needs_gl
-def test_observing_in_another_process_changes_no_estimate(body, clip) -> None:
+def test_observing_in_another_process_changes_no_estimate(body, clip, serial_runs) -> None:
     """The per-camera half in a child process (frames and masks through shared memory,
     the frames ahead observed while this one is fitted) gives the estimates of one update
     after the other, also when the same process is used for a second run (reset), with
     few slots (each reused every third frame) and with its default."""
     folder, d = clip
-    ests, pipe = _run(body, d, folder, every=1)
+    ests = serial_runs(1).estimates
+    pipe = _pipeline(body, d, folder, every=1)
     cams = pipe.cameras
     bgs = {c.name: read_frames(folder / f"background_{c.name}.mkv", 30) for c in cams.cameras}
     sets = _clip_frame_sets(folder, cams)
@@ -288,14 +311,14 @@ def test_observing_process_reports_bad_frames_and_errors_of_the_child(tmp_path: 
 
 @needs_gl
 @pytest.mark.parametrize("every", [1, 4])
-def test_run_estimation_gives_the_estimates_of_one_update_after_the_other(body, clip, every: int) -> None:
+def test_run_estimation_gives_the_estimates_of_one_update_after_the_other(body, clip, serial_runs, every: int) -> None:
     """`vfs estimate`'s loop (videos decoded, threads as `thread_plan` says for this
     machine and interval) changes no estimate, and gives numba's thread count back."""
     import numba
 
     folder, d = clip
-    ests, pipe = _run(body, d, folder, every=every)
-    cams = pipe.cameras
+    ests = serial_runs(every).estimates
+    cams = CameraSet.load(folder / "cameras.json")
     bgs = {c.name: read_frames(folder / f"background_{c.name}.mkv", 30) for c in cams.cameras}
     videos = {c.name: folder / f"{c.name}.mkv" for c in cams.cameras}
     threads = numba.get_num_threads()
@@ -362,7 +385,7 @@ def test_observing_process_says_when_the_shared_memory_is_too_small(tmp_path: Pa
 
 
 @needs_gl
-def test_a_saved_search_index_gives_the_estimates_of_one_built_here(body, clip, tmp_path: Path) -> None:
+def test_a_saved_search_index_gives_the_estimates_of_one_built_here(body, clip, serial_runs, tmp_path: Path) -> None:
     """The search index saved beside the dictionary and read back (`app.cache.cached_index`,
     as `vfs estimate` uses it) changes no estimate; one built from other settings or
     another dictionary is refused."""
@@ -370,7 +393,7 @@ def test_a_saved_search_index_gives_the_estimates_of_one_built_here(body, clip, 
     from estimator.posture.index import SearchIndex, index_fingerprint
 
     folder, d = clip
-    ests, _ = _run(body, d, folder, every=2)
+    ests = serial_runs(2).estimates
     config = EstimatorConfig(posture_every=2)
     dpath = tmp_path / "d.npz"
     d.save(dpath)
