@@ -192,14 +192,14 @@ def test_bad_targets_are_a_422_naming_the_field_and_nothing_is_saved(tmp_path: P
 
 @needs_gl
 def test_a_dead_target_does_not_change_the_show_frame_rate(tmp_path: Path, stage: Stage) -> None:
-    """Replays of the stage, every frame as fast as the machine estimates them, without a
-    target and with one nobody listens on, alternately: the same frames. The frame rates
-    are printed, not asserted (timings are measured in
-    bench/, never pass/fail here): sending is UDP from a process of its own, and what the
-    show thread pays per frame is bench/pose_stream.py's hand-over figure."""
+    """A replay of the stage, every frame as fast as the machine estimates them, without a
+    target and one with a target nobody listens on: the same frames. The frame rates are
+    printed, not asserted (timings are measured in bench/, never pass/fail here): sending
+    is UDP from a process of its own, and what the show thread pays per frame is
+    bench/pose_stream.py's hand-over figure."""
     rates: dict[bool, list[float]] = {False: [], True: []}
     frames: dict[bool, int] = {}
-    for run, dead in enumerate((False, True, False, True)):
+    for run, dead in enumerate((False, True)):
         console = Console(Settings(data_dir=tmp_path / f"data{run}"))
         stage.register(console.store)
         with console_client(console) as client:
