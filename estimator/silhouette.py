@@ -27,6 +27,25 @@ def _disk(radius: int) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
 
 
+def median_image(frames: np.ndarray) -> np.ndarray:
+    """(H, W) float32: the per-pixel median of (N, H, W) float32 frames, as `np.median`
+    gives it (the mean of the two middle values for even N).
+
+    One partition of a pixel-major copy: `np.median` along the frame axis partitions strided
+    columns and, for even N, around two ranks; here the lower middle value is the largest of
+    those the partition puts below the upper one. A warm start of a show computes this for
+    every camera before its first frame set."""
+    n, h, w = frames.shape
+    by_pixel = np.ascontiguousarray(frames.reshape(n, h * w).T)
+    k = n // 2
+    by_pixel.partition(k, axis=1)
+    upper = by_pixel[:, k]
+    if n % 2:
+        return upper.reshape(h, w).copy()
+    lower = by_pixel[:, :k].max(axis=1)
+    return ((lower + upper) / np.float32(2)).astype(np.float32).reshape(h, w)
+
+
 class BackgroundModel:
     """Background of one camera; `update(frame) -> mask`.
 
@@ -43,7 +62,7 @@ class BackgroundModel:
         if frames.ndim != 3:
             raise ValueError(f"background: expected (H, W) or (N, H, W) grey images, got shape {frames.shape}")
         self.config = config
-        self._initial = np.median(frames, axis=0).astype(np.float32)
+        self._initial = median_image(frames)
         self._open = ellipse_half_widths(config.open_px) if config.open_px else None
         self._close = ellipse_half_widths(config.close_px) if config.close_px else None
         self._grow = _disk(6)

@@ -12,6 +12,7 @@ from estimator.silhouette import (
     downscale_mask,
     estimate_gain,
     gain_grid,
+    median_image,
 )
 
 
@@ -215,3 +216,16 @@ def test_background_adapts_where_nobody_stands_as_accumulate_weighted_over_the_f
             cv2.accumulateWeighted(f.astype(np.float32) * (1.0 / model.gain), want, cfg.adapt_rate * 2, still)
         assert np.array_equal(model.background, want), i
     assert not np.array_equal(want, floor.astype(np.float32))
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 30, 31])
+def test_the_median_image_is_numpys_median(n: int) -> None:
+    """The background's per-pixel median equals `np.median` bit for bit, for odd and even
+    counts, on camera-like (integer) and on arbitrary float frames."""
+    rng = np.random.default_rng(n)
+    grey = rng.integers(0, 256, (n, 24, 32)).astype(np.float32)
+    noisy = rng.normal(100.0, 30.0, (n, 24, 32)).astype(np.float32)
+    for frames in (grey, noisy):
+        got = median_image(frames)
+        assert got.dtype == np.float32 and got.shape == (24, 32)
+        assert np.array_equal(got, np.median(frames, axis=0).astype(np.float32))
