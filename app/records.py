@@ -18,11 +18,16 @@ from estimator.skeleton import Skeleton, forward_kinematics, quat_wxyz_from_matr
 def estimate_record(e: Estimate, names: tuple[str, ...]) -> dict[str, Any]:
     """An estimate as a record (docs/formats.md); `names`: the rig's joint names."""
 
+    # np.round over whole arrays: the live show writes one record per frame set, and
+    # Python's round per number cost it a share of its thread's time.
     def vec(v: np.ndarray | None, nd: int = 5) -> list[float] | None:
-        return None if v is None else [round(float(x), nd) for x in v]
+        return None if v is None else np.round(np.asarray(v, dtype=np.float64), nd).tolist()
 
     def per_joint(a: np.ndarray | None, nd: int) -> dict[str, list[float] | None] | None:
-        return None if a is None else {n: vec(a[j], nd) for j, n in enumerate(names)}
+        if a is None:
+            return None
+        rows = np.round(np.asarray(a, dtype=np.float64), nd).tolist()
+        return dict(zip(names, rows, strict=True))
 
     smoothed_pos = None
     if e.position is not None and e.smoothed_joints is not None:
