@@ -9,8 +9,8 @@ while they are recent, and skips to the newest when it falls further behind than
 posture rate (`PostureRate`: every frame -> every 2nd -> every 4th) and raises it again
 when there is room; the position is estimated on every frame set it takes.
 
-One show thread owns all estimator state. It is the only writer of the show's motion, in
-transactions at most `flush_s` apart.
+One show thread owns all estimator state. It hands the show's motion over in batches at
+most `flush_s` apart to a thread that writes them (app/console/motion_writer.py).
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ import numpy as np
 
 from app.cache import cached_index
 from app.console.health import HealthMonitor
+from app.console.motion_writer import MotionWriter
 from app.console.outputs import OutputTarget, PoseSender
 from app.console.pose_hub import LatestHub, frame_body, hello_message, message_prefix, take_message
 from app.console.show_spec import LiveSourceSpec, RecordedSourceSpec, ShowSpec
@@ -573,6 +574,7 @@ class ShowRunner:
         ended = "failed"  # unless the loop ends as it should
         last_flush = time.time()
         names = self.body.skeleton.names
+        writer = MotionWriter(self.store, self.show_id)
         try:
             self._step("loading the footage", 0)
             for i, src in enumerate(self.sources.values()):
@@ -675,7 +677,7 @@ class ShowRunner:
                         if self.on_frame is not None:
                             self.on_frame(self.latest)
                         if done - last_flush >= self.flush_s:
-                            self.store.append_motion(self.show_id, pending)
+                            writer.submit(pending)
                             pending, last_flush = [], done
                     feed.next_take()  # the footage looped: a new performance, both halves reset
                 if feed.error is not None:
@@ -692,7 +694,11 @@ class ShowRunner:
             for th in self._threads.values():
                 if th.ident is not None:  # a show that failed while warming up never started them
                     th.join(2.0)
-            self.store.append_motion(self.show_id, pending)
+            lost = writer.close()
+            if lost is None:
+                self.store.append_motion(self.show_id, pending)
+            elif self.error is None:  # the last batch failed: the loop had no batch after it
+                ended, self.error = "failed", f"{type(lost).__name__}: {lost}"
             # Only now, with every estimate stored, does the show say it has ended.
             self.state = ended
             final = self.status()
