@@ -37,7 +37,7 @@ lint: install
 
 typecheck: install
 	$(BIN)/mypy
-	$(BIN)/mypy bench/run.py bench/oracle.py bench/pose_stream.py bench/live.py bench/calibration.py bench/diagnose.py bench/video.py bench/depth_errors.py bench/crossfades.py bench/console_load.py bench/compare_estimates.py bench/first_frame.py bench/worst_frames.py bench/cluster.py bench/two_hosts.py bench/checkouts.py bench/failure_overlap.py
+	$(BIN)/mypy bench/run.py bench/oracle.py bench/pose_stream.py bench/live.py bench/calibration.py bench/diagnose.py bench/video.py bench/depth_errors.py bench/crossfades.py bench/console_load.py bench/compare_estimates.py bench/first_frame.py bench/worst_frames.py bench/cluster.py bench/two_hosts.py bench/checkouts.py bench/failure_overlap.py bench/show_stalls.py
 
 # The glTF tests' JavaScript (Khronos validator, three.js), pinned in tests/js/package.json;
 # without node and npm those tests skip and say why.

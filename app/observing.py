@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from app.heap import freeze_long_lived
 from estimator.camera import CameraSet
 from estimator.config import EstimatorConfig
 from estimator.frames import Estimate, FrameSet, Observation
@@ -100,6 +101,7 @@ def _serve(
             conn.send(("error", None, e))
             return
         views = _Layout.of(cameras, config).views(shm.buf, slots)
+        freeze_long_lived()  # this process's set-up lives as long as it: no full collection walks it
         conn.send(("ready",))
         while (msg := conn.recv()) is not None:
             if msg[0] == "reset":

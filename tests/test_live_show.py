@@ -4,6 +4,7 @@ skipped (app/console/show.py, app/schedule.py, app/profiles.py)."""
 
 from __future__ import annotations
 
+import gc
 import json
 import time
 from pathlib import Path
@@ -105,7 +106,9 @@ def test_a_show_runs_the_profile_it_was_given_and_says_so(tmp_path: Path, stage:
         assert live["first_frame_s"] > 0
         assert live["profile"] == {"name": profile, "version": expected.version}
         assert live["posture_every_target"] == 4 and live["plan"] in ("process", "thread", "inline")
+        assert gc.get_freeze_count() > 0  # what the show set up is out of the collector's reach
         client.post(f"/api/shows/{show['id']}/stop")
+        assert gc.get_freeze_count() == 0  # and given back once it stopped
         lines = client.get(f"/api/shows/{show['id']}/motion.jsonl").text.splitlines()
         records = [json.loads(line) for line in lines]
         assert all(r["posture_every"] >= 4 for r in records)

@@ -51,6 +51,7 @@ from app.console.sources import (
     size_mismatch,
 )
 from app.console.store import Store
+from app.heap import freeze_long_lived, thaw_long_lived
 from app.records import estimate_record
 from app.schedule import PostureRate, planned_pipeline, thread_plan
 from app.video import VIDEO_SUFFIXES, background_clip
@@ -575,6 +576,7 @@ class ShowRunner:
         last_flush = time.time()
         names = self.body.skeleton.names
         writer = MotionWriter(self.store, self.show_id)
+        frozen = False
         try:
             self._step("loading the footage", 0)
             for i, src in enumerate(self.sources.values()):
@@ -622,6 +624,8 @@ class ShowRunner:
                 )
                 self._step("warming up", 55)
                 self._warm_up(run, 55)
+                freeze_long_lived()  # what the show set up stays: no full collection walks it
+                frozen = True
                 start_ts = time.time() + 0.05
                 for th in self._threads.values():
                     th.start_ts = start_ts
@@ -687,6 +691,8 @@ class ShowRunner:
             log.exception("show %d failed", self.show_id)
             ended, self.error = "failed", f"{type(exc).__name__}: {exc}"
         finally:
+            if frozen:
+                thaw_long_lived()
             if self.sender is not None:
                 self.sender.close()
             for th in self._threads.values():
