@@ -35,6 +35,8 @@ def median_image(frames: np.ndarray) -> np.ndarray:
     columns and, for even N, around two ranks; here the lower middle value is the largest of
     those the partition puts below the upper one. A warm start of a show computes this for
     every camera before its first frame set."""
+    if frames.ndim != 3 or frames.shape[0] == 0:
+        raise ValueError(f"frames: expected (N, H, W) with N >= 1, got shape {frames.shape}")
     n, h, w = frames.shape
     by_pixel = np.ascontiguousarray(frames.reshape(n, h * w).T)
     k = n // 2

@@ -229,3 +229,5 @@ def test_the_median_image_is_numpys_median(n: int) -> None:
         got = median_image(frames)
         assert got.dtype == np.float32 and got.shape == (24, 32)
         assert np.array_equal(got, np.median(frames, axis=0).astype(np.float32))
+    with pytest.raises(ValueError, match=r"expected \(N, H, W\) with N >= 1, got shape \(0, 24, 32\)"):
+        median_image(np.zeros((0, 24, 32), np.float32))
