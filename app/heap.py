@@ -21,12 +21,13 @@ _holders = 0
 
 
 def freeze_long_lived() -> None:
-    """Collect once, then freeze what is left. Shows that overlap share one freeze: the
-    heap is thawed when the last of them calls `thaw_long_lived`."""
+    """Freeze every object the process tracks now. Shows that overlap share one freeze: the
+    heap is thawed when the last of them calls `thaw_long_lived`. No collection first: one
+    would walk the whole heap on the show's start, and what is garbage already is collected
+    after the thaw."""
     global _holders
     with _lock:
         if _holders == 0:
-            gc.collect()
             gc.freeze()
         _holders += 1
 
