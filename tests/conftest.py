@@ -63,8 +63,10 @@ def body():
 
 @pytest.fixture(scope="session")
 def console_stage(body, tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no-untyped-def]
-    """The console tests' stage (tests/console_env.py), rendered once for the whole run: the
-    tests only read it (those that change footage copy it first)."""
+    """The console tests' stage (tests/console_env.py), its footage rendered once per machine
+    (tests/footage_cache.py): the tests only read it (those that change footage copy it
+    first)."""
+    from app.console.settings import get_settings
     from tests.console_env import build_stage
 
-    return build_stage(body, tmp_path_factory.mktemp("console_stage"))
+    return build_stage(body, tmp_path_factory.mktemp("console_stage"), get_settings().cache_dir)

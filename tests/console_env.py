@@ -23,6 +23,7 @@ from app.video import VIDEO_EXT
 from estimator.body import Body
 from estimator.camera import CameraSet
 from estimator.synth.scenario import load_scenario
+from tests.footage_cache import footage_key, kept_footage
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -51,13 +52,23 @@ class Stage:
         }
 
 
-def build_stage(body: Body, folder: Path) -> Stage:
+def build_stage(body: Body, folder: Path, cache_dir: Path | None = None) -> Stage:
+    """The stage in `folder`; its footage rendered there, or kept in `cache_dir` and
+    rendered only when something that shapes it changed (tests/footage_cache.py)."""
     scenario, base_dir = load_scenario(DEMO_SCENARIO)
     scenario = scenario.model_copy(update={"name": "console_test", "duration_s": 2.5, "background_s": 0.3})
     body_path = folder / "body.npz"
     body.save(body_path)
-    footage = folder / "footage"
-    render_scenario(scenario, base_dir, body, footage)
+
+    def render(out: Path) -> None:
+        render_scenario(scenario, base_dir, body, out)
+
+    if cache_dir is None:
+        footage = folder / "footage"
+        render(footage)
+    else:
+        key = footage_key(scenario.model_dump(mode="json"), body_path)
+        footage = kept_footage(cache_dir, "console_stage", key, render)
     dictionary = demo_dictionary(body, scenario, base_dir, folder / "dictionary.npz")
     return Stage(body_path, dictionary, footage, CameraSet.load(footage / "cameras.json"))
 

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from app.console.settings import get_settings
 from app.estimate import run_estimation
 from app.observing import ObservingProcess, observed_elsewhere
 from app.records import read_jsonl
@@ -34,6 +35,7 @@ from estimator.posture.search import exhaustive_search
 from estimator.skeleton import DEFAULT_POSTURE_JOINTS, forward_kinematics, matrix_from_quat_wxyz
 from estimator.synth.scenario import GaitConfig, ProceduralConfig, Scenario, StepConfig, motion_for
 from tests.conftest import REPO, needs_gl
+from tests.footage_cache import footage_key, kept_footage
 
 STEPS = [
     StepConfig(walk_to=[1.5, 1.5]),
@@ -58,9 +60,17 @@ def _scenario(gait: GaitConfig, seed: int, duration: float | None, jitter: float
 
 @pytest.fixture(scope="module")
 def clip(body, tmp_path_factory):
-    out = tmp_path_factory.mktemp("walk_in")
+    """The walk-in clip, rendered once per machine (tests/footage_cache.py), and a
+    dictionary from two other performances."""
     scenario = _scenario(GaitConfig(), 11, 4.0)
-    render_scenario(scenario, Path("."), body, out)
+    body_file = tmp_path_factory.mktemp("walk_in_body") / "body.npz"
+    body.save(body_file)
+    out = kept_footage(
+        get_settings().cache_dir,
+        "walk_in",
+        footage_key(scenario.model_dump(mode="json"), body_file),
+        lambda folder: render_scenario(scenario, Path("."), body, folder),
+    )
     # The dictionary: two other performances (other gait, jittered poses), never these frames.
     motions = [
         motion_for(
