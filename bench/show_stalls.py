@@ -8,8 +8,9 @@
 A stand-in show thread works through frames at 100 per second: each frame turns a real
 estimate into its record (`estimate_record`, as the show does) and a fixed amount of numpy
 work besides; every 20th frame it stores the 20 records of the last 0.2 s. This process
-holds what the show's process holds of the estimator (numba, SciPy, the body, the
-dictionary), not the web server, so its full collections are shorter than the show's.
+imports what the show's process does (the console's web server, numba, SciPy) and holds
+a body and a dictionary; it prints how many objects the collector tracks and what one full
+collection of them takes.
 Printed per way: the time per frame (p50, p99, max, ms), which is what a frame set behind
 a stall waits, and the time the storing call itself took on the show thread.
 
@@ -23,6 +24,7 @@ temporary folder under the data folder's file system.
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import platform
 import sys
@@ -37,6 +39,7 @@ sys.path[:0] = [str(REPO), str(REPO / "bench")]
 
 import run as bench  # noqa: E402
 
+import app.console.server  # noqa: E402, F401  (the show's process imports the web server: its objects too)
 from app.console.motion_writer import MotionWriter  # noqa: E402
 from app.console.settings import get_settings  # noqa: E402
 from app.console.store import Store  # noqa: E402
@@ -106,6 +109,9 @@ def main() -> None:
     args = ap.parse_args()
     ests, names = clip_estimates()
     print(f"host: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, load {os.getloadavg()}")
+    t0 = time.perf_counter()
+    gc.collect()
+    print(f"a full collection here: {len(gc.get_objects())} objects tracked, {(time.perf_counter() - t0) * 1e3:.0f} ms")
     ways = [(threaded, frozen) for frozen in (False, True) for threaded in (False, True)]
 
     def label(threaded: bool, frozen: bool) -> str:
