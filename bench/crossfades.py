@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from app.evaluate import evaluate_files
+from estimator.evaluation import FAILURE_THRESHOLD_M
 from estimator.skeleton import DEFAULT_POSTURE_JOINTS
 from estimator.synth.scenario import cross_fade_frames, load_scenario
 
@@ -26,7 +27,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--work", type=Path, required=True, help="a recorded suite's work folder")
     ap.add_argument("--every", type=int, default=4, help="the posture interval whose estimates to read")
-    ap.add_argument("--threshold", type=float, default=0.15, help="metres: a failure frame's largest joint error")
+    ap.add_argument(
+        "--threshold", type=float, default=FAILURE_THRESHOLD_M, help="metres: a failure frame's largest joint error"
+    )
     args = ap.parse_args()
     name = f"estimates_every{args.every}.jsonl"
     folders = sorted(p for p in args.work.iterdir() if (p / name).is_file() and (p / "scenario.yaml").is_file())

@@ -27,6 +27,7 @@ from app.records import read_jsonl
 from app.video import grey, open_video, read_frames
 from estimator.camera import CameraSet
 from estimator.config import SilhouetteConfig
+from estimator.evaluation import FAILURE_THRESHOLD_M
 from estimator.silhouette import BackgroundModel
 from estimator.skeleton import DEFAULT_POSTURE_JOINTS
 
@@ -135,7 +136,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--work", type=Path, required=True, help="the suite's work folder (vfs evaluate-suite --work)")
     ap.add_argument("--every", type=int, default=4, help="posture interval of the estimates to read")
-    ap.add_argument("--threshold", type=float, default=0.15, help="failure threshold, metres")
+    ap.add_argument("--threshold", type=float, default=FAILURE_THRESHOLD_M, help="failure threshold, metres")
     ap.add_argument("--inside", action="store_true", help="also test the joints against the observed silhouettes")
     args = ap.parse_args()
     folders = sorted(p for p in args.work.iterdir() if (p / "ground_truth.jsonl").is_file())

@@ -16,7 +16,7 @@ import numpy as np
 
 from app.records import read_jsonl
 from estimator.dictionary import PostureDictionary
-from estimator.evaluation import errors_at_heading
+from estimator.evaluation import FAILURE_THRESHOLD_M, errors_at_heading
 from estimator.heading import root_heading
 from estimator.skeleton import DEFAULT_POSTURE_JOINTS, matrix_from_quat_wxyz
 
@@ -46,7 +46,10 @@ def main() -> None:
             print(f"frame {f}: nearest prototype {free:.2f} m at her heading, {recorded:.2f} m at recorded headings")
     for label, v in (("at her heading", free_all), ("at recorded headings", recorded_all)):
         a = np.array(v)
-        print(f"{label}: mean {a.mean():.3f} m, over 0.15 m on {100 * np.mean(a > 0.15):.1f}% of frames")
+        print(
+            f"{label}: mean {a.mean():.3f} m, over {FAILURE_THRESHOLD_M} m on "
+            f"{100 * np.mean(a > FAILURE_THRESHOLD_M):.1f}% of frames"
+        )
 
 
 if __name__ == "__main__":

@@ -25,6 +25,7 @@ from estimator.body import skin
 from estimator.camera import CameraSet
 from estimator.config import EstimatorConfig, load_config
 from estimator.dictionary import build_dictionary
+from estimator.evaluation import FAILURE_THRESHOLD_M
 from estimator.frames import FrameSet
 from estimator.pipeline import Pipeline
 from estimator.posture import fit as posture_fit
@@ -197,7 +198,7 @@ def test_the_blend_config_gives_postures_beyond_the_dictionary_whose_joints_are_
 
 def _failure_share(body, gt: list, ests: list, after: int) -> float:
     """Share of the posture frames after frame `after` whose largest posture-joint error
-    (world) exceeds 0.15 m."""
+    (world) exceeds the suite's failure threshold (0.15 m)."""
     names = list(body.skeleton.names)
     pj = [names.index(n) for n in DEFAULT_POSTURE_JOINTS]
     errs = [
@@ -207,7 +208,7 @@ def _failure_share(body, gt: list, ests: list, after: int) -> float:
         for e in ests
         if e.posture_estimated and e.frame > after and e.joints is not None
     ]
-    return float(np.mean(np.array(errs) > 0.15))
+    return float(np.mean(np.array(errs) > FAILURE_THRESHOLD_M))
 
 
 def test_first_free_runs_once_and_hands_on_errors() -> None:
