@@ -28,7 +28,7 @@ from contextlib import suppress
 from dataclasses import dataclass
 from multiprocessing import shared_memory
 from multiprocessing.connection import Connection
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -311,6 +311,16 @@ class ObservingProcess:
         self.close()
 
 
+@runtime_checkable
+class LiveFrameSets(Protocol):
+    """Frame sets that arrive as the cameras capture them (a live show's feed): iterating
+    waits for the next one; `ready()` says without waiting whether one is there now."""
+
+    def __iter__(self) -> Iterator[FrameSet]: ...
+
+    def ready(self) -> bool: ...
+
+
 def observed_elsewhere(
     pipe: Pipeline,
     frame_sets: Iterable[FrameSet],
@@ -323,10 +333,14 @@ def observed_elsewhere(
     at most its slots - 1, the default; a callable is asked before each fit, so a live show
     can let the child work further ahead while it is behind). A frame set is taken from
     `frame_sets` only when there is room for it, so a live feed hands over the newest one it
-    has then. Both start over (`reset`): the child's per-camera state and the pipeline's own
-    are two copies that must begin together."""
+    has then. From a live feed (`LiveFrameSets`) a set is waited for only when nothing else
+    is observed or waits to be fitted: frame t is fitted at once, not once frame t + 1 has
+    arrived (which would add up to a frame period to every estimate's latency). Both start
+    over (`reset`): the child's per-camera state and the pipeline's own are two copies that
+    must begin together."""
     pipe.reset()
     observing.reset()
+    ready = frame_sets.ready if isinstance(frame_sets, LiveFrameSets) else None
     frames = iter(frame_sets)
     most = observing.slots - 1
 
@@ -337,9 +351,13 @@ def observed_elsewhere(
     waiting = 0
     ended = False
 
-    def fill() -> None:
+    def fill(holding: bool) -> None:
+        """Submit frame sets while there is room; `holding`: an observation waits to be
+        fitted (then, as while others are observed, a live set is not waited for)."""
         nonlocal waiting, ended
         while not ended and waiting < room():
+            if ready is not None and (holding or waiting > 0) and not ready():
+                return
             nxt = next(frames, None)
             if nxt is None:
                 ended = True
@@ -347,9 +365,10 @@ def observed_elsewhere(
             observing.submit(nxt)
             waiting += 1
 
-    fill()
+    fill(holding=False)
     while waiting:
         obs = observing.result()
         waiting -= 1
-        fill()
+        fill(holding=True)
         yield pipe.finish(pipe.fit(obs))
+        fill(holding=False)

@@ -12,7 +12,9 @@ Printed per run, over a window after the start:
   done         the share of the cameras' frame sets that were estimated (the rest skipped
                by the latency rule or dropped from a camera's queue)
   posture      the posture interval in force: its median and the share of frames at each
-  send p50/99  capture -> websocket send, ms (from the messages a client receives here)
+  send p50/99  capture -> websocket send, ms (from the messages a client receives here);
+               in brackets capture -> estimate done (the rest is the hand-over to the
+               event loop and the websocket's writer)
   cpu          CPU seconds per second of the server's main process and of each child
                (the observing process)
 
@@ -42,6 +44,7 @@ from typing import Any
 
 import httpx
 import numpy as np
+import websockets  # here, not when the window opens: its import would take a core from the show
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -137,8 +140,6 @@ def children(pid: int) -> list[int]:
 
 
 async def read_stream(url: str, seconds: float) -> list[dict[str, Any]]:
-    import websockets
-
     out: list[dict[str, Any]] = []
     async with websockets.connect(url, max_size=None) as ws:
         end = time.time() + seconds
@@ -177,6 +178,7 @@ def run_show(url: str, port: int, pid: int, spec: dict[str, Any], warmup: float,
     fps = float(spec_fps(after))
     done = (after["frames"] - before["frames"]) / elapsed
     send = np.array([m["send_ts"] - m["capture_ts"] for m in msgs]) * 1e3
+    estimated = np.array([m["estimate_ts"] - m["capture_ts"] for m in msgs]) * 1e3
     rates = np.array([m["posture_every"] for m in msgs])
     return {
         "sets_per_s": done,
@@ -186,6 +188,8 @@ def run_show(url: str, port: int, pid: int, spec: dict[str, Any], warmup: float,
         "posture_share": {int(r): float(np.mean(rates == r)) for r in np.unique(rates)},
         "send_p50_ms": float(np.percentile(send, 50)) if send.size else float("nan"),
         "send_p99_ms": float(np.percentile(send, 99)) if send.size else float("nan"),
+        "estimated_p50_ms": float(np.percentile(estimated, 50)) if estimated.size else float("nan"),
+        "estimated_p99_ms": float(np.percentile(estimated, 99)) if estimated.size else float("nan"),
         "messages": len(msgs),
         "cpu": cpu,
         "plan": after["plan"],
@@ -202,7 +206,8 @@ def fmt(r: dict[str, Any]) -> str:
     cpu = "+".join(f"{c:.2f}" for c in r["cpu"])
     return (
         f"{r['sets_per_s']:6.1f} sets/s, done {r['done_share']:5.1%}, posture median {r['posture_median']:.0f} "
-        f"({share}), send p50/p99 {r['send_p50_ms']:.1f}/{r['send_p99_ms']:.1f} ms, cpu {cpu} ({r['plan']})"
+        f"({share}), send p50/p99 {r['send_p50_ms']:.1f}/{r['send_p99_ms']:.1f} ms "
+        f"(estimated {r['estimated_p50_ms']:.1f}/{r['estimated_p99_ms']:.1f}), cpu {cpu} ({r['plan']})"
     )
 
 

@@ -281,6 +281,33 @@ def test_observing_in_another_process_changes_no_estimate(body, clip, serial_run
         _assert_same_estimates(ests, list(observed_elsewhere(pipe, sets, observing)))
     with ObservingProcess(cams, pipe.config, bgs) as observing:
         _assert_same_estimates(ests, list(observed_elsewhere(pipe, iter(sets), observing)))
+        # A live feed whose next set has never arrived yet: each frame is fitted before the
+        # next set is waited for, and the estimates are the same.
+        feed = _ArrivingLive(sets)
+        live = []
+        for est in observed_elsewhere(pipe, feed, observing, ahead=1):
+            live.append(est)
+            feed.estimated = len(live)
+        _assert_same_estimates(ests, live)
+        assert feed.taken == [(f, f) for f in range(len(sets))]
+
+
+class _ArrivingLive:
+    """A live feed (`LiveFrameSets`) that is never ready: it records, as each frame set is
+    taken, how many estimates had been handed out by then (`estimated`, set by the caller)."""
+
+    def __init__(self, sets: list[FrameSet]) -> None:
+        self.sets = sets
+        self.estimated = 0
+        self.taken: list[tuple[int, int]] = []
+
+    def ready(self) -> bool:
+        return False
+
+    def __iter__(self):
+        for fs in self.sets:
+            self.taken.append((fs.frame, self.estimated))
+            yield fs
 
 
 def test_observing_process_reports_bad_frames_and_errors_of_the_child(tmp_path: Path) -> None:

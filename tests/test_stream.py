@@ -60,3 +60,44 @@ def test_a_slow_client_gets_only_the_newest_message() -> None:
     got_fast, got_slow, skipped = asyncio.run(run())
     assert [g[0] for g in got_fast] == [f'{{"frame": {i}' for i in range(5)]
     assert got_slow == [('{"frame": 4', 4.0)] and skipped == 4
+
+
+def test_no_request_during_a_show_builds_routes(tmp_path, monkeypatch) -> None:
+    """FastAPI builds a router's route models when a request first passes through it and
+    the OpenAPI schema when first asked for; the console makes both at start-up, so that a
+    renderer connecting to /ws/pose (or a page opened) mid-show does not hold the GIL while
+    the show's thread waits. Without the start-up (a client outside `with`), the same
+    requests do build them."""
+    import fastapi.routing
+
+    from app.console.console import Console
+    from app.console.settings import Settings
+    from tests.console_env import console_client
+
+    real = fastapi.routing.create_model_field
+    built: list[str] = []
+
+    def counting(*args, **kwargs):
+        built.append(str(kwargs.get("name", args[0] if args else "")))
+        return real(*args, **kwargs)
+
+    def requests(client) -> None:
+        assert client.get("/api/health").status_code == 200
+        assert client.get("/api/profiles").status_code == 200
+        assert client.get("/openapi.json").status_code == 200
+        with client.websocket_connect("/ws/pose"):
+            pass
+
+    console = Console(Settings(data_dir=tmp_path / "data", no_token=True))
+    try:
+        with console_client(console) as client:  # start-up (the lifespan) runs
+            monkeypatch.setattr(fastapi.routing, "create_model_field", counting)
+            requests(client)
+            assert built == []
+        monkeypatch.setattr(fastapi.routing, "create_model_field", real)
+        cold = console_client(Console(Settings(data_dir=tmp_path / "cold", no_token=True)))
+        monkeypatch.setattr(fastapi.routing, "create_model_field", counting)
+        requests(cold)
+        assert built, "the check would not see routes built on a request"
+    finally:
+        console.close()

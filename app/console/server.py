@@ -7,7 +7,7 @@ import asyncio
 import importlib.resources
 import ipaddress
 import logging
-from collections.abc import AsyncIterator, Callable, Sequence
+from collections.abc import AsyncIterator, Callable, MutableMapping, Sequence
 from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Any
@@ -101,6 +101,40 @@ def allowed_methods(app: FastAPI, request: Request) -> list[str]:
     return sorted(methods)
 
 
+async def build_routes_now(app: FastAPI) -> None:
+    """Make now what FastAPI makes on the first request that needs it: an included
+    router's routes (their parameter and response models) when a request first passes
+    through it, and the OpenAPI schema when /docs or /openapi.json is first asked for.
+    Either holds the GIL for tens of milliseconds, and during a show that stalls the
+    show's thread (a renderer connecting to /ws/pose mid-show delayed every frame set
+    behind it). One request that matches no route goes through the routers alone (no
+    middleware, nothing answered) and passes every router on its way."""
+    app.openapi()
+    path = "/__vfs-build-routes__"
+    scope = {
+        "type": "http",
+        "asgi": {"version": "3.0"},
+        "http_version": "1.1",
+        "method": "GET",
+        "scheme": "http",
+        "path": path,
+        "raw_path": path.encode(),
+        "root_path": "",
+        "query_string": b"",
+        "headers": [],
+        "client": ("127.0.0.1", 0),
+        "server": ("127.0.0.1", 0),
+    }
+
+    async def receive() -> MutableMapping[str, Any]:
+        return {"type": "http.request", "body": b"", "more_body": False}
+
+    async def send(message: MutableMapping[str, Any]) -> None:
+        return None  # the 404 goes nowhere
+
+    await app.router(scope, receive, send)
+
+
 def create_app(console: Console, on_start: Callable[[Console], None] | None = None) -> FastAPI:
     """The application over a console; `on_start` runs once the event loop is up (e.g. to
     start the demo show)."""
@@ -108,6 +142,7 @@ def create_app(console: Console, on_start: Callable[[Console], None] | None = No
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         console.hub.bind(asyncio.get_running_loop())
+        await build_routes_now(app)
         if on_start is not None:
             await asyncio.get_running_loop().run_in_executor(None, on_start, console)
         yield

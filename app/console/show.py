@@ -260,6 +260,11 @@ class TakeFeed:
             yield got.frame_set
         self.ended = True
 
+    def ready(self) -> bool:
+        """Whether the next frame set (or the take's end) is there without waiting
+        (`app.observing.LiveFrameSets`)."""
+        return self._held is not None or self.stop.is_set() or self.assembler.ready() or self.assembler.ended()
+
     def next_take(self) -> None:
         """Go on with the take that began (its first set was held back)."""
         self.take = None if self._held is None else self._held.take
