@@ -25,9 +25,8 @@ Prints the machine (CPU, cores, load before and after) and one table:
      no GIL, and beside the observing half;
   e. scaling of the posture stage with cameras (2, 4, 6), dictionary size and n;
   f. dictionary build time for about 3600 input postures;
-  g. candidate selection by d1 against numpy eq. 1, forward kinematics of one posture,
-     skinning a set of postures (compiled, against the same sums as numpy matmuls), and an
-     arm's variants skinned only where the arm's joints weigh (against skinning them whole).
+  g. candidate selection by d1 against numpy eq. 1, forward kinematics of one posture, and
+     skinning a set of postures (compiled, against the same sums as numpy matmuls).
 Footage, body and dictionaries are built once into $VFS_CACHE_DIR/bench (a few minutes).
 """
 
@@ -866,30 +865,6 @@ def bench_selection(body: Body) -> None:
         f"skinning 31 postures, matching mesh ({len(mesh.vertices)} vertices)",
         f"{ours:.2f} ms",
         f"numpy matmuls (baseline) {base:.2f} ms",
-    )
-    # An arm's variants (the carried arms score 13 at a time): skinned again only where
-    # the arm's joints weigh, against skinning each whole; the same numbers.
-    from estimator.body import skin_variants
-    from estimator.posture.limbs import limb_chains
-
-    chain = limb_chains(body.skeleton, ("RightShoulder",))[0]
-    moved = mesh.moved_by(chain)
-    variants = np.repeat(rots[:1], 14, axis=0)
-    variants[1:, chain] = rots[1:14, chain]
-    root14 = np.zeros((14, 3))
-    assert np.array_equal(
-        skin_variants(mesh, body.skeleton, variants, root14[0], moved), skin(mesh, body.skeleton, variants, root14)
-    )
-    part = (
-        min(timeit.repeat(lambda: skin_variants(mesh, body.skeleton, variants, root14[0], moved), number=50, repeat=5))
-        / 50
-    )
-    whole = min(timeit.repeat(lambda: skin(mesh, body.skeleton, variants, root14), number=50, repeat=5)) / 50
-    row(
-        "g",
-        f"an arm's 13 variants and the posture ({moved.size} of {len(mesh.vertices)} vertices moved)",
-        f"{part * 1e3:.3f} ms",
-        f"skinned whole (baseline) {whole * 1e3:.3f} ms",
     )
 
 
