@@ -96,12 +96,6 @@ class SkinnedMesh:
     def num_vertices(self) -> int:
         return int(self.vertices.shape[0])
 
-    def moved_by(self, joints: np.ndarray) -> np.ndarray:
-        """(n,) int64, ascending: the vertices with a non-zero weight on any of `joints`, the
-        only ones a change of those joints' local rotations moves when the joints are a
-        limb (a joint and every joint below it)."""
-        return np.flatnonzero((self.weights[:, np.asarray(joints, dtype=np.int64)] != 0.0).any(axis=1))
-
     @property
     def num_faces(self) -> int:
         return int(self.faces.shape[0])
@@ -201,65 +195,30 @@ def skin(mesh: SkinnedMesh, skeleton: Skeleton, local_rotations: np.ndarray, roo
     A, b = skinning_transforms(skeleton, local_rotations, root_positions)
     check_shape("mesh.weights", mesh.weights, (mesh.vertices.shape[0], A.shape[1]))
     out = np.empty((A.shape[0], mesh.vertices.shape[0], 3))
-    every = np.arange(mesh.num_vertices)
-    _blend_skin(*_kernel_mesh(mesh), np.ascontiguousarray(A), np.ascontiguousarray(b), out, every)
+    _blend_skin(
+        mesh._influence_joints,
+        mesh._influence_weights,
+        np.ascontiguousarray(mesh.vertices, dtype=np.float64),
+        np.ascontiguousarray(A),
+        np.ascontiguousarray(b),
+        out,
+    )
     return out
-
-
-def skin_variants(
-    mesh: SkinnedMesh, skeleton: Skeleton, local_rotations: np.ndarray, root_position: np.ndarray, moved: np.ndarray
-) -> np.ndarray:
-    """`skin` of postures that differ from the first only in joints that move no vertex but
-    `moved` (`SkinnedMesh.moved_by` of a limb: a limb's variants), all with the root at
-    `root_position`: the first is skinned whole, the others only at `moved`, and their other
-    vertices are the first's. The same numbers as `skin` of every posture (each vertex is
-    summed alike from transforms computed alike), for a fraction of the vertices.
-
-    Args:
-        local_rotations: (B, J, 3, 3) float64, B >= 1.
-        root_position: (3,) metres, world.
-        moved: (n,) vertex indices.
-
-    Returns:
-        (B, V, 3) float64 metres, world frame.
-    """
-    B = local_rotations.shape[0]
-    roots = np.broadcast_to(np.asarray(root_position, dtype=np.float64), (B, 3))
-    A, b = skinning_transforms(skeleton, local_rotations, roots)
-    check_shape("mesh.weights", mesh.weights, (mesh.vertices.shape[0], A.shape[1]))
-    out = np.empty((B, mesh.vertices.shape[0], 3))
-    A, b = np.ascontiguousarray(A), np.ascontiguousarray(b)
-    _blend_skin(*_kernel_mesh(mesh), A[:1], b[:1], out[:1], np.arange(mesh.num_vertices))
-    if B > 1:
-        out[1:] = out[0]
-        _blend_skin(*_kernel_mesh(mesh), A[1:], b[1:], out[1:], np.asarray(moved, dtype=np.int64))
-    return out
-
-
-def _kernel_mesh(mesh: SkinnedMesh) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The mesh's arrays as `_blend_skin` reads them."""
-    return mesh._influence_joints, mesh._influence_weights, np.ascontiguousarray(mesh.vertices, dtype=np.float64)
 
 
 @njit(cache=True, nogil=True, parallel=True)
 def _blend_skin(
-    joints: np.ndarray,
-    weights: np.ndarray,
-    vertices: np.ndarray,
-    A: np.ndarray,
-    b: np.ndarray,
-    out: np.ndarray,
-    which: np.ndarray,
+    joints: np.ndarray, weights: np.ndarray, vertices: np.ndarray, A: np.ndarray, b: np.ndarray, out: np.ndarray
 ) -> None:
     """out[k, v] = sum_i weights[v, i] (A[k, j] vertices[v] + b[k, j]), j = joints[v, i],
-    over each vertex's non-zero weights in joint order, for the vertices `which`, posture
-    by posture on every core. Compiled because numpy's batched 3x3 products per vertex cost
-    more than the silhouettes they are drawn for (the postures beyond the dictionary are
-    skinned on every posture frame)."""
+    over each vertex's non-zero weights in joint order, posture by posture on every core.
+    Compiled because numpy's batched 3x3 products per vertex cost more than the silhouettes
+    they are drawn for (the postures beyond the dictionary are skinned on every posture
+    frame)."""
     B = A.shape[0]
-    K = joints.shape[1]
+    V, K = joints.shape
     for k in prange(B):
-        for v in which:
+        for v in range(V):
             m00 = m01 = m02 = m10 = m11 = m12 = m20 = m21 = m22 = t0 = t1 = t2 = 0.0
             for i in range(K):
                 w = weights[v, i]

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from estimator.body import Body, Phenotype, skin, skin_variants
+from estimator.body import Body, Phenotype, skin
 
 
 def _rest(body, batch: int = 1) -> tuple[np.ndarray, np.ndarray]:
@@ -59,29 +59,6 @@ def test_batch_skinning_equals_one_by_one(body) -> None:
     batch = skin(body.match, body.skeleton, R, root)
     for i in range(3):
         np.testing.assert_allclose(batch[i], skin(body.match, body.skeleton, R[i : i + 1], root[i : i + 1])[0])
-
-
-@pytest.mark.parametrize("arm", ["LeftShoulder", "RightShoulder"])
-def test_an_arms_variants_skinned_at_its_vertices_equal_whole_skinning(body, arm: str) -> None:
-    """`skin_variants` (the first posture whole, the others only where the arm's joints
-    weigh) gives `skin`'s numbers to the bit, and the arm's vertices are a part of the mesh."""
-    from estimator.posture.limbs import limb_chains
-
-    skel, mesh = body.skeleton, body.match
-    chain = limb_chains(skel, (arm,))[0]
-    moved = mesh.moved_by(chain)
-    assert 0 < moved.size < mesh.num_vertices // 2
-    rng = np.random.default_rng(7)
-    R, root = _rest(body, 5)
-    R[:, 1:] = Rotation.from_rotvec(rng.normal(0, 0.3, (5 * 30, 3))).as_matrix().reshape(5, 30, 3, 3)
-    R[1:, [j for j in range(skel.num_joints) if j not in chain]] = R[
-        0, [j for j in range(skel.num_joints) if j not in chain]
-    ]
-    root[:] = [0.3, 0.9, -1.2]
-    assert np.array_equal(skin_variants(mesh, skel, R, root[0], moved), skin(mesh, skel, R, root))
-    # A variant that also turns a joint outside the arm is not what it is for: it differs.
-    R[2, skel.index("Spine")] = Rotation.from_euler("y", 30, degrees=True).as_matrix()
-    assert not np.array_equal(skin_variants(mesh, skel, R, root[0], moved), skin(mesh, skel, R, root))
 
 
 @pytest.mark.parametrize("mesh_name", ["full", "match"])

@@ -152,8 +152,6 @@ class SearchIndex:
         cluster_reps: (k,) prototype index of each cluster's representative.
         cluster_labels: (P,) cluster of each prototype.
         arm_chains: per arm, the indices of its joints (estimator/posture/limbs.py).
-        arm_vertices: per arm, the vertices of `match_mesh` that its joints move (only
-            those are skinned again for an arm's variants, `skin_variants`).
         arm_shapes: per arm, (P, 3 n) metres, its joints in each prototype relative to
             the shoulder's parent (`limb_shapes`).
         arm_spread: per arm, (<= beyond.arm_spread,) prototypes whose arms are spread over
@@ -175,7 +173,6 @@ class SearchIndex:
     cluster_reps: np.ndarray
     cluster_labels: np.ndarray
     arm_chains: list[np.ndarray]
-    arm_vertices: list[np.ndarray]
     arm_shapes: list[np.ndarray]
     arm_spread: list[np.ndarray]
     refine_joints: np.ndarray
@@ -266,7 +263,6 @@ class SearchIndex:
             cluster_reps=reps,
             cluster_labels=labels,
             arm_chains=chains,
-            arm_vertices=[match.moved_by(c) for c in chains],
             arm_shapes=shapes,
             arm_spread=[spread_limbs(sh, arm_spread_count) for sh in shapes],
             refine_joints=refine,

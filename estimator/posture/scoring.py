@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from estimator.body import skin, skin_variants
+from estimator.body import skin
 from estimator.camera import Area, Camera, CameraSet
 from estimator.config import EstimatorConfig
 from estimator.dictionary import PostureDictionary
@@ -307,20 +307,12 @@ class FrameScorer:
 
         return score, per_cam
 
-    def score_postures(
-        self, rows: np.ndarray, protos: np.ndarray, yaws: np.ndarray, moved: np.ndarray | None = None
-    ) -> tuple[np.ndarray, PerCamera]:
+    def score_postures(self, rows: np.ndarray, protos: np.ndarray, yaws: np.ndarray) -> tuple[np.ndarray, PerCamera]:
         """Summed scores (n,) of the postures `rows` (n, J, 4) wxyz at G, turned by `yaws`,
         at the hip heights of `protos`, as one set (so that they compare), and the
-        per-camera scores and shifts. `moved`: the rows after the first differ from it only
-        in joints that move none but these vertices of the matching mesh (a limb's variants,
-        `SearchIndex.arm_vertices`), so only those are skinned again (the same vertices)."""
+        per-camera scores and shifts."""
         n = len(rows)
-        mesh, R = self.index.match_mesh, matrix_from_quat_wxyz(rows)
-        if moved is None:
-            verts = skin(mesh, self.skeleton, R, np.zeros((n, 3)))
-        else:
-            verts = skin_variants(mesh, self.skeleton, R, np.zeros(3), moved)
+        verts = skin(self.index.match_mesh, self.skeleton, matrix_from_quat_wxyz(rows), np.zeros((n, 3)))
         score, per_cam = self.score_set(protos, yaws, vertices=verts.astype(np.float32))
         return score(np.arange(n)), per_cam
 
