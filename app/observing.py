@@ -333,11 +333,14 @@ def observed_elsewhere(
     at most its slots - 1, the default; a callable is asked before each fit, so a live show
     can let the child work further ahead while it is behind). A frame set is taken from
     `frame_sets` only when there is room for it, so a live feed hands over the newest one it
-    has then. From a live feed (`LiveFrameSets`) a set is waited for only when nothing else
-    is observed or waits to be fitted: frame t is fitted at once, not once frame t + 1 has
-    arrived (which would add up to a frame period to every estimate's latency). Both start
-    over (`reset`): the child's per-camera state and the pipeline's own are two copies that
-    must begin together."""
+    has then. From a live feed (`LiveFrameSets`) that may be observed one set ahead (a show
+    that keeps up: latency first), a set is waited for only when nothing else is observed
+    or waits to be fitted: frame t is fitted at once, not once frame t + 1 has arrived
+    (which would add up to a frame period to every estimate's latency). Allowed more sets
+    ahead (a show behind at its highest posture interval: throughput first), it waits for
+    them before the fit as from any other source, so that the child observes them while
+    this process fits. Both start over (`reset`): the child's per-camera state and the
+    pipeline's own are two copies that must begin together."""
     pipe.reset()
     observing.reset()
     ready = frame_sets.ready if isinstance(frame_sets, LiveFrameSets) else None
@@ -353,10 +356,10 @@ def observed_elsewhere(
 
     def fill(holding: bool) -> None:
         """Submit frame sets while there is room; `holding`: an observation waits to be
-        fitted (then, as while others are observed, a live set is not waited for)."""
+        fitted (then, as while others are observed, a live set one ahead is not waited for)."""
         nonlocal waiting, ended
-        while not ended and waiting < room():
-            if ready is not None and (holding or waiting > 0) and not ready():
+        while not ended and waiting < (wanted := room()):
+            if ready is not None and wanted == 1 and (holding or waiting > 0) and not ready():
                 return
             nxt = next(frames, None)
             if nxt is None:

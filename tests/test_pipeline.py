@@ -281,8 +281,8 @@ def test_observing_in_another_process_changes_no_estimate(body, clip, serial_run
         _assert_same_estimates(ests, list(observed_elsewhere(pipe, sets, observing)))
     with ObservingProcess(cams, pipe.config, bgs) as observing:
         _assert_same_estimates(ests, list(observed_elsewhere(pipe, iter(sets), observing)))
-        # A live feed whose next set has never arrived yet: each frame is fitted before the
-        # next set is waited for, and the estimates are the same.
+        # A live feed whose next set has never arrived yet, one set ahead (latency first):
+        # each frame is fitted before the next set is waited for; the same estimates.
         feed = _ArrivingLive(sets)
         live = []
         for est in observed_elsewhere(pipe, feed, observing, ahead=1):
@@ -290,6 +290,14 @@ def test_observing_in_another_process_changes_no_estimate(body, clip, serial_run
             feed.estimated = len(live)
         _assert_same_estimates(ests, live)
         assert feed.taken == [(f, f) for f in range(len(sets))]
+        # Allowed three ahead (behind: throughput first), it waits for them before a fit.
+        feed = _ArrivingLive(sets)
+        live = []
+        for est in observed_elsewhere(pipe, feed, observing, ahead=3):
+            live.append(est)
+            feed.estimated = len(live)
+        _assert_same_estimates(ests, live)
+        assert feed.taken == [(f, max(0, f - 3)) for f in range(len(sets))]
 
 
 class _ArrivingLive:
