@@ -356,10 +356,10 @@ def observed_elsewhere(
 
     def fill(holding: bool) -> None:
         """Submit frame sets while there is room; `holding`: an observation waits to be
-        fitted (then, as while others are observed, a live set one ahead is not waited for)."""
+        fitted (then a live set one ahead that is not there yet is not waited for)."""
         nonlocal waiting, ended
         while not ended and waiting < (wanted := room()):
-            if ready is not None and wanted == 1 and (holding or waiting > 0) and not ready():
+            if holding and wanted == 1 and ready is not None and not ready():
                 return
             nxt = next(frames, None)
             if nxt is None:

@@ -186,14 +186,19 @@ def run_show(url: str, port: int, pid: int, spec: dict[str, Any], warmup: float,
         "skipped": after["skipped"] - before["skipped"],
         "posture_median": float(np.median(rates)) if rates.size else float("nan"),
         "posture_share": {int(r): float(np.mean(rates == r)) for r in np.unique(rates)},
-        "send_p50_ms": float(np.percentile(send, 50)) if send.size else float("nan"),
-        "send_p99_ms": float(np.percentile(send, 99)) if send.size else float("nan"),
-        "estimated_p50_ms": float(np.percentile(estimated, 50)) if estimated.size else float("nan"),
-        "estimated_p99_ms": float(np.percentile(estimated, 99)) if estimated.size else float("nan"),
+        "send_p50_ms": percentile(send, 50),
+        "send_p99_ms": percentile(send, 99),
+        "estimated_p50_ms": percentile(estimated, 50),
+        "estimated_p99_ms": percentile(estimated, 99),
         "messages": len(msgs),
         "cpu": cpu,
         "plan": after["plan"],
     }
+
+
+def percentile(values: np.ndarray, q: float) -> float:
+    """The q-th percentile of `values` (NaN where there are none)."""
+    return float(np.percentile(values, q)) if values.size else float("nan")
 
 
 def spec_fps(live: dict[str, Any]) -> float:

@@ -26,7 +26,7 @@ from estimator.camera import CameraSet
 from estimator.config import EstimatorConfig, load_config
 from estimator.dictionary import build_dictionary
 from estimator.evaluation import FAILURE_THRESHOLD_M
-from estimator.frames import FrameSet
+from estimator.frames import Estimate, FrameSet
 from estimator.pipeline import Pipeline
 from estimator.posture import fit as posture_fit
 from estimator.posture.fit import PostureFitter, local_candidates, tree_search
@@ -283,31 +283,34 @@ def test_observing_in_another_process_changes_no_estimate(body, clip, serial_run
         _assert_same_estimates(ests, list(observed_elsewhere(pipe, iter(sets), observing)))
         # A live feed whose next set has never arrived yet, one set ahead (latency first):
         # each frame is fitted before the next set is waited for; the same estimates.
-        feed = _ArrivingLive(sets)
-        live = []
-        for est in observed_elsewhere(pipe, feed, observing, ahead=1):
-            live.append(est)
-            feed.estimated = len(live)
+        live, taken = _ArrivingLive(sets).run(pipe, observing, ahead=1)
         _assert_same_estimates(ests, live)
-        assert feed.taken == [(f, f) for f in range(len(sets))]
+        assert taken == [(f, f) for f in range(len(sets))]
         # Allowed three ahead (behind: throughput first), it waits for them before a fit.
-        feed = _ArrivingLive(sets)
-        live = []
-        for est in observed_elsewhere(pipe, feed, observing, ahead=3):
-            live.append(est)
-            feed.estimated = len(live)
+        live, taken = _ArrivingLive(sets).run(pipe, observing, ahead=3)
         _assert_same_estimates(ests, live)
-        assert feed.taken == [(f, max(0, f - 3)) for f in range(len(sets))]
+        assert taken == [(f, max(0, f - 3)) for f in range(len(sets))]
 
 
 class _ArrivingLive:
     """A live feed (`LiveFrameSets`) that is never ready: it records, as each frame set is
-    taken, how many estimates had been handed out by then (`estimated`, set by the caller)."""
+    taken, how many estimates had been handed out by then."""
 
     def __init__(self, sets: list[FrameSet]) -> None:
         self.sets = sets
         self.estimated = 0
         self.taken: list[tuple[int, int]] = []
+
+    def run(
+        self, pipe: Pipeline, observing: ObservingProcess, ahead: int
+    ) -> tuple[list[Estimate], list[tuple[int, int]]]:
+        """The estimates of the feed through `observed_elsewhere`, and (frame, estimates
+        handed out) as each set was taken."""
+        live = []
+        for est in observed_elsewhere(pipe, self, observing, ahead=ahead):
+            live.append(est)
+            self.estimated = len(live)
+        return live, self.taken
 
     def ready(self) -> bool:
         return False
