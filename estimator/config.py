@@ -300,7 +300,9 @@ class BeyondConfig(_Frozen):
         le=1,
         description="a winner whose mean per-camera score is at least this is kept as it is, and the steps above "
         "are skipped for the frame: where the silhouettes already agree they rarely find a better posture, and "
-        "they cost most of a posture frame; lower: cheaper, and the steps help on fewer frames (1: never skip)",
+        "they cost most of a posture frame; lower: cheaper, and the steps help on fewer frames (1: never skip). "
+        "Only posture frames that run the full search are skipped: with full_every_s, those that carry the last "
+        "frame's arms always run (a few views)",
     )
 
     @field_validator("refine_steps_deg")

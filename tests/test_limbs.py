@@ -17,6 +17,7 @@ from estimator.dictionary import build_dictionary
 from estimator.heading import turn_root
 from estimator.pipeline import Pipeline
 from estimator.posture.beyond import (
+    beyond_dictionary,
     blend,
     carried_arms,
     dictionary_arms,
@@ -25,7 +26,7 @@ from estimator.posture.beyond import (
     refine_turns,
 )
 from estimator.posture.blend import blended_postures
-from estimator.posture.fit import PostureFitter
+from estimator.posture.fit import PostureFitter, local_search
 from estimator.posture.limbs import (
     best_turns,
     limb_chains,
@@ -393,6 +394,34 @@ def test_carried_arms_start_from_the_last_posture_frames_arm(far_arm) -> None:
     np.testing.assert_array_equal(fit.rotations, observed)
     kept = carried_arms(itself, start, start, 8, 0.03)
     assert kept.rotations is None
+
+
+def test_the_gate_spares_a_clear_winner_the_full_search_and_never_the_carried_arms(staged, far_arm) -> None:
+    """`beyond.clear_score`: observed, prototype a with the left arm of b. A winner whose
+    mean per-camera score reaches the gate keeps its own arm on a full-search frame; one
+    below it gets the dictionary's arms; on a frame that carries the last fit's arm, the
+    carried arm is taken whatever the winner scored."""
+    _, rig, bgs = staged
+    wide, _, a, _, _, _, observed, start = far_arm
+    config = EstimatorConfig.model_validate({"beyond": {"arm_spread": 8, "arm_near": 8, "clear_score": 0.6}})
+    gated = Pipeline(wide.body, wide.dictionary, rig, config, bgs)
+    area = rig.areas[0]
+    g = np.array([float(np.mean(area.x_range)), wide.body.hb, float(np.mean(area.z_range))])
+    root = np.array([g[0], wide.dictionary.root_height[a], g[2]])
+    scorer = _scorer(gated, g, area, _observed(gated, rig, observed, root))
+    local = local_search(scorer, start)
+
+    def scoring(per_camera: float) -> PostureFit:
+        scores = dict.fromkeys(area.cameras, per_camera)
+        return PostureFit(prototype=a, yaw=0.0, score=per_camera * len(scores), camera_scores=scores, shifts_px={})
+
+    assert beyond_dictionary(scorer, scoring(0.7), local).rotations is None
+    searched = beyond_dictionary(scorer, scoring(0.5), local)
+    assert searched.rotations is not None
+    last = PostureFit(prototype=a, yaw=0.0, score=0.0, camera_scores={}, shifts_px={}, rotations=observed)
+    carried = beyond_dictionary(scorer, scoring(0.7), local, carried_from=last)
+    assert carried.rotations is not None
+    np.testing.assert_array_equal(carried.rotations, observed)
 
 
 def test_the_full_search_beyond_the_dictionary_runs_every_full_every_s() -> None:

@@ -195,12 +195,14 @@ def in_doubt(fit: PostureFit, clear_score: float) -> bool:
 def beyond_dictionary(
     scorer: FrameScorer, fit: PostureFit, local: LocalSearch, carried_from: PostureFit | None = None
 ) -> PostureFit:
-    """The steps `beyond.*` turns on, in order: blending, arm recombination, refinement;
-    none where the winner is clear (`beyond.clear_score`). With `carried_from` (the last
-    posture frame's fit, between the full searches of `beyond.full_every_s`), the arms start
-    from its arms (`carried_arms`) instead of the candidates' and the dictionary's."""
+    """The steps `beyond.*` turns on, in order: blending, arm recombination, refinement.
+    With `carried_from` (the last posture frame's fit, between the full searches of
+    `beyond.full_every_s`), the arms start from its arms (`carried_arms`) instead of the
+    candidates' and the dictionary's. Without it, none where the winner is clear
+    (`beyond.clear_score`): the gate spares the full searches, which cost tens of views an
+    arm, and not the carried arms, a few views that keep following an arm already found."""
     cfg = scorer.config.beyond
-    if not in_doubt(fit, cfg.clear_score):
+    if carried_from is None and not in_doubt(fit, cfg.clear_score):
         return fit
     if cfg.blend_candidates > 0:
         fit = blend(scorer, fit, local, cfg.blend_candidates, cfg.blend_fractions)
