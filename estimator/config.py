@@ -301,8 +301,8 @@ class BeyondConfig(_Frozen):
         description="a winner whose mean per-camera score is at least this is kept as it is, and the steps above "
         "are skipped for the frame: where the silhouettes already agree they rarely find a better posture, and "
         "they cost most of a posture frame; lower: cheaper, and the steps help on fewer frames (1: never skip). "
-        "Only posture frames that run the full search are skipped: with full_every_s, those that carry the last "
-        "frame's arms always run (a few views)",
+        "Never skipped: the first posture frame and, with full_every_s, posture frames at most carry_within_s "
+        "apart (posture on every frame), whose full searches put the carried arms right",
     )
 
     @field_validator("refine_steps_deg")

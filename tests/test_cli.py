@@ -128,9 +128,10 @@ def test_the_profiles_and_ablations_add_one_step_each() -> None:
     configs/ablations/arms.yaml plus blending (`beyond.blend_candidates` 5, the best
     profile's version 1); spread.yaml adds the dictionary's arms (`beyond.arm_spread` 24,
     `arm_near` 12); the best profile's version 2 adds the searched start, and
-    configs/profiles/best.yaml (version 3) runs the arms' full search once every 0.1 s on
-    consecutive posture frames and carries the arms between; gated.yaml runs version 2's
-    steps beyond the dictionary only where the winner is in doubt; carried.yaml carries the
+    version 3 runs the arms' full search once every 0.1 s on
+    consecutive posture frames and carries the arms between (configs/ablations/ungated.yaml);
+    version 4 runs the full search only where the winner is in doubt; gated.yaml runs
+    version 2's steps beyond the dictionary only there; carried.yaml carries version 3's
     arms at any posture interval, and carried_often.yaml searches them in full twice as often."""
     from tests.conftest import REPO
 
@@ -144,10 +145,12 @@ def test_the_profiles_and_ablations_add_one_step_each() -> None:
     assert spread == beyond(blend, arm_spread=24, arm_near=12)
     best = load_config(REPO / "configs" / "profiles" / "best.yaml")
     v2 = spread.model_copy(update={"initial_posture": "search"})
-    assert best == beyond(v2, full_every_s=0.1)
+    v3 = load_config(REPO / "configs" / "ablations" / "ungated.yaml")
+    assert v3 == beyond(v2, full_every_s=0.1)
+    assert best == beyond(v3, clear_score=0.8)
     assert load_config(REPO / "configs" / "ablations" / "gated.yaml") == beyond(v2, clear_score=0.8)
     carried = load_config(REPO / "configs" / "ablations" / "carried.yaml")
-    assert carried == beyond(best, carry_within_s=1.0)
+    assert carried == beyond(v3, carry_within_s=1.0)
     assert load_config(REPO / "configs" / "ablations" / "carried_often.yaml") == beyond(carried, full_every_s=0.05)
 
 

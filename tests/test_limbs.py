@@ -424,6 +424,29 @@ def test_the_gate_spares_a_clear_winner_the_full_search_and_never_the_carried_ar
     np.testing.assert_array_equal(carried.rotations, observed)
 
 
+def test_the_gate_spares_posture_frames_apart_and_never_the_start_or_a_carried_chain() -> None:
+    """`PostureFitter.gated`: never on the first posture frame; with `beyond.full_every_s`,
+    not on consecutive posture frames (the carried chain and the full searches that put it
+    right) but on posture frames further apart than `carry_within_s`; without it, on every
+    posture frame after the first."""
+    last = PostureFit(prototype=0, yaw=0.0, score=1.0, camera_scores={}, shifts_px={})
+
+    def decisions(config: EstimatorConfig, frames: range) -> list[bool]:
+        fitter, out = PostureFitter(config), []
+        for f in frames:
+            previous = None if f == frames.start else last
+            out.append(fitter.gated(previous, f / 100))
+            fitter.carried_from(previous, f / 100)
+        return out
+
+    carrying = EstimatorConfig.model_validate({"beyond": {"full_every_s": 0.1, "clear_score": 0.8}})
+    assert decisions(carrying, range(0, 14)) == [False] * 14
+    assert decisions(carrying, range(0, 40, 2)) == [False] + [True] * 19
+    assert decisions(carrying, range(0, 40, 4)) == [False] + [True] * 9
+    searching = EstimatorConfig.model_validate({"beyond": {"clear_score": 0.8}})
+    assert decisions(searching, range(0, 14)) == [False] + [True] * 13
+
+
 def test_the_full_search_beyond_the_dictionary_runs_every_full_every_s() -> None:
     """On consecutive posture frames the first and one every `beyond.full_every_s` run the
     full search, those between carry the last fit; posture frames further apart than

@@ -1,6 +1,7 @@
 # Ablation, kept for comparison (docs/experiments.md, "The cost"): the best profile
 # (version 2) with the steps beyond the dictionary only where the search's winner is in
-# doubt (its mean per-camera score below 0.80). Cheaper, most of all on every frame, for a
+# doubt (its mean per-camera score below 0.80), on every posture frame but the show's
+# first (version 2 carries no arms). Cheaper, most of all on every frame, for a
 # few more failure frames on every frame; with posture every 4th frame it lost nothing on
 # the held-out suite.
 #   vfs estimate ... --config configs/ablations/gated.yaml

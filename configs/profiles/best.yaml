@@ -8,14 +8,16 @@
 # from all over the dictionary, coarse to fine. On consecutive posture frames (posture on
 # every frame) those arm searches run in full once every 0.1 s, and between, each arm
 # starts from the last frame's and only its nearest dictionary arms are tried; with
-# posture every 2nd or 4th frame they run in full on every posture frame. A posture frame
-# costs several times the paper profile's; the searched start costs one slow first
-# posture frame.
+# posture every 2nd or 4th frame they run in full on every posture frame. A full search
+# runs only where the search's winner is in doubt (its mean per-camera score below 0.8);
+# a clear winner is kept as it is, so a show behind at every 4th frame fits faster there.
+# A posture frame costs several times the paper profile's; the searched start costs one
+# slow first posture frame.
 #   vfs estimate ... --profile best
 # Everything not named here keeps its default (configs/profiles/paper.yaml).
 profile:
-  version: 3
-  description: "fewest failure frames measured: searched start, IoU with the contour term, blending, arms from the candidates and the whole dictionary, carried between consecutive posture frames"
+  version: 4
+  description: "fewest failure frames measured: searched start, IoU with the contour term, blending, arms from the candidates and the whole dictionary, carried between consecutive posture frames, searched in full only where the winner is in doubt"
 initial_posture: search
 search:
   similarity: iou
@@ -28,3 +30,4 @@ beyond:
   arm_spread: 24
   arm_near: 12
   full_every_s: 0.1
+  clear_score: 0.8

@@ -193,16 +193,20 @@ def in_doubt(fit: PostureFit, clear_score: float) -> bool:
 
 
 def beyond_dictionary(
-    scorer: FrameScorer, fit: PostureFit, local: LocalSearch, carried_from: PostureFit | None = None
+    scorer: FrameScorer,
+    fit: PostureFit,
+    local: LocalSearch,
+    carried_from: PostureFit | None = None,
+    gated: bool = True,
 ) -> PostureFit:
-    """The steps `beyond.*` turns on, in order: blending, arm recombination, refinement.
-    With `carried_from` (the last posture frame's fit, between the full searches of
-    `beyond.full_every_s`), the arms start from its arms (`carried_arms`) instead of the
-    candidates' and the dictionary's. Without it, none where the winner is clear
-    (`beyond.clear_score`): the gate spares the full searches, which cost tens of views an
-    arm, and not the carried arms, a few views that keep following an arm already found."""
+    """The steps `beyond.*` turns on, in order: blending, arm recombination, refinement;
+    with `gated`, none where the winner is clear (`beyond.clear_score`). With `carried_from`
+    (the last posture frame's fit, between the full searches of `beyond.full_every_s`), the
+    arms start from its arms (`carried_arms`) instead of the candidates' and the
+    dictionary's, and the gate does not apply: a carried frame costs a few views and follows
+    an arm already found. `PostureFitter.gated` says which other frames the gate spares."""
     cfg = scorer.config.beyond
-    if carried_from is None and not in_doubt(fit, cfg.clear_score):
+    if gated and carried_from is None and not in_doubt(fit, cfg.clear_score):
         return fit
     if cfg.blend_candidates > 0:
         fit = blend(scorer, fit, local, cfg.blend_candidates, cfg.blend_fractions)

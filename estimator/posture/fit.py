@@ -223,8 +223,23 @@ class PostureFitter:
                 searched_all = True
         fit = refine_heading(scorer, fit, searched_all)
         if local is not None:
-            fit = beyond.beyond_dictionary(scorer, fit, local, self.carried_from(previous, now))
+            gated = self.gated(previous, now)  # before carried_from notes this frame's time
+            fit = beyond.beyond_dictionary(scorer, fit, local, self.carried_from(previous, now), gated)
         return fit
+
+    def gated(self, previous: PostureFit | None, now: float) -> bool:
+        """Whether this posture frame's steps beyond the dictionary may be skipped for a
+        clear winner (`beyond.clear_score`). Not on the show's first posture frame (its
+        start, searched once), and, with `beyond.full_every_s`, not on posture frames at
+        most `beyond.carry_within_s` after the last: there the full search once every
+        `full_every_s` is what puts the carried arms right, and the frames between carry
+        them. Frames further apart (posture every 2nd or 4th frame) are each searched
+        afresh, and those the gate may spare."""
+        cfg = self.config.beyond
+        last = self.last_posture_t
+        if previous is None or last is None:
+            return False
+        return cfg.full_every_s <= 0 or now - last > cfg.carry_within_s + 1e-9
 
     def carried_from(self, previous: PostureFit | None, now: float) -> PostureFit | None:
         """The fit whose arms this posture frame's steps beyond the dictionary start from
