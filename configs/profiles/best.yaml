@@ -17,7 +17,7 @@
 # Everything not named here keeps its default (configs/profiles/paper.yaml).
 profile:
   version: 4
-  description: "fewest failure frames measured: searched start, IoU with the contour term, blending, arms from the candidates and the whole dictionary, carried between consecutive posture frames, searched in full only where the winner is in doubt"
+  description: "fewest failure frames measured: searched start, IoU and contour term, blending, arms from the candidates and the dictionary, carried on consecutive frames, searched in full where in doubt"
 initial_posture: search
 search:
   similarity: iou
