@@ -8,9 +8,10 @@
 # from all over the dictionary, coarse to fine. On consecutive posture frames (posture on
 # every frame) those arm searches run in full once every 0.1 s, and between, each arm
 # starts from the last frame's and only its nearest dictionary arms are tried; with
-# posture every 2nd or 4th frame they run in full on every posture frame. A full search
-# runs only where the search's winner is in doubt (its mean per-camera score below 0.8);
-# a clear winner is kept as it is, so a show behind at every 4th frame fits faster there.
+# posture every 2nd or 4th frame they run in full, with the blending, only where the
+# search's winner is in doubt (its mean per-camera score below 0.8): a clear winner is
+# kept as it is, so a show behind at every 4th frame fits faster there. On consecutive
+# posture frames and on the first they always run.
 # A posture frame costs several times the paper profile's; the searched start costs one
 # slow first posture frame.
 #   vfs estimate ... --profile best
