@@ -235,19 +235,23 @@ class PostureFitter:
         `full_every_s` is what puts the carried arms right, and the frames between carry
         them. Frames further apart (posture every 2nd or 4th frame) are each searched
         afresh, and those the gate may spare."""
-        cfg = self.config.beyond
-        last = self.last_posture_t
-        if previous is None or last is None:
+        if previous is None or self.last_posture_t is None:
             return False
-        return cfg.full_every_s <= 0 or now - last > cfg.carry_within_s + 1e-9
+        return self.config.beyond.full_every_s <= 0 or not self.follows_closely(now)
+
+    def follows_closely(self, now: float) -> bool:
+        """Whether this posture frame lies at most `beyond.carry_within_s` after the last
+        one (posture on every frame), so that the arms may be carried from it."""
+        last = self.last_posture_t
+        return last is not None and now - last <= self.config.beyond.carry_within_s + 1e-9
 
     def carried_from(self, previous: PostureFit | None, now: float) -> PostureFit | None:
         """The fit whose arms this posture frame's steps beyond the dictionary start from
         (`beyond.full_every_s`, `beyond.carry_within_s`), or None where their full search is
         due (and then its time is noted)."""
         cfg = self.config.beyond
-        last, self.last_posture_t = self.last_posture_t, now
-        recent = last is not None and now - last <= cfg.carry_within_s + 1e-9
+        recent = self.follows_closely(now)
+        self.last_posture_t = now
         if cfg.full_every_s <= 0 or previous is None or not recent:
             self.last_full_t = now
             return None
