@@ -3,13 +3,16 @@ they give the same estimates. On a box whose speed swings from minute to minute 
 `make bench` against another moves the paper profile's mean by a quarter), one run of each
 compares the minutes more than the code; rounds in turns let the swings hit both alike.
 
-    .venv/bin/python bench/checkouts.py OLD NEW [--rounds 8] [--configs profiles/paper.yaml ...]
+    .venv/bin/python bench/checkouts.py OLD NEW [--rounds 8] [--configs profiles/paper.yaml ...] [--every 1]
+        [--threads N]
 
 OLD and NEW are folders holding a checkout (`git worktree add /tmp/old <commit>`). Each round
 runs OLD's code, then NEW's (the order flips every round), each in a child process with
 its own folder first on the path. A child runs `make bench`'s clip, body and procedural
 dictionary (built once into $VFS_CACHE_DIR/bench by `bench/run.py`), posture on every
-frame, the cameras on two threads as `vfs estimate` does. It runs each configuration
+frame (`--every N`: every Nth, as a show behind runs it), the cameras on two threads as
+`vfs estimate` does; `--threads N` gives numba N threads (the live show's fit has one on
+two cores). It runs each configuration
 (paths under configs/) on 10 frames to compile, then times all 400 frames.
 
 Printed: per round each configuration's mean posture time (`Estimate.timings_ms`), then
@@ -34,7 +37,7 @@ import numpy as np
 DEFAULT_CONFIGS = ["profiles/paper.yaml", "ablations/outlines.yaml", "profiles/best.yaml"]
 
 
-def child(root: Path, out: Path, configs: list[str]) -> None:
+def child(root: Path, out: Path, configs: list[str], every: int) -> None:
     """Run the configurations with `root`'s code (first on sys.path) and write their mean
     posture times (JSON) and estimates (npz) beside `out`."""
     sys.path[:0] = [str(root), str(root / "bench")]
@@ -57,7 +60,7 @@ def child(root: Path, out: Path, configs: list[str]) -> None:
     estimates: dict[str, np.ndarray] = {}
     with ThreadPoolExecutor(max_workers=2) as pool:
         for name in configs:
-            cfg = load_config(root / "configs" / name).model_copy(update={"posture_every": 1})
+            cfg = load_config(root / "configs" / name).model_copy(update={"posture_every": every})
             warm = {k: v[:10] for k, v in videos.items()}  # compiles what the timed run calls
             bench.run_clip(Pipeline(body, dictionary, cams, cfg, backgrounds, pool.map), warm, fps)
             pipe = Pipeline(body, dictionary, cams, cfg, backgrounds, pool.map)
@@ -74,9 +77,12 @@ def child(root: Path, out: Path, configs: list[str]) -> None:
     np.savez(out.with_suffix(".npz"), *[estimates[c] for c in configs])
 
 
-def run_child(root: Path, out: Path, configs: list[str]) -> dict[str, object]:
+def run_child(root: Path, out: Path, configs: list[str], every: int, threads: int | None) -> dict[str, object]:
     env = dict(os.environ, PYTHONPATH=str(root))
+    if threads is not None:
+        env["NUMBA_NUM_THREADS"] = str(threads)
     cmd = [sys.executable, str(Path(__file__).resolve()), "--child", str(root), str(out), "--configs", *configs]
+    cmd += ["--every", str(every)]
     done = subprocess.run(cmd, env=env, cwd=root, capture_output=True, text=True)
     if done.returncode != 0:
         sys.exit(f"error: the run of {root} failed (exit {done.returncode}):\n{done.stderr[-2000:]}")
@@ -89,10 +95,12 @@ def main() -> None:
     ap.add_argument("new", type=Path, nargs="?", help="folder of the checkout with the change")
     ap.add_argument("--rounds", type=int, default=8)
     ap.add_argument("--configs", nargs="+", default=DEFAULT_CONFIGS, help="paths under each checkout's configs/")
+    ap.add_argument("--every", type=int, default=1, help="posture every Nth frame (default: every frame)")
+    ap.add_argument("--threads", type=int, help="numba threads in each run (default: numba's, one per core)")
     ap.add_argument("--child", nargs=2, type=Path, metavar=("ROOT", "OUT"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
-        child(args.child[0].resolve(), args.child[1], args.configs)
+        child(args.child[0].resolve(), args.child[1], args.configs, args.every)
         return
     from run import machine  # here, not at the top: a child imports its own checkout's bench/run.py
 
@@ -106,13 +114,15 @@ def main() -> None:
             sys.exit(f"error: {label} checkout {root}: {what}. Give a folder holding a checkout of this repository.")
     if args.rounds < 1:
         sys.exit("error: --rounds must be at least 1")
+    if args.every < 1 or (args.threads is not None and args.threads < 1):
+        sys.exit("error: --every and --threads must be at least 1")
     print(f"machine: {machine()}", flush=True)
     times: dict[str, list[dict[str, float]]] = {"old": [], "new": []}
     compiled: dict[str, str] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(args.rounds):
             for label in ("old", "new") if r % 2 == 0 else ("new", "old"):
-                ran = run_child(roots[label], Path(tmp) / f"{label}.json", args.configs)
+                ran = run_child(roots[label], Path(tmp) / f"{label}.json", args.configs, args.every, args.threads)
                 means: dict[str, float] = ran["means"]  # type: ignore[assignment]
                 compiled[label] = str(ran["compiled"])
                 times[label].append(means)

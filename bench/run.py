@@ -61,14 +61,15 @@ from estimator.frames import FrameSet
 from estimator.pipeline import Pipeline
 from estimator.posture.contour import observed_contour_distance
 from estimator.posture.fit import PostureFitter
+from estimator.posture.limbs import limb_chains, with_limb
 from estimator.posture.render.fill import fill_bits
-from estimator.posture.render.fused import FusedScorer, FusedViews, match_shifts, project_into
+from estimator.posture.render.fused import FusedScorer, FusedViews, LimbFaces, match_shifts, project_into
 from estimator.posture.render.gl import PyrenderRenderer
 from estimator.posture.render.raster import RasterRenderer
 from estimator.posture.scoring import PostureFit
 from estimator.posture.similarity import best_shift_scores
 from estimator.retarget import Motion
-from estimator.skeleton import DEFAULT_POSTURE_JOINTS
+from estimator.skeleton import DEFAULT_POSTURE_JOINTS, matrix_from_quat_wxyz
 from estimator.synth.scenario import GaitConfig, ProceduralConfig, Scenario, StepConfig, motion_for
 
 #: Interleaved rounds of each plan of row d (the median is reported, with the range).
@@ -559,6 +560,23 @@ def bench_throughput(body: Body, dictionary: PostureDictionary, quick: bool) -> 
                 f"{with_c:,.0f} views/s",
                 f"{plain / with_c:.2f}x the time of {plain:,.0f} without; packing a view "
                 f"{1e6 / pack_c:.0f} us against {1e6 / pack:.0f}",
+            )
+            # An arm's variants (the steps beyond the dictionary): the rest of the body
+            # filled once per camera, against each variant filled whole.
+            chain = limb_chains(body.skeleton)[0]
+            rows = with_limb(dictionary.rotations[protos[0]], dictionary.rotations[protos], chain)
+            arm_verts = skin(body.match, body.skeleton, matrix_from_quat_wxyz(rows), np.zeros((60, 3)))
+            fused_arm = FusedScorer(body.match.faces, arm_verts)
+            limb = LimbFaces.of(body.match.faces, np.any(body.match.weights[:, chain] != 0, axis=1))
+            same = np.repeat(offsets[:1], 60, axis=0)
+            whole = per_second(partial(fused_arm.score, views_c, np.arange(60), np.zeros(60), same), reps)
+            by_arm = per_second(partial(fused_arm.score, views_c, np.arange(60), np.zeros(60), same, limb), reps)
+            row(
+                "a",
+                f"  an arm's variants drawn by the arm ({limb.moving.shape[0]} of {body.match.num_faces} faces), "
+                "with the contour term",
+                f"{by_arm:,.0f} views/s",
+                f"{whole / by_arm:.2f}x the time of {whole:,.0f} drawn whole",
             )
             # The option of drawing candidates with the matching mesh decimated further.
             coarse = decimate(body.match, 1000)

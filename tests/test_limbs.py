@@ -148,6 +148,32 @@ def test_scoring_vertex_rows_equals_scoring_their_prototypes(staged) -> None:
         pipe.index.mesh.fused.posed_as(verts[protos, :10])  # type: ignore[union-attr]
 
 
+def test_an_arms_variants_score_the_same_drawn_by_the_arm(staged) -> None:
+    """`score_postures(..., arm=)` (the rest of the body drawn once) gives the scores and
+    shifts of drawing each posture whole, and refuses rows that differ beyond that arm."""
+    pipe, rig, _ = staged
+    a, b = _two_different_left_arms(pipe)
+    area = rig.areas[0]
+    g = np.array([float(np.mean(area.x_range)), pipe.body.hb, float(np.mean(area.z_range))])
+    root = np.array([g[0], pipe.dictionary.root_height[a], g[2]])
+    rotations = pipe.dictionary.rotations
+    scorer = _scorer(
+        pipe, g, area, _observed(pipe, rig, with_limb(rotations[a], rotations[[b]], pipe.index.arm_chains[0])[0], root)
+    )
+    n = min(9, pipe.dictionary.num_prototypes)
+    protos, yaws = np.full(n, a), np.full(n, 0.2)
+    for arm, chain in enumerate(pipe.index.arm_chains):
+        rows = with_limb(rotations[a], rotations[:n], chain)
+        whole, per_whole = scorer.score_postures(rows, protos, yaws)
+        by_arm, per_arm = scorer.score_postures(rows, protos, yaws, arm=arm)
+        np.testing.assert_array_equal(by_arm, whole)
+        for i in range(n):
+            for cam, (v, d) in per_whole[i].items():
+                assert per_arm[i][cam][0] == v and np.array_equal(per_arm[i][cam][1], d)
+    with pytest.raises(ValueError, match="differ beyond arm 0"):
+        scorer.score_postures(with_limb(rotations[a], rotations[:n], pipe.index.arm_chains[1]), protos, yaws, arm=0)
+
+
 def test_turned_joints_turn_one_joint_about_each_local_axis_both_ways() -> None:
     rng = np.random.default_rng(1)
     q = rng.normal(size=(5, 4))

@@ -148,6 +148,52 @@ def test_fused_scorer_turns_and_places_prototypes(body) -> None:
     assert turned[0, 0] > 0.95  # the observed one
 
 
+@pytest.mark.parametrize("contour_weight", [0.0, 0.5])
+def test_arm_variants_drawn_by_the_arm_score_as_drawn_whole(body, contour_weight: float) -> None:
+    """Postures that differ in one arm only, scored with the rest of the body filled once
+    (`LimbFaces`), give exactly the scores and shifts of filling each whole, for either
+    arm, at a yaw and an offset; postures at different yaws are refused."""
+    from estimator.heading import yaw_matrices
+    from estimator.posture.contour import observed_contour_distance
+    from estimator.posture.limbs import limb_chains
+    from estimator.posture.render.fused import FusedScorer, LimbFaces
+
+    rig = build_rig(StageSpec(pairs=(0,)))
+    cams = [rig.camera("cam0"), rig.camera("cam1")]
+    rots, heights, rng = _walk_postures(body, 17, 3)
+    yaw, offset = 0.7, np.array([1.5, heights[0], 1.4])
+    raster = RasterRenderer(body.match.faces)
+    for chain in limb_chains(body.skeleton):
+        variants = np.repeat(rots[:1], 17, axis=0)
+        variants[1:, chain] = rots[1:, chain]  # the first posture with each other's arm
+        local = skin(body.match, body.skeleton, variants, np.zeros((17, 3))).astype(np.float32)
+        world = (local[3] @ yaw_matrices(np.array([yaw]))[0].T + offset).astype(np.float32)
+        rois, observed = [], []
+        for cam in cams:
+            full = raster.render(world[None], cam, 0.5, (0, 0, 320, 240))[0]
+            ys, xs = np.nonzero(full)
+            rois.append((int(xs.min()) - 12, int(ys.min()) - 12, int(np.ptp(xs)) + 25, int(np.ptp(ys)) + 25))
+            obs = raster.render(world[None], cam, 0.5, rois[-1])[0].astype(bool)
+            observed.append(obs | (rng.random(obs.shape) < 0.03))
+        distances = [observed_contour_distance(o, 6) for o in observed]
+        views = FusedScorer.views(
+            cams, 0.5, rois, observed, 4, similarity="iou", contour=(distances, 6, contour_weight)
+        )
+        fused = FusedScorer(body.match.faces, local)
+        moved = np.zeros(local.shape[1], bool)
+        moved[np.flatnonzero(body.match.weights[:, chain].any(axis=1))] = True
+        limb = LimbFaces.of(body.match.faces, moved)
+        assert 0 < limb.moving.shape[0] < limb.still.shape[0]
+        args = (views, np.arange(17), np.full(17, yaw), np.repeat(offset[None], 17, axis=0))
+        whole, whole_shifts = fused.score(*args)
+        split, split_shifts = fused.score(*args, limb=limb)
+        np.testing.assert_array_equal(split, whole)
+        np.testing.assert_array_equal(split_shifts, whole_shifts)
+        assert np.argmax(whole.sum(axis=1)) == 3  # the observed posture wins
+        with pytest.raises(ValueError, match="one yaw"):
+            fused.score(views, np.arange(17), np.linspace(0, 1, 17), args[3], limb=limb)
+
+
 @pytest.mark.parametrize("shape,s", [((37, 50), 4), ((20, 64), 3), ((9, 130), 8), ((5, 1), 0)])
 def test_pack_observed_equals_shifting_the_pixels(shape: tuple[int, int], s: int) -> None:
     """Bit x of shift dx, row y + s holds observed pixel (y, x + dx - s), empty outside."""

@@ -65,13 +65,14 @@ def blend(
 
 
 def _best_limb(
-    scorer: FrameScorer, fit: PostureFit, current: np.ndarray, donors: np.ndarray, chain: np.ndarray
+    scorer: FrameScorer, fit: PostureFit, current: np.ndarray, donors: np.ndarray, arm: int
 ) -> tuple[np.ndarray, float, dict[str, tuple[float, np.ndarray]]]:
-    """The best-scoring of `current` (J, 4) and `current` with the limb `chain` of each of
-    `donors` (K, J, 4), scored as one set with `current` first (the first of equals: the
-    current limb stays on a tie): its rotations, score and per-camera scores."""
-    rows = np.concatenate([current[None], with_limb(current, donors, chain)])
-    scores, per_cam = scorer.score_postures(rows, *_repeated(fit, len(rows)))
+    """The best-scoring of `current` (J, 4) and `current` with the arm `arm`
+    (`SearchIndex.arm_chains`) of each of `donors` (K, J, 4), scored as one set with
+    `current` first (the first of equals: the current arm stays on a tie): its rotations,
+    score and per-camera scores."""
+    rows = np.concatenate([current[None], with_limb(current, donors, scorer.index.arm_chains[arm])])
+    scores, per_cam = scorer.score_postures(rows, *_repeated(fit, len(rows)), arm)
     best = int(np.argmax(scores))
     return rows[best], float(scores[best]), per_cam[best]
 
@@ -90,11 +91,11 @@ def recombine_arms(scorer: FrameScorer, fit: PostureFit, donors: np.ndarray, dis
         return fit
     current = scorer.rotations_of(fit)
     donor_rotations = scorer.dictionary.rotations[donors]
-    for chain in scorer.index.arm_chains:
+    for arm, chain in enumerate(scorer.index.arm_chains):
         arms = donor_rotations
         if distinct_deg > 0:
             arms = donor_rotations[distinct_limbs(current, donor_rotations, chain, math.radians(distinct_deg))]
-        current, score, per_cam = _best_limb(scorer, fit, current, arms, chain)
+        current, score, per_cam = _best_limb(scorer, fit, current, arms, arm)
     return scorer.refit(fit, current, score, per_cam)
 
 
@@ -133,13 +134,13 @@ def arm_search(
     rotations = scorer.dictionary.rotations
     current = scorer.rotations_of(fit)
     result = fit
-    for chain, shapes, start in zip(index.arm_chains, index.arm_shapes, coarse, strict=True):
-        current, score, per_cam = _best_limb(scorer, fit, current, start, chain)
+    for arm, (chain, shapes, start) in enumerate(zip(index.arm_chains, index.arm_shapes, coarse, strict=True)):
+        current, score, per_cam = _best_limb(scorer, fit, current, start, arm)
         if near > 0:
             target = limb_shapes(scorer.skeleton, current[None], chain)[0]
             closest = nearest_limbs(shapes, target, near, spacing_m)
             if closest.size:
-                current, score, per_cam = _best_limb(scorer, fit, current, rotations[closest], chain)
+                current, score, per_cam = _best_limb(scorer, fit, current, rotations[closest], arm)
         result = scorer.refit(fit, current, score, per_cam)
     return result
 

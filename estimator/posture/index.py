@@ -26,7 +26,7 @@ from estimator.fileformat import load_npz, save_npz
 from estimator.heading import root_heading, turn_about_vertical
 from estimator.posture.limbs import limb_chains, limb_shapes, spread_limbs
 from estimator.posture.render import SilhouetteRenderer, make_renderer
-from estimator.posture.render.fused import FusedScorer
+from estimator.posture.render.fused import FusedScorer, LimbFaces
 from estimator.posture.search import coarse_clusters, successor_table
 from estimator.skeleton import matrix_from_quat_wxyz, posture_vectors
 
@@ -156,6 +156,8 @@ class SearchIndex:
             the shoulder's parent (`limb_shapes`).
         arm_spread: per arm, (<= beyond.arm_spread,) prototypes whose arms are spread over
             all of the dictionary's (`spread_limbs`).
+        arm_faces: per arm, the matching mesh's faces split into those the arm moves and
+            the others (`LimbFaces`), so that an arm's variants draw only the arm.
         refine_joints: (n,) indices of `beyond.refine_joints`.
         initial_prototype: the recording's first posture (the show's standing start).
     """
@@ -175,6 +177,7 @@ class SearchIndex:
     arm_chains: list[np.ndarray]
     arm_shapes: list[np.ndarray]
     arm_spread: list[np.ndarray]
+    arm_faces: list[LimbFaces]
     refine_joints: np.ndarray
     initial_prototype: int
 
@@ -265,6 +268,7 @@ class SearchIndex:
             arm_chains=chains,
             arm_shapes=shapes,
             arm_spread=[spread_limbs(sh, arm_spread_count) for sh in shapes],
+            arm_faces=[LimbFaces.of(match.faces, np.any(match.weights[:, c] != 0, axis=1)) for c in chains],
             refine_joints=refine,
             initial_prototype=int(dictionary.sequence_labels[0]),
         )

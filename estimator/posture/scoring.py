@@ -25,7 +25,7 @@ from estimator.heading import turn_about_vertical, yaw_matrices
 from estimator.observer import matching_size_wh
 from estimator.posture.contour import observed_contour_distance
 from estimator.posture.index import MatchingMesh, SearchIndex
-from estimator.posture.render.fused import FusedScorer, FusedViews, pack_camera, project_points
+from estimator.posture.render.fused import FusedScorer, FusedViews, LimbFaces, pack_camera, project_points
 from estimator.posture.render.fused import supports as fused_supports
 from estimator.posture.render.projection import project_scaled
 from estimator.posture.search import SearchResult, exhaustive_search, orthographic_joints
@@ -246,12 +246,14 @@ class FrameScorer:
         yaws: np.ndarray,
         mesh: MatchingMesh | None = None,
         vertices: np.ndarray | None = None,
+        limb: LimbFaces | None = None,
     ) -> tuple[ScoreFn, PerCamera]:
         """`score(positions) -> summed similarities` over the set (protos, yaws) posed at G,
         drawn with `mesh` (default: the matching mesh), and the dict it fills with
         per-camera scores and best shifts. `vertices` (B, V, 3) float32, body frame: the
         matching mesh in postures that are no prototype (blends, arm recombinations), one
-        per entry of `protos`, which then give only the hip heights."""
+        per entry of `protos`, which then give only the hip heights. `limb`: where those
+        meshes differ only in that limb's faces (`FusedScorer.score`)."""
         cfg = self.config.search
         s = self.cameras.scale
         if self.scored is not None and vertices is None:
@@ -285,7 +287,7 @@ class FrameScorer:
 
             def score_fused(idx: np.ndarray) -> np.ndarray:
                 rows = idx if vertices is not None else protos[idx]
-                sc, sh = scorer.score(packed, rows, yaws[idx], offsets[idx])
+                sc, sh = scorer.score(packed, rows, yaws[idx], offsets[idx], limb if vertices is not None else None)
                 for k, (i, row) in enumerate(zip(idx.tolist(), sc.tolist(), strict=True)):
                     per_cam[i] = {n: (row[c], sh[k, c]) for c, n in enumerate(packed.names)}
                 return sc.sum(axis=1)
@@ -307,13 +309,24 @@ class FrameScorer:
 
         return score, per_cam
 
-    def score_postures(self, rows: np.ndarray, protos: np.ndarray, yaws: np.ndarray) -> tuple[np.ndarray, PerCamera]:
+    def score_postures(
+        self, rows: np.ndarray, protos: np.ndarray, yaws: np.ndarray, arm: int | None = None
+    ) -> tuple[np.ndarray, PerCamera]:
         """Summed scores (n,) of the postures `rows` (n, J, 4) wxyz at G, turned by `yaws`,
         at the hip heights of `protos`, as one set (so that they compare), and the
-        per-camera scores and shifts."""
+        per-camera scores and shifts. `arm`: where the rows differ only in that arm
+        (`SearchIndex.arm_chains`), at one prototype and yaw: the rest of the body is then
+        drawn once (the same scores, less work)."""
         n = len(rows)
+        limb = None
+        if arm is not None:
+            chain = self.index.arm_chains[arm]
+            others = np.delete(rows, chain, axis=1)
+            if np.any(others != others[:1]) or np.any(protos != protos[0]) or np.any(yaws != yaws[0]):
+                raise ValueError(f"score_postures: rows that differ beyond arm {arm}'s joints {chain.tolist()}")
+            limb = self.index.arm_faces[arm]
         verts = skin(self.index.match_mesh, self.skeleton, matrix_from_quat_wxyz(rows), np.zeros((n, 3)))
-        score, per_cam = self.score_set(protos, yaws, vertices=verts.astype(np.float32))
+        score, per_cam = self.score_set(protos, yaws, vertices=verts.astype(np.float32), limb=limb)
         return score(np.arange(n)), per_cam
 
     def ortho(self, protos: np.ndarray, yaws: np.ndarray) -> np.ndarray:

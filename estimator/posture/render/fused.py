@@ -15,6 +15,10 @@ inner loop over 81 shifts; here every pair is one parallel iteration that
    (`estimator/posture/contour.py`): the candidate's outline and its dilations ANDed with the
    observed outline's distance bands (`pack_bands`: packed once, shifted when read).
 
+Postures that differ in one arm only (the steps beyond the dictionary try an arm's variants
+by the dozen) fill only that arm's faces, over the rest of the body filled once per camera
+(`LimbFaces`).
+
 The counts are integers, so the scores are the same numbers `best_shift_scores` gives on
 the masks `RasterRenderer` draws (tests/test_render.py checks equality). Written by hand
 because no library offers a batched silhouette rasteriser with popcount matching.
@@ -25,6 +29,7 @@ from __future__ import annotations
 import copy
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from llvmlite import ir
 from numba import njit, prange, types
@@ -258,6 +263,7 @@ def _score_all(
     protos: np.ndarray,
     yaws: np.ndarray,
     offsets: np.ndarray,
+    still: np.ndarray,
     faces: np.ndarray,
     edge_ends: np.ndarray,
     edge_faces: np.ndarray,
@@ -271,27 +277,73 @@ def _score_all(
     bands: np.ndarray,
     outline_totals: np.ndarray,
     contour_weight: float,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    best: np.ndarray,
+    sdx: np.ndarray,
+    sdy: np.ndarray,
+) -> None:
+    """Each candidate's score and best shift in each camera into `best`, `sdx`, `sdy`
+    (B, C). `still` (C, rows, words), or empty: each candidate's bits start from it
+    (`_fill_still`: the faces its postures share, for postures that differ in one limb,
+    `LimbFaces`), and `faces` are then the limb's. (The outputs come allocated: in a
+    parallel function every array made outside the prange loop is a parallel region of its
+    own, each costing a wake-up of the threads, more than a small set's views.)"""
     B, C = protos.shape[0], cams.shape[0]
     V = proto_verts.shape[2]
-    best = np.full((B, C), -2.0)
-    sdx = np.zeros((B, C), np.int64)
-    sdy = np.zeros((B, C), np.int64)
     for k in prange(B * C):
         b, c = k // C, k % C
         W, H = rois[c, 2], rois[c, 3]
         px = np.empty((2, V), np.float32)
         project_into(proto_verts[protos[b]], yaws[b], offsets[b], cams[c], rois[c, :2], px)
-        bits = np.zeros((H, (W + 63) // 64), np.uint64)
+        nw = (W + 63) // 64
+        bits = np.zeros((H, nw), np.uint64) if still.shape[0] == 0 else still[c, :H, :nw].copy()
         fill_bits(px, faces, edge_ends, edge_faces, edge_signs, bits, W)
-        v, dx, dy = match_shifts(bits, obs_shifted[c], obs_totals[c], float(W * H), s, measure)
-        if contour_weight > 0.0 and v > -2.0:
-            e = _contour_term(bits, bands[c], outline_totals[c], dx + s, dy + s, W)
-            v = mixed_score(v, e, contour_weight)
-        best[b, c] = v
-        sdx[b, c] = dx
-        sdy[b, c] = dy
-    return best, sdx, sdy
+        best[b, c], sdx[b, c], sdy[b, c] = _view_score(
+            bits, c, W, H, obs_shifted, obs_totals, s, measure, bands, outline_totals, contour_weight
+        )
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _view_score(
+    bits: np.ndarray,
+    c: int,
+    W: int,
+    H: int,
+    obs_shifted: np.ndarray,
+    obs_totals: np.ndarray,
+    s: int,
+    measure: int,
+    bands: np.ndarray,
+    outline_totals: np.ndarray,
+    contour_weight: float,
+) -> tuple:
+    """(score, dx, dy) of one candidate's bits in camera c's window W x H: the similarity at
+    the best shift, with the contour term mixed in where `contour_weight` > 0."""
+    v, dx, dy = match_shifts(bits, obs_shifted[c], obs_totals[c], float(W * H), s, measure)
+    if contour_weight > 0.0 and v > -2.0:
+        e = _contour_term(bits, bands[c], outline_totals[c], dx + s, dy + s, W)
+        v = mixed_score(v, e, contour_weight)
+    return v, dx, dy
+
+
+@njit(cache=True, nogil=True)
+def _fill_still(
+    verts: np.ndarray,
+    yaw: float,
+    offset: np.ndarray,
+    faces: np.ndarray,
+    edge_ends: np.ndarray,
+    edge_faces: np.ndarray,
+    edge_signs: np.ndarray,
+    cams: np.ndarray,
+    rois: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """`out` (C, rows, words): in each camera's window, `verts` (3, V) turned by `yaw`,
+    moved by `offset`, filled with `faces` only (`LimbFaces.still`)."""
+    px = np.empty((2, verts.shape[1]), np.float32)
+    for c in range(cams.shape[0]):
+        project_into(verts, yaw, offset, cams[c], rois[c, :2], px)
+        fill_bits(px, faces, edge_ends, edge_faces, edge_signs, out[c, : rois[c, 3]], rois[c, 2])
 
 
 def pack_camera(camera: Camera, scale: float) -> np.ndarray:
@@ -407,7 +459,10 @@ def _band_word(band: np.ndarray, row: int, w: int, ix: int) -> np.uint64:
 
 
 _NO_BANDS = np.zeros((0, 0, 0, 0), np.uint64)
+
+
 _NO_TOTALS = np.zeros(0)
+_NO_STILL = np.zeros((0, 0, 0), np.uint64)
 
 
 @dataclass(frozen=True)
@@ -426,6 +481,31 @@ class FusedViews:
     contour_bands: np.ndarray
     outline_totals: np.ndarray
     contour_weight: float
+
+
+@dataclass(frozen=True)
+class LimbFaces:
+    """A mesh's faces split for postures that differ in one limb only (an arm's variants):
+    `moving`, the faces with a vertex the limb's joints move, and `still`, the others, each
+    with its edges (`MeshEdges`). A silhouette is the union of its front-facing triangles,
+    and `fill_bits` fills the union of any set of them, so the two parts' fills ORed are
+    the whole mesh's: `still` is filled once per camera and each posture fills `moving`
+    alone (tests/test_render.py checks the scores are equal)."""
+
+    moving: np.ndarray  # (F_m, 3) int32 vertex indices of the whole mesh
+    moving_edges: MeshEdges
+    still: np.ndarray  # (F_s, 3) int32
+    still_edges: MeshEdges
+
+    @staticmethod
+    def of(faces: np.ndarray, moved: np.ndarray) -> LimbFaces:
+        """The split of `faces` (F, 3) by `moved` (V,) bool, the vertices the limb moves."""
+        faces = np.ascontiguousarray(faces, dtype=np.int32)
+        if moved.ndim != 1 or (faces.size and faces.max() >= moved.size):
+            raise ValueError(f"moved must be (V,) bool over the mesh's vertices, got shape {moved.shape}")
+        moving = moved[faces].any(axis=1)
+        part = [np.ascontiguousarray(faces[m]) for m in (moving, ~moving)]
+        return LimbFaces(part[0], MeshEdges.of(part[0]), part[1], MeshEdges.of(part[1]))
 
 
 class FusedScorer:
@@ -488,7 +568,12 @@ class FusedScorer:
         )
 
     def score(
-        self, views: FusedViews, protos: np.ndarray, yaws: np.ndarray, offsets: np.ndarray
+        self,
+        views: FusedViews,
+        protos: np.ndarray,
+        yaws: np.ndarray,
+        offsets: np.ndarray,
+        limb: LimbFaces | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Scores (B, C) float64 (the similarity at the best shift, with the contour term
         mixed in where the views carry one) and best shifts
@@ -497,25 +582,41 @@ class FusedScorer:
         Args:
             protos: (B,) prototype indices; yaws: (B,) radians about +Y; offsets: (B, 3)
                 metres, world position of each root.
+            limb: where the B postures differ only in the faces `limb.moving` (one yaw
+                and offset, the other vertices the same): their other faces are drawn
+                once. The caller vouches for it; the scores are then those without it.
         """
         protos = np.ascontiguousarray(protos, dtype=np.int64)
-        best, dx, dy = _score_all(
-            self.proto_xyz,
-            protos,
-            np.ascontiguousarray(yaws, dtype=np.float64).reshape(protos.size),
-            np.ascontiguousarray(offsets, dtype=np.float64).reshape(protos.size, 3),
-            self.faces,
-            self.edges.ends,
-            self.edges.faces,
-            self.edges.signs,
-            views.cams,
-            views.rois,
-            views.obs_shifted,
-            views.obs_totals,
-            views.shift_px,
-            views.measure,
-            views.contour_bands,
-            views.outline_totals,
-            views.contour_weight,
-        )
+        yaws = np.ascontiguousarray(yaws, dtype=np.float64).reshape(protos.size)
+        offsets = np.ascontiguousarray(offsets, dtype=np.float64).reshape(protos.size, 3)
+        B, C = protos.size, views.cams.shape[0]
+        if limb is not None and (np.any(yaws != yaws[:1]) or np.any(offsets != offsets[:1])):
+            raise ValueError("postures scored by one limb's faces need one yaw and one offset")
+        best = np.full((B, C), -2.0)
+        dx = np.zeros((B, C), np.int64)
+        dy = np.zeros((B, C), np.int64)
+        v = views
+        # The still faces are filled on one thread, so the split pays where the postures
+        # outnumber the threads that would otherwise fill them whole.
+        if limb is None or numba.get_num_threads() >= B:
+            e = self.edges
+            _score_all(
+                self.proto_xyz, protos, yaws, offsets, _NO_STILL, self.faces, e.ends, e.faces, e.signs, v.cams, v.rois,
+                v.obs_shifted, v.obs_totals, v.shift_px, v.measure, v.contour_bands, v.outline_totals,
+                v.contour_weight, best, dx, dy,
+            )  # fmt: skip
+        else:
+            words = (v.rois[:, 2] + 63) // 64
+            still = np.zeros((C, int(v.rois[:, 3].max()), int(words.max())), np.uint64)
+            e = limb.still_edges
+            _fill_still(
+                self.proto_xyz[protos[0]], yaws[0], offsets[0], limb.still, e.ends, e.faces, e.signs, v.cams, v.rois,
+                still,
+            )  # fmt: skip
+            e = limb.moving_edges
+            _score_all(
+                self.proto_xyz, protos, yaws, offsets, still, limb.moving, e.ends, e.faces, e.signs, v.cams, v.rois,
+                v.obs_shifted, v.obs_totals, v.shift_px, v.measure, v.contour_bands, v.outline_totals,
+                v.contour_weight, best, dx, dy,
+            )  # fmt: skip
         return best, np.stack([dx, dy], axis=-1)
