@@ -297,32 +297,13 @@ def _score_all(
         nw = (W + 63) // 64
         bits = np.zeros((H, nw), np.uint64) if still.shape[0] == 0 else still[c, :H, :nw].copy()
         fill_bits(px, faces, edge_ends, edge_faces, edge_signs, bits, W)
-        best[b, c], sdx[b, c], sdy[b, c] = _view_score(
-            bits, c, W, H, obs_shifted, obs_totals, s, measure, bands, outline_totals, contour_weight
-        )
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _view_score(
-    bits: np.ndarray,
-    c: int,
-    W: int,
-    H: int,
-    obs_shifted: np.ndarray,
-    obs_totals: np.ndarray,
-    s: int,
-    measure: int,
-    bands: np.ndarray,
-    outline_totals: np.ndarray,
-    contour_weight: float,
-) -> tuple:
-    """(score, dx, dy) of one candidate's bits in camera c's window W x H: the similarity at
-    the best shift, with the contour term mixed in where `contour_weight` > 0."""
-    v, dx, dy = match_shifts(bits, obs_shifted[c], obs_totals[c], float(W * H), s, measure)
-    if contour_weight > 0.0 and v > -2.0:
-        e = _contour_term(bits, bands[c], outline_totals[c], dx + s, dy + s, W)
-        v = mixed_score(v, e, contour_weight)
-    return v, dx, dy
+        v, dx, dy = match_shifts(bits, obs_shifted[c], obs_totals[c], float(W * H), s, measure)
+        if contour_weight > 0.0 and v > -2.0:
+            e = _contour_term(bits, bands[c], outline_totals[c], dx + s, dy + s, W)
+            v = mixed_score(v, e, contour_weight)
+        best[b, c] = v
+        sdx[b, c] = dx
+        sdy[b, c] = dy
 
 
 @njit(cache=True, nogil=True)
