@@ -17,6 +17,11 @@ Printed per run, over a window after the start:
                event loop and the websocket's writer)
   cpu          CPU seconds per second of the server's main process and of each child
                (the observing process)
+  where        from the show's stored records of the window (`GET /api/shows/{id}/
+               motion.jsonl`, their `timings_ms`): the fitting half's milliseconds per
+               posture frame (mean/p90) and per other frame (mean), and the cameras' half
+               (foreground and tracking of all cameras) per frame set (mean/p90): which
+               half leaves the cameras no room
 
 The large dictionary: the shared rehearsal takes 001-008 of all nine contents when
 ../shared/data/rehearsals exists (about 3,800 prototypes at 7 degrees), else procedural
@@ -175,6 +180,8 @@ def run_show(url: str, port: int, pid: int, spec: dict[str, Any], warmup: float,
     after = httpx.get(f"{url}/api/shows/{show['id']}").json()["live"]
     cpu = [(cpu_seconds(p) - cpu0[p]) / elapsed for p in procs if os.path.exists(f"/proc/{p}")]
     httpx.post(f"{url}/api/shows/{show['id']}/stop", timeout=120)
+    stored = httpx.get(f"{url}/api/shows/{show['id']}/motion.jsonl", timeout=120).text.splitlines()
+    window = [r for r in map(json.loads, filter(None, stored)) if t0 <= r["capture_ts"] <= t0 + elapsed]
     fps = float(spec_fps(after))
     done = (after["frames"] - before["frames"]) / elapsed
     send = np.array([m["send_ts"] - m["capture_ts"] for m in msgs]) * 1e3
@@ -193,6 +200,23 @@ def run_show(url: str, port: int, pid: int, spec: dict[str, Any], warmup: float,
         "messages": len(msgs),
         "cpu": cpu,
         "plan": after["plan"],
+    } | halves(window)
+
+
+def halves(records: list[dict[str, Any]]) -> dict[str, float]:
+    """The two halves' milliseconds per frame set in stored estimate records: the fitting
+    half (`total` less foreground and tracking) on posture frames and on the others, and
+    the cameras' half (foreground and tracking)."""
+    timed = [r for r in records if "timings_ms" in r]
+    observe = np.array([r["timings_ms"].get("foreground", 0.0) + r["timings_ms"].get("tracking", 0.0) for r in timed])
+    fit = np.array([r["timings_ms"].get("total", 0.0) for r in timed]) - observe
+    posture = np.array([bool(r.get("posture_estimated")) for r in timed], bool)
+    return {
+        "fit_posture_mean_ms": float(np.mean(fit[posture])) if posture.any() else float("nan"),
+        "fit_posture_p90_ms": percentile(fit[posture], 90),
+        "fit_other_mean_ms": float(np.mean(fit[~posture])) if (~posture).any() else float("nan"),
+        "observe_mean_ms": float(np.mean(observe)) if observe.size else float("nan"),
+        "observe_p90_ms": percentile(observe, 90),
     }
 
 
@@ -212,7 +236,10 @@ def fmt(r: dict[str, Any]) -> str:
     return (
         f"{r['sets_per_s']:6.1f} sets/s, done {r['done_share']:5.1%}, posture median {r['posture_median']:.0f} "
         f"({share}), send p50/p99 {r['send_p50_ms']:.1f}/{r['send_p99_ms']:.1f} ms "
-        f"(estimated {r['estimated_p50_ms']:.1f}/{r['estimated_p99_ms']:.1f}), cpu {cpu} ({r['plan']})"
+        f"(estimated {r['estimated_p50_ms']:.1f}/{r['estimated_p99_ms']:.1f}), cpu {cpu} ({r['plan']})\n"
+        f"              where: fit {r['fit_posture_mean_ms']:.1f}/{r['fit_posture_p90_ms']:.1f} ms a posture frame, "
+        f"{r['fit_other_mean_ms']:.2f} ms another; "
+        f"cameras {r['observe_mean_ms']:.1f}/{r['observe_p90_ms']:.1f} ms a set"
     )
 
 
