@@ -180,24 +180,28 @@ def _neighbours(x: np.ndarray, y: int, w: int) -> tuple:
 
 
 @njit(cache=True, nogil=True)
-def _dilate_rows(x: np.ndarray, rows: np.ndarray, last: np.uint64, lo: int, hi: int) -> None:
-    """x := x dilated by the 3x3 square, clipped to the window (`last`: the last word's
-    pixels inside it), where x is empty outside rows lo..hi: only rows lo - 1 .. hi + 1
-    change. `rows` is scratch of x's shape, empty outside the rows it was written."""
-    H, nw = x.shape
-    for y in range(lo, hi + 1):
-        for w in range(nw):
-            left, right = _neighbours(x, y, w)
-            rows[y, w] = x[y, w] | left | right
-        rows[y, nw - 1] &= last
-    for y in range(max(lo - 1, 0), min(hi + 2, H)):
-        for w in range(nw):
-            v = rows[y, w]
-            if y > 0:
-                v |= rows[y - 1, w]
-            if y + 1 < H:
-                v |= rows[y + 1, w]
-            x[y, w] = v
+def _dilate_rows(
+    x: np.ndarray, rows: np.ndarray, keep: np.ndarray, s: int, H: int, lo: int, hi: int, against: np.ndarray
+) -> int:
+    """x := x dilated by the 3x3 square, clipped to the window, where x is empty outside
+    rows lo..hi: only rows lo - 1 .. hi + 1 change. x, `rows` (scratch, empty outside the
+    rows it was written), `keep` and `against` are the window's words in rows of stride s:
+    a row's words, then one empty word, with an empty row above and below; `keep` holds the
+    window's pixels (none in the empty words). Returns |x & against| of the dilated x.
+
+    The padding makes every word's neighbours plain reads, so both passes are flat loops
+    the compiler turns into vector instructions (SIMD lanes over several words at once)."""
+    one = np.uint64(1)
+    top = np.uint64(63)
+    for i in range((lo + 1) * s, (hi + 2) * s):
+        v = x[i]
+        rows[i] = (v | (v << one) | (x[i - 1] >> top) | (v >> one) | (x[i + 1] << top)) & keep[i]
+    hits = 0
+    for i in range((max(lo - 1, 0) + 1) * s, (min(hi + 1, H - 1) + 2) * s):
+        v = rows[i - s] | rows[i] | rows[i + s]
+        x[i] = v
+        hits += _popcount(v & against[i])
+    return hits
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -240,20 +244,24 @@ def _contour_term(bits: np.ndarray, bands: np.ndarray, outline_o: float, ix: int
                         near_p += _popcount(hit)
     near_o = 0
     if last_row >= 0:
-        observed = np.empty((H, nw), np.uint64)  # the observed outline at this shift
+        # The outline, the observed outline at this shift and the window's pixels in
+        # `_dilate_rows`'s padded rows.
+        s = nw + 1
+        grown = np.zeros((H + 2) * s, np.uint64)
+        observed = np.zeros((H + 2) * s, np.uint64)
+        keep = np.zeros((H + 2) * s, np.uint64)
         for y in range(H):
             for w in range(nw):
-                observed[y, w] = _band_word(bands[0], y + iy, w, ix)
-        grown = edge.copy()
-        scratch = np.zeros((H, nw), np.uint64)
+                i = (y + 1) * s + w
+                grown[i] = edge[y, w]
+                observed[i] = _band_word(bands[0], y + iy, w, ix)
+                keep[i] = last if w == nw - 1 else ~np.uint64(0)
+                near_o += _popcount(grown[i] & observed[i])
+        scratch = np.zeros((H + 2) * s, np.uint64)
         lo, hi = first_row, last_row
-        for k in range(tau):
-            if k > 0:
-                _dilate_rows(grown, scratch, last, lo, hi)
-                lo, hi = max(lo - 1, 0), min(hi + 1, H - 1)
-            for y in range(lo, hi + 1):
-                for w in range(nw):
-                    near_o += _popcount(grown[y, w] & observed[y, w])
+        for _ in range(1, tau):  # the outline grown band by band
+            near_o += _dilate_rows(grown, scratch, keep, s, H, lo, hi, observed)
+            lo, hi = max(lo - 1, 0), min(hi + 1, H - 1)
     return contour_score_from_hits(float(near_p), float(outline_p), float(near_o), outline_o, tau)
 
 
