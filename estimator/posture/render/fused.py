@@ -190,7 +190,7 @@ def _dilate_rows(
     window's pixels (none in the empty words). Returns |x & against| of the dilated x.
 
     The padding makes every word's neighbours plain reads, so both passes are flat loops
-    the compiler turns into vector instructions (SIMD lanes over several words at once)."""
+    without a branch per word, which LLVM can run on SIMD lanes."""
     one = np.uint64(1)
     top = np.uint64(63)
     for i in range((lo + 1) * s, (hi + 2) * s):
