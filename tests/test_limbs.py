@@ -150,7 +150,8 @@ def test_scoring_vertex_rows_equals_scoring_their_prototypes(staged) -> None:
 
 def test_an_arms_variants_score_the_same_drawn_by_the_arm(staged) -> None:
     """`score_postures(..., arm=)` (the rest of the body drawn once) gives the scores and
-    shifts of drawing each posture whole, and refuses rows that differ beyond that arm."""
+    shifts of drawing each posture whole, and refuses rows that differ beyond that arm (and
+    a limb's split without the postures' own vertices)."""
     pipe, rig, _ = staged
     a, b = _two_different_left_arms(pipe)
     area = rig.areas[0]
@@ -170,6 +171,8 @@ def test_an_arms_variants_score_the_same_drawn_by_the_arm(staged) -> None:
         for i in range(n):
             for cam, (v, d) in per_whole[i].items():
                 assert per_arm[i][cam][0] == v and np.array_equal(per_arm[i][cam][1], d)
+    with pytest.raises(ValueError, match="a limb's faces split"):
+        scorer.score_set(protos, yaws, limb=pipe.index.arm_faces[0])  # prototypes: no vertices given
     with pytest.raises(ValueError, match="differ beyond arm 0"):
         scorer.score_postures(with_limb(rotations[a], rotations[:n], pipe.index.arm_chains[1]), protos, yaws, arm=0)
 

@@ -259,6 +259,8 @@ class FrameScorer:
         if self.scored is not None and vertices is None:
             self.scored.update(int(p) for p in protos)
         mesh = self.index.mesh if mesh is None else mesh
+        if limb is not None and (mesh is not self.index.mesh or vertices is None):
+            raise ValueError("score_set: a limb's faces split the matching mesh's vertices given per posture")
         views = self.views(protos, vertices)
         per_cam: PerCamera = {}
         fused = mesh.fused if all(fused_supports(cam) for cam, _, _ in views) else None
@@ -287,7 +289,7 @@ class FrameScorer:
 
             def score_fused(idx: np.ndarray) -> np.ndarray:
                 rows = idx if vertices is not None else protos[idx]
-                sc, sh = scorer.score(packed, rows, yaws[idx], offsets[idx], limb if vertices is not None else None)
+                sc, sh = scorer.score(packed, rows, yaws[idx], offsets[idx], limb)
                 for k, (i, row) in enumerate(zip(idx.tolist(), sc.tolist(), strict=True)):
                     per_cam[i] = {n: (row[c], sh[k, c]) for c, n in enumerate(packed.names)}
                 return sc.sum(axis=1)
