@@ -324,7 +324,7 @@ class FrameScorer:
         if arm is not None:
             chain = self.index.arm_chains[arm]
             others = np.delete(rows, chain, axis=1)
-            if np.any(others != others[:1]) or np.any(protos != protos[0]) or np.any(yaws != yaws[0]):
+            if np.any(others != others[:1]):  # one yaw and hip height: FusedScorer.score checks
                 raise ValueError(f"score_postures: rows that differ beyond arm {arm}'s joints {chain.tolist()}")
             limb = self.index.arm_faces[arm]
         verts = skin(self.index.match_mesh, self.skeleton, matrix_from_quat_wxyz(rows), np.zeros((n, 3)))

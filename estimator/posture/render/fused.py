@@ -181,13 +181,13 @@ def _neighbours(x: np.ndarray, y: int, w: int) -> tuple:
 
 @njit(cache=True, nogil=True)
 def _dilate_rows(
-    x: np.ndarray, rows: np.ndarray, keep: np.ndarray, s: int, H: int, lo: int, hi: int, against: np.ndarray
+    x: np.ndarray, rows: np.ndarray, last: np.uint64, s: int, H: int, lo: int, hi: int, against: np.ndarray
 ) -> int:
-    """x := x dilated by the 3x3 square, clipped to the window, where x is empty outside
-    rows lo..hi: only rows lo - 1 .. hi + 1 change. x, `rows` (scratch, empty outside the
-    rows it was written), `keep` and `against` are the window's words in rows of stride s:
-    a row's words, then one empty word, with an empty row above and below; `keep` holds the
-    window's pixels (none in the empty words). Returns |x & against| of the dilated x.
+    """x := x dilated by the 3x3 square, clipped to the window (`last`: the last word's
+    pixels inside it), where x is empty outside rows lo..hi: only rows lo - 1 .. hi + 1
+    change. x, `rows` (scratch, empty outside the rows it was written) and `against` are
+    the window's H rows of words padded to stride s: a row's words, then one empty word,
+    with an empty row above and below. Returns |x & against| of the dilated x.
 
     The padding makes every word's neighbours plain reads, so both passes are flat loops
     without a branch per word, which LLVM can run on SIMD lanes."""
@@ -195,7 +195,10 @@ def _dilate_rows(
     top = np.uint64(63)
     for i in range((lo + 1) * s, (hi + 2) * s):
         v = x[i]
-        rows[i] = (v | (v << one) | (x[i - 1] >> top) | (v >> one) | (x[i + 1] << top)) & keep[i]
+        rows[i] = v | (v << one) | (x[i - 1] >> top) | (v >> one) | (x[i + 1] << top)
+    for y in range(lo + 1, hi + 2):  # back inside the window: its last word, its empty word
+        rows[y * s + s - 2] &= last
+        rows[y * s + s - 1] = 0
     hits = 0
     for i in range((max(lo - 1, 0) + 1) * s, (min(hi + 1, H - 1) + 2) * s):
         v = rows[i - s] | rows[i] | rows[i + s]
@@ -218,7 +221,9 @@ def _contour_term(bits: np.ndarray, bands: np.ndarray, outline_o: float, ix: int
     tau = bands.shape[0]
     one = np.uint64(1)
     last = ~np.uint64(0) if width % 64 == 0 else (one << np.uint64(width % 64)) - one
-    edge = np.zeros((H, nw), np.uint64)
+    # The outline in `_dilate_rows`'s padded rows, grown there band by band.
+    s = nw + 1
+    grown = np.zeros((H + 2) * s, np.uint64)
     first_row, last_row = H, -1
     outline_p = 0
     near_p = 0
@@ -231,7 +236,7 @@ def _contour_term(bits: np.ndarray, bands: np.ndarray, outline_o: float, ix: int
                 down = bits[y + 1, w] if y + 1 < H else np.uint64(0)
                 v &= ~(left & right & up & down)
                 if v:
-                    edge[y, w] = v
+                    grown[(y + 1) * s + w] = v
                     first_row = min(first_row, y)
                     last_row = y
                     n = _popcount(v)
@@ -244,23 +249,16 @@ def _contour_term(bits: np.ndarray, bands: np.ndarray, outline_o: float, ix: int
                         near_p += _popcount(hit)
     near_o = 0
     if last_row >= 0:
-        # The outline, the observed outline at this shift and the window's pixels in
-        # `_dilate_rows`'s padded rows.
-        s = nw + 1
-        grown = np.zeros((H + 2) * s, np.uint64)
-        observed = np.zeros((H + 2) * s, np.uint64)
-        keep = np.zeros((H + 2) * s, np.uint64)
+        observed = np.zeros((H + 2) * s, np.uint64)  # the observed outline at this shift, padded
         for y in range(H):
             for w in range(nw):
                 i = (y + 1) * s + w
-                grown[i] = edge[y, w]
                 observed[i] = _band_word(bands[0], y + iy, w, ix)
-                keep[i] = last if w == nw - 1 else ~np.uint64(0)
                 near_o += _popcount(grown[i] & observed[i])
         scratch = np.zeros((H + 2) * s, np.uint64)
         lo, hi = first_row, last_row
-        for _ in range(1, tau):  # the outline grown band by band
-            near_o += _dilate_rows(grown, scratch, keep, s, H, lo, hi, observed)
+        for _ in range(1, tau):
+            near_o += _dilate_rows(grown, scratch, last, s, H, lo, hi, observed)
             lo, hi = max(lo - 1, 0), min(hi + 1, H - 1)
     return contour_score_from_hits(float(near_p), float(outline_p), float(near_o), outline_o, tau)
 
