@@ -23,6 +23,45 @@ from estimator.config import TrackingConfig
 
 log = logging.getLogger(__name__)
 
+#: Pixels about the seeding region's box where corners are measured: the corner measure's
+#: reach (a 3x3 gradient summed over 5x5: 3 px) plus its local-maximum test (1 px), with
+#: room to spare. The corners are those of the whole frame (`seed_corners`).
+SEED_MARGIN_PX = 8
+
+
+def seed_corners(
+    grey: np.ndarray, region: np.ndarray, existing: np.ndarray | None, config: TrackingConfig
+) -> np.ndarray | None:
+    """(N, 1, 2) float32 pixels: `existing` points (or None) and new corners of the grey
+    frame (H, W) uint8 inside `region` (H, W) bool, at least `min_distance_px` from them
+    and from each other, up to `max_corners` in all (OpenCV's `goodFeaturesToTrack`);
+    None where there are none.
+
+    Corners are looked for in the region's box grown by SEED_MARGIN_PX only, not in the
+    whole frame, whose corner measure was most of a re-seed's cost: the same corners in the
+    same order, since a pixel's measure, its local-maximum test and the quality level (from
+    the masked maximum) all lie within the margin."""
+    want = config.max_corners - (0 if existing is None else len(existing))
+    if want <= 0:
+        return existing
+    H, W = grey.shape
+    bx, by, bw, bh = cv2.boundingRect(np.ascontiguousarray(region, dtype=bool).view(np.uint8))
+    if bw == 0:
+        return existing
+    m = SEED_MARGIN_PX
+    x0, y0, x1, y1 = max(bx - m, 0), max(by - m, 0), min(bx + bw + m, W), min(by + bh + m, H)
+    mask = region[y0:y1, x0:x1].astype(np.uint8) * 255
+    if existing is not None:
+        for x, y in existing.reshape(-1, 2):
+            cv2.circle(mask, (round(float(x)) - x0, round(float(y)) - y0), int(config.min_distance_px), 0, -1)
+    new = cv2.goodFeaturesToTrack(
+        grey[y0:y1, x0:x1], want, config.quality, config.min_distance_px, mask=mask, blockSize=5
+    )
+    if new is None:
+        return existing
+    new = new.astype(np.float32).reshape(-1, 1, 2) + np.array([x0, y0], np.float32)
+    return new if existing is None else np.concatenate([existing, new])
+
 
 @dataclass(frozen=True)
 class TrackState:
@@ -104,25 +143,9 @@ class TargetTracker:
     def active(self) -> bool:
         return self._pts is not None
 
-    def _seed(self, grey: np.ndarray, region: np.ndarray, existing: np.ndarray | None) -> np.ndarray | None:
-        mask = region.astype(np.uint8) * 255
-        if existing is not None:
-            for x, y in existing.reshape(-1, 2):
-                cv2.circle(mask, (round(float(x)), round(float(y))), int(self.config.min_distance_px), 0, -1)
-        want = self.config.max_corners - (0 if existing is None else len(existing))
-        if want <= 0:
-            return existing
-        new = cv2.goodFeaturesToTrack(
-            grey, want, self.config.quality, self.config.min_distance_px, mask=mask, blockSize=5
-        )
-        if new is None:
-            return existing
-        new = new.astype(np.float32).reshape(-1, 1, 2)
-        return new if existing is None else np.concatenate([existing, new])
-
     def start(self, grey: np.ndarray, region: np.ndarray) -> bool:
         """Start tracking the target in `region` (H, W) bool; False if it has no corners."""
-        self._pts = self._seed(grey, region, None)
+        self._pts = seed_corners(grey, region, None, self.config)
         self._prev = grey
         self._missing = 0
         if self._pts is None or len(self._pts) < 4:
@@ -177,7 +200,7 @@ class TargetTracker:
             # Re-seed from the foreground around where the target is.
             region = self._region(foreground, p1)
             if region is not None:
-                merged = self._seed(grey, region, p1.reshape(-1, 1, 2) if len(p1) else None)
+                merged = seed_corners(grey, region, p1.reshape(-1, 1, 2) if len(p1) else None, self.config)
                 p1 = merged.reshape(-1, 2) if merged is not None else p1
         if len(p1) < 4 or not foreground.any():
             self._missing += 1

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from estimator.config import TrackingConfig
-from estimator.tracking import TargetTracker, near_foreground
+from estimator.tracking import TargetTracker, near_foreground, seed_corners
 
 
 def _scene(
@@ -100,3 +100,34 @@ def test_affine_refinement_leaves_ransacs_inliers_alone() -> None:
         _, plain = cv2.estimateAffine2D(p0, p1, refineIters=0, **kw)
         assert refined is not None and np.array_equal(refined, plain)
         assert 40 < int(plain.sum()) < 80 - 8
+
+
+@pytest.mark.parametrize("where", ["inside", "at the corner"])
+def test_seeded_corners_are_those_of_the_whole_frame(where: str) -> None:
+    """Corners measured in the region's box plus a margin are the whole frame's, in the
+    same order: a textured region inside the frame and one reaching its corner, with and
+    without points already held (kept clear of by min_distance_px)."""
+    rng = np.random.default_rng(3)
+    grey = cv2.GaussianBlur(rng.uniform(0, 255, (240, 320)).astype(np.float32), (0, 0), 1.2).astype(np.uint8)
+    region = np.zeros(grey.shape, bool)
+    if where == "inside":
+        region[60:170, 100:190] = True
+    else:
+        region[:90, 250:] = True
+    cfg = TrackingConfig()
+
+    def whole_frame(existing: np.ndarray | None) -> np.ndarray | None:
+        mask = region.astype(np.uint8) * 255
+        for x, y in [] if existing is None else existing.reshape(-1, 2):
+            cv2.circle(mask, (round(float(x)), round(float(y))), int(cfg.min_distance_px), 0, -1)
+        want = cfg.max_corners - (0 if existing is None else len(existing))
+        new = cv2.goodFeaturesToTrack(grey, want, cfg.quality, cfg.min_distance_px, mask=mask, blockSize=5)
+        new = new.astype(np.float32).reshape(-1, 1, 2)
+        return new if existing is None else np.concatenate([existing, new])
+
+    first = seed_corners(grey, region, None, cfg)
+    assert first is not None and len(first) == cfg.max_corners
+    np.testing.assert_array_equal(first, whole_frame(None))
+    held = first[::4]
+    np.testing.assert_array_equal(seed_corners(grey, region, held, cfg), whole_frame(held))
+    assert seed_corners(grey, np.zeros_like(region), held, cfg) is held
