@@ -19,7 +19,9 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import queue
 import shutil
+import threading
 import traceback
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
@@ -30,6 +32,7 @@ from multiprocessing import shared_memory
 from multiprocessing.connection import Connection
 from typing import Any, Protocol, runtime_checkable
 
+import cv2
 import numpy as np
 
 from app.heap import freeze_long_lived
@@ -90,6 +93,10 @@ def _serve(
     camera_threads: int,
 ) -> None:
     """The child: observe the frame set of each slot it is told of, in order."""
+    # OpenCV's own pool off, as in the parent (`app.schedule.opencv_pool_off`): the cameras
+    # get threads of their own here where the plan gives them any, and on two cores the
+    # other core is the fit's. Its spinning workers took CPU from the fitting process.
+    cv2.setNumThreads(1)
     shm = shared_memory.SharedMemory(name=shm_name)
     pool = ThreadPoolExecutor(camera_threads, thread_name_prefix="camera") if camera_threads > 1 else None
     views = []
@@ -205,6 +212,7 @@ class ObservingProcess:
             raise
         self._sent: deque[FrameSet] = deque()
         self._submitted = 0
+        self._taken = 0
 
     @property
     def pid(self) -> int | None:
@@ -273,8 +281,11 @@ class ObservingProcess:
         """The observation of the oldest frame set submitted and not yet taken."""
         if not self._sent:
             raise RuntimeError("ObservingProcess.result: nothing was submitted")
-        slot = (self._submitted - len(self._sent)) % self.slots
+        # Its own count, not `_submitted - len(_sent)`: a feeding thread may submit while
+        # this one takes (`observed_elsewhere` with a live feed).
+        slot = self._taken % self.slots
         fs = self._sent.popleft()
+        self._taken += 1
         _, frame, states, started, timings = self._receive()
         assert frame == fs.frame, (frame, fs.frame)
         views = self._views[slot]
@@ -314,11 +325,12 @@ class ObservingProcess:
 @runtime_checkable
 class LiveFrameSets(Protocol):
     """Frame sets that arrive as the cameras capture them (a live show's feed): iterating
-    waits for the next one; `ready()` says without waiting whether one is there now."""
+    waits for the next one, and a thread of their own hands them to the observing process
+    (`observed_as_they_arrive`). `live` (true) is what tells such a feed from a list."""
+
+    live: bool
 
     def __iter__(self) -> Iterator[FrameSet]: ...
-
-    def ready(self) -> bool: ...
 
 
 def observed_elsewhere(
@@ -330,37 +342,33 @@ def observed_elsewhere(
     """The estimates of `frame_sets`, in order, the same as `pipe.update` of each after
     `pipe.reset()`, with the observing half in `observing`'s process: this process fits
     and finishes frame t while the child observes the frame sets after it (`ahead` of them,
-    at most its slots - 1, the default; a callable is asked before each fit, so a live show
-    can let the child work further ahead while it is behind). A frame set is taken from
-    `frame_sets` only when there is room for it, so a live feed hands over the newest one it
-    has then. From a live feed (`LiveFrameSets`) that may be observed one set ahead (a show
-    that keeps up: latency first), a set is waited for only when nothing else is observed
-    or waits to be fitted: frame t is fitted at once, not once frame t + 1 has arrived
-    (which would add up to a frame period to every estimate's latency). Allowed more sets
-    ahead (a show behind at its highest posture interval: throughput first), it waits for
-    them before the fit as from any other source, so that the child observes them while
-    this process fits. Both start over (`reset`): the child's per-camera state and the
-    pipeline's own are two copies that must begin together."""
+    at most its slots - 1, the default; a callable is asked again as each set is handed
+    over, so a live show can change it as it goes). Both start over (`reset`): the child's
+    per-camera state and the pipeline's own are two copies that must begin together.
+
+    From a live feed (`LiveFrameSets`) a thread of this process hands each set to the child
+    as soon as it has arrived and there is room (`observed_as_they_arrive`): the cameras'
+    half works on while a long posture frame is fitted, and frame t is fitted as soon as it
+    is observed, never held until frame t + 1 has arrived. From any other source a set is
+    taken only when there is room for it, in this thread."""
     pipe.reset()
     observing.reset()
-    ready = frame_sets.ready if isinstance(frame_sets, LiveFrameSets) else None
-    frames = iter(frame_sets)
     most = observing.slots - 1
 
     def room() -> int:
         wanted = most if ahead is None else ahead() if callable(ahead) else ahead
         return max(1, min(int(wanted), most))
 
+    if isinstance(frame_sets, LiveFrameSets):
+        yield from observed_as_they_arrive(pipe, frame_sets, observing, room)
+        return
+    frames = iter(frame_sets)
     waiting = 0
     ended = False
 
-    def fill(holding: bool) -> None:
-        """Submit frame sets while there is room; `holding`: an observation waits to be
-        fitted (then a live set one ahead that is not there yet is not waited for)."""
+    def fill() -> None:
         nonlocal waiting, ended
-        while not ended and waiting < (wanted := room()):
-            if holding and wanted == 1 and ready is not None and not ready():
-                return
+        while not ended and waiting < room():
             nxt = next(frames, None)
             if nxt is None:
                 ended = True
@@ -368,10 +376,79 @@ def observed_elsewhere(
             observing.submit(nxt)
             waiting += 1
 
-    fill(holding=False)
+    fill()
     while waiting:
         obs = observing.result()
         waiting -= 1
-        fill(holding=True)
+        fill()
         yield pipe.finish(pipe.fit(obs))
-        fill(holding=False)
+        fill()
+
+
+#: What the feeding thread hands over after the feed's last frame set.
+_END = object()
+
+#: How long the feeding thread may take to notice that its estimates are no longer
+#: wanted (the feed's own wait for a frame set is shorter: `TakeFeed`, 0.5 s).
+FEEDER_JOIN_S = 5.0
+
+
+def observed_as_they_arrive(
+    pipe: Pipeline, frame_sets: LiveFrameSets, observing: ObservingProcess, room: Callable[[], int]
+) -> Iterator[Estimate]:
+    """The estimates of a live feed, in order (`observed_elsewhere` after its resets): a
+    feeding thread takes each frame set from the feed as soon as fewer than `room()` wait
+    to be fitted after the one being fitted, and submits it to the child; this thread
+    takes the observations in order and fits them.
+
+    Why a thread: handed over only between fits, the sets that arrive during a long posture
+    frame waited for its end, and then for the child one after the other, while the child
+    had sat idle; with four cameras the cameras' half is most of a frame period, so that
+    wait was never made up and the show skipped frame sets. An observation's masks stay
+    valid as for `observed_elsewhere`: set t's slot is written again by set t + slots,
+    which the feeder submits only once set t + 1 is taken, after set t's estimate has been
+    handed out and this generator resumed."""
+    cond = threading.Condition()
+    handed: queue.SimpleQueue[object] = queue.SimpleQueue()  # per set submitted: True; then _END or the error
+    stop = threading.Event()
+    ahead = 0  # submitted and not yet taken to be fitted (under cond)
+
+    def feed() -> None:
+        nonlocal ahead
+        try:
+            frames = iter(frame_sets)
+            while True:
+                with cond:
+                    while ahead >= room() and not stop.is_set():
+                        cond.wait(0.05)  # room() may grow meanwhile
+                if stop.is_set():
+                    return
+                fs = next(frames, None)  # waits for the cameras; the feed applies its latency rule
+                if fs is None:
+                    handed.put(_END)
+                    return
+                if stop.is_set():
+                    return
+                observing.submit(fs)
+                with cond:
+                    ahead += 1
+                handed.put(True)
+        except BaseException as e:  # handed to the fitting thread, which raises it
+            handed.put(e)
+
+    feeder = threading.Thread(target=feed, name="observe-feed", daemon=True)
+    feeder.start()
+    try:
+        while (got := handed.get()) is not _END:
+            if isinstance(got, BaseException):
+                raise got
+            obs = observing.result()
+            with cond:
+                ahead -= 1
+                cond.notify()
+            yield pipe.finish(pipe.fit(obs))
+    finally:
+        stop.set()
+        with cond:
+            cond.notify()
+        feeder.join(FEEDER_JOIN_S)

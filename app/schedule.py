@@ -19,6 +19,7 @@ from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Literal
 
+import cv2
 import numba
 import numpy as np
 
@@ -155,6 +156,20 @@ def numba_threads(n: int) -> Iterator[None]:
         numba.set_num_threads(before)
 
 
+@contextmanager
+def opencv_pool_off() -> Iterator[None]:
+    """OpenCV's own thread pool off inside the block (process-wide: OpenCV has one
+    setting). Every plan splits the cameras over threads or processes of its own, and the
+    OpenCV calls of one camera or one fit are small: its pool gained them no wall time,
+    while its workers wait for work spinning, taking the CPU the other half needs."""
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(before)
+
+
 @dataclass
 class PostureRate:
     """The posture interval a live show runs at: its target (the show's `posture_every`),
@@ -177,6 +192,9 @@ class PostureRate:
         headroom: a level is taken only when its predicted cost is at most this share of
             the period (so that a lower level is not taken and left again at once).
         behind_limit_s: a frame set this far behind the cameras moves up a level at once.
+        ahead_s: the cameras' half may observe the sets of this many seconds ahead of the
+            fit (`ahead`); more lets it work on through a longer posture frame, and holds
+            more sets to be fitted where the fit falls behind.
     """
 
     target: int
@@ -185,6 +203,7 @@ class PostureRate:
     overlapped: bool = True
     headroom: float = 0.8
     behind_limit_s: float = 0.05
+    ahead_s: float = 0.03
     #: Frames between two changes of level, so that the means settle at the new one.
     settle_frames: int = 50
     every: int = field(init=False)
@@ -209,13 +228,13 @@ class PostureRate:
 
     @property
     def ahead(self) -> int:
-        """Frame sets the cameras' half may observe ahead of the fit: one, for the least
-        latency, while the fit keeps up; more at the highest interval while it still does
-        not, so that the cameras' process works on while a long posture frame is fitted
-        (more frame sets estimated, at the cost of latency)."""
-        at_ceiling = self.every == self.levels[-1]
-        now = self.cost_s(self.every)
-        return 3 if at_ceiling and now is not None and now > self.period_s else 1
+        """Frame sets the cameras' half may observe ahead of the one being fitted: those
+        that arrive in `ahead_s` (a long posture frame), at least one. A live feed hands
+        each set over as it arrives (`app.observing.observed_as_they_arrive`), so the sets
+        that come while a posture frame is fitted are observed meanwhile and fitted right
+        after it; allowed only one, the cameras' half sat idle then and observed them one
+        after the other afterwards, and with four cameras the show fell behind."""
+        return max(1, round(self.ahead_s / self.period_s))
 
     def cost_s(self, every: int) -> float | None:
         """Predicted seconds per frame set at interval `every` (None until both kinds of
@@ -260,8 +279,9 @@ def compiled_runtime() -> dict[str, Any]:
     """What the compiled kernels run with, for a benchmark's host line: numba's version,
     the threading layer in use (once a parallel kernel has run) and its threads, the CPU
     LLVM compiles for and its vector features, the settings that change them
-    (`NUMBA_*`, `OMP_*`), and how many of the estimator's kernels came from numba's cache
-    (hits) or were compiled in this process (misses)."""
+    (`NUMBA_*`, `OMP_*`), how many of the estimator's kernels came from numba's cache
+    (hits) or were compiled in this process (misses), and OpenCV's version and pool size
+    (`opencv_pool_off` sets it to one inside a planned run)."""
     import pkgutil
 
     import llvmlite.binding as ll
@@ -299,6 +319,8 @@ def compiled_runtime() -> dict[str, Any]:
         "kernels_from_cache": hits,
         "kernels_compiled": misses,
         "environment": env,
+        "opencv": cv2.__version__,
+        "opencv_threads": cv2.getNumThreads(),
     }
 
 
@@ -308,7 +330,8 @@ def describe_runtime(runtime: dict[str, Any]) -> str:
     return (
         f"numba {r['numba']}, threading layer {r['threading_layer']}, {r['threads']} threads, LLVM CPU "
         f"{r['cpu_name']} ({r['cpu_features']}), kernels {r['kernels_from_cache']} from the cache and "
-        f"{r['kernels_compiled']} compiled here, environment {r['environment'] or 'none'}"
+        f"{r['kernels_compiled']} compiled here, environment {r['environment'] or 'none'}; OpenCV {r['opencv']}, "
+        f"its pool {r['opencv_threads']} threads here (1 in a planned run)"
     )
 
 
@@ -358,9 +381,11 @@ def planned_pipeline(
 ) -> Iterator[PlannedPipeline]:
     """The pipeline (arguments as `Pipeline`'s) with what `plan` needs: numba's threads set
     for this thread, a pool for the cameras, a thread or a second process that observes the
-    frame sets ahead; all of it stopped and given back on leaving the block."""
+    frame sets ahead, OpenCV's own pool off (`opencv_pool_off`); all of it stopped and given
+    back on leaving the block."""
     with (
         numba_threads(plan.numba_threads),
+        opencv_pool_off(),
         ThreadPoolExecutor(max_workers=plan.camera_threads, thread_name_prefix="camera") as pool,
         ThreadPoolExecutor(max_workers=1, thread_name_prefix="observe") as observer,
         ExitStack() as stack,

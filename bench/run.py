@@ -592,8 +592,11 @@ def bench_throughput(body: Body, dictionary: PostureDictionary, quick: bool) -> 
 
 
 def bench_pipeline(body: Body, clip: Path, dictionary: PostureDictionary) -> None:
-    """As `vfs estimate` runs it: one thread per camera for foreground and tracking."""
-    with ThreadPoolExecutor(max_workers=2, thread_name_prefix="camera") as pool:
+    """As `vfs estimate` runs it: one thread per camera for foreground and tracking,
+    OpenCV's own pool off (`opencv_pool_off`)."""
+    from app.schedule import opencv_pool_off
+
+    with opencv_pool_off(), ThreadPoolExecutor(max_workers=2, thread_name_prefix="camera") as pool:
         _bench_pipeline(body, clip, dictionary, pool.map)
 
 

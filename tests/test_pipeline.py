@@ -281,20 +281,21 @@ def test_observing_in_another_process_changes_no_estimate(body, clip, serial_run
         _assert_same_estimates(ests, list(observed_elsewhere(pipe, sets, observing)))
     with ObservingProcess(cams, pipe.config, bgs) as observing:
         _assert_same_estimates(ests, list(observed_elsewhere(pipe, iter(sets), observing)))
-        # A live feed whose next set has never arrived yet, one set ahead (latency first):
-        # each frame is fitted before the next set is waited for; the same estimates.
-        live, taken = _ArrivingLive(sets).run(pipe, observing, ahead=1)
-        _assert_same_estimates(ests, live)
-        assert taken == [(f, f) for f in range(len(sets))]
-        # Allowed three ahead (behind: throughput first), it waits for them before a fit.
-        live, taken = _ArrivingLive(sets).run(pipe, observing, ahead=3)
-        _assert_same_estimates(ests, live)
-        assert taken == [(f, max(0, f - 3)) for f in range(len(sets))]
+        # A live feed, handed to the child by a thread of its own as the sets arrive: the
+        # same estimates, and never more sets taken ahead of the estimates handed out than
+        # the room allows (the one being fitted and `ahead` after it).
+        for ahead in (1, 3):
+            live, taken = _ArrivingLive(sets).run(pipe, observing, ahead=ahead)
+            _assert_same_estimates(ests, live)
+            assert [f for f, _ in taken] == list(range(len(sets)))
+            assert all(f - ahead <= handed_out <= f for f, handed_out in taken), taken
 
 
 class _ArrivingLive:
-    """A live feed (`LiveFrameSets`) that is never ready: it records, as each frame set is
-    taken, how many estimates had been handed out by then."""
+    """A live feed (`LiveFrameSets`) whose sets are all there at once: it records, as each
+    frame set is taken, how many estimates had been handed out by then."""
+
+    live = True
 
     def __init__(self, sets: list[FrameSet]) -> None:
         self.sets = sets
@@ -311,9 +312,6 @@ class _ArrivingLive:
             live.append(est)
             self.estimated = len(live)
         return live, self.taken
-
-    def ready(self) -> bool:
-        return False
 
     def __iter__(self):
         for fs in self.sets:

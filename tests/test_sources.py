@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 from app.console.sources import (
-    CapturedFrame,
     CaptureThread,
     FrameSetAssembler,
     ImageFolderSource,
@@ -187,23 +186,6 @@ def test_assembler_pairs_by_time_and_skips_unmatched(tmp_path: Path) -> None:
         assert _level(s.frame_set.images["a"]) == k + 2 and _level(s.frame_set.images["b"]) == k
     assert asm.unmatched == {"a": 2, "b": 0}
     assert sets[1].frame_set.t == pytest.approx(1 / fps)
-
-
-def test_the_assembler_says_without_waiting_whether_a_set_is_there(tmp_path: Path) -> None:
-    """`ready()`: every camera holds a frame now (the live show fits the set it has before
-    it waits for the next, app/observing.py)."""
-    video = _numbered_video(tmp_path / "a.mkv", 2)
-    threads = {n: CaptureThread(n, VideoSource(video), loop=False, start_ts=0.0) for n in ("a", "b")}
-    asm = FrameSetAssembler(threads, tolerance_s=0.005)
-    image = np.zeros((4, 4), np.uint8)
-    assert not asm.ready()
-    threads["a"].frames.put(CapturedFrame("a", 0, 1.0, 0, image))
-    assert not asm.ready()  # camera b has nothing yet
-    threads["b"].frames.put(CapturedFrame("b", 0, 1.001, 0, image))
-    assert asm.ready()
-    got = asm.next(timeout_s=0.1)
-    assert got is not None and set(got.frame_set.images) == {"a", "b"}
-    assert not asm.ready()
 
 
 def test_live_source_opens_a_url_and_stamps_arrival_times(tmp_path: Path) -> None:

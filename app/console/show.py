@@ -225,14 +225,15 @@ class TakeFeed:
     """The frame sets of one take, for `PlannedPipeline.estimates`: the assembler's sets (in
     order within the latency rule's backlog), until the footage loops (`next_take` goes
     on with the new one), ends, or the show is asked to stop (`ended`). The assembled set
-    of each frame waits in `assembled` for the show to take it with its estimate."""
+    of each frame waits in `assembled` for the show to take it with its estimate. It is
+    iterated in the pipeline's feeding thread (`app.observing.LiveFrameSets`)."""
+
+    live = True
 
     def __init__(self, assembler: FrameSetAssembler, stop: threading.Event) -> None:
         self.assembler = assembler
         self.stop = stop
         self.assembled: dict[int, AssembledSet] = {}
-        #: frame -> seconds (time.time()) when the set was handed to the pipeline.
-        self.taken_at: dict[int, float] = {}
         self.ended = False
         self.error: str | None = None
         self.take: int | None = None
@@ -256,20 +257,13 @@ class TakeFeed:
                 self._held = got  # the first set of the next take
                 return
             self.assembled[got.frame_set.frame] = got
-            self.taken_at[got.frame_set.frame] = time.time()
             yield got.frame_set
         self.ended = True
-
-    def ready(self) -> bool:
-        """Whether the next frame set (or the take's end) is there without waiting
-        (`app.observing.LiveFrameSets`)."""
-        return self._held is not None or self.stop.is_set() or self.assembler.ready() or self.assembler.ended()
 
     def next_take(self) -> None:
         """Go on with the take that began (its first set was held back)."""
         self.take = None if self._held is None else self._held.take
         self.assembled.clear()
-        self.taken_at.clear()
 
 
 class PostureIntervalHolder(Protocol):
@@ -644,7 +638,6 @@ class ShowRunner:
                 while not feed.ended:
                     for est in run.estimates(feed, None if self.lossless else (lambda: self.rate.ahead)):
                         got = feed.assembled.pop(est.frame)
-                        waited = feed.taken_at.pop(est.frame) - got.capture_ts  # behind the cameras
                         done = time.time()
                         if self.first_frame_s is None and self.started_at is not None:
                             self.first_frame_s = round(done - self.started_at, 3)
@@ -657,7 +650,10 @@ class ShowRunner:
                             self._posture_ms.append(t["posture"])
                         if not self.lossless:
                             busy_s = (t.get("total", 0.0) - observe_ms) / 1e3
-                            every = self.rate.update(busy_s, est.posture_estimated, observe_ms / 1e3, waited)
+                            # Behind the cameras: from the capture to the start of its fit (the
+                            # set may have been observed long before, while others were fitted).
+                            behind_s = done - got.capture_ts - busy_s
+                            every = self.rate.update(busy_s, est.posture_estimated, observe_ms / 1e3, behind_s)
                             run.pipeline.posture_every = every
                         take = self.first_take + got.take
                         if take != announced:

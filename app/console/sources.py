@@ -617,12 +617,6 @@ class FrameSetAssembler:
             return AssembledSet(fs, newest, take, {n: f.capture_ts for n, f in got.items()}, captures)
         return None
 
-    def ready(self) -> bool:
-        """Whether every camera present holds a frame now, so that `next` need not wait
-        for one (it may still drop unmatched frames and then wait)."""
-        present = self.present()
-        return bool(present) and all(th.frames.peek() is not None for th in present.values())
-
     def present(self) -> dict[str, CameraCapture]:
         """The cameras a frame set is made of now: all, but those whose capture says it is
         `absent` (a camera worker gone quiet while a spare takes over, app/cluster/capture.py)."""
