@@ -10,7 +10,6 @@ a plan needs and runs frame sets through them. Every plan gives the same estimat
 
 from __future__ import annotations
 
-import math
 import os
 import sys
 import threading
@@ -193,9 +192,9 @@ class PostureRate:
         headroom: a level is taken only when its predicted cost is at most this share of
             the period (so that a lower level is not taken and left again at once).
         behind_limit_s: a frame set this far behind the cameras moves up a level at once.
-        ahead_s: the cameras' half may observe at most the sets of this many seconds ahead
-            of the fit (`ahead`); more lets it work on through a longer posture frame, and
-            holds more sets to be fitted where the fit falls behind.
+        ahead_s: the cameras' half may observe the sets of this many seconds ahead of the
+            fit (`ahead`); more lets it work on through a longer posture frame, and holds
+            more sets to be fitted where the fit falls behind.
     """
 
     target: int
@@ -229,18 +228,13 @@ class PostureRate:
 
     @property
     def ahead(self) -> int:
-        """Frame sets the cameras' half may observe ahead of the one being fitted: as many
-        as arrive while a posture frame is fitted (its running mean), at least one, at most
-        those of `ahead_s`. A live feed hands each set over as it arrives
-        (`app.observing.observed_as_they_arrive`), so the sets that come during a posture
-        frame are observed meanwhile and fitted right after it; allowed only one, the
-        cameras' half sat idle then and observed them one after the other afterwards, and
-        with four cameras the show fell behind. No more than that: each set observed ahead
-        is one more the fit must take in order before the newest."""
-        most = max(1, round(self.ahead_s / self.period_s))
-        if self._posture_s is None:
-            return most
-        return max(1, min(most, math.ceil(self._posture_s / self.period_s - 1e-9)))
+        """Frame sets the cameras' half may observe ahead of the one being fitted: those
+        that arrive in `ahead_s` (a long posture frame), at least one. A live feed hands
+        each set over as it arrives (`app.observing.observed_as_they_arrive`), so the sets
+        that come while a posture frame is fitted are observed meanwhile and fitted right
+        after it; allowed only one, the cameras' half sat idle then and observed them one
+        after the other afterwards, and with four cameras the show fell behind."""
+        return max(1, round(self.ahead_s / self.period_s))
 
     def cost_s(self, every: int) -> float | None:
         """Predicted seconds per frame set at interval `every` (None until both kinds of
