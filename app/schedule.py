@@ -191,7 +191,11 @@ class PostureRate:
             thread): a frame then costs the longer half, else their sum.
         headroom: a level is taken only when its predicted cost is at most this share of
             the period (so that a lower level is not taken and left again at once).
-        behind_limit_s: a frame set this far behind the cameras moves up a level at once.
+        behind_limit_s: a frame set this far behind the cameras (from its capture to the
+            start of its fit) moves up a level at once. Below the show's latency rule (sets
+            50 ms behind the newest are skipped), which otherwise holds a show that does
+            not quite keep up at that rule's edge, never further behind, at a level it
+            cannot hold.
         ahead_s: the cameras' half may observe the sets of this many seconds ahead of the
             fit (`ahead`); more lets it work on through a longer posture frame, and holds
             more sets to be fitted where the fit falls behind.
@@ -202,7 +206,7 @@ class PostureRate:
     ceiling: int = 4
     overlapped: bool = True
     headroom: float = 0.8
-    behind_limit_s: float = 0.05
+    behind_limit_s: float = 0.03
     ahead_s: float = 0.03
     #: Frames between two changes of level, so that the means settle at the new one.
     settle_frames: int = 50
