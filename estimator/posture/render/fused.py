@@ -179,31 +179,42 @@ def _neighbours(x: np.ndarray, y: int, w: int) -> tuple:
     return left, right
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _dilate_rows(
-    x: np.ndarray, rows: np.ndarray, last: np.uint64, s: int, H: int, lo: int, hi: int, against: np.ndarray
+    x: np.ndarray, out: np.ndarray, last: np.uint64, s: int, H: int, lo: int, hi: int, against: np.ndarray
 ) -> int:
-    """x := x dilated by the 3x3 square, clipped to the window (`last`: the last word's
-    pixels inside it), where x is empty outside rows lo..hi: only rows lo - 1 .. hi + 1
-    change. x, `rows` (scratch, empty outside the rows it was written) and `against` are
-    the window's H rows of words padded to stride s: a row's words, then one empty word,
-    with an empty row above and below. Returns |x & against| of the dilated x.
+    """out := x dilated by the 3x3 square, clipped to the window (`last`: the last word's
+    pixels inside it), where x is empty outside rows lo..hi: only rows lo - 1 .. hi + 1 of
+    `out` are written, and it must be empty elsewhere. x, `out` and `against` are the
+    window's H rows of words padded to stride s: a row's words, then one empty word, with
+    an empty row above and below. Returns |out & against|.
 
-    The padding makes every word's neighbours plain reads, so both passes are flat loops
-    without a branch per word, which LLVM can run on SIMD lanes."""
+    One column of words at a time, down its rows: each word's horizontal 3-tap is made
+    once and kept for the two rows after it, so the vertical 3-tap needs no second pass
+    (twice as fast as a horizontal pass then a vertical one over a scratch row set). The
+    padding makes every word's neighbours plain reads; rows lo - 2 and hi + 2 are empty,
+    so their taps are zero."""
     one = np.uint64(1)
     top = np.uint64(63)
-    for i in range((lo + 1) * s, (hi + 2) * s):
-        v = x[i]
-        rows[i] = v | (v << one) | (x[i - 1] >> top) | (v >> one) | (x[i + 1] << top)
-    for y in range(lo + 1, hi + 2):  # back inside the window: its last word, its empty word
-        rows[y * s + s - 2] &= last
-        rows[y * s + s - 1] = 0
+    ones = ~np.uint64(0)
+    nw = s - 1
+    r0, r1 = max(lo - 1, 0), min(hi + 1, H - 1)
     hits = 0
-    for i in range((max(lo - 1, 0) + 1) * s, (min(hi + 1, H - 1) + 2) * s):
-        v = rows[i - s] | rows[i] | rows[i + s]
-        x[i] = v
-        hits += _popcount(v & against[i])
+    for w in range(nw):
+        mask = last if w == nw - 1 else ones
+        i = (r0 + 1) * s + w  # row r0's word w
+        above = np.uint64(0)
+        v = x[i]
+        here = (v | (v << one) | (x[i - 1] >> top) | (v >> one) | (x[i + 1] << top)) & mask
+        for _ in range(r0, r1 + 1):
+            j = i + s
+            v = x[j]
+            below = (v | (v << one) | (x[j - 1] >> top) | (v >> one) | (x[j + 1] << top)) & mask
+            d = above | here | below
+            out[i] = d
+            hits += _popcount(d & against[i])
+            above, here = here, below
+            i = j
     return hits
 
 
@@ -216,7 +227,8 @@ def _contour_term(bits: np.ndarray, bands: np.ndarray, outline_o: float, ix: int
     The sums over k of the two directions' hits, counted where they can change: a word of
     the candidate's outline inside band k is inside every band after it (the bands are
     nested), and the outline dilated k times is empty more than k rows from the outline's
-    rows, so neither is read further."""
+    rows, so neither is read further; once the dilated outline holds every observed
+    outline pixel, it holds them for every k after, so it is not dilated further."""
     H, nw = bits.shape
     tau = bands.shape[0]
     one = np.uint64(1)
@@ -249,16 +261,29 @@ def _contour_term(bits: np.ndarray, bands: np.ndarray, outline_o: float, ix: int
                         near_p += _popcount(hit)
     near_o = 0
     if last_row >= 0:
-        observed = np.zeros((H + 2) * s, np.uint64)  # the observed outline at this shift, padded
+        # The observed outline at this shift, padded, inside the window (the candidate's
+        # outline never reaches past `last`, so the bits beyond it would never count).
+        observed = np.zeros((H + 2) * s, np.uint64)
+        observed_o = 0
         for y in range(H):
             for w in range(nw):
                 i = (y + 1) * s + w
-                observed[i] = _band_word(bands[0], y + iy, w, ix)
-                near_o += _popcount(grown[i] & observed[i])
-        scratch = np.zeros((H + 2) * s, np.uint64)
+                o = _band_word(bands[0], y + iy, w, ix)
+                if w == nw - 1:
+                    o &= last
+                observed[i] = o
+                observed_o += _popcount(o)
+                near_o += _popcount(grown[i] & o)
+        within = near_o  # observed outline pixels within k of the candidate's, k = 0 here
+        other = np.zeros((H + 2) * s, np.uint64)
         lo, hi = first_row, last_row
-        for _ in range(1, tau):
-            near_o += _dilate_rows(grown, scratch, last, s, H, lo, hi, observed)
+        for k in range(1, tau):
+            if within == observed_o:  # all within k - 1, so within every k after it
+                near_o += within * (tau - k)
+                break
+            within = _dilate_rows(grown, other, last, s, H, lo, hi, observed)
+            near_o += within
+            grown, other = other, grown
             lo, hi = max(lo - 1, 0), min(hi + 1, H - 1)
     return contour_score_from_hits(float(near_p), float(outline_p), float(near_o), outline_o, tau)
 
