@@ -82,13 +82,24 @@ def test_compiled_projection_equals_opencv() -> None:
 
 
 @pytest.mark.parametrize(
-    ("similarity", "contour_weight", "s"), [("paper", 0.0, 4), ("iou", 0.0, 4), ("iou", 0.4, 4), ("paper", 0.4, 36)]
+    ("similarity", "contour_weight", "s", "noise"),
+    [
+        ("paper", 0.0, 4, 0.05),
+        ("iou", 0.0, 4, 0.05),
+        ("iou", 0.4, 4, 0.05),
+        ("paper", 0.4, 36, 0.05),
+        ("iou", 0.4, 4, 0.0),
+    ],
 )
-def test_fused_scorer_equals_render_then_match(body, similarity: str, contour_weight: float, s: int) -> None:
+def test_fused_scorer_equals_render_then_match(
+    body, similarity: str, contour_weight: float, s: int, noise: float
+) -> None:
     """Projection, fill and popcount matching in one call give exactly the scores and
     shifts of RasterRenderer masks scored by best_shift_scores, with either measure, and
     with the contour term (bit-packed bands against the distance transforms of
-    `contour_similarity_reference`; shifts past a word, too)."""
+    `contour_similarity_reference`; shifts past a word, too). Without noise the observed
+    outline is one candidate's own, so the term's dilations end early for it (and for
+    those near it) once they hold every observed outline pixel."""
     from estimator.posture.contour import observed_contour_distance
     from estimator.posture.render.fused import FusedScorer
     from estimator.posture.similarity import best_shift_scores
@@ -106,7 +117,7 @@ def test_fused_scorer_equals_render_then_match(body, similarity: str, contour_we
         ys, xs = np.nonzero(full)
         roi = (int(xs.min()) - 20, int(ys.min()) - 15, int(np.ptp(xs)) + 41, int(np.ptp(ys)) + 31)
         obs = raster.render(world[1:2], cam, scale, roi)[0].astype(bool)
-        obs |= rng.random(obs.shape) < 0.05  # noise, so that rho_out matters
+        obs |= rng.random(obs.shape) < noise  # noise, so that rho_out matters
         rois.append(roi)
         observed.append(obs)
     tau = 5
