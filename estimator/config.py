@@ -304,6 +304,13 @@ class BeyondConfig(_Frozen):
         "Never skipped: the first posture frame and, with full_every_s, posture frames at most carry_within_s "
         "apart (posture on every frame), whose full searches put the carried arms right",
     )
+    stop_when_clear: bool = Field(
+        False,
+        description="on the frames the gate may spare (clear_score), the steps also stop as soon as one leaves "
+        "the fit clear: after the blending or the arm recombination, a fit whose mean per-camera score reaches "
+        "clear_score skips the steps after it (cheaper where the blend or a runner-up's arm was all it lacked; "
+        "false: a frame in doubt runs every step)",
+    )
 
     @field_validator("refine_steps_deg")
     @classmethod

@@ -453,6 +453,51 @@ def test_the_gate_spares_a_clear_winner_the_full_search_and_never_the_carried_ar
     np.testing.assert_array_equal(carried.rotations, observed)
 
 
+def test_stop_when_clear_ends_the_steps_once_one_leaves_the_fit_clear(staged, far_arm, monkeypatch) -> None:
+    """`beyond.stop_when_clear`: on a frame the gate may spare, a fit that the blending (or
+    the arm recombination) leaves clear skips the steps after it. A frame the gate does not
+    spare, or the setting off, runs every step. The steps are stand-ins that note their
+    call, the blend's or the recombination's returning a clear fit."""
+    from estimator.posture import beyond
+
+    _, rig, bgs = staged
+    wide, _, a, _, _, _, observed, start = far_arm
+    area = rig.areas[0]
+    g = np.array([float(np.mean(area.x_range)), wide.body.hb, float(np.mean(area.z_range))])
+    root = np.array([g[0], wide.dictionary.root_height[a], g[2]])
+    masks = _observed(wide, rig, observed, root)
+
+    def scoring(per_camera: float) -> PostureFit:
+        scores = dict.fromkeys(area.cameras, per_camera)
+        return PostureFit(prototype=a, yaw=0.0, score=per_camera * len(scores), camera_scores=scores, shifts_px={})
+
+    calls: list[str] = []
+
+    def step(name: str, clear: set[str]):
+        def run(scorer, fit, *args):
+            calls.append(name)
+            return scoring(0.7) if name in clear else fit
+
+        return run
+
+    def steps_run(stop: bool, clear: set[str], gated: bool = True) -> list[str]:
+        beyond_cfg = {"blend_candidates": 3, "arm_donors": 5, "arm_spread": 8, "arm_near": 8, "clear_score": 0.6}
+        config = EstimatorConfig.model_validate({"beyond": beyond_cfg | {"stop_when_clear": stop}})
+        scorer = _scorer(Pipeline(wide.body, wide.dictionary, rig, config, bgs), g, area, masks)
+        local = local_search(scorer, start)
+        for name in ("blend", "recombine_bases", "dictionary_arms"):
+            monkeypatch.setattr(beyond, name, step(name, clear))
+        calls.clear()
+        beyond_dictionary(scorer, scoring(0.5), local, gated=gated)
+        return list(calls)
+
+    assert steps_run(True, {"blend"}) == ["blend"]
+    assert steps_run(True, {"recombine_bases"}) == ["blend", "recombine_bases"]
+    assert steps_run(True, set()) == ["blend", "recombine_bases", "dictionary_arms"]
+    assert steps_run(True, {"blend"}, gated=False) == ["blend", "recombine_bases", "dictionary_arms"]
+    assert steps_run(False, {"blend"}) == ["blend", "recombine_bases", "dictionary_arms"]
+
+
 def test_the_gate_spares_posture_frames_apart_and_never_the_start_or_a_carried_chain() -> None:
     """`PostureFitter.gated`: never on the first posture frame; with `beyond.full_every_s`,
     not on consecutive posture frames (the carried chain and the full searches that put it

@@ -81,6 +81,7 @@ beyond:  # beyond the paper: postures between and across the dictionary's (all o
   full_every_s: 0.0
   carry_within_s: 0.015
   clear_score: 1.0
+  stop_when_clear: false
 smoothing:
   start_d1_deg: 25.0
   window_s: 1.0

@@ -201,21 +201,28 @@ def beyond_dictionary(
     gated: bool = True,
 ) -> PostureFit:
     """The steps `beyond.*` turns on, in order: blending, arm recombination, refinement;
-    with `gated`, none where the winner is clear (`beyond.clear_score`). With `carried_from`
+    with `gated`, none where the winner is clear (`beyond.clear_score`), and with
+    `beyond.stop_when_clear` none after a step that leaves it clear. With `carried_from`
     (the last posture frame's fit, between the full searches of `beyond.full_every_s`), the
     arms start from its arms (`carried_arms`) instead of the candidates' and the
     dictionary's, and the gate does not apply: a carried frame costs a few views and follows
     an arm already found. `PostureFitter.gated` says which other frames the gate spares."""
     cfg = scorer.config.beyond
-    if gated and carried_from is None and not in_doubt(fit, cfg.clear_score):
+    gate = gated and carried_from is None
+    if gate and not in_doubt(fit, cfg.clear_score):
         return fit
+    stop = gate and cfg.stop_when_clear  # `beyond.stop_when_clear`: end once a step leaves it clear
     if cfg.blend_candidates > 0:
         fit = blend(scorer, fit, local, cfg.blend_candidates, cfg.blend_fractions)
+        if stop and not in_doubt(fit, cfg.clear_score):
+            return fit
     if carried_from is not None and (cfg.arm_donors > 0 or cfg.arm_spread > 0):
         fit = carried_arms(scorer, fit, carried_from, cfg.arm_near, cfg.arm_near_spacing_m)
     else:
         if cfg.arm_donors > 0:
             fit = recombine_bases(scorer, fit, local, cfg.arm_donors, cfg.arm_bases, cfg.arm_distinct_deg)
+            if stop and not in_doubt(fit, cfg.clear_score):
+                return fit
         if cfg.arm_spread > 0:
             fit = dictionary_arms(scorer, fit, cfg.arm_near, cfg.arm_near_spacing_m)
     if cfg.refine_steps_deg:
