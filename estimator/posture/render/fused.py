@@ -191,9 +191,8 @@ def _dilate_rows(
 
     One column of words at a time, down its rows: each word's horizontal 3-tap is made
     once and kept for the two rows after it, so the vertical 3-tap needs no second pass
-    (twice as fast as a horizontal pass then a vertical one over a scratch row set). The
-    padding makes every word's neighbours plain reads; rows lo - 2 and hi + 2 are empty,
-    so their taps are zero."""
+    over a scratch row set, nor its stores and loads. The padding makes every word's
+    neighbours plain reads; rows lo - 2 and hi + 2 are empty, so their taps are zero."""
     one = np.uint64(1)
     top = np.uint64(63)
     ones = ~np.uint64(0)
