@@ -39,6 +39,7 @@ def estimate_record(e: Estimate, names: tuple[str, ...]) -> dict[str, Any]:
         "position_h": vec(e.position),
         "posture_index": e.posture_index,
         "posture_estimated": e.posture_estimated,
+        "posture_frame": e.posture_frame,
         "score": None if e.score is None else round(e.score, 5),
         "camera_scores": {k: round(v, 5) for k, v in e.camera_scores.items()},
         "area": e.area,

@@ -29,8 +29,9 @@ from estimator.camera import CameraSet
 from estimator.config import EstimatorConfig
 from estimator.dictionary import PostureDictionary
 from estimator.frames import Estimate, FrameSet
-from estimator.pipeline import Pipeline
+from estimator.pipeline import FittedHere, Pipeline, StartPosture
 from estimator.posture.index import SearchIndex
+from estimator.posture.scoring import PostureFit
 
 
 class RunOnce:
@@ -348,6 +349,25 @@ def passive_openmp_threads() -> None:
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 
+@contextmanager
+def posture_worker(numba_thread_count: int) -> Iterator[StartPosture]:
+    """A thread that runs the posture fits handed to it one after the other, with numba's
+    parallel loops on `numba_thread_count` threads (numba's setting is per thread): the
+    `StartPosture` of a pipeline under `posture_late`, so that the position of the frames
+    between two posture frames is not held up by the first one's fit. Its compiled kernels
+    release the GIL, so the fit and the position path share the cores."""
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="posture") as worker:
+
+        def start(work: Callable[[], PostureFit]) -> Future[PostureFit]:
+            def run() -> PostureFit:
+                with numba_threads(numba_thread_count):
+                    return work()
+
+            return worker.submit(run)
+
+        yield start
+
+
 @dataclass
 class PlannedPipeline:
     """A pipeline with the threads (and the observing process) of its plan:
@@ -385,8 +405,9 @@ def planned_pipeline(
 ) -> Iterator[PlannedPipeline]:
     """The pipeline (arguments as `Pipeline`'s) with what `plan` needs: numba's threads set
     for this thread, a pool for the cameras, a thread or a second process that observes the
-    frame sets ahead, OpenCV's own pool off (`opencv_pool_off`); all of it stopped and given
-    back on leaving the block."""
+    frame sets ahead, OpenCV's own pool off (`opencv_pool_off`), and under
+    `config.posture_late` a thread that fits the posture frames (`posture_worker`); all of
+    it stopped and given back on leaving the block."""
     with (
         numba_threads(plan.numba_threads),
         opencv_pool_off(),
@@ -395,7 +416,19 @@ def planned_pipeline(
         ExitStack() as stack,
     ):
         in_thread = plan.observe != "process" and plan.camera_threads > 1
-        pipe = Pipeline(body, dictionary, cameras, config, backgrounds, pool.map if in_thread else map, index)
+        start_posture: StartPosture = FittedHere
+        if config.posture_late:
+            start_posture = stack.enter_context(posture_worker(plan.numba_threads))
+        pipe = Pipeline(
+            body,
+            dictionary,
+            cameras,
+            config,
+            backgrounds,
+            pool.map if in_thread else map,
+            index,
+            start_posture=start_posture,
+        )
         observing = None
         if plan.observe == "process":
             observing = stack.enter_context(

@@ -441,15 +441,18 @@ class SuiteSpeed:
 
 
 def suite_speed(estimates: list[Path], pipeline_fps: list[float], camera_fps: float) -> SuiteSpeed:
-    """SuiteSpeed from the runs' estimates files (their `timings_ms.posture` on the frames
-    with `posture_estimated`) and each run's pipeline fps."""
+    """SuiteSpeed from the runs' estimates files (their `timings_ms.posture`, or
+    `posture_fit` under `posture_late`, on the frames with `posture_estimated`) and each
+    run's pipeline fps."""
     posture: list[float] = []
     for path in estimates:
         with open(path) as f:
             for line in f:
                 r = json.loads(line)
-                if r.get("posture_estimated") and "posture" in r.get("timings_ms", {}):
-                    posture.append(r["timings_ms"]["posture"])
+                timings = r.get("timings_ms", {})
+                if r.get("posture_estimated") and "posture" in timings:
+                    # `posture_late`: the fit's own time, not the wait for it
+                    posture.append(timings.get("posture_fit", timings["posture"]))
     fps = float(np.median(pipeline_fps)) if pipeline_fps else float("nan")
     if not posture:
         return SuiteSpeed(float("nan"), fps, fps / camera_fps, float("nan"))

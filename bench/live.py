@@ -15,13 +15,17 @@ Printed per run, over a window after the start:
   send p50/99  capture -> websocket send, ms (from the messages a client receives here);
                in brackets capture -> estimate done (the rest is the hand-over to the
                event loop and the websocket's writer)
+  posture age  per message that brings a new posture: ms from the capture of the frame
+               set it was fitted to (`posture_frame`) to the send, p50/p99; the same
+               frames' send latency, unless the fit is late (`posture_late`)
   cpu          CPU seconds per second of the server's main process and of each child
                (the observing process)
   where        from the show's stored records of the window (`GET /api/shows/{id}/
                motion.jsonl`, their `timings_ms`): the fitting half's milliseconds per
                posture frame (mean/p90) and per other frame (mean), and the cameras' half
                (foreground and tracking of all cameras) per frame set (mean/p90): which
-               half leaves the cameras no room
+               half leaves the cameras no room; under `posture_late` also the fits' own
+               milliseconds (mean/p90), on their thread beside the fitting half
 
 The large dictionary: the shared rehearsal takes 001-008 of all nine contents when
 ../shared/data/rehearsals exists (about 3,800 prototypes at 7 degrees), else procedural
@@ -181,12 +185,14 @@ def run_show(url: str, port: int, pid: int, spec: dict[str, Any], warmup: float,
     cpu = [(cpu_seconds(p) - cpu0[p]) / elapsed for p in procs if os.path.exists(f"/proc/{p}")]
     httpx.post(f"{url}/api/shows/{show['id']}/stop", timeout=120)
     stored = httpx.get(f"{url}/api/shows/{show['id']}/motion.jsonl", timeout=120).text.splitlines()
-    window = [r for r in map(json.loads, filter(None, stored)) if t0 <= r["capture_ts"] <= t0 + elapsed]
+    records = [json.loads(line) for line in stored if line]
+    window = [r for r in records if t0 <= r["capture_ts"] <= t0 + elapsed]
     fps = float(spec_fps(after))
     done = (after["frames"] - before["frames"]) / elapsed
     send = np.array([m["send_ts"] - m["capture_ts"] for m in msgs]) * 1e3
     estimated = np.array([m["estimate_ts"] - m["capture_ts"] for m in msgs]) * 1e3
     rates = np.array([m["posture_every"] for m in msgs])
+    age = posture_age_ms(msgs, records)
     return {
         "sets_per_s": done,
         "done_share": done / fps,
@@ -197,10 +203,26 @@ def run_show(url: str, port: int, pid: int, spec: dict[str, Any], warmup: float,
         "send_p99_ms": percentile(send, 99),
         "estimated_p50_ms": percentile(estimated, 50),
         "estimated_p99_ms": percentile(estimated, 99),
+        "posture_age_p50_ms": percentile(age, 50),
+        "posture_age_p99_ms": percentile(age, 99),
         "messages": len(msgs),
         "cpu": cpu,
         "plan": after["plan"],
     } | halves(window)
+
+
+def posture_age_ms(msgs: list[dict[str, Any]], records: list[dict[str, Any]]) -> np.ndarray:
+    """Per message that brings a new posture (`posture_estimated`), ms from the capture of
+    the frame set it was fitted to (`posture_frame`, its capture time from the stored
+    records) to the message's send: the age of the posture a renderer gets. Where the
+    fit is not late that frame is the message's own."""
+    captured = {(r.get("take"), r["frame"]): r["capture_ts"] for r in records}
+    ages = [
+        m["send_ts"] - captured[(m.get("take"), m["posture_frame"])]
+        for m in msgs
+        if m.get("posture_estimated") and (m.get("take"), m.get("posture_frame")) in captured
+    ]
+    return np.array(ages) * 1e3
 
 
 def halves(records: list[dict[str, Any]]) -> dict[str, float]:
@@ -211,7 +233,11 @@ def halves(records: list[dict[str, Any]]) -> dict[str, float]:
     observe = np.array([r["timings_ms"].get("foreground", 0.0) + r["timings_ms"].get("tracking", 0.0) for r in timed])
     fit = np.array([r["timings_ms"].get("total", 0.0) for r in timed]) - observe
     posture = np.array([bool(r.get("posture_estimated")) for r in timed], bool)
+    # `posture_late`: the fits' own time, on a thread beside the one timed above
+    late = np.array([r["timings_ms"]["posture_fit"] for r in timed if "posture_fit" in r["timings_ms"]])
     return {
+        "late_fit_mean_ms": float(np.mean(late)) if late.size else float("nan"),
+        "late_fit_p90_ms": percentile(late, 90),
         "fit_posture_mean_ms": float(np.mean(fit[posture])) if posture.any() else float("nan"),
         "fit_posture_p90_ms": percentile(fit[posture], 90),
         "fit_other_mean_ms": float(np.mean(fit[~posture])) if (~posture).any() else float("nan"),
@@ -236,10 +262,16 @@ def fmt(r: dict[str, Any]) -> str:
     return (
         f"{r['sets_per_s']:6.1f} sets/s, done {r['done_share']:5.1%}, posture median {r['posture_median']:.0f} "
         f"({share}), send p50/p99 {r['send_p50_ms']:.1f}/{r['send_p99_ms']:.1f} ms "
-        f"(estimated {r['estimated_p50_ms']:.1f}/{r['estimated_p99_ms']:.1f}), cpu {cpu} ({r['plan']})\n"
+        f"(estimated {r['estimated_p50_ms']:.1f}/{r['estimated_p99_ms']:.1f}), posture age p50/p99 "
+        f"{r['posture_age_p50_ms']:.1f}/{r['posture_age_p99_ms']:.1f} ms, cpu {cpu} ({r['plan']})\n"
         f"              where: fit {r['fit_posture_mean_ms']:.1f}/{r['fit_posture_p90_ms']:.1f} ms a posture frame, "
         f"{r['fit_other_mean_ms']:.2f} ms another; "
         f"cameras {r['observe_mean_ms']:.1f}/{r['observe_p90_ms']:.1f} ms a set"
+        + (
+            f"; late fits {r['late_fit_mean_ms']:.1f}/{r['late_fit_p90_ms']:.1f} ms"
+            if not math.isnan(r["late_fit_mean_ms"])
+            else ""
+        )
     )
 
 

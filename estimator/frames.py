@@ -66,11 +66,14 @@ class FrameFit:
         rotations: (J, 4) wxyz local rotations of the posture where they are not the
             prototype's own (blending, `search.blend_candidates`; arm recombination,
             `search.arm_donors`), else None.
-        posture_estimated: whether the posture was searched on this frame.
+        posture_estimated: whether the posture was searched on this frame, or, with
+            `posture_late`, whether a fit took effect on it.
         score, camera_scores: the last search's similarities (total, per camera).
         area: name of the camera area used.
         tracking: camera name -> tracked target pixel (2,) or None.
         timings_ms: stage name -> milliseconds so far.
+        posture_frame: the frame whose images the posture was fitted to (this one, or
+            with `posture_late` one posture interval before), None before the first fit.
     """
 
     frame: int
@@ -85,6 +88,7 @@ class FrameFit:
     area: str | None
     tracking: dict[str, np.ndarray | None]
     timings_ms: dict[str, float]
+    posture_frame: int | None = None
 
     def __post_init__(self) -> None:
         if self.position is not None:
@@ -104,7 +108,7 @@ class Estimate:
             posture has, and `rotations` and `joints` may carry other prototypes' arms;
             with blending (`search.blend_candidates`) the one the blend started from.
         posture_estimated: whether the posture was estimated on this frame (paper: every
-            4th) or carried over.
+            4th) or carried over; with `posture_late`, whether a fit took effect on it.
         score: total similarity, sum over cameras of rho_in - rho_out.
         camera_scores: camera name -> its similarity.
         rotations: (J, 4) local rotations of the estimate, quaternions wxyz.
@@ -115,6 +119,8 @@ class Estimate:
         area: name of the camera area used.
         tracking: camera name -> tracked target pixel (2,) or None.
         timings_ms: stage name -> milliseconds.
+        posture_frame: the frame whose images the posture was fitted to (this one, or
+            with `posture_late` one posture interval before), None before the first fit.
     """
 
     frame: int
@@ -132,6 +138,7 @@ class Estimate:
     area: str | None
     tracking: dict[str, np.ndarray | None] = field(default_factory=dict)
     timings_ms: dict[str, float] = field(default_factory=dict)
+    posture_frame: int | None = None
 
     def __post_init__(self) -> None:
         if self.position is not None:

@@ -24,6 +24,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
@@ -54,6 +55,57 @@ class PostureStep(Protocol):
     def reset(self) -> None: ...
 
 
+class PostureOutcome(Protocol):
+    """A posture fit under way or done (`concurrent.futures.Future` is one): `result()`
+    waits for it and returns it, or raises what the fit raised."""
+
+    def result(self) -> PostureFit: ...
+
+
+#: How the pipeline starts a fit under `posture_late`: it hands over the fit to run, and
+#: gets back its outcome. The default runs it at once on the calling thread; an
+#: application passes a worker thread's `submit` (app/schedule.py).
+StartPosture = Callable[[Callable[[], PostureFit]], PostureOutcome]
+
+
+class FittedHere:
+    """A fit run at once on the calling thread: the default `StartPosture`."""
+
+    def __init__(self, work: Callable[[], PostureFit]) -> None:
+        self._fit = work()
+
+    def result(self) -> PostureFit:
+        return self._fit
+
+
+@dataclass(frozen=True)
+class LatePosture:
+    """A posture frame's fit under `posture_late`, from its start to the frame it takes
+    effect on.
+
+    Attributes:
+        frame: the frame set it was fitted to.
+        due: the positioned frame (counted from the first) it takes effect on: one
+            posture interval after its own.
+        g: (3,) metres, world, G on its frame (the fit's shifts correct the trackers there).
+        area: the area it was fitted in.
+        targets: camera name -> (2,) pixels, each tracked camera's target on its frame.
+        restarts: camera name -> how often that camera's tracker had started by then; a
+            camera started again since learns no offset from this fit.
+        outcome: the fit, under way or done.
+        fit_ms: the fit's own milliseconds, once it has run (written by the fit).
+    """
+
+    frame: int
+    due: int
+    g: np.ndarray
+    area: Area
+    targets: dict[str, np.ndarray]
+    restarts: dict[str, int]
+    outcome: PostureOutcome
+    fit_ms: list[float]
+
+
 class Pipeline:
     """Stateful estimator: `update(frame_set) -> Estimate`, `reset()`.
 
@@ -69,6 +121,9 @@ class Pipeline:
         index: the search index of body and dictionary (`SearchIndex.build` or `.load`);
             default: built here.
         fitter: the posture step (default: a `PostureFitter` of `config`).
+        start_posture: how a fit starts under `config.posture_late` (`StartPosture`;
+            default: at once, on the calling thread). Whichever runs it, the estimates
+            are the same: a fit takes effect on the frame the rule says, waited for there.
     """
 
     def __init__(
@@ -81,6 +136,7 @@ class Pipeline:
         map_cameras: Callable[..., Iterable[Any]] = map,
         index: SearchIndex | None = None,
         fitter: PostureStep | None = None,
+        start_posture: StartPosture = FittedHere,
     ) -> None:
         if tuple(dictionary.joint_names) != tuple(body.skeleton.names):
             raise ValueError("the dictionary was built for another rig than the body's; rebuild it with this body")
@@ -101,6 +157,7 @@ class Pipeline:
             )
         self.matching = MatchingCameras.of(cameras, config.search.matching_scale)
         self.fitter: PostureStep = PostureFitter(config) if fitter is None else fitter
+        self.start_posture = start_posture
         self.playback = RetimedPlayback(
             dictionary.sequence_rotations, self.index.sequence_vectors, dictionary.frame_time, config.smoothing
         )
@@ -108,13 +165,19 @@ class Pipeline:
         self.reset()
 
     def reset(self) -> None:
+        late: LatePosture | None = getattr(self, "late", None)
+        if late is not None:
+            late.outcome.result()  # the fitter is its own again only once the fit has ended
+        self.late: LatePosture | None = None  # `posture_late`: the fit under way
         self.observer.reset()
         self.areas.reset()
         self.playback.reset()
         self.fitter.reset()
         self.offsets = {n: np.zeros(2) for n in self.cameras.names}
+        self.restarts = dict.fromkeys(self.cameras.names, 0)
         self.position: np.ndarray | None = None
         self.posture: PostureFit | None = None  # the last posture frame's fit
+        self.posture_frame: int | None = None  # the frame it was fitted to
         self._since_init = 0
         self._last_t: float | None = None
 
@@ -153,18 +216,25 @@ class Pipeline:
         dt = 0.0 if self._last_t is None else max(0.0, fs.t - self._last_t)
         self._last_t = fs.t
         for n, offset in obs.started.items():
-            self.offsets[n] = np.array(offset, dtype=np.float64)  # own copy: `_refine` moves it in place
+            self.offsets[n] = np.array(offset, dtype=np.float64)  # own copy: offsets move in place
+            self.restarts[n] += 1
         g, area = self.locate(states, dt)
         t3 = time.perf_counter()
         timings["position"] = (t3 - t2) * 1e3
         tracking = {n: (self._target_px(n, s) if s.active else None) for n, s in states.items()}
+        targets = {n: px for n, px in tracking.items() if px is not None}
 
         estimated = False
         if g is not None and area is not None:
-            if self.posture is None or self._since_init % self.posture_every == 0:
+            if self.config.posture_late:
+                estimated = self._late_posture(obs, g, area, targets, timings)
+            elif self.posture is None or self._since_init % self.posture_every == 0:
                 scorer = self.frame_scorer(g, area, obs.masks, obs.matching_masks)
                 self.posture = self.fitter.estimate(scorer, self.posture, fs.t)
-                g = self._refine(g, area, states, self.posture.shifts_px)
+                self.posture_frame = fs.frame
+                g, steps = self._refine(g, area, targets, self.posture.shifts_px)
+                for n, step in steps.items():
+                    self.offsets[n] += step
                 estimated = True
             self._since_init += 1
             self.position = g
@@ -184,6 +254,59 @@ class Pipeline:
             area=None if area is None else area.name,
             tracking=tracking,
             timings_ms=timings,
+            posture_frame=None if last is None else self.posture_frame,
+        )
+
+    def _late_posture(
+        self, obs: Observation, g: np.ndarray, area: Area, targets: dict[str, np.ndarray], timings: dict[str, float]
+    ) -> bool:
+        """`posture_late`: the fit under way takes effect once its frame is due (waited
+        for here), then a posture frame starts the next fit; whether one took effect.
+
+        The fit's shifts correct the trackers' offsets as on its own frame, but G is not
+        moved: that frame's estimate has gone out already."""
+        taken = False
+        late = self.late
+        if late is not None and self._since_init >= late.due:
+            fit = late.outcome.result()
+            self.late = None
+            self.posture, self.posture_frame = fit, late.frame
+            timings["posture_fit"] = late.fit_ms[0]
+            _, steps = self._refine(late.g, late.area, late.targets, fit.shifts_px)
+            for n, step in steps.items():
+                if self.restarts[n] == late.restarts[n]:
+                    self.offsets[n] += step
+            taken = True
+        if self.late is None and (self.posture is None or self._since_init % self.posture_every == 0):
+            self.late = self._start_late(obs, g, area, targets)
+        return taken
+
+    def _start_late(self, obs: Observation, g: np.ndarray, area: Area, targets: dict[str, np.ndarray]) -> LatePosture:
+        """Start the fit of `obs` under `posture_late`, on copies of what it reads: the
+        masks may live in a buffer the next frame sets are observed into."""
+        masks = {n: np.array(m, copy=True) for n, m in obs.masks.items()}
+        small = (
+            None if obs.matching_masks is None else {n: np.array(m, copy=True) for n, m in obs.matching_masks.items()}
+        )
+        g = g.copy()
+        previous, now, fitter = self.posture, obs.frame_set.t, self.fitter
+        fit_ms: list[float] = []
+
+        def work() -> PostureFit:
+            t0 = time.perf_counter()
+            fit = fitter.estimate(self.frame_scorer(g, area, masks, small), previous, now)
+            fit_ms.append((time.perf_counter() - t0) * 1e3)
+            return fit
+
+        return LatePosture(
+            frame=obs.frame_set.frame,
+            due=self._since_init + self.posture_every,
+            g=g,
+            area=area,
+            targets={n: px.copy() for n, px in targets.items()},
+            restarts=dict(self.restarts),
+            outcome=self.start_posture(work),
+            fit_ms=fit_ms,
         )
 
     def finish(self, fit: FrameFit) -> Estimate:
@@ -237,6 +360,7 @@ class Pipeline:
             area=fit.area,
             tracking=fit.tracking,
             timings_ms=timings,
+            posture_frame=fit.posture_frame,
         )
 
     # ------------------------------------------------------------------ position
@@ -273,21 +397,20 @@ class Pipeline:
         return self.areas.smooth(area, g, g_old, dt), area
 
     def _refine(
-        self, g: np.ndarray, area: Area, states: dict[str, TrackState], shifts: dict[str, np.ndarray]
-    ) -> np.ndarray:
-        """Move G by the silhouette fit's best shifts and let the trackers learn the
-        offset between their corner mean and the body centre."""
+        self, g: np.ndarray, area: Area, targets: dict[str, np.ndarray], shifts: dict[str, np.ndarray]
+    ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """G moved by the silhouette fit's best shifts, and per tracked camera (`targets`:
+        its target pixel) the step of the offset between its corner mean and the body
+        centre that it learns from them."""
         names = [n for n in area.cameras if n in shifts]
         if len(names) < 2:
-            return g
+            return g, {}
         hb = self.body.hb
         corrected = np.array([self.cameras.camera(n).project(g[None])[0] + shifts[n] for n in names])
         try:
             g_new = position_from_pixels(self.cameras, names, corrected, hb)
         except ValueError:
-            return g
+            return g, {}
         gain = self.config.tracking.offset_gain
-        for n, px in zip(names, corrected, strict=True):
-            if states[n].active:
-                self.offsets[n] += gain * (px - self._target_px(n, states[n]))
-        return g_new
+        steps = {n: gain * (px - targets[n]) for n, px in zip(names, corrected, strict=True) if n in targets}
+        return g_new, steps

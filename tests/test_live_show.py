@@ -17,8 +17,9 @@ from app.console.console import Console
 from app.console.settings import Settings
 from app.profiles import load_profile, profile_names
 from app.schedule import PostureRate
+from estimator.config import load_config
 from estimator.posture.fit import PostureFitter
-from tests.conftest import needs_gl
+from tests.conftest import REPO, needs_gl
 from tests.console_env import Stage, console_client, estimate_records
 
 
@@ -146,22 +147,30 @@ def test_bad_profiles_and_configs_are_refused_naming_the_field_and_nothing_is_st
         assert show["config"]["profile"] == "custom" and show["config"]["config"]["search"]["similarity"] == "iou"
 
 
+LATE = REPO / "configs" / "ablations" / "posture_late.yaml"
+
+
 @needs_gl
-def test_a_lossless_replay_gives_the_estimates_of_vfs_estimate(tmp_path: Path, stage: Stage, body) -> None:
-    """The footage replayed through the console (every frame, `lossless`, the best profile,
-    posture every 2nd frame) gives the records `vfs estimate` writes for the same footage,
-    profile and interval, frame for frame."""
-    expected = estimate_records(stage, tmp_path / "estimate.jsonl", "best", 2)
+@pytest.mark.parametrize("profile", ["best", str(LATE)])
+def test_a_lossless_replay_gives_the_estimates_of_vfs_estimate(tmp_path: Path, stage: Stage, body, profile) -> None:
+    """The footage replayed through the console (every frame, `lossless`, posture every
+    2nd frame) gives the records `vfs estimate` writes for the same footage, settings and
+    interval, frame for frame: with the best profile, and with its fits one interval late
+    (`posture_late`, each fit on a thread of its own in both)."""
+    expected = estimate_records(stage, tmp_path / "estimate.jsonl", profile, 2)
+    chosen = {"profile": profile} if profile == "best" else {"config": load_config(LATE).model_dump(mode="json")}
 
     client, _ = _client(tmp_path, stage)
     with client:
-        spec = stage.show_spec(loop=False, every=2) | {"profile": "best", "max_posture_every": 2}
+        spec = stage.show_spec(loop=False, every=2) | chosen | {"max_posture_every": 2}
         spec["source"]["lossless"] = True
         show = client.post("/api/shows", json=spec).json()
         client.post(f"/api/shows/{show['id']}/start")
         _wait(lambda: client.get(f"/api/shows/{show['id']}").json()["state"] == "stopped", 300, "the end of the replay")
         got = [json.loads(line) for line in client.get(f"/api/shows/{show['id']}/motion.jsonl").text.splitlines()]
     assert len(got) == len(expected) > 100
+    if profile != "best":  # the fits did take effect late
+        assert any(r["posture_estimated"] and r["posture_frame"] < r["frame"] for r in got)
     for a, b in zip(expected, got, strict=True):
         assert {k: v for k, v in a.items() if k != "timings_ms"} == {k: b[k] for k in a if k != "timings_ms"}
 

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import signal
+import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -458,3 +460,62 @@ def test_a_saved_search_index_gives_the_estimates_of_one_built_here(body, clip, 
     other = config.model_copy(update={"global_pass": config.global_pass.model_copy(update={"clusters": 12})})
     with pytest.raises(ValueError, match="built from another body, dictionary or settings"):
         SearchIndex.load(saved, body, d, other)
+
+
+class _HeldFitter:
+    """The default posture fit, held at its start until `release` is set: it stands in for
+    a posture frame that takes longer than the frames after it."""
+
+    def __init__(self, config: EstimatorConfig) -> None:
+        self.inner = PostureFitter(config)
+        self.release = threading.Event()
+        self.started = 0
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+    def estimate(self, scorer: FrameScorer, previous: PostureFit | None, now: float) -> PostureFit:
+        self.started += 1
+        assert self.release.wait(60), "the test never released the fit"
+        return self.inner.estimate(scorer, previous, now)
+
+
+@needs_gl
+def test_a_late_posture_takes_effect_one_interval_later_wherever_it_runs(body, clip) -> None:
+    """`posture_late`: the fit of a posture frame takes effect `posture_every` positioned
+    frames later. The frames between go out while it still runs (held here), and the
+    estimates are the same whether the fit runs at once on this thread, on a worker
+    thread, or in `vfs estimate`'s loop."""
+    folder, d = clip
+    config = EstimatorConfig(posture_every=4, posture_late=True)
+    cams = CameraSet.load(folder / "cameras.json")
+    bgs = {c.name: read_frames(folder / f"background_{c.name}.mkv", 30) for c in cams.cameras}
+    sets = _clip_frame_sets(folder, cams)
+    here = Pipeline(body, d, cams, config, bgs)
+    ests = [here.update(fs) for fs in sets]
+
+    positioned = [e for e in ests if e.position is not None]
+    taken = [i for i, e in enumerate(positioned) if e.posture_estimated]
+    assert len(taken) > 60 and taken[0] == 4 and all(b - a == 4 for a, b in itertools.pairwise(taken))
+    # Each fit carries the frame it was fitted to: four positioned frames before its own.
+    assert all(positioned[i].posture_frame == positioned[i - 4].frame for i in taken)
+    assert all(e.posture_index is None for e in positioned[:4])
+    assert all("posture_fit" in positioned[i].timings_ms for i in taken)
+
+    fitter = _HeldFitter(config)
+    with ThreadPoolExecutor(max_workers=1) as worker:
+        pipe = Pipeline(body, d, cams, config, bgs, fitter=fitter, start_posture=worker.submit)
+        held: list = []
+        fits = iter(sets)
+        # Up to the frame the first fit is due on, with that fit held: none of them waits.
+        while len([e for e in held if e.position is not None]) < 4:
+            held.append(pipe.finish(pipe.fit(pipe.observe(next(fits)))))
+        assert fitter.started == 1 and not any(e.posture_estimated for e in held)
+        fitter.release.set()
+        again = held + [pipe.update(fs) for fs in fits]
+    _assert_same_estimates(ests, again)
+    assert [e.posture_frame for e in again] == [e.posture_frame for e in ests]
+
+    got: list = []
+    run_estimation(body, d, cams, config, {c.name: folder / f"{c.name}.mkv" for c in cams.cameras}, bgs, got.append)
+    _assert_same_estimates(ests, got)

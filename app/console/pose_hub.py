@@ -74,6 +74,7 @@ def frame_body(e: Estimate, show_id: int | None, capture_ts: float, estimate_ts:
         "raw_rotations": _quats(e.rotations),
         "posture_index": e.posture_index,
         "posture_estimated": e.posture_estimated,
+        "posture_frame": e.posture_frame,
         "playhead": None if e.playhead is None else round(e.playhead, 3),
         "score": None if e.score is None else round(e.score, 5),
     }

@@ -647,13 +647,17 @@ class ShowRunner:
                         t = est.timings_ms
                         observe_ms = t.get("foreground", 0.0) + t.get("tracking", 0.0)
                         if est.posture_estimated and "posture" in t:
-                            self._posture_ms.append(t["posture"])
+                            # `posture_late`: the fit's own time, not this thread's wait for it
+                            self._posture_ms.append(t.get("posture_fit", t["posture"]))
                         if not self.lossless:
                             busy_s = (t.get("total", 0.0) - observe_ms) / 1e3
                             # Behind the cameras: from the capture to the start of its fit (the
                             # set may have been observed long before, while others were fitted).
                             behind_s = done - got.capture_ts - busy_s
-                            every = self.rate.update(busy_s, est.posture_estimated, observe_ms / 1e3, behind_s)
+                            # What the frame cost the cores: under `posture_late` its fit ran
+                            # beside the frames before, and this thread waited for part of it.
+                            cost_s = busy_s + (t["posture_fit"] - t["posture"]) / 1e3 if "posture_fit" in t else busy_s
+                            every = self.rate.update(cost_s, est.posture_estimated, observe_ms / 1e3, behind_s)
                             run.pipeline.posture_every = every
                         take = self.first_take + got.take
                         if take != announced:
