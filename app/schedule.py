@@ -10,9 +10,11 @@ a plan needs and runs frame sets through them. Every plan gives the same estimat
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 import threading
+import time
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import ExitStack, contextmanager
@@ -29,7 +31,7 @@ from estimator.camera import CameraSet
 from estimator.config import EstimatorConfig
 from estimator.dictionary import PostureDictionary
 from estimator.frames import Estimate, FrameSet
-from estimator.pipeline import FittedHere, Pipeline, StartPosture
+from estimator.pipeline import FittedHere, Pipeline, PostureOutcome, StartPosture, WaitPosture, wait_for_fit
 from estimator.posture.index import SearchIndex
 from estimator.posture.scoring import PostureFit
 
@@ -353,9 +355,10 @@ def passive_openmp_threads() -> None:
 def posture_worker(numba_thread_count: int) -> Iterator[StartPosture]:
     """A thread that runs the posture fits handed to it one after the other, with numba's
     parallel loops on `numba_thread_count` threads (numba's setting is per thread): the
-    `StartPosture` of a pipeline under `posture_late`, so that the position of the frames
-    between two posture frames is not held up by the first one's fit. Its compiled kernels
-    release the GIL, so the fit and the position path share the cores."""
+    `StartPosture` of a live show's pipeline, whose posture frames wait for their fit only
+    so long (`wait_until`), so that a long fit does not hold up the frame sets after it.
+    Its compiled kernels release the GIL, so the fit and the position path share the
+    cores."""
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="posture") as worker:
 
         def start(work: Callable[[], PostureFit]) -> Future[PostureFit]:
@@ -366,6 +369,21 @@ def posture_worker(numba_thread_count: int) -> Iterator[StartPosture]:
             return worker.submit(run)
 
         yield start
+
+
+def wait_until(deadline_of: Callable[[int], float]) -> WaitPosture:
+    """The `WaitPosture` that waits for a posture frame's fit until `deadline_of(frame)`
+    (seconds, `time.time()`): a live show's, whose frame sets must go out in time."""
+
+    def wait(outcome: PostureOutcome, frame: int) -> bool:
+        deadline = deadline_of(frame)
+        try:
+            outcome.result(timeout=None if math.isinf(deadline) else max(0.0, deadline - time.time()))
+        except TimeoutError:
+            return False
+        return True
+
+    return wait
 
 
 @dataclass
@@ -402,12 +420,14 @@ def planned_pipeline(
     backgrounds: Mapping[str, np.ndarray | Sequence[np.ndarray]],
     plan: ThreadPlan,
     index: SearchIndex | None = None,
+    wait_posture: WaitPosture | None = None,
 ) -> Iterator[PlannedPipeline]:
     """The pipeline (arguments as `Pipeline`'s) with what `plan` needs: numba's threads set
     for this thread, a pool for the cameras, a thread or a second process that observes the
-    frame sets ahead, OpenCV's own pool off (`opencv_pool_off`), and under
-    `config.posture_late` a thread that fits the posture frames (`posture_worker`); all of
-    it stopped and given back on leaving the block."""
+    frame sets ahead, OpenCV's own pool off (`opencv_pool_off`), and with `wait_posture` (a
+    live show's: `wait_until`) a thread that fits the posture frames (`posture_worker`); all
+    of it stopped and given back on leaving the block. Without `wait_posture` every posture
+    frame waits for its fit, which runs on this thread."""
     with (
         numba_threads(plan.numba_threads),
         opencv_pool_off(),
@@ -417,7 +437,7 @@ def planned_pipeline(
     ):
         in_thread = plan.observe != "process" and plan.camera_threads > 1
         start_posture: StartPosture = FittedHere
-        if config.posture_late:
+        if wait_posture is not None:
             start_posture = stack.enter_context(posture_worker(plan.numba_threads))
         pipe = Pipeline(
             body,
@@ -428,6 +448,7 @@ def planned_pipeline(
             pool.map if in_thread else map,
             index,
             start_posture=start_posture,
+            wait_posture=wait_for_fit if wait_posture is None else wait_posture,
         )
         observing = None
         if plan.observe == "process":

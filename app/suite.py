@@ -442,7 +442,7 @@ class SuiteSpeed:
 
 def suite_speed(estimates: list[Path], pipeline_fps: list[float], camera_fps: float) -> SuiteSpeed:
     """SuiteSpeed from the runs' estimates files (their `timings_ms.posture`, or
-    `posture_fit` under `posture_late`, on the frames with `posture_estimated`) and each
+    its `posture_fit` where it has one, on the frames with `posture_estimated`) and each
     run's pipeline fps."""
     posture: list[float] = []
     for path in estimates:
@@ -451,7 +451,7 @@ def suite_speed(estimates: list[Path], pipeline_fps: list[float], camera_fps: fl
                 r = json.loads(line)
                 timings = r.get("timings_ms", {})
                 if r.get("posture_estimated") and "posture" in timings:
-                    # `posture_late`: the fit's own time, not the wait for it
+                    # the fit's own time, where it ran on a thread of its own
                     posture.append(timings.get("posture_fit", timings["posture"]))
     fps = float(np.median(pipeline_fps)) if pipeline_fps else float("nan")
     if not posture:

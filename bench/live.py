@@ -5,7 +5,8 @@ For the demo footage replayed at its real rate (100 fps) through a real `vfs ser
 profile} x {the demo dictionary, one of about 4,000 prototypes}: the show asks for posture
 on every frame (degrading to every 4th) with the scheduler of `vfs estimate`, and, as the
 baseline in the same run, the same show run one update after the other with the posture
-rate held (`plan: inline`, `max_posture_every` = 1: the loop the console had before).
+rate held and each posture frame waiting for its fit (`plan: inline`, `max_posture_every`
+= 1, `posture_wait_ms` null: the loop the console had before).
 Printed per run, over a window after the start:
 
   sets/s       frame sets estimated per second
@@ -16,16 +17,18 @@ Printed per run, over a window after the start:
                in brackets capture -> estimate done (the rest is the hand-over to the
                event loop and the websocket's writer)
   posture age  per message that brings a new posture: ms from the capture of the frame
-               set it was fitted to (`posture_frame`) to the send, p50/p99; the same
-               frames' send latency, unless the fit is late (`posture_late`)
+               set it was fitted to (`posture_frame`) to the send, p50/p99: the same
+               frames' send latency, except for fits that came late (the show's
+               `posture_wait_ms`), which count from their own frame's capture; and
+               how many fits came late in the window
   cpu          CPU seconds per second of the server's main process and of each child
                (the observing process)
   where        from the show's stored records of the window (`GET /api/shows/{id}/
                motion.jsonl`, their `timings_ms`): the fitting half's milliseconds per
                posture frame (mean/p90) and per other frame (mean), and the cameras' half
                (foreground and tracking of all cameras) per frame set (mean/p90): which
-               half leaves the cameras no room; under `posture_late` also the fits' own
-               milliseconds (mean/p90), on their thread beside the fitting half
+               half leaves the cameras no room; and the posture fits' own milliseconds
+               (mean/p90), on their thread beside the fitting half
 
 The large dictionary: the shared rehearsal takes 001-008 of all nine contents when
 ../shared/data/rehearsals exists (about 3,800 prototypes at 7 degrees), else procedural
@@ -33,6 +36,7 @@ rehearsals with every joint jittered to about 4,000 prototypes. Its motions are 
 demo's choreography, so it measures the cost of a dictionary that size, not accuracy.
 
     .venv/bin/python bench/live.py [--seconds 10] [--cameras 2 4] [--profiles paper best FILE.yaml]
+        [--dictionaries demo large] [--posture-wait-ms MS|none]
 """
 
 from __future__ import annotations
@@ -61,6 +65,7 @@ sys.path.insert(0, str(REPO))
 from app.cache import cached_body  # noqa: E402
 from app.console.demo import prepare_demo  # noqa: E402
 from app.console.settings import Settings, get_settings  # noqa: E402
+from app.console.show_spec import POSTURE_WAIT_MS  # noqa: E402
 from app.console.store import Store  # noqa: E402
 from app.schedule import compiled_runtime, describe_runtime, passive_openmp_threads  # noqa: E402
 from estimator.body import Body, Phenotype  # noqa: E402
@@ -197,6 +202,7 @@ def run_show(url: str, port: int, pid: int, spec: dict[str, Any], warmup: float,
         "sets_per_s": done,
         "done_share": done / fps,
         "skipped": after["skipped"] - before["skipped"],
+        "late_postures": after.get("late_postures", 0) - before.get("late_postures", 0),
         "posture_median": float(np.median(rates)) if rates.size else float("nan"),
         "posture_share": {int(r): float(np.mean(rates == r)) for r in np.unique(rates)},
         "send_p50_ms": percentile(send, 50),
@@ -233,11 +239,11 @@ def halves(records: list[dict[str, Any]]) -> dict[str, float]:
     observe = np.array([r["timings_ms"].get("foreground", 0.0) + r["timings_ms"].get("tracking", 0.0) for r in timed])
     fit = np.array([r["timings_ms"].get("total", 0.0) for r in timed]) - observe
     posture = np.array([bool(r.get("posture_estimated")) for r in timed], bool)
-    # `posture_late`: the fits' own time, on a thread beside the one timed above
-    late = np.array([r["timings_ms"]["posture_fit"] for r in timed if "posture_fit" in r["timings_ms"]])
+    # the posture fits' own time, on a thread beside the one timed above
+    fits = np.array([r["timings_ms"]["posture_fit"] for r in timed if "posture_fit" in r["timings_ms"]])
     return {
-        "late_fit_mean_ms": float(np.mean(late)) if late.size else float("nan"),
-        "late_fit_p90_ms": percentile(late, 90),
+        "posture_fit_mean_ms": float(np.mean(fits)) if fits.size else float("nan"),
+        "posture_fit_p90_ms": percentile(fits, 90),
         "fit_posture_mean_ms": float(np.mean(fit[posture])) if posture.any() else float("nan"),
         "fit_posture_p90_ms": percentile(fit[posture], 90),
         "fit_other_mean_ms": float(np.mean(fit[~posture])) if (~posture).any() else float("nan"),
@@ -263,13 +269,14 @@ def fmt(r: dict[str, Any]) -> str:
         f"{r['sets_per_s']:6.1f} sets/s, done {r['done_share']:5.1%}, posture median {r['posture_median']:.0f} "
         f"({share}), send p50/p99 {r['send_p50_ms']:.1f}/{r['send_p99_ms']:.1f} ms "
         f"(estimated {r['estimated_p50_ms']:.1f}/{r['estimated_p99_ms']:.1f}), posture age p50/p99 "
-        f"{r['posture_age_p50_ms']:.1f}/{r['posture_age_p99_ms']:.1f} ms, cpu {cpu} ({r['plan']})\n"
+        f"{r['posture_age_p50_ms']:.1f}/{r['posture_age_p99_ms']:.1f} ms ({r['late_postures']} fits late), "
+        f"cpu {cpu} ({r['plan']})\n"
         f"              where: fit {r['fit_posture_mean_ms']:.1f}/{r['fit_posture_p90_ms']:.1f} ms a posture frame, "
         f"{r['fit_other_mean_ms']:.2f} ms another; "
         f"cameras {r['observe_mean_ms']:.1f}/{r['observe_p90_ms']:.1f} ms a set"
         + (
-            f"; late fits {r['late_fit_mean_ms']:.1f}/{r['late_fit_p90_ms']:.1f} ms"
-            if not math.isnan(r["late_fit_mean_ms"])
+            f"; posture fits {r['posture_fit_mean_ms']:.1f}/{r['posture_fit_p90_ms']:.1f} ms"
+            if not math.isnan(r["posture_fit_mean_ms"])
             else ""
         )
     )
@@ -296,6 +303,13 @@ def main() -> None:
         help="profile names, or YAML files of estimator settings (sent as the show's config body)",
     )
     ap.add_argument("--dictionaries", nargs="*", default=["demo", "large"])
+    ap.add_argument(
+        "--posture-wait-ms",
+        type=lambda v: None if v == "none" else float(v),
+        default=POSTURE_WAIT_MS,
+        help="the scheduled show's posture_wait_ms (none: every posture frame waits for its fit); "
+        "default: the console's",
+    )
     ap.add_argument("--json", type=Path, help="also write the figures as JSON")
     args = ap.parse_args()
     print(f"machine: {machine()}")
@@ -323,7 +337,9 @@ def main() -> None:
                         stage = {k: v for k, v in specs[n].items() if k not in ("profile", "config")}
                         base = stage | {"dictionary": dictionary} | profile_fields(profile)
                         scheduled = base | {"posture_every": 1, "max_posture_every": 4, "plan": "auto"}
+                        scheduled["posture_wait_ms"] = args.posture_wait_ms
                         baseline = base | {"posture_every": 1, "max_posture_every": 1, "plan": "inline"}
+                        baseline["posture_wait_ms"] = None  # the loop before: each fit waited for
                         row: dict[str, Any] = {"cameras": n, "dictionary": dictionary, "profile": profile}
                         for label, spec in (("scheduled", scheduled), ("baseline", baseline)):
                             log(f"bench live: {n} cameras, {dictionary}, {profile}, {label} ...")

@@ -369,12 +369,6 @@ class EstimatorConfig(_Frozen):
     """Everything the pipeline needs besides body, dictionary and cameras."""
 
     posture_every: int = Field(4, ge=1, description="estimate posture on every n-th frame (paper: 4)")
-    posture_late: bool = Field(
-        False,
-        description="a posture frame's fit takes effect posture_every frames later, so that it may run "
-        "beside the position of the frames between: the frame sets go out without waiting for a long "
-        "posture frame, each carrying a posture one interval older",
-    )
     initial_heading_deg: float | None = Field(
         None,
         description="heading (degrees about +Y, 0 = facing +Z) the performer faces when the show starts; "

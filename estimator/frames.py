@@ -66,14 +66,15 @@ class FrameFit:
         rotations: (J, 4) wxyz local rotations of the posture where they are not the
             prototype's own (blending, `search.blend_candidates`; arm recombination,
             `search.arm_donors`), else None.
-        posture_estimated: whether the posture was searched on this frame, or, with
-            `posture_late`, whether a fit took effect on it.
+        posture_estimated: whether a posture fit took effect on this frame (its own,
+            or one a live show did not wait for: `posture_frame`).
         score, camera_scores: the last search's similarities (total, per camera).
         area: name of the camera area used.
         tracking: camera name -> tracked target pixel (2,) or None.
         timings_ms: stage name -> milliseconds so far.
-        posture_frame: the frame whose images the posture was fitted to (this one, or
-            with `posture_late` one posture interval before), None before the first fit.
+        posture_frame: the frame whose images the posture was fitted to (this one, an
+            earlier one it was carried from, or one whose fit took effect late, where a
+            live show did not wait for it); None before the first fit.
     """
 
     frame: int
@@ -108,7 +109,8 @@ class Estimate:
             posture has, and `rotations` and `joints` may carry other prototypes' arms;
             with blending (`search.blend_candidates`) the one the blend started from.
         posture_estimated: whether the posture was estimated on this frame (paper: every
-            4th) or carried over; with `posture_late`, whether a fit took effect on it.
+            4th) or carried over; where a live show did not wait for a fit, the frame it
+            took effect on (`posture_frame` says which frame it was fitted to).
         score: total similarity, sum over cameras of rho_in - rho_out.
         camera_scores: camera name -> its similarity.
         rotations: (J, 4) local rotations of the estimate, quaternions wxyz.
@@ -119,8 +121,9 @@ class Estimate:
         area: name of the camera area used.
         tracking: camera name -> tracked target pixel (2,) or None.
         timings_ms: stage name -> milliseconds.
-        posture_frame: the frame whose images the posture was fitted to (this one, or
-            with `posture_late` one posture interval before), None before the first fit.
+        posture_frame: the frame whose images the posture was fitted to (this one, an
+            earlier one it was carried from, or one whose fit took effect late, where a
+            live show did not wait for it); None before the first fit.
     """
 
     frame: int

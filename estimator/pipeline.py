@@ -56,16 +56,26 @@ class PostureStep(Protocol):
 
 
 class PostureOutcome(Protocol):
-    """A posture fit under way or done (`concurrent.futures.Future` is one): `result()`
-    waits for it and returns it, or raises what the fit raised."""
+    """A posture fit under way or done (`concurrent.futures.Future` is one): `done()`
+    without waiting; `result()` waits for it (at most `timeout` seconds, else
+    `TimeoutError`) and returns it, or raises what the fit raised."""
 
-    def result(self) -> PostureFit: ...
+    def done(self) -> bool: ...
+
+    def result(self, timeout: float | None = None) -> PostureFit: ...
 
 
-#: How the pipeline starts a fit under `posture_late`: it hands over the fit to run, and
-#: gets back its outcome. The default runs it at once on the calling thread; an
-#: application passes a worker thread's `submit` (app/schedule.py).
+#: How the pipeline starts a posture frame's fit: it hands over the fit to run and gets
+#: back its outcome. The default (`FittedHere`) runs it at once on the calling thread; a
+#: live show passes a worker thread's (app/schedule.py, `posture_worker`).
 StartPosture = Callable[[Callable[[], PostureFit]], PostureOutcome]
+
+#: How long a posture frame waits for its fit: called with the outcome and the frame
+#: number, it returns whether the fit is done. False: the frame goes out with the posture
+#: before, and the fit takes effect on the first later frame it is done by, at the latest
+#: on the next posture frame (whose fit starts from it). The default (`wait_for_fit`)
+#: always waits.
+WaitPosture = Callable[[PostureOutcome, int], bool]
 
 
 class FittedHere:
@@ -74,20 +84,26 @@ class FittedHere:
     def __init__(self, work: Callable[[], PostureFit]) -> None:
         self._fit = work()
 
-    def result(self) -> PostureFit:
+    def done(self) -> bool:
+        return True
+
+    def result(self, timeout: float | None = None) -> PostureFit:
         return self._fit
 
 
+def wait_for_fit(outcome: PostureOutcome, frame: int) -> bool:
+    """The default `WaitPosture`: every posture frame waits for its own fit."""
+    outcome.result()
+    return True
+
+
 @dataclass(frozen=True)
-class LatePosture:
-    """A posture frame's fit under `posture_late`, from its start to the frame it takes
-    effect on.
+class PendingPosture:
+    """A posture frame's fit, from its start to the frame it takes effect on.
 
     Attributes:
         frame: the frame set it was fitted to.
-        due: the positioned frame (counted from the first) it takes effect on: one
-            posture interval after its own.
-        g: (3,) metres, world, G on its frame (the fit's shifts correct the trackers there).
+        g: (3,) metres, world, G on that frame (the fit's shifts correct it there).
         area: the area it was fitted in.
         targets: camera name -> (2,) pixels, each tracked camera's target on its frame.
         restarts: camera name -> how often that camera's tracker had started by then; a
@@ -97,7 +113,6 @@ class LatePosture:
     """
 
     frame: int
-    due: int
     g: np.ndarray
     area: Area
     targets: dict[str, np.ndarray]
@@ -121,9 +136,13 @@ class Pipeline:
         index: the search index of body and dictionary (`SearchIndex.build` or `.load`);
             default: built here.
         fitter: the posture step (default: a `PostureFitter` of `config`).
-        start_posture: how a fit starts under `config.posture_late` (`StartPosture`;
-            default: at once, on the calling thread). Whichever runs it, the estimates
-            are the same: a fit takes effect on the frame the rule says, waited for there.
+        start_posture: where a posture frame's fit runs (`StartPosture`; default: at
+            once, on the calling thread).
+        wait_posture: how long a posture frame waits for its fit (`WaitPosture`;
+            default: until it is done, so that each fit takes effect on its own frame,
+            wherever it runs). A live show waits only until the frame set is some
+            milliseconds old (app/console/show.py): the sets after a long posture frame
+            then go out without waiting for it, with the posture before.
     """
 
     def __init__(
@@ -137,6 +156,7 @@ class Pipeline:
         index: SearchIndex | None = None,
         fitter: PostureStep | None = None,
         start_posture: StartPosture = FittedHere,
+        wait_posture: WaitPosture = wait_for_fit,
     ) -> None:
         if tuple(dictionary.joint_names) != tuple(body.skeleton.names):
             raise ValueError("the dictionary was built for another rig than the body's; rebuild it with this body")
@@ -158,6 +178,7 @@ class Pipeline:
         self.matching = MatchingCameras.of(cameras, config.search.matching_scale)
         self.fitter: PostureStep = PostureFitter(config) if fitter is None else fitter
         self.start_posture = start_posture
+        self.wait_posture = wait_posture
         self.playback = RetimedPlayback(
             dictionary.sequence_rotations, self.index.sequence_vectors, dictionary.frame_time, config.smoothing
         )
@@ -165,10 +186,10 @@ class Pipeline:
         self.reset()
 
     def reset(self) -> None:
-        late: LatePosture | None = getattr(self, "late", None)
-        if late is not None:
-            late.outcome.result()  # the fitter is its own again only once the fit has ended
-        self.late: LatePosture | None = None  # `posture_late`: the fit under way
+        pending: PendingPosture | None = getattr(self, "pending", None)
+        if pending is not None:
+            pending.outcome.result()  # the fitter is its own again only once the fit has ended
+        self.pending: PendingPosture | None = None  # a fit its frame did not wait for
         self.observer.reset()
         self.areas.reset()
         self.playback.reset()
@@ -226,16 +247,7 @@ class Pipeline:
 
         estimated = False
         if g is not None and area is not None:
-            if self.config.posture_late:
-                estimated = self._late_posture(obs, g, area, targets, timings)
-            elif self.posture is None or self._since_init % self.posture_every == 0:
-                scorer = self.frame_scorer(g, area, obs.masks, obs.matching_masks)
-                self.posture = self.fitter.estimate(scorer, self.posture, fs.t)
-                self.posture_frame = fs.frame
-                g, steps = self._refine(g, area, targets, self.posture.shifts_px)
-                for n, step in steps.items():
-                    self.offsets[n] += step
-                estimated = True
+            g, estimated = self._posture_step(obs, g, area, targets, timings)
             self._since_init += 1
             self.position = g
         t4 = time.perf_counter()
@@ -257,37 +269,52 @@ class Pipeline:
             posture_frame=None if last is None else self.posture_frame,
         )
 
-    def _late_posture(
+    def _posture_step(
         self, obs: Observation, g: np.ndarray, area: Area, targets: dict[str, np.ndarray], timings: dict[str, float]
-    ) -> bool:
-        """`posture_late`: the fit under way takes effect once its frame is due (waited
-        for here), then a posture frame starts the next fit; whether one took effect.
+    ) -> tuple[np.ndarray, bool]:
+        """The posture part of `fit`: G (moved by a fit that takes effect on its own frame)
+        and whether a fit took effect on this frame.
 
-        The fit's shifts correct the trackers' offsets as on its own frame, but G is not
-        moved: that frame's estimate has gone out already."""
+        A fit its frame did not wait for takes effect on the first frame it is done by, or
+        on the next posture frame, which waits for it: the next fit starts from it. It then
+        corrects the trackers' offsets as on its own frame, but not G: that frame's
+        estimate has gone out already."""
         taken = False
-        late = self.late
-        if late is not None and self._since_init >= late.due:
-            fit = late.outcome.result()
-            self.late = None
-            self.posture, self.posture_frame = fit, late.frame
-            timings["posture_fit"] = late.fit_ms[0]
-            _, steps = self._refine(late.g, late.area, late.targets, fit.shifts_px)
-            for n, step in steps.items():
-                if self.restarts[n] == late.restarts[n]:
-                    self.offsets[n] += step
+        posture_frame = (self.posture is None and self.pending is None) or self._since_init % self.posture_every == 0
+        pending = self.pending
+        if pending is not None and (posture_frame or pending.outcome.done()):
+            self._take(pending, timings)
             taken = True
-        if self.late is None and (self.posture is None or self._since_init % self.posture_every == 0):
-            self.late = self._start_late(obs, g, area, targets)
-        return taken
+        if posture_frame:
+            pending = self._start(obs, g, area, targets)
+            if self.wait_posture(pending.outcome, obs.frame_set.frame):
+                g = self._take(pending, timings)
+                taken = True
+            else:
+                self.pending = pending
+        return g, taken
 
-    def _start_late(self, obs: Observation, g: np.ndarray, area: Area, targets: dict[str, np.ndarray]) -> LatePosture:
-        """Start the fit of `obs` under `posture_late`, on copies of what it reads: the
-        masks may live in a buffer the next frame sets are observed into."""
-        masks = {n: np.array(m, copy=True) for n, m in obs.masks.items()}
-        small = (
-            None if obs.matching_masks is None else {n: np.array(m, copy=True) for n, m in obs.matching_masks.items()}
-        )
+    def _take(self, pending: PendingPosture, timings: dict[str, float]) -> np.ndarray:
+        """Let a fit take effect: the posture, and the offsets its shifts teach the
+        trackers that have not started again since; returns G of its frame moved by them."""
+        fit = pending.outcome.result()
+        self.pending = None
+        self.posture, self.posture_frame = fit, pending.frame
+        timings["posture_fit"] = pending.fit_ms[0]
+        g, steps = self._refine(pending.g, pending.area, pending.targets, fit.shifts_px)
+        for n, step in steps.items():
+            if self.restarts[n] == pending.restarts[n]:
+                self.offsets[n] += step
+        return g
+
+    def _start(self, obs: Observation, g: np.ndarray, area: Area, targets: dict[str, np.ndarray]) -> PendingPosture:
+        """Start the fit of a posture frame. A fit that runs elsewhere reads copies of the
+        masks: it may outlive its frame, whose masks may live in a buffer the next frame
+        sets are observed into."""
+        masks, small = obs.masks, obs.matching_masks
+        if self.start_posture is not FittedHere:
+            masks = {n: np.array(m, copy=True) for n, m in masks.items()}
+            small = None if small is None else {n: np.array(m, copy=True) for n, m in small.items()}
         g = g.copy()
         previous, now, fitter = self.posture, obs.frame_set.t, self.fitter
         fit_ms: list[float] = []
@@ -298,9 +325,8 @@ class Pipeline:
             fit_ms.append((time.perf_counter() - t0) * 1e3)
             return fit
 
-        return LatePosture(
+        return PendingPosture(
             frame=obs.frame_set.frame,
-            due=self._since_init + self.posture_every,
             g=g,
             area=area,
             targets={n: px.copy() for n, px in targets.items()},

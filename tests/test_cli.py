@@ -133,8 +133,7 @@ def test_the_profiles_and_ablations_add_one_step_each() -> None:
     version 4 runs the full search only where the winner is in doubt; gated.yaml runs
     version 2's steps beyond the dictionary only there; carried.yaml carries version 3's
     arms at any posture interval, and carried_often.yaml searches them in full twice as often;
-    stop_when_clear.yaml ends version 4's steps where they leave the fit clear;
-    posture_late.yaml is version 4 with each fit taking effect one interval late."""
+    stop_when_clear.yaml ends version 4's steps where they leave the fit clear."""
     from tests.conftest import REPO
 
     def beyond(cfg: EstimatorConfig, **changes: object) -> EstimatorConfig:
@@ -155,8 +154,6 @@ def test_the_profiles_and_ablations_add_one_step_each() -> None:
     assert carried == beyond(v3, carry_within_s=1.0)
     assert load_config(REPO / "configs" / "ablations" / "carried_often.yaml") == beyond(carried, full_every_s=0.05)
     assert load_config(REPO / "configs" / "ablations" / "stop_when_clear.yaml") == beyond(best, stop_when_clear=True)
-    late = load_config(REPO / "configs" / "ablations" / "posture_late.yaml")
-    assert late == best.model_copy(update={"posture_late": True})
 
 
 def test_evaluate_suite_checks_its_estimator_config_before_any_work(tmp_path: Path) -> None:

@@ -17,9 +17,8 @@ from app.console.console import Console
 from app.console.settings import Settings
 from app.profiles import load_profile, profile_names
 from app.schedule import PostureRate
-from estimator.config import load_config
 from estimator.posture.fit import PostureFitter
-from tests.conftest import REPO, needs_gl
+from tests.conftest import needs_gl
 from tests.console_env import Stage, console_client, estimate_records
 
 
@@ -147,30 +146,22 @@ def test_bad_profiles_and_configs_are_refused_naming_the_field_and_nothing_is_st
         assert show["config"]["profile"] == "custom" and show["config"]["config"]["search"]["similarity"] == "iou"
 
 
-LATE = REPO / "configs" / "ablations" / "posture_late.yaml"
-
-
 @needs_gl
-@pytest.mark.parametrize("profile", ["best", str(LATE)])
-def test_a_lossless_replay_gives_the_estimates_of_vfs_estimate(tmp_path: Path, stage: Stage, body, profile) -> None:
-    """The footage replayed through the console (every frame, `lossless`, posture every
-    2nd frame) gives the records `vfs estimate` writes for the same footage, settings and
-    interval, frame for frame: with the best profile, and with its fits one interval late
-    (`posture_late`, each fit on a thread of its own in both)."""
-    expected = estimate_records(stage, tmp_path / "estimate.jsonl", profile, 2)
-    chosen = {"profile": profile} if profile == "best" else {"config": load_config(LATE).model_dump(mode="json")}
+def test_a_lossless_replay_gives_the_estimates_of_vfs_estimate(tmp_path: Path, stage: Stage, body) -> None:
+    """The footage replayed through the console (every frame, `lossless`, the best profile,
+    posture every 2nd frame) gives the records `vfs estimate` writes for the same footage,
+    profile and interval, frame for frame."""
+    expected = estimate_records(stage, tmp_path / "estimate.jsonl", "best", 2)
 
     client, _ = _client(tmp_path, stage)
     with client:
-        spec = stage.show_spec(loop=False, every=2) | chosen | {"max_posture_every": 2}
+        spec = stage.show_spec(loop=False, every=2) | {"profile": "best", "max_posture_every": 2}
         spec["source"]["lossless"] = True
         show = client.post("/api/shows", json=spec).json()
         client.post(f"/api/shows/{show['id']}/start")
         _wait(lambda: client.get(f"/api/shows/{show['id']}").json()["state"] == "stopped", 300, "the end of the replay")
         got = [json.loads(line) for line in client.get(f"/api/shows/{show['id']}/motion.jsonl").text.splitlines()]
     assert len(got) == len(expected) > 100
-    if profile != "best":  # the fits did take effect late
-        assert any(r["posture_estimated"] and r["posture_frame"] < r["frame"] for r in got)
     for a, b in zip(expected, got, strict=True):
         assert {k: v for k, v in a.items() if k != "timings_ms"} == {k: b[k] for k in a if k != "timings_ms"}
 
@@ -182,8 +173,10 @@ def test_a_slowed_fit_lowers_the_posture_rate_tracking_goes_on_and_the_rate_come
     """The stage's cameras at 25 fps (40 ms a frame set, so that any machine keeps up
     unslowed). While every posture frame's fit is slowed by 100 ms, the show (asked for
     posture on every frame) raises its interval, to every 2nd and then every 4th frame,
-    where it keeps up, and goes on estimating the position of the frame sets; once the
-    slowdown ends the interval comes back down to 1. (How many frame sets a show keeps up
+    where it keeps up, and goes on estimating the position of the frame sets; the posture
+    frame sets do not wait for those fits past the show's `posture_wait_ms` (35 ms): the
+    fits take effect on later sets, counted in the status, and the records name the frame
+    each was fitted to. Once the slowdown ends the interval comes back down to 1. (How many frame sets a show keeps up
     with at the stage's real rate depends on the machine: `make bench-live` measures it.)"""
     slow = {"on": False}
     estimate = PostureFitter.estimate
@@ -209,10 +202,12 @@ def test_a_slowed_fit_lowers_the_posture_rate_tracking_goes_on_and_the_rate_come
 
         _wait(lambda: live().get("frames", 0) > 50, what="50 frames")
         slow["on"] = True
+        late_then = live()["late_postures"]
         _wait(lambda: live().get("posture_every") == 4, 30, "the posture interval raised to 4")
         frames_then = live()["frames"]
         time.sleep(1.0)
         assert live()["posture_every"] == 4 and live()["frames"] > frames_then, "frame sets must go on"
+        assert live()["late_postures"] > late_then
         slow["on"] = False
         _wait(lambda: live().get("posture_every") == 1, 30, "the posture interval back to 1")
         client.post(f"/api/shows/{show['id']}/stop")
@@ -221,3 +216,7 @@ def test_a_slowed_fit_lowers_the_posture_rate_tracking_goes_on_and_the_rate_come
     assert rates[-1] == 1 and rates.index(2) < rates.index(4), "every 2nd before every 4th"
     slowed_part = [r for r in records if r["posture_every"] == 4]
     assert np.mean([r["position"] is not None for r in slowed_part]) > 0.9
+    late = [r for r in slowed_part if r["posture_estimated"] and r["posture_frame"] < r["frame"]]
+    # Each was fitted to a frame set that went out before it with an earlier fit's posture.
+    by_frame = {r["frame"]: r for r in records}
+    assert late and all(by_frame[r["posture_frame"]]["posture_frame"] < r["posture_frame"] for r in late)

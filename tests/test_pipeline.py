@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import itertools
 import math
 import os
 import signal
@@ -481,41 +480,72 @@ class _HeldFitter:
 
 
 @needs_gl
-def test_a_late_posture_takes_effect_one_interval_later_wherever_it_runs(body, clip) -> None:
-    """`posture_late`: the fit of a posture frame takes effect `posture_every` positioned
-    frames later. The frames between go out while it still runs (held here), and the
-    estimates are the same whether the fit runs at once on this thread, on a worker
-    thread, or in `vfs estimate`'s loop."""
+def test_a_fit_its_frame_does_not_wait_for_takes_effect_later_and_the_frames_between_go_out(
+    body, clip, serial_runs
+) -> None:
+    """A posture frame that waits for its fit (the default) gives the estimates of one
+    update after the other, also with the fit on a worker thread. One that does not wait
+    (a live show past its `posture_wait_ms`) goes out with the posture before, and so do
+    the frames after it while the fit runs (held here); the fit takes effect on the first
+    frame it is done by, naming the frame it was fitted to, and at the latest on the next
+    posture frame, which waits for it."""
     folder, d = clip
-    config = EstimatorConfig(posture_every=4, posture_late=True)
+    ests = serial_runs(4).estimates
+    config = EstimatorConfig(posture_every=4)
     cams = CameraSet.load(folder / "cameras.json")
     bgs = {c.name: read_frames(folder / f"background_{c.name}.mkv", 30) for c in cams.cameras}
     sets = _clip_frame_sets(folder, cams)
-    here = Pipeline(body, d, cams, config, bgs)
-    ests = [here.update(fs) for fs in sets]
-
-    positioned = [e for e in ests if e.position is not None]
-    taken = [i for i, e in enumerate(positioned) if e.posture_estimated]
-    assert len(taken) > 60 and taken[0] == 4 and all(b - a == 4 for a, b in itertools.pairwise(taken))
-    # Each fit carries the frame it was fitted to: four positioned frames before its own.
-    assert all(positioned[i].posture_frame == positioned[i - 4].frame for i in taken)
-    assert all(e.posture_index is None for e in positioned[:4])
-    assert all("posture_fit" in positioned[i].timings_ms for i in taken)
+    with ThreadPoolExecutor(max_workers=1) as worker:
+        pipe = Pipeline(body, d, cams, config, bgs, start_posture=worker.submit)
+        _assert_same_estimates(ests, [pipe.update(fs) for fs in sets])
+    assert all(e.posture_frame == e.frame for e in ests if e.posture_estimated)
 
     fitter = _HeldFitter(config)
-    with ThreadPoolExecutor(max_workers=1) as worker:
-        pipe = Pipeline(body, d, cams, config, bgs, fitter=fitter, start_posture=worker.submit)
-        held: list = []
-        fits = iter(sets)
-        # Up to the frame the first fit is due on, with that fit held: none of them waits.
-        while len([e for e in held if e.position is not None]) < 4:
-            held.append(pipe.finish(pipe.fit(pipe.observe(next(fits)))))
-        assert fitter.started == 1 and not any(e.posture_estimated for e in held)
-        fitter.release.set()
-        again = held + [pipe.update(fs) for fs in fits]
-    _assert_same_estimates(ests, again)
-    assert [e.posture_frame for e in again] == [e.posture_frame for e in ests]
+    fitter.release.set()
+    waited: list[int] = []  # the posture frames, as they were asked to wait
+    wait = {"on": True}
 
-    got: list = []
-    run_estimation(body, d, cams, config, {c.name: folder / f"{c.name}.mkv" for c in cams.cameras}, bgs, got.append)
-    _assert_same_estimates(ests, got)
+    def wait_if_asked(outcome, frame: int) -> bool:  # type: ignore[no-untyped-def]
+        waited.append(frame)
+        return wait["on"] and outcome.result() is not None
+
+    def step() -> Estimate:
+        e = pipe.update(next(frames))
+        assert e.position is not None
+        return e
+
+    frames = iter(sets)
+    with ThreadPoolExecutor(max_workers=1) as worker:
+        pipe = Pipeline(body, d, cams, config, bgs, fitter=fitter, start_posture=worker.submit,
+                        wait_posture=wait_if_asked)  # fmt: skip
+        while not waited:  # the first posture frame waits for its fit
+            e = pipe.update(next(frames))
+        assert e.posture_estimated and e.posture_frame == e.frame == waited[0]
+        # The second does not, and its fit is held: it and the frames after it go out with
+        # the first fit's posture ...
+        wait["on"] = False
+        fitter.release.clear()
+        later = [step() for _ in range(3)]
+        assert [e.frame for e in later] == [waited[0] + k for k in (1, 2, 3)] and len(waited) == 1
+        second = step()
+        assert len(waited) == 2 and second.frame == waited[1]
+        for e in [second, step(), step()]:
+            assert not e.posture_estimated and e.posture_frame == waited[0]
+        # ... until it is done: it takes effect on the next frame, not a posture frame.
+        fitter.release.set()
+        while not pipe.pending.outcome.done():  # type: ignore[union-attr]
+            time.sleep(0.01)
+        e = step()
+        assert e.posture_estimated and e.posture_frame == waited[1] and "posture_fit" in e.timings_ms
+        assert len(waited) == 2 and pipe.pending is None
+        # The third posture frame's fit, held, is waited for on the fourth, which starts
+        # from it, and then waits for its own.
+        fitter.release.clear()
+        e = step()
+        assert len(waited) == 3 and not e.posture_estimated and e.posture_frame == waited[1]
+        for _ in range(3):
+            assert step().posture_frame == waited[1]
+        wait["on"] = True
+        threading.Timer(0.2, fitter.release.set).start()
+        e = step()
+        assert len(waited) == 4 and e.frame == waited[3] and e.posture_estimated and e.posture_frame == e.frame

@@ -53,7 +53,7 @@ from app.console.sources import (
 from app.console.store import Store
 from app.heap import freeze_long_lived, thaw_long_lived
 from app.records import estimate_record
-from app.schedule import PostureRate, planned_pipeline, thread_plan
+from app.schedule import PostureRate, planned_pipeline, thread_plan, wait_until
 from app.video import VIDEO_SUFFIXES, background_clip
 from estimator.body import Body
 from estimator.bump import BumpDetector, BumpState
@@ -368,6 +368,8 @@ class ShowRunner:
         self._done_ts: collections.deque[float] = collections.deque(maxlen=200)
         self._latency: collections.deque[float] = collections.deque(maxlen=2000)
         self._posture_ms: collections.deque[float] = collections.deque(maxlen=500)
+        self._feed: TakeFeed | None = None  # while running: the frame sets being taken
+        self.late_postures = 0  # fits that took effect after their own frame set
         # Camera health: timestamp skew against the others, and bumps against the background.
         self._skew: dict[str, collections.deque[float]] = {n: collections.deque(maxlen=200) for n in cameras.names}
         self.bumps: dict[str, BumpState] = {}
@@ -502,6 +504,7 @@ class ShowRunner:
             "posture_every": self.rate.every,
             "posture_every_target": self.spec.posture_every,
             "posture_rate_changes": self.rate.changes,
+            "late_postures": self.late_postures,
             "plan": "cluster" if self.cluster is not None else self.plan.observe,
             "cluster": None if self._cluster_run is None else self._cluster_status(self._cluster_run),
             "skipped": self._assembler.skipped if self._assembler else 0,
@@ -532,9 +535,21 @@ class ShowRunner:
     def _pipeline(self, index: Any) -> Any:
         """The context that runs the frame sets: this machine's scheduler, or the cluster."""
         if self.cluster is None:
+            wait_ms = self.spec.posture_wait_ms
+        if self.lossless or wait_ms is None:  # every posture frame waits for its fit
             return planned_pipeline(
                 self.body, self.dictionary, self.cameras, self.config, self.backgrounds, self.plan, index
             )
+        return planned_pipeline(
+            self.body,
+            self.dictionary,
+            self.cameras,
+            self.config,
+            self.backgrounds,
+            self.plan,
+            index,
+            wait_posture=wait_until(lambda frame: self._posture_deadline(frame, wait_ms / 1e3)),
+        )
         from app.cluster.live import cluster_run
         from app.cluster.runner import CAMERA_WAIT_S
 
@@ -553,6 +568,13 @@ class ShowRunner:
             # camera's result until it comes or its worker is dead, however loaded the host.
             camera_wait_s=None if self.lossless else CAMERA_WAIT_S,
         )
+
+    def _posture_deadline(self, frame: int, wait_s: float) -> float:
+        """Until when (`time.time()`) a posture frame set waits for its fit: `wait_s` after
+        its capture; with no end outside the feed (the warm-up)."""
+        feed = self._feed
+        got = None if feed is None else feed.assembled.get(frame)
+        return math.inf if got is None else got.capture_ts + wait_s
 
     def _worker_footage(self) -> dict[str, Path] | None:
         """Recorded videos the cluster's camera workers read themselves (each the frames of
@@ -632,6 +654,7 @@ class ShowRunner:
                 self.state, self.starting = "running", None
                 self._watcher.start()
                 feed = TakeFeed(self._assembler, self._stop)
+                self._feed = feed
                 if self.remote_capture:  # each frame set names the frames its workers hold
                     run.capture_ids = lambda frame: feed.assembled[frame].captures
                 announced: int | None = None
@@ -647,15 +670,18 @@ class ShowRunner:
                         t = est.timings_ms
                         observe_ms = t.get("foreground", 0.0) + t.get("tracking", 0.0)
                         if est.posture_estimated and "posture" in t:
-                            # `posture_late`: the fit's own time, not this thread's wait for it
+                            # the fit's own time, not this thread's wait for it
                             self._posture_ms.append(t.get("posture_fit", t["posture"]))
+                            if est.posture_frame is not None and est.posture_frame != est.frame:
+                                self.late_postures += 1
                         if not self.lossless:
                             busy_s = (t.get("total", 0.0) - observe_ms) / 1e3
                             # Behind the cameras: from the capture to the start of its fit (the
                             # set may have been observed long before, while others were fitted).
                             behind_s = done - got.capture_ts - busy_s
-                            # What the frame cost the cores: under `posture_late` its fit ran
-                            # beside the frames before, and this thread waited for part of it.
+                            # What the frame cost the cores: its fit ran on a thread of its own
+                            # (beside the frames before, if it came late); this one waited for
+                            # part of it.
                             cost_s = busy_s + (t["posture_fit"] - t["posture"]) / 1e3 if "posture_fit" in t else busy_s
                             every = self.rate.update(cost_s, est.posture_estimated, observe_ms / 1e3, behind_s)
                             run.pipeline.posture_every = every

@@ -58,6 +58,11 @@ class ShowStatus(BaseModel):
     posture_every: int = Field(description="the posture interval in force (frame sets per posture estimate)")
     posture_every_target: int = Field(description="the interval asked for; the show degrades from it when behind")
     posture_rate_changes: int = Field(0, description="how often the interval in force changed")
+    late_postures: int = Field(
+        0,
+        description="posture fits that took effect after their own frame set: the set did not wait for them "
+        "longer than the show's posture_wait_ms",
+    )
     skipped: int = Field(0, description="frame sets skipped because the show fell behind the latency rule")
     outputs: list[dict[str, Any]] = Field(
         default_factory=list, description="UDP pose receivers: protocol, host, port, frames sent, send errors"
