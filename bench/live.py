@@ -65,7 +65,6 @@ sys.path.insert(0, str(REPO))
 from app.cache import cached_body  # noqa: E402
 from app.console.demo import prepare_demo  # noqa: E402
 from app.console.settings import Settings, get_settings  # noqa: E402
-from app.console.show_spec import POSTURE_WAIT_MS  # noqa: E402
 from app.console.store import Store  # noqa: E402
 from app.schedule import compiled_runtime, describe_runtime, passive_openmp_threads  # noqa: E402
 from estimator.body import Body, Phenotype  # noqa: E402
@@ -306,9 +305,9 @@ def main() -> None:
     ap.add_argument(
         "--posture-wait-ms",
         type=lambda v: None if v == "none" else float(v),
-        default=POSTURE_WAIT_MS,
-        help="the scheduled show's posture_wait_ms (none: every posture frame waits for its fit); "
-        "default: the console's",
+        default=None,
+        help="the scheduled show's posture_wait_ms (default none, the console's: every posture frame waits "
+        "for its fit)",
     )
     ap.add_argument("--json", type=Path, help="also write the figures as JSON")
     args = ap.parse_args()

@@ -72,9 +72,9 @@ StartPosture = Callable[[Callable[[], PostureFit]], PostureOutcome]
 
 #: How long a posture frame waits for its fit: called with the outcome and the frame
 #: number, it returns whether the fit is done. False: the frame goes out with the posture
-#: before, and the fit takes effect on the first later frame it is done by, at the latest
-#: on the next posture frame (whose fit starts from it). The default (`wait_for_fit`)
-#: always waits.
+#: before, and the fit takes effect on the first later frame it is done by; the next
+#: posture frame waits for it so long too, and is put off until then if it is not done.
+#: The default (`wait_for_fit`) always waits.
 WaitPosture = Callable[[PostureOutcome, int], bool]
 
 
@@ -190,6 +190,7 @@ class Pipeline:
         if pending is not None:
             pending.outcome.result()  # the fitter is its own again only once the fit has ended
         self.pending: PendingPosture | None = None  # a fit its frame did not wait for
+        self.put_off = False  # a posture frame put off until `pending` takes effect
         self.observer.reset()
         self.areas.reset()
         self.playback.reset()
@@ -275,19 +276,30 @@ class Pipeline:
         """The posture part of `fit`: G (moved by a fit that takes effect on its own frame)
         and whether a fit took effect on this frame.
 
-        A fit its frame did not wait for takes effect on the first frame it is done by, or
-        on the next posture frame, which waits for it: the next fit starts from it. It then
-        corrects the trackers' offsets as on its own frame, but not G: that frame's
-        estimate has gone out already."""
+        A fit its frame did not wait for takes effect on the first frame it is done by. It
+        then corrects the trackers' offsets as on its own frame, but not G: that frame's
+        estimate has gone out already. The next posture frame waits for it as for its own
+        fit, which starts from it; if it is still not done, that posture frame is put off
+        until the frame it takes effect on."""
+        frame = obs.frame_set.frame
+        due = (
+            (self.posture is None and self.pending is None)
+            or self._since_init % self.posture_every == 0
+            or self.put_off
+        )
         taken = False
-        posture_frame = (self.posture is None and self.pending is None) or self._since_init % self.posture_every == 0
         pending = self.pending
-        if pending is not None and (posture_frame or pending.outcome.done()):
-            self._take(pending, timings)
-            taken = True
-        if posture_frame:
+        if pending is not None:
+            if pending.outcome.done() or (due and self.wait_posture(pending.outcome, frame)):
+                self._take(pending, timings)
+                taken = True
+            elif due:
+                self.put_off = True
+                return g, False
+        if due:
+            self.put_off = False
             pending = self._start(obs, g, area, targets)
-            if self.wait_posture(pending.outcome, obs.frame_set.frame):
+            if self.wait_posture(pending.outcome, frame):
                 g = self._take(pending, timings)
                 taken = True
             else:

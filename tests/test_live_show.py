@@ -174,7 +174,7 @@ def test_a_slowed_fit_lowers_the_posture_rate_tracking_goes_on_and_the_rate_come
     unslowed). While every posture frame's fit is slowed by 100 ms, the show (asked for
     posture on every frame) raises its interval, to every 2nd and then every 4th frame,
     where it keeps up, and goes on estimating the position of the frame sets; the posture
-    frame sets do not wait for those fits past the show's `posture_wait_ms` (35 ms): the
+    frame sets do not wait for those fits past the show's `posture_wait_ms` (35 ms here): the
     fits take effect on later sets, counted in the status, and the records name the frame
     each was fitted to. Once the slowdown ends the interval comes back down to 1. (How many frame sets a show keeps up
     with at the stage's real rate depends on the machine: `make bench-live` measures it.)"""
@@ -194,6 +194,7 @@ def test_a_slowed_fit_lowers_the_posture_rate_tracking_goes_on_and_the_rate_come
     console.store.put_camera_set("slow", slower)
     with client:
         spec = stage.show_spec(loop=True, every=1) | {"profile": "paper", "max_posture_every": 4, "camera_set": "slow"}
+        spec["posture_wait_ms"] = 35.0
         show = client.post("/api/shows", json=spec).json()
         client.post(f"/api/shows/{show['id']}/start")
 

@@ -502,11 +502,12 @@ def test_a_fit_its_frame_does_not_wait_for_takes_effect_later_and_the_frames_bet
 
     fitter = _HeldFitter(config)
     fitter.release.set()
-    waited: list[int] = []  # the posture frames, as they were asked to wait
+    posture_frames: list[int] = []  # the frames asked to wait, in order
     wait = {"on": True}
 
     def wait_if_asked(outcome, frame: int) -> bool:  # type: ignore[no-untyped-def]
-        waited.append(frame)
+        if frame not in posture_frames:
+            posture_frames.append(frame)
         return wait["on"] and outcome.result() is not None
 
     def step() -> Estimate:
@@ -518,34 +519,48 @@ def test_a_fit_its_frame_does_not_wait_for_takes_effect_later_and_the_frames_bet
     with ThreadPoolExecutor(max_workers=1) as worker:
         pipe = Pipeline(body, d, cams, config, bgs, fitter=fitter, start_posture=worker.submit,
                         wait_posture=wait_if_asked)  # fmt: skip
-        while not waited:  # the first posture frame waits for its fit
+        while not posture_frames:  # the first posture frame waits for its fit
             e = pipe.update(next(frames))
-        assert e.posture_estimated and e.posture_frame == e.frame == waited[0]
+        first = posture_frames[0]
+        assert e.posture_estimated and e.posture_frame == e.frame == first
         # The second does not, and its fit is held: it and the frames after it go out with
         # the first fit's posture ...
         wait["on"] = False
         fitter.release.clear()
-        later = [step() for _ in range(3)]
-        assert [e.frame for e in later] == [waited[0] + k for k in (1, 2, 3)] and len(waited) == 1
-        second = step()
-        assert len(waited) == 2 and second.frame == waited[1]
-        for e in [second, step(), step()]:
-            assert not e.posture_estimated and e.posture_frame == waited[0]
+        later = [step() for _ in range(4)]
+        assert [e.frame for e in later] == [first + k for k in (1, 2, 3, 4)] and posture_frames == [first, first + 4]
+        for e in [*later, step(), step()]:
+            assert not e.posture_estimated and e.posture_frame == first
         # ... until it is done: it takes effect on the next frame, not a posture frame.
         fitter.release.set()
         while not pipe.pending.outcome.done():  # type: ignore[union-attr]
             time.sleep(0.01)
         e = step()
-        assert e.posture_estimated and e.posture_frame == waited[1] and "posture_fit" in e.timings_ms
-        assert len(waited) == 2 and pipe.pending is None
-        # The third posture frame's fit, held, is waited for on the fourth, which starts
-        # from it, and then waits for its own.
+        assert e.posture_estimated and e.posture_frame == first + 4 and "posture_fit" in e.timings_ms
+        assert len(posture_frames) == 2 and pipe.pending is None
+        # The third posture frame's fit, held, is not done by the fourth: that one is put
+        # off, and starts on the frame the third takes effect on, from it.
         fitter.release.clear()
         e = step()
-        assert len(waited) == 3 and not e.posture_estimated and e.posture_frame == waited[1]
-        for _ in range(3):
-            assert step().posture_frame == waited[1]
+        assert posture_frames[-1] == e.frame == first + 8 and e.posture_frame == first + 4
+        for _ in range(4):
+            e = step()
+            assert not e.posture_estimated and e.posture_frame == first + 4
+        assert posture_frames[-1] == first + 12 and pipe.put_off
+        fitter.release.set()
+        while not pipe.pending.outcome.done():  # type: ignore[union-attr]
+            time.sleep(0.01)
+        wait["on"] = True
+        e = step()  # the third takes effect; the fourth starts and is waited for
+        assert e.frame == first + 13 and posture_frames[-1] == e.frame
+        assert e.posture_estimated and e.posture_frame == e.frame and pipe.pending is None and not pipe.put_off
+        # Waited for, a late fit takes effect on the posture frame, which then fits its own.
+        wait["on"] = False
+        fitter.release.clear()
+        while posture_frames[-1] != first + 16:
+            e = step()
         wait["on"] = True
         threading.Timer(0.2, fitter.release.set).start()
-        e = step()
-        assert len(waited) == 4 and e.frame == waited[3] and e.posture_estimated and e.posture_frame == e.frame
+        while posture_frames[-1] != first + 20:
+            e = step()
+        assert e.posture_estimated and e.posture_frame == e.frame == first + 20

@@ -12,10 +12,6 @@ from app.console.outputs import OutputTarget
 from estimator.config import EstimatorConfig
 from estimator.numbers import Finite, Integer
 
-#: How long a live posture frame set waits for its fit by default (`posture_wait_ms`):
-#: under the capture -> send target of 50 ms, with room for the finish and the send.
-POSTURE_WAIT_MS = 35.0
-
 
 class RecordedSourceSpec(BaseModel):
     """Recorded footage: per camera a video file or an image folder."""
@@ -123,14 +119,15 @@ class ShowSpec(BaseModel):
         4, ge=1, le=100, description="the highest posture interval the show may degrade to before it skips frame sets"
     )
     posture_wait_ms: Finite | None = Field(
-        POSTURE_WAIT_MS,
+        None,
         gt=0,
         le=1000,
-        description="a posture frame set waits for its fit until it is this old (ms from its capture), then goes "
-        "out with the posture before, and the fit, still running, takes effect on a later set (its "
-        "`posture_frame` says which frame it was fitted to): less waits less behind a long posture frame, but "
-        "more fits come late; null: every posture frame waits for its fit, as `vfs estimate` does (a lossless "
-        "replay always does)",
+        description="null (the default): every posture frame set waits for its fit, as in `vfs estimate`, so the "
+        "estimates are the same. A number: the set waits only until it is this old (ms from its capture), then "
+        "goes out with the posture before, and the fit, still running on a thread of its own, takes effect on "
+        "a later set (its `posture_frame` names the frame it was fitted to). Fewer sets wait behind a long "
+        "posture frame, so fewer are skipped, but those fits' postures are older when they go out and differ "
+        "from `vfs estimate`'s. A lossless replay always waits.",
     )
     outputs: list[OutputTarget] = Field(
         default_factory=list,
