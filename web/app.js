@@ -68,6 +68,7 @@ function renderStatus(show) {
   $("st-fps").textContent = live ? fmt(live.fps) : "–";
   $("st-every").textContent = live
     ? `${live.posture_every}` + (live.posture_every !== live.posture_every_target ? ` (asked ${live.posture_every_target}: behind)` : "")
+      + (live.late_postures ? ` · ${live.late_postures} fits late` : "")
     : show.config.posture_every;
   const prof = live ? live.profile : { name: show.config.profile, version: show.config.profile_version };
   $("st-profile").textContent = prof.name ? prof.name + (prof.version ? ` v${prof.version}` : "") : "–";
@@ -193,6 +194,7 @@ async function createShow() {
     name: $("ns-name").value, body: $("ns-body").value, dictionary: $("ns-dictionary").value,
     camera_set: $("ns-camera-set").value, profile: $("ns-profile").value,
     posture_every: Number($("ns-every").value), max_posture_every: Number($("ns-max-every").value), source,
+    posture_wait_ms: $("ns-posture-wait").value ? Number($("ns-posture-wait").value) : null,
     outputs: parseOutputs($("ns-outputs").value),
   };
   try {
