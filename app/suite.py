@@ -451,7 +451,7 @@ def suite_speed(estimates: list[Path], pipeline_fps: list[float], camera_fps: fl
                 r = json.loads(line)
                 timings = r.get("timings_ms", {})
                 if r.get("posture_estimated") and "posture" in timings:
-                    # the fit's own time, where it ran on a thread of its own
+                    # the fit's own time, without the wait for a fit on another thread
                     posture.append(timings.get("posture_fit", timings["posture"]))
     fps = float(np.median(pipeline_fps)) if pipeline_fps else float("nan")
     if not posture:

@@ -238,7 +238,7 @@ def halves(records: list[dict[str, Any]]) -> dict[str, float]:
     observe = np.array([r["timings_ms"].get("foreground", 0.0) + r["timings_ms"].get("tracking", 0.0) for r in timed])
     fit = np.array([r["timings_ms"].get("total", 0.0) for r in timed]) - observe
     posture = np.array([bool(r.get("posture_estimated")) for r in timed], bool)
-    # the posture fits' own time, on a thread beside the one timed above
+    # the posture fits' own time (on a thread of their own where the show does not wait)
     fits = np.array([r["timings_ms"]["posture_fit"] for r in timed if "posture_fit" in r["timings_ms"]])
     return {
         "posture_fit_mean_ms": float(np.mean(fits)) if fits.size else float("nan"),
@@ -272,12 +272,8 @@ def fmt(r: dict[str, Any]) -> str:
         f"cpu {cpu} ({r['plan']})\n"
         f"              where: fit {r['fit_posture_mean_ms']:.1f}/{r['fit_posture_p90_ms']:.1f} ms a posture frame, "
         f"{r['fit_other_mean_ms']:.2f} ms another; "
-        f"cameras {r['observe_mean_ms']:.1f}/{r['observe_p90_ms']:.1f} ms a set"
-        + (
-            f"; posture fits {r['posture_fit_mean_ms']:.1f}/{r['posture_fit_p90_ms']:.1f} ms"
-            if not math.isnan(r["posture_fit_mean_ms"])
-            else ""
-        )
+        f"cameras {r['observe_mean_ms']:.1f}/{r['observe_p90_ms']:.1f} ms a set; "
+        f"posture fits {r['posture_fit_mean_ms']:.1f}/{r['posture_fit_p90_ms']:.1f} ms"
     )
 
 

@@ -341,7 +341,7 @@ class Pipeline:
             frame=obs.frame_set.frame,
             g=g,
             area=area,
-            targets={n: px.copy() for n, px in targets.items()},
+            targets=dict(targets),  # each frame's own arrays, never moved in place
             restarts=dict(self.restarts),
             outcome=self.start_posture(work),
             fit_ms=fit_ms,

@@ -536,19 +536,11 @@ class ShowRunner:
         """The context that runs the frame sets: this machine's scheduler, or the cluster."""
         if self.cluster is None:
             wait_ms = self.spec.posture_wait_ms
-            if self.lossless or wait_ms is None:  # every posture frame waits for its fit
-                return planned_pipeline(
-                    self.body, self.dictionary, self.cameras, self.config, self.backgrounds, self.plan, index
-                )
+            wait = None  # every posture frame waits for its fit
+            if not self.lossless and wait_ms is not None:
+                wait = wait_until(lambda frame: self._posture_deadline(frame, wait_ms / 1e3))
             return planned_pipeline(
-                self.body,
-                self.dictionary,
-                self.cameras,
-                self.config,
-                self.backgrounds,
-                self.plan,
-                index,
-                wait_posture=wait_until(lambda frame: self._posture_deadline(frame, wait_ms / 1e3)),
+                self.body, self.dictionary, self.cameras, self.config, self.backgrounds, self.plan, index, wait
             )
         # On the cluster the fitter actor waits for every posture fit (`posture_wait_ms`
         # applies to this machine's scheduler only).
